@@ -1,0 +1,40 @@
+# dexfactory: `make demo` runs the main job on the embedded default; `make test` runs the test suite.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export MENAGERIE_ROOT ?= $(abspath ../shared/menagerie)
+export MUJOCO_GL ?= egl
+export PIP_DISABLE_PIP_VERSION_CHECK := 1
+
+.PHONY: demo test lint pictures bench-sim clean
+
+$(STAMP): pyproject.toml
+	@command -v python3.11 >/dev/null || { echo "dexfactory needs Python 3.11"; exit 1; }
+	@bash deploy/system-packages.sh
+	python3.11 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	# torch first and exactly: the CPU build of this release is on local disk (other specs pull CUDA builds).
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/dexfactory demo $(ARGS)
+
+pictures: $(STAMP)
+	$(VENV)/bin/dexfactory pictures $(ARGS)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check shared bench tests
+	$(VENV)/bin/ruff format --check shared bench tests
+	$(VENV)/bin/mypy
+
+test: $(STAMP) lint
+	$(VENV)/bin/pytest -q $(ARGS)
+
+bench-sim: $(STAMP)
+	$(PY) bench/sim.py $(ARGS)
+
+clean:
+	rm -rf $(VENV) .venv-peer .mypy_cache .ruff_cache .pytest_cache

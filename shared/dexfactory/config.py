@@ -1,0 +1,128 @@
+"""Typed configuration: the single source of truth for the scene, rendering, randomization, the skill's
+timing and the success filter. Every config is a frozen pydantic model, so it validates on construction
+(clear errors at every boundary) and serialises into job specs and manifests unchanged.
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from dexfactory.distributions import Constant, Distribution, Uniform
+from dexfactory.sim.hand import HandVariant
+
+
+class _Config(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class SceneConfig(_Config):
+    """Physical scene. Physics runs at 1 / timestep_s (500 Hz by default)."""
+
+    hand: HandVariant = "shadow_hand"
+    timestep_s: float = Field(0.002, gt=0.0, le=0.01)
+    object_density_kg_m3: float = Field(150.0, gt=0.0, le=5000.0)
+    object_friction: float = Field(1.0, gt=0.0, le=3.0)
+    table_friction: float = Field(0.8, gt=0.0, le=3.0)
+
+
+class RenderConfig(_Config):
+    """Camera images recorded per control step. Shadows are off by default: on the CPU they cost ~30x."""
+
+    enabled: bool = True
+    width: int = Field(128, ge=16, le=1024)
+    height: int = Field(128, ge=16, le=1024)
+    cameras: tuple[str, ...] = Field(("left",), min_length=1)
+    shadows: bool = False
+
+    @model_validator(mode="after")
+    def _known_cameras(self) -> RenderConfig:
+        from dexfactory.sim.scene import CAMERA_NAMES
+
+        unknown = [c for c in self.cameras if c not in CAMERA_NAMES]
+        if unknown:
+            raise ValueError(f"unknown camera(s) {unknown}; available: {list(CAMERA_NAMES)}")
+        return self
+
+
+class RandomizationConfig(_Config):
+    """Domain randomization. Each field is a distribution; a constant turns it off.
+
+    Object position is relative to the table centre (metres), yaw in degrees; ``standing_prob`` is the
+    chance an object stands on its a3 axis instead of lying on its side. Colour and texture draws pick
+    from a palette / a set of procedural textures; light and camera jitters are offsets from nominal.
+    """
+
+    object_x_m: Distribution = Uniform(low=-0.03, high=0.03)
+    object_y_m: Distribution = Uniform(low=-0.03, high=0.03)
+    object_yaw_deg: Distribution = Uniform(low=-180.0, high=180.0)
+    standing_prob: float = Field(0.0, ge=0.0, le=1.0)
+    object_colour: bool = True
+    object_texture: bool = True
+    table_colour: bool = True
+    light_intensity_scale: Distribution = Uniform(low=0.6, high=1.2)
+    light_position_jitter_m: Distribution = Uniform(low=-0.3, high=0.3)
+    camera_position_jitter_m: Distribution = Uniform(low=-0.02, high=0.02)
+    camera_rotation_jitter_deg: Distribution = Uniform(low=-2.0, high=2.0)
+
+    @classmethod
+    def off(cls) -> RandomizationConfig:
+        """Nominal everything: object centred and unrotated, nominal colours, lights and camera."""
+        zero = Constant(value=0.0)
+        return cls(
+            object_x_m=zero,
+            object_y_m=zero,
+            object_yaw_deg=zero,
+            standing_prob=0.0,
+            object_colour=False,
+            object_texture=False,
+            table_colour=False,
+            light_intensity_scale=Constant(value=1.0),
+            light_position_jitter_m=zero,
+            camera_position_jitter_m=zero,
+            camera_rotation_jitter_deg=zero,
+        )
+
+
+class SkillTiming(_Config):
+    """Phases of the reference grasp skill, seconds, and the lift height in metres."""
+
+    control_hz: float = Field(10.0, gt=0.0, le=100.0)
+    approach_s: float = Field(1.5, gt=0.0)
+    close_s: float = Field(1.0, gt=0.0)
+    lift_s: float = Field(1.0, gt=0.0)
+    hold_s: float = Field(0.8, ge=0.0)
+    lift_height_m: float = Field(0.12, gt=0.0, le=0.5)
+
+
+class SuccessConfig(_Config):
+    """The episode filter: lifted at least ``lift_height_m`` above its resting height and held for
+    ``hold_s`` seconds while moving less than ``max_slip_m`` relative to the palm."""
+
+    lift_height_m: float = Field(0.05, gt=0.0)
+    hold_s: float = Field(0.5, ge=0.0)
+    max_slip_m: float = Field(0.02, gt=0.0)
+
+
+class SimConfig(_Config):
+    """Everything one rollout needs besides the shape, the skill parameters, the seed and the policy."""
+
+    scene: SceneConfig = SceneConfig()
+    render: RenderConfig = RenderConfig()
+    randomization: RandomizationConfig = RandomizationConfig()
+    timing: SkillTiming = SkillTiming()
+    success: SuccessConfig = SuccessConfig()
+
+    @model_validator(mode="after")
+    def _substeps_integral(self) -> SimConfig:
+        ratio = 1.0 / (self.scene.timestep_s * self.timing.control_hz)
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(
+                f"control_hz ({self.timing.control_hz}) must divide the physics rate "
+                f"({1 / self.scene.timestep_s:g} Hz) into a whole number of substeps"
+            )
+        return self
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control step."""
+        return round(1.0 / (self.scene.timestep_s * self.timing.control_hz))

@@ -1,0 +1,179 @@
+"""Typed one-dimensional distributions and the seed's p(z) and p(φ).
+
+Each field of the skill parameters z and the shape φ has its own distribution, chosen by a ``kind``
+discriminator so job specs read as JSON: ``{"kind": "uniform", "low": 70, "high": 90}``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.skill.params import SkillParams
+
+#: Smallest exponent of the seed's shape distribution (ε ~ U[ε_min, 2]); below ≈0.1 the meshes are boxes.
+EPS_MIN = 0.1
+
+
+class _Dist(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class Constant(_Dist):
+    """Always ``value``."""
+
+    kind: Literal["constant"] = "constant"
+    value: float
+
+    def sample(self, rng: np.random.Generator, n: int) -> NDArray[np.float64]:
+        return np.full(n, self.value)
+
+    @property
+    def support(self) -> tuple[float, float]:
+        return self.value, self.value
+
+
+class Uniform(_Dist):
+    """Uniform on [low, high]."""
+
+    kind: Literal["uniform"] = "uniform"
+    low: float
+    high: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Uniform:
+        if self.low > self.high:
+            raise ValueError(f"uniform: low ({self.low}) must be <= high ({self.high})")
+        return self
+
+    def sample(self, rng: np.random.Generator, n: int) -> NDArray[np.float64]:
+        return rng.uniform(self.low, self.high, n)
+
+    @property
+    def support(self) -> tuple[float, float]:
+        return self.low, self.high
+
+
+class Normal(_Dist):
+    """Normal(mean, std), optionally clipped to [clip_low, clip_high]."""
+
+    kind: Literal["normal"] = "normal"
+    mean: float
+    std: float = Field(ge=0.0)
+    clip_low: float | None = None
+    clip_high: float | None = None
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Normal:
+        if self.clip_low is not None and self.clip_high is not None and self.clip_low > self.clip_high:
+            raise ValueError(f"normal: clip_low ({self.clip_low}) must be <= clip_high ({self.clip_high})")
+        return self
+
+    def sample(self, rng: np.random.Generator, n: int) -> NDArray[np.float64]:
+        x = rng.normal(self.mean, self.std, n)
+        return np.clip(x, self.clip_low, self.clip_high) if self._clipped else x
+
+    @property
+    def _clipped(self) -> bool:
+        return self.clip_low is not None or self.clip_high is not None
+
+    @property
+    def support(self) -> tuple[float, float]:
+        low = -math.inf if self.clip_low is None else self.clip_low
+        high = math.inf if self.clip_high is None else self.clip_high
+        return low, high
+
+
+class Choice(_Dist):
+    """One of ``values``, with optional ``weights`` (normalised)."""
+
+    kind: Literal["choice"] = "choice"
+    values: list[float] = Field(min_length=1)
+    weights: list[float] | None = None
+
+    @model_validator(mode="after")
+    def _weights(self) -> Choice:
+        if self.weights is not None:
+            if len(self.weights) != len(self.values):
+                raise ValueError(
+                    f"choice: {len(self.weights)} weights for {len(self.values)} values; give one per value"
+                )
+            if any(w < 0 for w in self.weights) or sum(self.weights) <= 0:
+                raise ValueError("choice: weights must be >= 0 and sum to more than 0")
+        return self
+
+    def sample(self, rng: np.random.Generator, n: int) -> NDArray[np.float64]:
+        p = None if self.weights is None else np.asarray(self.weights) / np.sum(self.weights)
+        return rng.choice(np.asarray(self.values, dtype=np.float64), size=n, p=p)
+
+    @property
+    def support(self) -> tuple[float, float]:
+        return min(self.values), max(self.values)
+
+
+Distribution = Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")]
+
+
+def _check_support(name: str, dist: Distribution, low: float, high: float, low_open: bool = False) -> None:
+    lo, hi = dist.support
+    bad_low = lo <= low if low_open else lo < low
+    if bad_low or hi > high:
+        bracket = "(" if low_open else "["
+        raise ValueError(
+            f"{name}: the distribution's range [{lo:g}, {hi:g}] leaves the allowed range "
+            f"{bracket}{low:g}, {high:g}]; clip it or change its parameters"
+        )
+
+
+class ObjectDistribution(_Dist):
+    """p(φ): one distribution per superquadric parameter. Semi-axes in metres. Defaults are the seed's."""
+
+    a1: Distribution = Uniform(low=0.02, high=0.05)
+    a2: Distribution = Uniform(low=0.02, high=0.05)
+    a3: Distribution = Uniform(low=0.05, high=0.10)
+    eps1: Distribution = Uniform(low=EPS_MIN, high=2.0)
+    eps2: Distribution = Uniform(low=EPS_MIN, high=2.0)
+
+    @model_validator(mode="after")
+    def _in_range(self) -> ObjectDistribution:
+        for name in ("a1", "a2", "a3"):
+            _check_support(name, getattr(self, name), 0.0, 1.0, low_open=True)
+        for name in ("eps1", "eps2"):
+            _check_support(name, getattr(self, name), 0.0, 2.0, low_open=True)
+        return self
+
+    def sample(self, rng: np.random.Generator, n: int) -> list[ShapeParams]:
+        cols = {k: getattr(self, k).sample(rng, n) for k in ("a1", "a2", "a3", "eps1", "eps2")}
+        return [ShapeParams(**{k: float(v[i]) for k, v in cols.items()}) for i in range(n)]
+
+
+class SkillDistribution(_Dist):
+    """p(z): approach elevation above the table (degrees), azimuth (degrees), stand-off distance (metres).
+
+    Defaults are the seed's top-down grasps: elevation 80° ± 10°.
+    """
+
+    elevation_deg: Distribution = Uniform(low=70.0, high=90.0)
+    azimuth_deg: Distribution = Uniform(low=-180.0, high=180.0)
+    standoff_m: Distribution = Constant(value=0.12)
+
+    @model_validator(mode="after")
+    def _in_range(self) -> SkillDistribution:
+        _check_support("elevation_deg", self.elevation_deg, 10.0, 90.0)
+        _check_support("azimuth_deg", self.azimuth_deg, -360.0, 360.0)
+        _check_support("standoff_m", self.standoff_m, 0.03, 0.5)
+        return self
+
+    def sample(self, rng: np.random.Generator, n: int) -> list[SkillParams]:
+        el = self.elevation_deg.sample(rng, n)
+        az = self.azimuth_deg.sample(rng, n)
+        so = self.standoff_m.sample(rng, n)
+        return [
+            SkillParams(elevation_deg=float(el[i]), azimuth_deg=float(az[i]), standoff_m=float(so[i]))
+            for i in range(n)
+        ]

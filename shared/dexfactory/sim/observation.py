@@ -1,0 +1,80 @@
+"""What is measured each control step: the privileged state s_t (for RL) and the observable state ŝ_t
+(for the robot's own policy: images plus proprioception).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dexfactory.sim.simulation import ContactReading, GraspSimulation
+
+FloatArray = NDArray[np.float64]
+
+
+def _rot6(R: FloatArray) -> FloatArray:
+    """Continuous 6-D rotation code: the first two columns (Zhou et al. 2019)."""
+    return R[:, :2].T.reshape(-1)
+
+
+def privileged_state(sim: GraspSimulation, contacts: ContactReading) -> NDArray[np.float32]:
+    """s_t: hand pose (world), object pose relative to the hand, fingertips in world, hand and object
+    frames, the predicted contact points in the hand frame, hand joint angles, fingertip contact flags and
+    force directions, and the phase t/T. Lengths in metres, angles in radians.
+    """
+    R_h, p_h = sim.wrist_pose
+    R_o, p_o = sim.object_pose
+    tips = sim.fingertip_positions()
+    targets = sim.contact_points_world()
+    assert sim.trajectory is not None
+    parts: list[FloatArray] = [
+        p_h, _rot6(R_h),
+        R_h.T @ (p_o - p_h), _rot6(R_h.T @ R_o),
+        (tips - p_h).reshape(-1),
+        ((tips - p_h) @ R_h).reshape(-1),
+        ((tips - p_o) @ R_o).reshape(-1),
+        ((targets - p_h) @ R_h).reshape(-1),
+        sim.hand_joint_positions(),
+        contacts.touching.astype(np.float64),
+        contacts.force_direction.reshape(-1),
+        np.array([min(1.0, sim.t / len(sim.trajectory))]),
+    ]  # fmt: skip
+    return np.concatenate([np.ravel(p) for p in parts]).astype(np.float32)
+
+
+def privileged_state_size(n_fingers: int, n_hand_joints: int) -> int:
+    return 3 + 6 + 3 + 6 + 4 * 3 * n_fingers + n_hand_joints + n_fingers + 3 * n_fingers + 1
+
+
+def proprioception(sim: GraspSimulation) -> NDArray[np.float32]:
+    """The robot-observable part of ŝ_t (``observation.state``): wrist position (m) and quaternion
+    (w, x, y, z), finger joint angles (rad), one actuator torque per finger (N·m)."""
+    from dexfactory.geometry.transforms import quat_from_matrix
+
+    R, p = sim.wrist_pose
+    return np.concatenate(
+        [p, quat_from_matrix(R), sim.finger_joint_positions(), sim.finger_torques()]
+    ).astype(np.float32)
+
+
+def state_names(sim: GraspSimulation) -> list[str]:
+    """Names of the ``observation.state`` entries, in order."""
+    assert sim.scene is not None
+    m, idx = sim.scene.model, sim.scene.index
+    joints = [
+        m.joint(int(j)).name.removeprefix("hand/")
+        for j in range(m.njnt)
+        if m.joint(j).name.startswith("hand/")
+    ][2:]
+    torques = [f"torque_{n.removeprefix('rh_')}" for n in idx.hand.torque_joints]
+    return [
+        "wrist_x",
+        "wrist_y",
+        "wrist_z",
+        "wrist_qw",
+        "wrist_qx",
+        "wrist_qy",
+        "wrist_qz",
+        *joints,
+        *torques,
+    ]

@@ -1,0 +1,74 @@
+"""Offscreen RGB rendering that survives model changes.
+
+One OpenGL context for the process (EGL or OSMesa through ``MUJOCO_GL``); the MuJoCo render context is
+rebuilt only when the scene model changes (a new shape), so consecutive episodes on cached scenes pay
+nothing. Shadows and reflections are off unless asked for: on the CPU they cost ~30x.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+MAX_SIZE = 1024
+
+
+class FrameRenderer:
+    """Renders named cameras of whatever model it is handed, at a fixed image size."""
+
+    def __init__(self, width: int = 128, height: int = 128, *, shadows: bool = False) -> None:
+        if not (16 <= width <= MAX_SIZE and 16 <= height <= MAX_SIZE):
+            raise ValueError(f"image size must be within 16..{MAX_SIZE} pixels, got {width}x{height}")
+        from mujoco import gl_context
+
+        self.width, self.height, self.shadows = width, height, shadows
+        self._gl = gl_context.GLContext(MAX_SIZE, MAX_SIZE)
+        self._gl.make_current()
+        self._model: mujoco.MjModel | None = None
+        self._mjr: mujoco.MjrContext | None = None
+        self._scene: mujoco.MjvScene | None = None
+        self._option = mujoco.MjvOption()
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._perturb = mujoco.MjvPerturb()
+        self._viewport = mujoco.MjrRect(0, 0, width, height)
+        self._rgb = np.zeros((height, width, 3), dtype=np.uint8)
+        self.context_builds = 0
+
+    def _bind(self, model: mujoco.MjModel) -> None:
+        if model is self._model:
+            return
+        self._gl.make_current()
+        self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
+        self._scene = mujoco.MjvScene(model, maxgeom=2000)
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.shadows
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self.shadows
+        self._model = model
+        self.context_builds += 1
+
+    def render(self, model: mujoco.MjModel, data: mujoco.MjData, camera: int | str) -> NDArray[np.uint8]:
+        """An (H, W, 3) uint8 image from a fixed camera (id or name). Returns a new array."""
+        self._bind(model)
+        assert self._scene is not None and self._mjr is not None
+        cam_id = (
+            camera
+            if isinstance(camera, int)
+            else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        )
+        if cam_id < 0:
+            raise ValueError(f"no camera {camera!r} in the model")
+        self._camera.fixedcamid = cam_id
+        mujoco.mjv_updateScene(
+            model, data, self._option, self._perturb, self._camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene
+        )
+        mujoco.mjr_render(self._viewport, self._scene, self._mjr)
+        mujoco.mjr_readPixels(self._rgb, None, self._viewport, self._mjr)
+        return np.flipud(self._rgb).copy()
+
+    def close(self) -> None:
+        self._mjr = None
+        self._scene = None
+        self._model = None
+        self._gl.free()

@@ -1,0 +1,275 @@
+"""One grasp episode's physics: reset to a shape, skill parameters and seed; step at the control rate.
+
+``GraspSimulation`` is the piece every consumer shares: the rollout recorder (datasets), the Gymnasium
+environment (residual RL) and the benchmarks. It owns no policy: ``step`` takes the commanded hand pose
+(ξ_t plus whatever residual the caller added).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from dexfactory.config import SimConfig
+from dexfactory.geometry.contacts import predicted_contact_points
+from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.geometry.transforms import matrix_from_quat, quat_from_matrix
+from dexfactory.sim import randomization
+from dexfactory.sim.randomization import RandomizationDraw
+from dexfactory.sim.scene import HIDDEN_POS_M, Scene, SceneCache
+from dexfactory.skill.params import SkillParams
+from dexfactory.skill.reference_trajectory import (
+    DEFAULT_PLAN,
+    GraspPlanParams,
+    HandPose,
+    ObjectGeometry,
+    ReferenceTrajectory,
+    finger_targets,
+    plan_reference,
+)
+
+FloatArray = NDArray[np.float64]
+
+SETTLE_MAX_S = 1.0
+SETTLE_SPEED_M_S = 0.005
+
+
+@dataclass
+class ContactReading:
+    """Fingertip–object contacts at one instant. Forces in newtons, world frame, on the object."""
+
+    touching: NDArray[np.bool_]  # (n_fingers,)
+    force: FloatArray  # (n_fingers, 3) summed contact force each fingertip applies to the object
+    n_object_contacts: int  # all contacts of the object with the hand (not the table)
+    table_contact: bool  # object touches the table
+
+    @property
+    def force_direction(self) -> FloatArray:
+        norm = np.linalg.norm(self.force, axis=1, keepdims=True)
+        result: FloatArray = np.where(norm > 1e-9, self.force / np.maximum(norm, 1e-9), 0.0)
+        return result
+
+
+class GraspSimulation:
+    """Physics for one episode at a time; reuses compiled scenes across episodes."""
+
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        cache: SceneCache | None = None,
+        plan: GraspPlanParams = DEFAULT_PLAN,
+    ) -> None:
+        self.config = config or SimConfig()
+        self.plan = plan
+        self.cache = cache or SceneCache()
+        self.scene: Scene | None = None
+        self.data: mujoco.MjData | None = None
+        self.trajectory: ReferenceTrajectory | None = None
+        self.draw: RandomizationDraw | None = None
+        self.skill: SkillParams | None = None
+        self.t = 0
+        self.rest_height_m = 0.0
+        self.contact_points_object: FloatArray = np.zeros((0, 3))
+        self._force6 = np.zeros(6)
+        self._datas: dict[int, mujoco.MjData] = {}
+
+    # ------------------------------------------------------------------ episode lifecycle
+    def load(self, shape: ShapeParams) -> Scene:
+        sc = self.config.scene
+        scene = self.cache.get(
+            shape,
+            sc.hand,
+            timestep_s=sc.timestep_s,
+            density_kg_m3=sc.object_density_kg_m3,
+            object_friction=sc.object_friction,
+            table_friction=sc.table_friction,
+        )
+        self.scene = scene
+        key = id(scene.model)
+        if key not in self._datas:
+            if len(self._datas) > 64:
+                self._datas.clear()
+            self._datas[key] = mujoco.MjData(scene.model)
+        self.data = self._datas[key]
+        return scene
+
+    def reset(self, shape: ShapeParams, skill: SkillParams, rng: np.random.Generator) -> ReferenceTrajectory:
+        """Build (or reuse) the scene, randomize it, let the object settle, plan ξ, put the hand at x0."""
+        scene = self.load(shape)
+        m, d, idx = scene.model, self.data, scene.index
+        assert d is not None
+        mujoco.mj_resetData(m, d)
+        self.draw = randomization.draw(self.config.randomization, rng)
+        randomization.apply_appearance(scene, self.draw)
+        randomization.place_object(scene, d, self.draw)
+        hand = idx.hand
+        preshape = finger_targets(hand, self.plan.preshape)
+        self._set_wrist(np.eye(3), HIDDEN_POS_M, teleport=True)
+        self._set_fingers(preshape, teleport=True)
+        self._settle()
+
+        R_obj = matrix_from_quat(d.xquat[idx.object_body])
+        centre = d.xpos[idx.object_body].copy()
+        geometry = ObjectGeometry(
+            centre=centre, rotation=R_obj, vertices=shape.mesh.vertices @ R_obj.T + centre
+        )
+        self.rest_height_m = float(centre[2])
+        self.skill = skill
+        self.trajectory = plan_reference(skill, geometry, hand, self.config.timing, self.plan)
+        x0 = self.trajectory.x0
+        self._set_wrist(x0.R, x0.p, teleport=True)
+        self._set_fingers(x0.q, teleport=True)
+        mujoco.mj_forward(m, d)
+        # Desired fingertip contacts, fixed in the object frame for the whole episode.
+        xg = self.trajectory.xg
+        self.contact_points_object = (
+            predicted_contact_points(shape, geometry, xg.R, hand.n_fingers) - centre
+        ) @ R_obj
+        self.t = 0
+        return self.trajectory
+
+    def step(self, command: HandPose) -> None:
+        """Hold the commanded hand pose for one control period (``config.substeps`` physics steps)."""
+        assert self.scene is not None and self.data is not None
+        self._set_wrist(command.R, command.p, teleport=False)
+        self._set_fingers(command.q, teleport=False)
+        mujoco.mj_step(self.scene.model, self.data, nstep=self.config.substeps)
+        self.t += 1
+
+    @property
+    def done(self) -> bool:
+        return self.trajectory is not None and self.t >= len(self.trajectory)
+
+    # ------------------------------------------------------------------ state readers
+    @property
+    def wrist_pose(self) -> tuple[FloatArray, FloatArray]:
+        """Measured wrist (R, p) in the world frame."""
+        assert self.scene is not None and self.data is not None
+        b = self.scene.index.wrist_body
+        return self.data.xmat[b].reshape(3, 3).copy(), self.data.xpos[b].copy()
+
+    @property
+    def object_pose(self) -> tuple[FloatArray, FloatArray]:
+        assert self.scene is not None and self.data is not None
+        b = self.scene.index.object_body
+        return self.data.xmat[b].reshape(3, 3).copy(), self.data.xpos[b].copy()
+
+    @property
+    def object_lift_m(self) -> float:
+        """Height of the object's centre above where it rested before the grasp, metres."""
+        return float(self.object_pose[1][2] - self.rest_height_m)
+
+    def fingertip_positions(self) -> FloatArray:
+        assert self.scene is not None and self.data is not None
+        result: FloatArray = self.data.xpos[self.scene.index.fingertip_bodies].copy()
+        return result
+
+    def contact_points_world(self) -> FloatArray:
+        R, p = self.object_pose
+        result: FloatArray = self.contact_points_object @ R.T + p
+        return result
+
+    def finger_joint_positions(self) -> FloatArray:
+        """All hand joint angles except the two held wrist joints, radians."""
+        assert self.scene is not None and self.data is not None
+        result: FloatArray = self.data.qpos[self.scene.index.hand_joint_qpos[2:]].copy()
+        return result
+
+    def hand_joint_positions(self) -> FloatArray:
+        assert self.scene is not None and self.data is not None
+        result: FloatArray = self.data.qpos[self.scene.index.hand_joint_qpos].copy()
+        return result
+
+    def finger_torques(self) -> FloatArray:
+        """Actuator torque on one joint per finger (FF3/MF3/RF3/(LF3)/TH2), N·m."""
+        assert self.scene is not None and self.data is not None
+        result: FloatArray = self.data.qfrc_actuator[self.scene.index.torque_dofs].copy()
+        return result
+
+    def contacts(self) -> ContactReading:
+        assert self.scene is not None and self.data is not None
+        m, d, idx = self.scene.model, self.data, self.scene.index
+        n = idx.hand.n_fingers
+        touching = np.zeros(n, dtype=bool)
+        force = np.zeros((n, 3))
+        hand_contacts = 0
+        table = False
+        ncon = d.ncon
+        if ncon:
+            geoms = d.contact.geom[:ncon]
+            obj = idx.object_geom
+            for i in np.nonzero((geoms[:, 0] == obj) | (geoms[:, 1] == obj))[0]:
+                g1, g2 = int(geoms[i, 0]), int(geoms[i, 1])
+                other = g2 if g1 == obj else g1
+                if other == idx.table_geom:
+                    table = True
+                    continue
+                if not idx.hand_geom[other]:
+                    continue
+                hand_contacts += 1
+                tip = int(idx.geom_fingertip[other])
+                if tip < 0:
+                    continue
+                touching[tip] = True
+                mujoco.mj_contactForce(m, d, int(i), self._force6)
+                frame = d.contact.frame[i].reshape(3, 3)
+                f_world = frame.T @ self._force6[:3]
+                # The force acts on geom2 along the contact normal (which points from geom1 to geom2).
+                force[tip] += f_world if g2 == obj else -f_world
+        return ContactReading(
+            touching=touching, force=force, n_object_contacts=hand_contacts, table_contact=table
+        )
+
+    # ------------------------------------------------------------------ internals
+    def _set_wrist(self, R: FloatArray, p: FloatArray, *, teleport: bool) -> None:
+        assert self.scene is not None and self.data is not None
+        d, idx = self.data, self.scene.index
+        q = quat_from_matrix(R)
+        d.mocap_pos[idx.mocap] = p
+        d.mocap_quat[idx.mocap] = q
+        if teleport:
+            d.qpos[idx.wrist_qpos : idx.wrist_qpos + 3] = p
+            d.qpos[idx.wrist_qpos + 3 : idx.wrist_qpos + 7] = q
+            d.qvel[idx.wrist_dof : idx.wrist_dof + 6] = 0.0
+
+    def _set_fingers(self, q: FloatArray, *, teleport: bool) -> None:
+        assert self.scene is not None and self.data is not None
+        m, d, idx = self.scene.model, self.data, self.scene.index
+        acts = idx.finger_actuators
+        lo, hi = m.actuator_ctrlrange[acts, 0], m.actuator_ctrlrange[acts, 1]
+        d.ctrl[acts] = np.clip(q, lo, hi)
+        d.ctrl[idx.wrist_actuators] = 0.0
+        if teleport:
+            self._teleport_fingers()
+
+    def _teleport_fingers(self) -> None:
+        """Set the joints to their actuator targets (tendon targets split evenly over its two joints)."""
+        assert self.scene is not None and self.data is not None
+        m, d = self.scene.model, self.data
+        for a in range(m.nu):
+            target = float(d.ctrl[a])
+            if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT:
+                j = int(m.actuator_trnid[a, 0])
+                lo, hi = m.jnt_range[j]
+                d.qpos[m.jnt_qposadr[j]] = np.clip(target, lo, hi)
+            elif m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_TENDON:
+                tendon = int(m.actuator_trnid[a, 0])
+                adr, num = m.tendon_adr[tendon], m.tendon_num[tendon]
+                for w in range(adr, adr + num):
+                    j = int(m.wrap_objid[w])
+                    lo, hi = m.jnt_range[j]
+                    d.qpos[m.jnt_qposadr[j]] = np.clip(target / num, lo, hi)
+
+    def _settle(self) -> None:
+        """Let the dropped object come to rest on the table (not recorded)."""
+        assert self.scene is not None and self.data is not None
+        m, d, idx = self.scene.model, self.data, self.scene.index
+        chunk = max(1, round(0.05 / m.opt.timestep))
+        for _ in range(max(1, round(SETTLE_MAX_S / (chunk * m.opt.timestep)))):
+            mujoco.mj_step(m, d, nstep=chunk)
+            v = d.qvel[idx.object_dof : idx.object_dof + 3]
+            if np.linalg.norm(v) < SETTLE_SPEED_M_S and d.time > 0.15:
+                break

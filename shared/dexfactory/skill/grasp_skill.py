@@ -1,0 +1,74 @@
+"""The grasp skill a_t = f_grasp(s_t, z, o) = ξ_t(z, o) + π_θ(s_t).
+
+The residual policy π_θ sees the privileged state and outputs a normalised action in [−1, 1]^k; the skill
+scales it into bounded displacements of the wrist position, the wrist rotation and the finger targets.
+No policy means the zero residual: the reference skill alone.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from dexfactory.geometry.transforms import matrix_from_rotvec
+from dexfactory.skill.reference_trajectory import HandPose, ReferenceTrajectory
+
+FloatArray = NDArray[np.float64]
+
+
+class ResidualBounds(BaseModel):
+    """Largest residual per component: wrist position (m), wrist rotation (rad, rotation vector in the
+    wrist frame), finger actuator targets (rad)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    wrist_position_m: float = Field(0.02, ge=0.0, le=0.1)
+    wrist_rotation_rad: float = Field(0.2, ge=0.0, le=1.0)
+    finger_rad: float = Field(0.3, ge=0.0, le=1.5)
+
+    def action_size(self, n_finger_actuators: int) -> int:
+        return 6 + n_finger_actuators
+
+    def scale(self, n_finger_actuators: int) -> FloatArray:
+        return np.concatenate([
+            np.full(3, self.wrist_position_m), np.full(3, self.wrist_rotation_rad),
+            np.full(n_finger_actuators, self.finger_rad),
+        ])  # fmt: skip
+
+
+class ResidualPolicy(Protocol):
+    """Anything that maps the privileged state to a normalised residual in [−1, 1]^k."""
+
+    def residual(self, privileged_state: NDArray[np.float32]) -> NDArray[np.float32]: ...
+
+
+def apply_residual(reference: HandPose, action: FloatArray, bounds: ResidualBounds) -> HandPose:
+    """ξ_t ⊕ Δ: the reference pose displaced by a normalised residual action (clipped to [−1, 1])."""
+    n_q = reference.q.shape[0]
+    delta = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * bounds.scale(n_q)
+    R = reference.R @ matrix_from_rotvec(delta[3:6])
+    return HandPose(R=R, p=reference.p + delta[:3], q=reference.q + delta[6:])
+
+
+class GraspSkill:
+    """f_grasp: the reference trajectory plus an optional residual policy."""
+
+    def __init__(self, policy: ResidualPolicy | None = None, bounds: ResidualBounds | None = None) -> None:
+        self.policy = policy
+        self.bounds = bounds or ResidualBounds()
+
+    def command(
+        self, trajectory: ReferenceTrajectory, t: int, privileged_state: NDArray[np.float32] | None
+    ) -> tuple[HandPose, FloatArray]:
+        """The hand pose to command at step t and the normalised residual used (zeros without a policy)."""
+        reference = trajectory(t)
+        n = self.bounds.action_size(reference.q.shape[0])
+        if self.policy is None or privileged_state is None:
+            return reference, np.zeros(n)
+        action = np.asarray(self.policy.residual(privileged_state), dtype=np.float64).reshape(-1)
+        if action.shape != (n,):
+            raise ValueError(f"residual policy returned {action.shape[0]} values, the skill needs {n}")
+        return apply_residual(reference, action, self.bounds), action
