@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
@@ -10,8 +11,10 @@ FloatArray = NDArray[np.float64]
 
 
 def quat_from_matrix(R: FloatArray) -> FloatArray:
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    return np.array([w, x, y, z])
+    # MuJoCo's C routine: this runs every control step, and scipy's is ~20x slower per call.
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).reshape(9))
+    return q
 
 
 def matrix_from_quat(q: FloatArray) -> FloatArray:
@@ -21,8 +24,9 @@ def matrix_from_quat(q: FloatArray) -> FloatArray:
 
 
 def rotvec_from_matrix(R: FloatArray) -> FloatArray:
-    result: FloatArray = Rotation.from_matrix(R).as_rotvec()
-    return result
+    v = np.empty(3)
+    mujoco.mju_quat2Vel(v, quat_from_matrix(R), 1.0)
+    return v
 
 
 def matrix_from_rotvec(v: FloatArray) -> FloatArray:

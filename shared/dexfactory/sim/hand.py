@@ -13,6 +13,8 @@ The hand's own wrist joints (WRJ1, WRJ2) are held at zero; the floating wrist in
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
 from typing import Literal
 
 import mujoco
@@ -98,3 +100,49 @@ def _remove_little_finger(spec: mujoco.MjSpec) -> None:
         spec.delete(spec.actuator(name))
     spec.delete(spec.tendon("rh_LFJ0"))
     spec.delete(spec.body("rh_lfmetacarpal"))
+
+
+#: Visual meshes above this many triangles get a decimated copy for rendering. On the CPU (llvmpipe) the
+#: hand's 46k visual triangles cost ~9 ms a frame (≈5 ms decimated); collision geoms keep the originals.
+VISUAL_LOD_FACES = 600
+
+
+@lru_cache(maxsize=8)
+def visual_lod_mesh(
+    file_name: str, max_faces: int = VISUAL_LOD_FACES
+) -> tuple[tuple[float, ...], tuple[int, ...]] | None:
+    """A decimated copy of one of the hand's OBJ meshes (file units), flattened; None if already small."""
+    import mujoco_menagerie
+    import trimesh
+
+    root = Path(mujoco_menagerie.get("shadow_hand").path())
+    mesh = trimesh.load_mesh(root / "assets" / file_name)
+    assert isinstance(mesh, trimesh.Trimesh)
+    if len(mesh.faces) <= max_faces:
+        return None
+    mesh = mesh.simplify_quadric_decimation(face_count=max_faces)
+    return tuple(mesh.vertices.flatten().tolist()), tuple(mesh.faces.flatten().tolist())
+
+
+def use_visual_lod(spec: mujoco.MjSpec, prefix: str, max_faces: int = VISUAL_LOD_FACES) -> None:
+    """Point the hand's visual-only mesh geoms (group 2) at decimated copies of their meshes."""
+    copies: dict[str, str] = {}
+    for geom in spec.geoms:
+        if geom.type != mujoco.mjtGeom.mjGEOM_MESH or geom.group != 2 or not geom.meshname.startswith(prefix):
+            continue
+        mesh = spec.mesh(geom.meshname)
+        if mesh is None or not mesh.file:
+            continue
+        if geom.meshname not in copies:
+            lod_mesh = visual_lod_mesh(Path(mesh.file).name, max_faces)
+            if lod_mesh is None:
+                continue
+            verts, faces = lod_mesh
+            lod = spec.add_mesh(
+                name=geom.meshname + "_lod",
+                uservert=list(verts),
+                userface=list(faces),
+                scale=list(mesh.scale),
+            )
+            copies[geom.meshname] = lod.name
+        geom.meshname = copies[geom.meshname]

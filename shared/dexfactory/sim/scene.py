@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.geometry.transforms import look_at, quat_from_matrix
-from dexfactory.sim.hand import HAND_INFO, WRIST_IN_MODEL_M, HandInfo, hand_spec
+from dexfactory.sim.hand import HAND_INFO, WRIST_IN_MODEL_M, HandInfo, hand_spec, use_visual_lod
 
 FloatArray = NDArray[np.float64]
 
@@ -64,6 +64,7 @@ def build_spec(
     density_kg_m3: float,
     object_friction: float,
     table_friction: float,
+    visual_lod: bool = True,
 ) -> mujoco.MjSpec:
     """The scene as an MjSpec (not compiled)."""
     spec = mujoco.MjSpec()
@@ -193,6 +194,8 @@ def build_spec(
     for body in spec.bodies:
         if body.name.startswith(HAND_PREFIX):
             body.gravcomp = 1.0
+    if visual_lod:
+        use_visual_lod(spec, HAND_PREFIX)
     world.add_body(name="wrist_target", mocap=True, pos=HIDDEN_POS_M.tolist())
     spec.add_equality(
         name="wrist_weld",
