@@ -114,9 +114,7 @@ def our_control_steps_per_s(shapes: list, skills: list, substeps: int, episodes:
     """Control steps per second of our environment with the peer's physics steps per control step:
     reference command, physics, privileged observation and contact reading each step, no images."""
     timestep = 0.002
-    config = SimConfig(
-        timing=SkillTiming(control_hz=1.0 / (timestep * substeps)), render=RenderConfig(enabled=False)
-    )
+    config = SimConfig(timing=SkillTiming(control_hz=1.0 / (timestep * substeps)), render=RenderConfig(enabled=False))
     sim = GraspSimulation(config)
     episodes = min(episodes, len(shapes))
     for k in range(episodes):  # compile the scenes outside the timing, as the peer's env is built once
@@ -148,9 +146,7 @@ def peer_steps_per_s(steps: int = 3000) -> dict[str, float] | None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--render", action=argparse.BooleanOptionalAction, default=True)

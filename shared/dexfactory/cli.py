@@ -1,22 +1,19 @@
-"""Command line: ``dexfactory demo`` (a few grasps and pictures) and ``dexfactory pictures``."""
+"""Command line: ``dexfactory demo`` (the main job, embedded) and ``dexfactory pictures``."""
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
-import numpy as np
 import typer
 from tqdm import tqdm
 
-from dexfactory.config import RenderConfig, SceneConfig, SimConfig
-from dexfactory.distributions import ObjectDistribution, SkillDistribution
+from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.sim.hand import HAND_VARIANTS
 
 if TYPE_CHECKING:
-    from dexfactory.sim.rollout import Episode
+    from dexfactory.datasets.shard import ShardProgress
 
 app = typer.Typer(
     add_completion=False,
@@ -45,60 +42,77 @@ def pictures(
 
 @app.command()
 def demo(
-    count: Annotated[int, typer.Option(min=1, max=1000, help="grasp attempts")] = 12,
-    seed: Annotated[
-        int, typer.Option(min=0, help="seed of shapes, approach directions and randomization")
-    ] = 0,
-    out: Annotated[Path, typer.Option(help="folder for pictures and the summary")] = Path("out/demo"),
-    hand: Annotated[
-        str, typer.Option(callback=_check_hand, help="shadow_hand or shadow_lite")
-    ] = "shadow_hand",
-    size: Annotated[int, typer.Option(min=32, max=512, help="camera image size, pixels")] = 160,
+    count: Annotated[int, typer.Option(min=1, max=10_000, help="accepted trajectories to generate")] = 24,
+    seed: Annotated[int, typer.Option(min=0, help="job seed: shapes, approaches, randomization")] = 0,
+    out: Annotated[Path, typer.Option(help="object store folder (datasets/, jobs/, pictures/)")] = Path("data"),
+    dataset: Annotated[str | None, typer.Option(help="dataset id (default demo-n<count>-s<seed>)")] = None,
+    hand: Annotated[str, typer.Option(callback=_check_hand, help="shadow_hand or shadow_lite")] = "shadow_hand",
+    size: Annotated[int, typer.Option(min=32, max=512, help="camera image size, pixels (even)")] = 128,
+    shard_size: Annotated[int, typer.Option(min=1, max=1000, help="accepted episodes per shard")] = 8,
+    keep_rejected: Annotated[bool, typer.Option(help="also store rejected episodes (<dataset>-rejected)")] = False,
+    append: Annotated[bool, typer.Option(help="add to an existing dataset of that id")] = False,
 ) -> None:
-    """Grasp shapes drawn from the seed's p(φ) with p(z) = 80° ± 10° using the reference skill; print what
-    happened and write pictures (shape sweep, frames of successful grasps)."""
-    from dexfactory.pictures import grasp_strip, save, shape_sweep
-    from dexfactory.sim.render import FrameRenderer
-    from dexfactory.sim.rollout import rollout
-    from dexfactory.sim.simulation import GraspSimulation
+    """The main job on the embedded default: generate a dataset of successful grasps from the seed's
+    distributions into a local folder, then print a summary and write pictures."""
+    from dexfactory.datasets import DatasetTarget, GenerationSpec, job_id_for, run_job
+    from dexfactory.datasets import open as open_dataset
+    from dexfactory.datasets.finalize import FinalizeError
+    from dexfactory.pictures import episode_contact_sheet, save, success_plot
+    from dexfactory.storage import LocalStore
 
-    config = SimConfig(scene=SceneConfig(hand=hand), render=RenderConfig(width=size, height=size))
-    rng = np.random.default_rng(seed)
-    shapes = ObjectDistribution().sample(rng, count)
-    skills = SkillDistribution().sample(rng, count)
-    sim = GraspSimulation(config)
-    renderer = FrameRenderer(size, size)
-    episodes: list[Episode] = []
-    rows: list[dict[str, Any]] = []
+    dataset_id = dataset or f"demo-n{count}-s{seed}"
+    try:
+        spec = GenerationSpec(
+            num_trajectories=count, seed=seed, shard_size=shard_size, keep_rejected=keep_rejected,
+            scene=SceneConfig(hand=hand), render=RenderConfig(width=size, height=size),
+            dataset=DatasetTarget(id=dataset_id, append=append),
+        )  # fmt: skip
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    store = LocalStore(out)
+    policy_note = "reference skill (zero residual)"
+    typer.echo(f"generating {count} accepted grasps with the {hand}, {policy_note}, into {store.root}")
+    bar = tqdm(total=count, desc="accepted", unit="traj")
+    done_before: dict[int, tuple[int, int]] = {}
+
+    def on_progress(p: ShardProgress) -> None:
+        done_before[p.shard_index] = (p.attempted, p.accepted)
+        attempted = sum(a for a, _ in done_before.values())
+        accepted = sum(b for _, b in done_before.values())
+        bar.n = accepted
+        bar.set_postfix(attempts=attempted, yield_=f"{accepted / max(1, attempted):.0%}", refresh=False)
+        bar.refresh()
+
     start = time.perf_counter()
-    for k in tqdm(range(count), desc="grasping", unit="episode"):
-        ep = rollout(sim, shapes[k], skills[k], seed * 1_000_003 + k, renderer=renderer)
-        rows.append(
-            {
-                "episode": k,
-                "shape": ep.shape.to_dict(),
-                "skill": ep.skill.to_dict(),
-                "verdict": ep.verdict.to_dict(),
-            }
-        )
-        if ep.success and len(episodes) < 4:
-            episodes.append(ep)
-        else:
-            ep.frames.clear()
+    try:
+        manifest = run_job(spec, store, on_progress=on_progress)
+    except FinalizeError as exc:
+        bar.close()
+        typer.echo(f"error: {exc} (or choose another --dataset)", err=True)
+        raise typer.Exit(2) from exc
+    bar.n = manifest["counts"]["accepted"]
+    bar.close()
     wall = time.perf_counter() - start
-    ok = sum(r["verdict"]["success"] for r in rows)
-    out.mkdir(parents=True, exist_ok=True)
-    for r in rows:
-        v = r["verdict"]
-        typer.echo(f"  #{r['episode']:3d} {'OK  ' if v['success'] else 'FAIL'} {v['reason']}")
-    typer.echo(f"{ok}/{count} grasps succeeded ({100 * ok / count:.0f}%) in {wall:.1f} s with the {hand}")
-    (out / "summary.json").write_text(
-        json.dumps({"attempts": count, "successes": ok, "wall_s": wall, "episodes": rows}, indent=2)
+    job = next(j for j in manifest["jobs"] if j["job_id"] == job_id_for(spec))
+    root = store.root / "datasets" / dataset_id
+    ds = open_dataset(root)
+    attempts = [
+        a
+        for k in range(spec.num_shards)
+        for a in store.get_json(f"jobs/{job['job_id']}/shards/{k:05d}/shard.json")["attempts"]
+    ]
+    pictures_dir = store.root / "pictures" / dataset_id
+    sheet = save(episode_contact_sheet(ds), pictures_dir / "episodes_first_last.png")
+    plot = success_plot(attempts, pictures_dir / "success_vs_shape.png")
+    typer.echo(
+        f"attempts {job['attempted']}, accepted {job['accepted']}, yield {job['yield']:.0%}, "
+        f"{wall:.1f} s ({job['accepted'] / max(wall, 1e-9) * 60:.0f} accepted/min)"
     )
-    typer.echo(f"wrote {save(shape_sweep(renderer=FrameRenderer(192, 192)), out / 'superquadric_sweep.png')}")
-    if episodes:
-        typer.echo(f"wrote {save(grasp_strip(episodes), out / 'grasp_strip.png')}")
-    typer.echo(f"wrote {out / 'summary.json'}")
+    if job["accepted"] < count:
+        typer.echo(f"warning: attempt budget exhausted, {job['accepted']} of {count} accepted", err=True)
+    typer.echo(f"dataset  {root}  ({ds.num_episodes} episodes, {ds.info['total_frames']} frames, LeRobot v3.0)")
+    typer.echo(f"pictures {sheet}\n         {plot}")
+    typer.echo(f"open it  python -c \"import dexfactory.datasets as d; print(d.open('{root}').episodes)\"")
 
 
 if __name__ == "__main__":

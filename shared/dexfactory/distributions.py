@@ -174,6 +174,5 @@ class SkillDistribution(_Dist):
         az = self.azimuth_deg.sample(rng, n)
         so = self.standoff_m.sample(rng, n)
         return [
-            SkillParams(elevation_deg=float(el[i]), azimuth_deg=float(az[i]), standoff_m=float(so[i]))
-            for i in range(n)
+            SkillParams(elevation_deg=float(el[i]), azimuth_deg=float(az[i]), standoff_m=float(so[i])) for i in range(n)
         ]

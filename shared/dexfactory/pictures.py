@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
@@ -16,6 +17,9 @@ from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.rollout import Episode, rollout
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.params import SkillParams
+
+if TYPE_CHECKING:
+    from dexfactory.datasets.reader import GraspDataset
 
 Image8 = NDArray[np.uint8]
 
@@ -102,4 +106,72 @@ def successful_grasps(
 def save(img: Image8, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(img).save(path)
+    return path
+
+
+def episode_contact_sheet(
+    dataset: GraspDataset, camera: str | None = None, max_episodes: int = 12, columns: int = 4
+) -> Image8:
+    """First and last frame of each accepted episode (decoded from the dataset's videos), side by side."""
+    tiles = []
+    for k in range(min(max_episodes, dataset.num_episodes)):
+        frames = dataset.episode_frames(k, camera)
+        row = dataset.episodes.iloc[k]
+        pair = np.concatenate(
+            [
+                _label(frames[0], f"ep {k}"),
+                _label(frames[-1], f"lift {row['verdict.lift_height_m'] * 100:.0f} cm"),
+            ],
+            axis=1,
+        )
+        tiles.append(pair)
+    return grid(tiles, columns)
+
+
+def success_plot(attempts: Sequence[dict[str, Any]], path: Path) -> Path:
+    """Where the grasp skill succeeds in shape space: ε1 against ε2 for every attempt, and the success rate
+    against ε1 and against the smallest semi-axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    e1 = np.array([a["shape"]["eps1"] for a in attempts])
+    e2 = np.array([a["shape"]["eps2"] for a in attempts])
+    thin = np.array([min(a["shape"]["a1"], a["shape"]["a2"]) * 100 for a in attempts])
+    ok = np.array([a["success"] for a in attempts], dtype=bool)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    ax = axes[0]
+    ax.scatter(e1[ok], e2[ok], c="tab:green", s=22, label=f"accepted ({ok.sum()})")
+    ax.scatter(e1[~ok], e2[~ok], c="tab:red", marker="x", s=26, label=f"rejected ({(~ok).sum()})")
+    ax.set(
+        xlabel="ε1 (z profile: 0 boxy, 2 pointed)",
+        ylabel="ε2 (cross-section)",
+        xlim=(0, 2.05),
+        ylim=(0, 2.05),
+        title="grasp outcome by shape exponents",
+    )
+    ax.legend(loc="lower left", fontsize=8)
+    for ax, values, label, edges in (
+        (axes[1], e1, "ε1", np.linspace(0, 2, 6)),
+        (axes[2], thin, "smallest semi-axis a1/a2 (cm)", np.linspace(2, 5, 7)),
+    ):
+        idx = np.clip(np.digitize(values, edges) - 1, 0, len(edges) - 2)
+        rates = [ok[idx == b].mean() if np.any(idx == b) else np.nan for b in range(len(edges) - 1)]
+        counts = [int(np.sum(idx == b)) for b in range(len(edges) - 1)]
+        centres = 0.5 * (edges[:-1] + edges[1:])
+        ax.bar(centres, rates, width=0.8 * (edges[1] - edges[0]), color="tab:blue")
+        for x, r, n in zip(centres, rates, counts, strict=True):
+            if n:
+                ax.text(x, (r if r == r else 0) + 0.02, f"n={n}", ha="center", fontsize=8)
+        ax.set(
+            xlabel=label,
+            ylabel="success rate",
+            ylim=(0, 1.1),
+            title=f"success rate by {label.split(' (')[0]}",
+        )
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
     return path

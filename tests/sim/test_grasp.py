@@ -26,9 +26,7 @@ def test_reference_skill_lifts_a_standard_box() -> None:
 class _ReleaseAfterLift(GraspSkill):
     """The reference skill, but the fingers open again once the object is up."""
 
-    def command(
-        self, trajectory: ReferenceTrajectory, t: int, privileged_state: object
-    ) -> tuple[HandPose, np.ndarray]:
+    def command(self, trajectory: ReferenceTrajectory, t: int, privileged_state: object) -> tuple[HandPose, np.ndarray]:
         pose, residual = super().command(trajectory, t, None)
         if trajectory.phase(t) == "hold":
             pose = HandPose(R=pose.R, p=pose.p, q=trajectory.x0.q)

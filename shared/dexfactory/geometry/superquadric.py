@@ -152,9 +152,7 @@ class ShapeParams:
         eta = np.linspace(-np.pi / 2, np.pi / 2, MESH_RINGS + 2)[1:-1]
         omega = np.linspace(-np.pi, np.pi, MESH_SEGMENTS, endpoint=False)
         ring_points, _ = self.surface(eta[:, None], omega[None, :])
-        vertices = np.concatenate(
-            [[[0.0, 0.0, -self.a3]], ring_points.reshape(-1, 3), [[0.0, 0.0, self.a3]]], axis=0
-        )
+        vertices = np.concatenate([[[0.0, 0.0, -self.a3]], ring_points.reshape(-1, 3), [[0.0, 0.0, self.a3]]], axis=0)
         s = MESH_SEGMENTS
         faces: list[tuple[int, int, int]] = []
         bottom, top = 0, len(vertices) - 1
@@ -194,6 +192,5 @@ class ShapeParams:
 
     def short_label(self) -> str:
         return (
-            f"a=({self.a1 * 100:.1f},{self.a2 * 100:.1f},{self.a3 * 100:.1f})cm "
-            f"eps=({self.eps1:.2f},{self.eps2:.2f})"
+            f"a=({self.a1 * 100:.1f},{self.a2 * 100:.1f},{self.a3 * 100:.1f})cm eps=({self.eps1:.2f},{self.eps2:.2f})"
         )

@@ -52,11 +52,7 @@ class FrameRenderer:
         """An (H, W, 3) uint8 image from a fixed camera (id or name). Returns a new array."""
         self._bind(model)
         assert self._scene is not None and self._mjr is not None
-        cam_id = (
-            camera
-            if isinstance(camera, int)
-            else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
-        )
+        cam_id = camera if isinstance(camera, int) else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
         if cam_id < 0:
             raise ValueError(f"no camera {camera!r} in the model")
         self._camera.fixedcamid = cam_id

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dexfactory.geometry.superquadric import ShapeParams
-from dexfactory.geometry.transforms import rotvec_from_matrix
+from dexfactory.geometry.transforms import quat_from_matrix, rotvec_from_matrix
 from dexfactory.sim.observation import privileged_state, proprioception
 from dexfactory.sim.randomization import RandomizationDraw
 from dexfactory.sim.render import FrameRenderer
@@ -41,6 +41,7 @@ class Episode:
     residual: NDArray[np.float32]  # (T, 6 + n_q) normalised residual used (zeros for the reference)
     lift_m: NDArray[np.float64]  # (T,) object height above rest after each step
     object_in_palm_m: NDArray[np.float64]  # (T, 3) object position in the wrist frame after each step
+    object_start_pose: NDArray[np.float64] = field(default_factory=lambda: np.zeros(7))  # settled: xyz, wxyz
     frames: dict[str, NDArray[np.uint8]] = field(default_factory=dict)  # camera → (T, H, W, 3)
 
     @property
@@ -67,11 +68,11 @@ def rollout(
     grasp_skill = grasp_skill or GraspSkill()
     trajectory = sim.reset(shape, skill, np.random.default_rng(seed))
     assert sim.scene is not None and sim.data is not None and sim.draw is not None
+    R0, p0 = sim.object_pose
+    object_start_pose = np.concatenate([p0, quat_from_matrix(R0)])
     cameras = sim.config.render.cameras if (renderer is not None and sim.config.render.enabled) else ()
     T = len(trajectory)
-    frames = (
-        {c: np.zeros((T, renderer.height, renderer.width, 3), np.uint8) for c in cameras} if renderer else {}
-    )
+    frames = {c: np.zeros((T, renderer.height, renderer.width, 3), np.uint8) for c in cameras} if renderer else {}
     states, contacts, actions, privs, residuals, lifts, in_palm = [], [], [], [], [], [], []
     for t in range(T):
         reading = sim.contacts()
@@ -109,5 +110,6 @@ def rollout(
         residual=np.stack(residuals),
         lift_m=lift_arr,
         object_in_palm_m=palm_arr,
+        object_start_pose=object_start_pose,
         frames=frames,
     )

@@ -125,9 +125,7 @@ def build_spec(
         textures=["", "checker"],
         specular=0.3,
     )
-    spec.add_material(
-        name="object_noise", rgba=list(NOMINAL_OBJECT_RGBA), textures=["", "noise"], specular=0.3
-    )
+    spec.add_material(name="object_noise", rgba=list(NOMINAL_OBJECT_RGBA), textures=["", "noise"], specular=0.3)
     spec.add_material(name="table", rgba=list(NOMINAL_TABLE_RGBA), textures=["", "wood"], texrepeat=[2, 2])
 
     world = spec.worldbody
@@ -160,9 +158,7 @@ def build_spec(
         world.add_camera(name=name, pos=eye.tolist(), quat=quat_from_matrix(R).tolist(), fovy=CAMERA_FOVY_DEG)
 
     mesh = shape.mesh
-    spec.add_mesh(
-        name="object_mesh", uservert=mesh.vertices.flatten().tolist(), userface=mesh.faces.flatten().tolist()
-    )
+    spec.add_mesh(name="object_mesh", uservert=mesh.vertices.flatten().tolist(), userface=mesh.faces.flatten().tolist())
     obj = world.add_body(name="object", pos=[0.0, 0.0, shape.a3 + 0.01])
     obj.add_freejoint(name="object_free")
     obj.add_geom(

@@ -113,9 +113,7 @@ class GraspSimulation:
 
         R_obj = matrix_from_quat(d.xquat[idx.object_body])
         centre = d.xpos[idx.object_body].copy()
-        geometry = ObjectGeometry(
-            centre=centre, rotation=R_obj, vertices=shape.mesh.vertices @ R_obj.T + centre
-        )
+        geometry = ObjectGeometry(centre=centre, rotation=R_obj, vertices=shape.mesh.vertices @ R_obj.T + centre)
         self.rest_height_m = float(centre[2])
         self.skill = skill
         self.trajectory = plan_reference(skill, geometry, hand, self.config.timing, self.plan)
@@ -125,9 +123,7 @@ class GraspSimulation:
         mujoco.mj_forward(m, d)
         # Desired fingertip contacts, fixed in the object frame for the whole episode.
         xg = self.trajectory.xg
-        self.contact_points_object = (
-            predicted_contact_points(shape, geometry, xg.R, hand.n_fingers) - centre
-        ) @ R_obj
+        self.contact_points_object = (predicted_contact_points(shape, geometry, xg.R, hand.n_fingers) - centre) @ R_obj
         self.t = 0
         return self.trajectory
 
@@ -219,9 +215,7 @@ class GraspSimulation:
                 f_world = frame.T @ self._force6[:3]
                 # The force acts on geom2 along the contact normal (which points from geom1 to geom2).
                 force[tip] += f_world if g2 == obj else -f_world
-        return ContactReading(
-            touching=touching, force=force, n_object_contacts=hand_contacts, table_contact=table
-        )
+        return ContactReading(touching=touching, force=force, n_object_contacts=hand_contacts, table_contact=table)
 
     # ------------------------------------------------------------------ internals
     def _set_wrist(self, R: FloatArray, p: FloatArray, *, teleport: bool) -> None:

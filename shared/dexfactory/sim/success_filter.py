@@ -61,9 +61,7 @@ def success_filter(
     slip = float(np.max(np.linalg.norm(rel - rel[0], axis=1))) if len(rel) else 0.0
     if run < window:
         if not lifted.any():
-            reason = (
-                f"not lifted {config.lift_height_m * 100:.0f} cm (highest {float(lift_m.max()) * 100:.1f} cm)"
-            )
+            reason = f"not lifted {config.lift_height_m * 100:.0f} cm (highest {float(lift_m.max()) * 100:.1f} cm)"
         elif not lifted[-1]:
             reason = "dropped after lifting"
         else:

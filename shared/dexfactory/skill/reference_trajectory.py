@@ -129,9 +129,7 @@ def grasp_orientation(z: SkillParams, obj: ObjectGeometry) -> FloatArray:
     return np.stack([x, y, palm_normal], axis=1)
 
 
-def grasp_pose(
-    z: SkillParams, obj: ObjectGeometry, hand: HandInfo, plan: GraspPlanParams = DEFAULT_PLAN
-) -> HandPose:
+def grasp_pose(z: SkillParams, obj: ObjectGeometry, hand: HandInfo, plan: GraspPlanParams = DEFAULT_PLAN) -> HandPose:
     """xg: the wrist pose whose grasp site sits over the object, palm just into its top, fingers open."""
     R = grasp_orientation(z, obj)
     u = z.approach_from
@@ -188,9 +186,7 @@ class ReferenceTrajectory:
         x0, xg = self.x0, self.xg
         if t < n_app:
             s = (t + 1) / n_app
-            return HandPose(
-                R=slerp_matrix(x0.R, xg.R, s), p=(1 - s) * x0.p + s * xg.p, q=(1 - s) * x0.q + s * xg.q
-            )
+            return HandPose(R=slerp_matrix(x0.R, xg.R, s), p=(1 - s) * x0.p + s * xg.p, q=(1 - s) * x0.q + s * xg.q)
         t -= n_app
         if t < n_close:
             s = (t + 1) / n_close

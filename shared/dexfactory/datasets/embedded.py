@@ -1,0 +1,50 @@
+"""The embedded default: a whole generation job in this process, a local folder as the object store."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from typing import Any
+
+from dexfactory.datasets.finalize import finalize_job
+from dexfactory.datasets.shard import ShardProgress, run_shard
+from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.sim.render import FrameRenderer
+from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.skill.grasp_skill import ResidualPolicy
+from dexfactory.storage.base import ObjectStore
+
+
+def job_id_for(spec: GenerationSpec) -> str:
+    """A job id determined by the spec: the same spec names the same job (and its finished shards)."""
+    digest = hashlib.sha256(json.dumps(spec.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
+    return f"job-{digest[:16]}"
+
+
+def run_job(
+    spec: GenerationSpec,
+    store: ObjectStore,
+    *,
+    job_id: str | None = None,
+    policy: ResidualPolicy | None = None,
+    on_progress: Callable[[ShardProgress], None] | None = None,
+) -> dict[str, Any]:
+    """Run every shard in order (finished shards are skipped), then finalize. Returns the manifest."""
+    job_id = job_id or job_id_for(spec)
+    store.put_json(
+        f"jobs/{job_id}/job.json",
+        {"job_id": job_id, "spec": spec.model_dump(mode="json"), "created_at": time.time()},
+    )
+    config = spec.sim_config
+    sim = GraspSimulation(config)
+    renderer = FrameRenderer(config.render.width, config.render.height) if config.render.enabled else None
+    rejected = 0
+    for index in range(spec.num_shards):
+        record = run_shard(spec, job_id, index, store, policy=policy, sim=sim, renderer=renderer, progress=on_progress)
+        rejected += sum(not e["accepted"] for e in record["episodes"])
+    manifest = finalize_job(spec, job_id, store)
+    if rejected:
+        finalize_job(spec, job_id, store, accepted=False, dataset_id=f"{spec.dataset.id}-rejected")
+    return manifest

@@ -1,0 +1,326 @@
+"""Finalize: merge a job's shards into a dataset in the LeRobot v3.0 layout, manifest last.
+
+Each shard becomes one data file and one video file per camera (videos are copied, never re-encoded;
+data files get global episode and frame indices). Appending a later job adds files and rewrites only the
+small metadata files. A reader never sees a half-written dataset: ``manifest.json``, the last object
+written, is what makes a dataset (or its new version) exist.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import subprocess
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+import dexfactory
+from dexfactory.datasets import layout
+from dexfactory.datasets.shard import parquet_bytes
+from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.datasets.stats import aggregate_image_moments, vector_stats
+from dexfactory.datasets.video import CODEC, PIX_FMT
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+
+#: Shard-record fields that are not episode metadata (LeRobot's rows carry the length and locations).
+_SHARD_LOCAL = {"image_moments", "length", "from_frame"}
+VECTOR_FEATURES = ("observation.state", "observation.contacts", "observation.privileged", "action")
+
+
+class FinalizeError(RuntimeError):
+    """The job cannot be finalized (missing shards, a dataset that exists, incompatible append)."""
+
+
+def code_version() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        )
+        commit = out.stdout.strip() if out.returncode == 0 else ""
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return f"dexfactory {dexfactory.__version__}" + (f" ({commit})" if commit else "")
+
+
+def _features(
+    spec: GenerationSpec,
+    dims: dict[str, int],
+    names: dict[str, list[str] | None],
+    cameras: list[str],
+    fps: int,
+) -> dict[str, Any]:
+    h, w = spec.render.height, spec.render.width
+    features: dict[str, Any] = {}
+    for camera in cameras:
+        features[layout.image_key(camera)] = {
+            "dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"],
+            "info": {"video.height": h, "video.width": w, "video.codec": "h264", "video.pix_fmt": PIX_FMT,
+                     "video.is_depth_map": False, "video.fps": fps, "video.channels": 3, "has_audio": False,
+                     "video.encoder": CODEC},
+        }  # fmt: skip
+    for key in VECTOR_FEATURES:
+        features[key] = {"dtype": "float32", "shape": [dims[key]], "names": names.get(key)}
+    features["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
+    for key in ("frame_index", "episode_index", "index", "task_index"):
+        features[key] = {"dtype": "int64", "shape": [1], "names": None}
+    return features
+
+
+def feature_names(n_state: int, n_action: int, n_fingers: int, spec: GenerationSpec) -> dict[str, list[str] | None]:
+    from dexfactory.sim.hand import HAND_INFO
+
+    hand = HAND_INFO[spec.scene.hand]
+    tips = [t.removeprefix("rh_").removesuffix("distal") for t in hand.fingertips]
+    action = [
+        "d_wrist_x",
+        "d_wrist_y",
+        "d_wrist_z",
+        "d_wrist_rx",
+        "d_wrist_ry",
+        "d_wrist_rz",
+        *[a.removeprefix("rh_A_") for a in hand.finger_actuators],
+    ]
+    return {
+        "observation.contacts": [f"contact_{t}" for t in tips][:n_fingers],
+        "action": action if len(action) == n_action else None,
+        "observation.state": None,
+        "observation.privileged": None,
+    }
+
+
+def load_manifest(store: ObjectStore, dataset_id: str) -> dict[str, Any] | None:
+    try:
+        manifest: dict[str, Any] = store.get_json(layout.dataset_prefix(dataset_id) + layout.MANIFEST_PATH)
+        return manifest
+    except ObjectNotFoundError:
+        return None
+
+
+def finalize_job(
+    spec: GenerationSpec,
+    job_id: str,
+    store: ObjectStore,
+    *,
+    accepted: bool = True,
+    dataset_id: str | None = None,
+) -> dict[str, Any]:
+    """Write the job's episodes (accepted ones, or with ``accepted=False`` the kept rejected ones) into the
+    dataset and return its manifest. Idempotent: finalizing a job twice changes nothing."""
+    dataset_id = dataset_id or spec.dataset.id
+    prefix = layout.dataset_prefix(dataset_id)
+    records = []
+    for index in range(spec.num_shards):
+        try:
+            records.append(store.get_json(layout.shard_record_key(job_id, index)))
+        except ObjectNotFoundError:
+            raise FinalizeError(
+                f"job {job_id}: shard {index} has not finished; finalize runs after all shards"
+            ) from None
+    old = load_manifest(store, dataset_id)
+    if old is not None and job_id in {j["job_id"] for j in old["jobs"]}:
+        return old
+    if old is not None and not spec.dataset.append and accepted:
+        raise FinalizeError(f"dataset {dataset_id!r} already exists; set dataset.append=true to add to it")
+
+    fps = int(records[0]["fps"])
+    cameras = list(records[0]["cameras"])
+    if old is not None and (old["info"]["fps"] != fps or sorted(old["cameras"]) != sorted(cameras)):
+        raise FinalizeError(
+            f"cannot append to {dataset_id!r}: fps/cameras differ ({old['info']['fps']} Hz, "
+            f"{old['cameras']}) from this job ({fps} Hz, {cameras})"
+        )
+    files: dict[str, dict[str, Any]] = dict(old["files"]) if old else {}
+    episode0 = old["info"]["total_episodes"] if old else 0
+    frame0 = old["info"]["total_frames"] if old else 0
+    data_file0 = old["counts"]["data_files"] if old else 0
+    meta_file0 = old["counts"]["episode_files"] if old else 0
+
+    def put(key: str, data: bytes, content_type: str = "application/octet-stream") -> None:
+        store.put_bytes(prefix + key, data, content_type)
+        files[key] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+
+    episode_rows: list[dict[str, Any]] = []
+    ours: list[dict[str, Any]] = []
+    vectors: dict[str, list[np.ndarray]] = {k: [] for k in VECTOR_FEATURES}
+    moments: dict[str, list[dict[str, list[float]]]] = {c: [] for c in cameras}
+    episode, frame, data_file = episode0, frame0, data_file0
+    attempted = accepted_count = rejected_count = 0
+    for rec in records:
+        attempted += rec["attempted"]
+        accepted_count += rec["accepted"]
+        rejected_count += sum(not e["accepted"] for e in rec["episodes"])
+        chosen = [(k, e) for k, e in enumerate(rec["episodes"]) if e["accepted"] == accepted]
+        if not chosen:
+            continue
+        table = pq.read_table(io.BytesIO(store.get_bytes(layout.shard_data_key(job_id, rec["shard_index"]))))
+        local = table.column("episode_index").to_numpy()
+        keep_local = np.array([k for k, _ in chosen])
+        table = table.filter(pa.array(np.isin(local, keep_local)))
+        local = table.column("episode_index").to_numpy()
+        remap = {k: episode + n for n, (k, _) in enumerate(chosen)}
+        n_rows = table.num_rows
+        table = table.set_column(
+            table.schema.get_field_index("episode_index"),
+            "episode_index",
+            pa.array(np.vectorize(remap.get)(local).astype(np.int64)),
+        )
+        table = table.set_column(
+            table.schema.get_field_index("index"),
+            "index",
+            pa.array(np.arange(frame, frame + n_rows, dtype=np.int64)),
+        )
+        chunk, file_index = layout.chunk_file(data_file)
+        put(
+            layout.DATA_PATH.format(chunk_index=chunk, file_index=file_index),
+            parquet_bytes(table),
+            "application/vnd.apache.parquet",
+        )
+        for key in VECTOR_FEATURES:
+            vectors[key].append(np.asarray(table.column(key).combine_chunks().flatten()).reshape(n_rows, -1))
+        for camera in cameras:
+            src = layout.shard_video_key(job_id, rec["shard_index"], camera)
+            dst = layout.VIDEO_PATH.format(video_key=layout.image_key(camera), chunk_index=chunk, file_index=file_index)
+            store.copy(src, prefix + dst)
+            files[dst] = rec["files"][src]
+        row = frame
+        for k, e in chosen:
+            length = int(e["length"])
+            lerobot_row: dict[str, Any] = {
+                "episode_index": remap[k], "tasks": [spec.task], "length": length,
+                "data/chunk_index": chunk, "data/file_index": file_index,
+                "dataset_from_index": row, "dataset_to_index": row + length,
+            }  # fmt: skip
+            for camera in cameras:
+                key = layout.image_key(camera)
+                lerobot_row[f"videos/{key}/chunk_index"] = chunk
+                lerobot_row[f"videos/{key}/file_index"] = file_index
+                lerobot_row[f"videos/{key}/from_timestamp"] = e["from_frame"] / fps
+                lerobot_row[f"videos/{key}/to_timestamp"] = (e["from_frame"] + length) / fps
+                moments[camera].append(e["image_moments"][camera])
+            meta_chunk, meta_file = layout.chunk_file(meta_file0)
+            lerobot_row["meta/episodes/chunk_index"] = meta_chunk
+            lerobot_row["meta/episodes/file_index"] = meta_file
+            episode_rows.append(lerobot_row)
+            ours.append(
+                _flatten(
+                    {
+                        "episode_index": remap[k],
+                        "job_id": job_id,
+                        "shard_index": rec["shard_index"],
+                        **{n: v for n, v in e.items() if n not in _SHARD_LOCAL},
+                    }
+                )
+            )
+            row += length
+        episode += len(chosen)
+        frame += n_rows
+        data_file += 1
+
+    if not episode_rows and old is None:
+        raise FinalizeError(f"job {job_id} produced no {'accepted' if accepted else 'rejected'} episodes")
+    meta_chunk, meta_file = layout.chunk_file(meta_file0)
+    if episode_rows:
+        put(
+            layout.EPISODES_PATH.format(chunk_index=meta_chunk, file_index=meta_file),
+            parquet_bytes(pa.Table.from_pylist(episode_rows)),
+            "application/vnd.apache.parquet",
+        )
+        put(
+            layout.EPISODE_METADATA_PATH.format(file_index=meta_file0),
+            parquet_bytes(pa.Table.from_pylist(ours)),
+            "application/vnd.apache.parquet",
+        )
+    tasks = sorted({*(old["tasks"] if old else []), spec.task})
+    tasks_df = pd.DataFrame({"task_index": np.arange(len(tasks), dtype=np.int64)}, index=pd.Index(tasks, name="task"))
+    put(layout.TASKS_PATH, parquet_bytes(pa.Table.from_pandas(tasks_df)), "application/vnd.apache.parquet")
+
+    # Statistics over the whole dataset: earlier data files are read back (cheap: arrays only); image
+    # statistics combine the per-episode moments kept in the manifest.
+    all_vectors = {k: v for k, v in vectors.items()}
+    if old is not None:
+        for n in range(data_file0):
+            chunk, fi = layout.chunk_file(n)
+            t = pq.read_table(
+                io.BytesIO(store.get_bytes(prefix + layout.DATA_PATH.format(chunk_index=chunk, file_index=fi)))
+            )
+            for key in VECTOR_FEATURES:
+                all_vectors[key].append(np.asarray(t.column(key).combine_chunks().flatten()).reshape(t.num_rows, -1))
+    all_moments = {c: [*(old["image_moments"][c] if old else []), *moments[c]] for c in cameras}
+    stats: dict[str, Any] = {k: vector_stats(np.concatenate(v)) for k, v in all_vectors.items() if v}
+    ts = np.concatenate([np.arange(r["length"]) for r in episode_rows]) / fps if episode_rows else np.zeros(1)
+    stats["timestamp"] = vector_stats(ts.reshape(-1, 1))
+    for camera in cameras:
+        if all_moments[camera]:
+            stats[layout.image_key(camera)] = aggregate_image_moments(all_moments[camera])
+    put(layout.STATS_PATH, _json(stats), "application/json")
+
+    dims = {k: int(np.concatenate(all_vectors[k]).shape[1]) for k in VECTOR_FEATURES if all_vectors[k]}
+    names = feature_names(dims["observation.state"], dims["action"], dims["observation.contacts"], spec)
+    info = {
+        "codebase_version": "v3.0", "robot_type": f"{spec.scene.hand}_floating_wrist",
+        "total_episodes": episode, "total_frames": frame, "total_tasks": len(tasks),
+        "chunks_size": layout.CHUNKS_SIZE, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
+        "fps": fps, "splits": {"train": f"0:{episode}"},
+        "data_path": layout.DATA_PATH, "video_path": layout.VIDEO_PATH if cameras else None,
+        "features": _features(spec, dims, names, cameras, fps),
+    }  # fmt: skip
+    put(layout.INFO_PATH, _json(info), "application/json")
+
+    jobs = [*(old["jobs"] if old else []), {
+        "job_id": job_id, "spec": spec.model_dump(mode="json"), "policy": spec.policy,
+        "attempted": attempted, "accepted": accepted_count, "rejected_kept": rejected_count,
+        "yield": accepted_count / attempted if attempted else 0.0,
+        "episodes": [episode0, episode], "finalized_at": datetime.now(UTC).isoformat(),
+    }]  # fmt: skip
+    manifest = {
+        "dataset_id": dataset_id,
+        "kind": "accepted" if accepted else "rejected",
+        "created_at": old["created_at"] if old else datetime.now(UTC).isoformat(),
+        "updated_at": datetime.now(UTC).isoformat(),
+        "code_version": code_version(),
+        "info": {"fps": fps, "total_episodes": episode, "total_frames": frame},
+        "counts": {
+            "attempted": sum(j["attempted"] for j in jobs),
+            "accepted": sum(j["accepted"] for j in jobs),
+            "episodes": episode,
+            "frames": frame,
+            "data_files": data_file,
+            "episode_files": meta_file0 + (1 if episode_rows else 0),
+        },
+        "yield": sum(j["accepted"] for j in jobs) / max(1, sum(j["attempted"] for j in jobs)),
+        "policies": sorted({j["policy"] for j in jobs}),
+        "cameras": cameras,
+        "tasks": tasks,
+        "jobs": jobs,
+        "image_moments": all_moments,
+        "files": dict(sorted(files.items())),
+    }
+    store.put_json(prefix + layout.MANIFEST_PATH, manifest)  # last: the dataset (version) now exists
+    return manifest
+
+
+def _flatten(d: dict[str, Any], parent: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        name = f"{parent}.{k}" if parent else k
+        if isinstance(v, dict):
+            out.update(_flatten(v, name))
+        else:
+            out[name] = v
+    return out
+
+
+def _json(value: object) -> bytes:
+    import json
+
+    return json.dumps(value, indent=2).encode()

@@ -1,0 +1,58 @@
+"""Object keys and path templates: the one place that says where things live in a store.
+
+A store holds ``jobs/<job_id>/…`` (the job record and its shard outputs) and ``datasets/<dataset_id>/…``
+(LeRobot v3.0 layout plus our metadata and ``manifest.json``, written last).
+"""
+
+from __future__ import annotations
+
+CHUNKS_SIZE = 1000  # files per chunk folder (LeRobot's default)
+
+# LeRobot v3.0 templates, relative to a dataset root.
+INFO_PATH = "meta/info.json"
+STATS_PATH = "meta/stats.json"
+TASKS_PATH = "meta/tasks.parquet"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+# Ours, beside LeRobot's.
+EPISODE_METADATA_PATH = "meta/dexfactory/episodes-{file_index:03d}.parquet"
+MANIFEST_PATH = "manifest.json"
+
+
+def image_key(camera: str) -> str:
+    return f"observation.images.{camera}"
+
+
+def dataset_prefix(dataset_id: str) -> str:
+    return f"datasets/{dataset_id}/"
+
+
+def job_prefix(job_id: str) -> str:
+    return f"jobs/{job_id}/"
+
+
+def job_record_key(job_id: str) -> str:
+    return f"jobs/{job_id}/job.json"
+
+
+def shard_prefix(job_id: str, shard_index: int) -> str:
+    return f"jobs/{job_id}/shards/{shard_index:05d}/"
+
+
+def shard_record_key(job_id: str, shard_index: int) -> str:
+    """Written last: its presence means every other object of the shard is complete."""
+    return shard_prefix(job_id, shard_index) + "shard.json"
+
+
+def shard_data_key(job_id: str, shard_index: int) -> str:
+    return shard_prefix(job_id, shard_index) + "data.parquet"
+
+
+def shard_video_key(job_id: str, shard_index: int, camera: str) -> str:
+    return shard_prefix(job_id, shard_index) + f"{image_key(camera)}.mp4"
+
+
+def chunk_file(file_number: int) -> tuple[int, int]:
+    """(chunk_index, file_index) of the n-th file of a kind."""
+    return divmod(file_number, CHUNKS_SIZE)

@@ -1,0 +1,163 @@
+"""Read datasets: ``open(uri)`` for a local dataset folder or ``s3://bucket/prefix/datasets/<id>``.
+
+S3 datasets are fetched once into a local cache (``DEXFACTORY_CACHE``, default ``~/.cache/dexfactory``),
+every file checked against the manifest's SHA-256, so later opens read local files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections import OrderedDict
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlparse
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from dexfactory.datasets import layout, video
+from dexfactory.storage.base import sha256_file
+
+
+class DatasetError(ValueError):
+    """Not a dexfactory dataset, or a damaged one; the message says what is wrong."""
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("DEXFACTORY_CACHE", Path.home() / ".cache" / "dexfactory"))
+
+
+def _fetch_s3(uri: str) -> Path:
+    from dexfactory.storage.s3 import S3Store
+    from dexfactory.storage.uri import s3_settings_from_env
+
+    parsed = urlparse(uri)
+    path = parsed.path.strip("/")
+    store_prefix, _, dataset_rel = path.rpartition("datasets/")
+    if not dataset_rel:
+        raise DatasetError(f"{uri!r}: expected s3://bucket/[prefix/]datasets/<dataset_id>")
+    store = S3Store(s3_settings_from_env(parsed.netloc, store_prefix.strip("/")), create_bucket=False)
+    key_prefix = f"datasets/{dataset_rel.strip('/')}/"
+    manifest = store.get_bytes(key_prefix + layout.MANIFEST_PATH)
+    digest = hashlib.sha256(manifest).hexdigest()[:16]
+    local = cache_root() / parsed.netloc / store_prefix.strip("/") / dataset_rel.strip("/") / digest
+    if not (local / layout.MANIFEST_PATH).exists():
+        for key, meta in json.loads(manifest)["files"].items():
+            target = local / key
+            if target.exists() and sha256_file(target) == meta["sha256"]:
+                continue
+            store.get_file(key_prefix + key, target)
+            if sha256_file(target) != meta["sha256"]:
+                raise DatasetError(f"{uri}: {key} does not match its manifest hash; the upload may be corrupt")
+        (local / layout.MANIFEST_PATH).write_bytes(manifest)
+    return local
+
+
+class GraspDataset:
+    """A finalized dataset on local disk: metadata, episodes, frames, and PyTorch access."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        manifest = self.root / layout.MANIFEST_PATH
+        if not manifest.is_file():
+            raise DatasetError(
+                f"{self.root} has no {layout.MANIFEST_PATH}: not a finalized dexfactory dataset "
+                "(a job that is still running has no manifest yet)"
+            )
+        self.manifest: dict[str, Any] = json.loads(manifest.read_text())
+        self.info: dict[str, Any] = json.loads((self.root / layout.INFO_PATH).read_text())
+        self.fps = int(self.info["fps"])
+        self.cameras: list[str] = list(self.manifest["cameras"])
+
+    def __repr__(self) -> str:
+        return (
+            f"GraspDataset({self.manifest['dataset_id']!r}, {self.info['total_episodes']} episodes, "
+            f"{self.info['total_frames']} frames, {self.fps} Hz, cameras={self.cameras})"
+        )
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.info["total_episodes"])
+
+    @cached_property
+    def episodes(self) -> pd.DataFrame:
+        """One row per episode: LeRobot's episode index and file locations joined with our metadata
+        (skill parameters, shape, randomization, seed, success measurements, policy)."""
+        lerobot = pd.concat([pd.read_parquet(p) for p in sorted((self.root / "meta/episodes").glob("*/*.parquet"))])
+        ours = pd.concat([pd.read_parquet(p) for p in sorted((self.root / "meta/dexfactory").glob("*.parquet"))])
+        return lerobot.merge(ours, on="episode_index", how="left").sort_values("episode_index").reset_index(drop=True)
+
+    def data_files(self) -> list[Path]:
+        return sorted((self.root / "data").glob("*/*.parquet"))
+
+    def table(self, columns: list[str] | None = None) -> pa.Table:
+        """All frames as one pyarrow Table (vectors are fixed-size lists)."""
+        return pa.concat_tables([pq.read_table(p, columns=columns) for p in self.data_files()])
+
+    def frames(self) -> pd.DataFrame:
+        """All frames as a pandas DataFrame (vector columns hold numpy arrays)."""
+        return self.table().to_pandas()
+
+    def arrays(self, feature: str) -> np.ndarray:
+        """One vector feature for every frame as an (N, D) float32 array."""
+        col = self.table([feature]).column(feature).combine_chunks()
+        return np.asarray(col.flatten(), dtype=np.float32).reshape(len(col), -1)
+
+    def video_path(self, camera: str, episode_index: int) -> tuple[Path, int, int]:
+        """(mp4 file, first frame, end frame) of an episode's video."""
+        row = self.episodes.iloc[episode_index]
+        key = layout.image_key(camera)
+        path = self.root / layout.VIDEO_PATH.format(
+            video_key=key,
+            chunk_index=int(row[f"videos/{key}/chunk_index"]),
+            file_index=int(row[f"videos/{key}/file_index"]),
+        )
+        start = round(float(row[f"videos/{key}/from_timestamp"]) * self.fps)
+        return path, start, start + int(row["length"])
+
+    def episode_frames(self, episode_index: int, camera: str | None = None) -> np.ndarray:
+        """Decoded (T, H, W, 3) uint8 frames of one episode."""
+        camera = camera or self.cameras[0]
+        path, start, stop = self.video_path(camera, episode_index)
+        return video.decode(path, start, stop)
+
+    def torch(self, cameras: list[str] | None = None, cache_episodes: int = 16) -> Any:
+        """A PyTorch Dataset of frames (decoded), state, contacts and action; see ``BCFrameDataset``."""
+        from dexfactory.datasets.torch_dataset import BCFrameDataset
+
+        return BCFrameDataset(self, cameras or self.cameras, cache_episodes=cache_episodes)
+
+
+class EpisodeFrameCache:
+    """Decoded episodes, least recently used evicted (video decoding is the expensive part of reading)."""
+
+    def __init__(self, dataset: GraspDataset, capacity: int) -> None:
+        self.dataset, self.capacity = dataset, capacity
+        self._items: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
+
+    def get(self, camera: str, episode_index: int) -> np.ndarray:
+        key = (camera, episode_index)
+        if key in self._items:
+            self._items.move_to_end(key)
+            return self._items[key]
+        frames = self.dataset.episode_frames(episode_index, camera)
+        self._items[key] = frames
+        if len(self._items) > self.capacity:
+            self._items.popitem(last=False)
+        return frames
+
+
+def open(uri: str | Path) -> GraspDataset:
+    """Open a dataset by local folder path (``data/datasets/demo``) or ``s3://bucket/prefix/datasets/<id>``."""
+    text = str(uri)
+    if text.startswith("s3://"):
+        return GraspDataset(_fetch_s3(text))
+    path = Path(text[7:] if text.startswith("file://") else text)
+    if not path.exists():
+        raise DatasetError(f"{path} does not exist")
+    return GraspDataset(path)

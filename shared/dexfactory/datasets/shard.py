@@ -1,0 +1,199 @@
+"""One shard of a generation job: roll out until the shard has its accepted episodes, then store them.
+
+Seeds derive from the job seed and the shard index only (numpy SeedSequence), so a shard's content does
+not depend on which worker runs it, when, or how many workers there are. A shard's objects have
+deterministic keys; its record (``shard.json``) is written last, so a shard killed mid-write leaves no
+record and is simply run again; a shard that has a record is never run twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import math
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from dexfactory.datasets import layout, video
+from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.sim.render import FrameRenderer
+from dexfactory.sim.rollout import Episode, rollout
+from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.skill.grasp_skill import GraspSkill, ResidualPolicy
+from dexfactory.storage.base import ObjectStore
+
+#: Every k-th frame of an episode goes into the image statistics.
+IMAGE_STATS_STRIDE = 5
+
+
+@dataclass(frozen=True)
+class ShardProgress:
+    shard_index: int
+    attempted: int
+    accepted: int
+    target: int
+
+
+ProgressCallback = Callable[[ShardProgress], None]
+
+
+def shard_seed_sequence(job_seed: int, shard_index: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence(entropy=job_seed, spawn_key=(shard_index,))
+
+
+def vector_column(values: np.ndarray) -> pa.FixedSizeListArray:
+    """(N, D) float32 → fixed_size_list<float32>[D], the type LeRobot's loader casts vectors to."""
+    values = np.ascontiguousarray(values, dtype=np.float32)
+    return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1), type=pa.float32()), values.shape[1])
+
+
+def parquet_bytes(table: pa.Table) -> bytes:
+    sink = io.BytesIO()
+    pq.write_table(table, sink, compression="snappy")
+    return sink.getvalue()
+
+
+def image_moments(frames: np.ndarray) -> dict[str, list[float]]:
+    """Per-channel sums for dataset image statistics, pixels scaled to [0, 1]."""
+    x = frames[::IMAGE_STATS_STRIDE].reshape(-1, 3).astype(np.float64) / 255.0
+    return {
+        "count": [float(len(x))],
+        "sum": x.sum(0).tolist(),
+        "sumsq": (x * x).sum(0).tolist(),
+        "min": x.min(0).tolist(),
+        "max": x.max(0).tolist(),
+    }
+
+
+def episode_metadata(ep: Episode, attempt: int, accepted: bool, policy_id: str) -> dict[str, Any]:
+    """Our per-episode record beside LeRobot's: everything needed to see what the episode was."""
+    return {
+        "attempt": attempt,
+        "accepted": accepted,
+        "length": ep.length,
+        "seed": ep.seed,
+        "shape": ep.shape.to_dict(),
+        "skill": ep.skill.to_dict(),
+        "object_start_pose": [float(v) for v in ep.object_start_pose],
+        "randomization": ep.draw.to_dict(),
+        "verdict": ep.verdict.to_dict(),
+        "policy": policy_id,
+    }
+
+
+def _table(kept: list[Episode], fps: int) -> pa.Table:
+    lengths = [ep.length for ep in kept]
+    frame_index = np.concatenate([np.arange(n) for n in lengths]).astype(np.int64)
+    episode_index = np.concatenate([np.full(n, k) for k, n in enumerate(lengths)]).astype(np.int64)
+    return pa.table({
+        "observation.state": vector_column(np.concatenate([ep.state for ep in kept])),
+        "observation.contacts": vector_column(np.concatenate([ep.contacts for ep in kept])),
+        "observation.privileged": vector_column(np.concatenate([ep.privileged for ep in kept])),
+        "action": vector_column(np.concatenate([ep.action for ep in kept])),
+        "timestamp": pa.array((frame_index / fps).astype(np.float32)),
+        "frame_index": pa.array(frame_index),
+        "episode_index": pa.array(episode_index),
+        "index": pa.array(np.arange(len(frame_index), dtype=np.int64)),
+        "task_index": pa.array(np.zeros(len(frame_index), dtype=np.int64)),
+    })  # fmt: skip
+
+
+def run_shard(
+    spec: GenerationSpec,
+    job_id: str,
+    shard_index: int,
+    store: ObjectStore,
+    *,
+    policy: ResidualPolicy | None = None,
+    sim: GraspSimulation | None = None,
+    renderer: FrameRenderer | None = None,
+    progress: ProgressCallback | None = None,
+) -> dict[str, Any]:
+    """Generate, store and record one shard; returns its record (the existing one if already done)."""
+    record_key = layout.shard_record_key(job_id, shard_index)
+    if store.exists(record_key):
+        existing: dict[str, Any] = store.get_json(record_key)
+        return existing
+    target = spec.shard_target(shard_index)
+    budget = math.ceil(target * spec.max_attempts_per_trajectory)
+    config = spec.sim_config
+    fps = round(config.timing.control_hz)
+    sim = sim or GraspSimulation(config)
+    if renderer is None and config.render.enabled:
+        renderer = FrameRenderer(config.render.width, config.render.height, shadows=config.render.shadows)
+    skill = GraspSkill(policy)
+    rng = np.random.default_rng(shard_seed_sequence(spec.seed, shard_index))
+
+    kept: list[Episode] = []
+    meta: list[dict[str, Any]] = []
+    attempts: list[dict[str, Any]] = []  # every attempt, kept or not: for yield plots and failure studies
+    attempted = accepted = 0
+    while accepted < target and attempted < budget:
+        shape = spec.object_distribution.sample(rng, 1)[0]
+        z = spec.skill_distribution.sample(rng, 1)[0]
+        ep_seed = int(rng.integers(0, 2**31 - 1))
+        ep = rollout(sim, shape, z, ep_seed, grasp_skill=skill, renderer=renderer)
+        attempted += 1
+        accepted += ep.success
+        attempts.append(
+            {
+                "shape": shape.to_dict(),
+                "skill": z.to_dict(),
+                "seed": ep_seed,
+                "success": ep.success,
+                "reason": ep.verdict.reason,
+            }
+        )
+        if ep.success or spec.keep_rejected:
+            kept.append(ep)
+            meta.append(episode_metadata(ep, attempted - 1, ep.success, spec.policy))
+        if progress is not None:
+            progress(ShardProgress(shard_index, attempted, accepted, target))
+
+    files: dict[str, dict[str, Any]] = {}
+
+    def put(key: str, data: bytes, content_type: str) -> None:
+        store.put_bytes(key, data, content_type)
+        files[key] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+
+    offset = 0
+    for ep, m in zip(kept, meta, strict=True):
+        m["from_frame"] = offset
+        offset += ep.length
+    if kept:
+        put(
+            layout.shard_data_key(job_id, shard_index),
+            parquet_bytes(_table(kept, fps)),
+            "application/vnd.apache.parquet",
+        )
+        cameras = config.render.cameras if config.render.enabled else ()
+        for camera in cameras:
+            frames = np.concatenate([ep.frames[camera] for ep in kept])
+            for ep, m in zip(kept, meta, strict=True):
+                m.setdefault("image_moments", {})[camera] = image_moments(ep.frames[camera])
+            with tempfile.TemporaryDirectory() as tmp:
+                path = video.encode(frames, Path(tmp) / "video.mp4", fps)
+                put(layout.shard_video_key(job_id, shard_index, camera), path.read_bytes(), "video/mp4")
+    record = {
+        "job_id": job_id,
+        "shard_index": shard_index,
+        "target": target,
+        "attempted": attempted,
+        "accepted": accepted,
+        "budget_exhausted": accepted < target,
+        "fps": fps,
+        "cameras": list(config.render.cameras) if config.render.enabled else [],
+        "image_size": [config.render.height, config.render.width],
+        "episodes": meta,
+        "attempts": attempts,
+        "files": files,
+    }
+    store.put_json(record_key, record)  # last: the shard now counts as done
+    return record

@@ -1,0 +1,95 @@
+"""A generation job: what to generate, typed and validated (the API, SDK and CLI all take this)."""
+
+from __future__ import annotations
+
+import math
+import re
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from dexfactory.config import (
+    RandomizationConfig,
+    RenderConfig,
+    SceneConfig,
+    SimConfig,
+    SkillTiming,
+    SuccessConfig,
+)
+from dexfactory.distributions import ObjectDistribution, SkillDistribution
+
+#: Largest job one request may ask for; the API can lower it through its settings.
+MAX_TRAJECTORIES = 100_000
+DATASET_ID = r"^[a-z0-9][a-z0-9_\-]{0,62}$"
+DEFAULT_TASK = "Grasp the object on the table and lift it."
+
+
+class DatasetTarget(BaseModel):
+    """Where the episodes go: a new dataset, or appended to an existing one (``append=True``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    id: str = Field(pattern=DATASET_ID, description="dataset id: lower-case letters, digits, '_' and '-'")
+    append: bool = False
+
+
+class GenerationSpec(BaseModel):
+    """``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ), in shards of ``shard_size``.
+
+    :param policy: "reference" for the zero residual, or a residual policy checkpoint id.
+    :param max_attempts_per_trajectory: attempt budget; a shard stops when it has its accepted episodes
+        or has tried this many times its size (then the job reports the shortfall).
+    :param keep_rejected: also store rejected episodes, flagged, for people who study failures.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    skill_distribution: SkillDistribution = SkillDistribution()
+    object_distribution: ObjectDistribution = ObjectDistribution()
+    num_trajectories: int = Field(24, ge=1, le=MAX_TRAJECTORIES)
+    policy: str = Field("reference", min_length=1, max_length=128)
+    scene: SceneConfig = SceneConfig()
+    render: RenderConfig = RenderConfig()
+    randomization: RandomizationConfig = RandomizationConfig()
+    timing: SkillTiming = SkillTiming()
+    success: SuccessConfig = SuccessConfig()
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    shard_size: int = Field(8, ge=1, le=1000)
+    max_attempts_per_trajectory: float = Field(5.0, ge=1.0, le=100.0)
+    keep_rejected: bool = False
+    dataset: DatasetTarget = DatasetTarget(id="dataset")
+    task: str = Field(DEFAULT_TASK, min_length=1, max_length=500)
+
+    @field_validator("policy")
+    @classmethod
+    def _policy_id(cls, value: str) -> str:
+        if value != "reference" and not re.match(r"^[A-Za-z0-9][A-Za-z0-9_\-.]*$", value):
+            raise ValueError("policy must be 'reference' or a checkpoint id (letters, digits, '_', '-', '.')")
+        return value
+
+    @model_validator(mode="after")
+    def _video_compatible(self) -> GenerationSpec:
+        if self.render.enabled and (self.render.width % 2 or self.render.height % 2):
+            raise ValueError("render width and height must be even (H.264 video)")
+        if abs(self.timing.control_hz - round(self.timing.control_hz)) > 1e-9:
+            raise ValueError("timing.control_hz must be a whole number: it is the dataset's frame rate (fps)")
+        return self
+
+    @property
+    def sim_config(self) -> SimConfig:
+        return SimConfig(
+            scene=self.scene,
+            render=self.render,
+            randomization=self.randomization,
+            timing=self.timing,
+            success=self.success,
+        )
+
+    @property
+    def num_shards(self) -> int:
+        return math.ceil(self.num_trajectories / self.shard_size)
+
+    def shard_target(self, index: int) -> int:
+        """Accepted episodes shard ``index`` must produce."""
+        if not 0 <= index < self.num_shards:
+            raise IndexError(f"shard {index} of a job with {self.num_shards} shards")
+        return min(self.shard_size, self.num_trajectories - index * self.shard_size)

@@ -1,0 +1,94 @@
+"""Local-folder backend: keys are files under a root folder. Writes go to a temporary file in the same
+folder, are fsynced and renamed into place, so a crash never leaves a partial object under its key."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from datetime import timedelta
+from pathlib import Path
+
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, check_key
+
+_TMP_PREFIX = ".tmp-"
+
+
+class LocalStore(ObjectStore):
+    def __init__(self, root: Path | str) -> None:
+        self.root = Path(root).resolve()
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.uri = self.root.as_uri()
+
+    def path(self, key: str) -> Path:
+        return self.root / check_key(key)
+
+    def _atomic_write(self, key: str, write: object) -> None:
+        target = self.path(key)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, dir=target.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                write(f)  # type: ignore[operator]
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, target)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def put_bytes(self, key: str, data: bytes, content_type: str = "application/octet-stream") -> None:
+        self._atomic_write(key, lambda f: f.write(data))
+
+    def put_file(self, key: str, path: Path, content_type: str = "application/octet-stream") -> None:
+        def write(f: object) -> None:
+            with Path(path).open("rb") as src:
+                shutil.copyfileobj(src, f)  # type: ignore[arg-type]
+
+        self._atomic_write(key, write)
+
+    def get_bytes(self, key: str) -> bytes:
+        try:
+            return self.path(key).read_bytes()
+        except FileNotFoundError:
+            raise ObjectNotFoundError(f"no object {key!r} in {self.uri}") from None
+
+    def get_file(self, key: str, path: Path) -> Path:
+        source = self.path(key)
+        if not source.is_file():
+            raise ObjectNotFoundError(f"no object {key!r} in {self.uri}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(source, path)
+        return path
+
+    def exists(self, key: str) -> bool:
+        return self.path(key).is_file()
+
+    def size(self, key: str) -> int:
+        try:
+            return self.path(key).stat().st_size
+        except FileNotFoundError:
+            raise ObjectNotFoundError(f"no object {key!r} in {self.uri}") from None
+
+    def list(self, prefix: str = "") -> Iterator[str]:
+        keys = []
+        for dirpath, _, files in os.walk(self.root):
+            for name in files:
+                if name.startswith(_TMP_PREFIX):
+                    continue
+                key = (Path(dirpath) / name).relative_to(self.root).as_posix()
+                if key.startswith(prefix):
+                    keys.append(key)
+        yield from sorted(keys)
+
+    def delete(self, key: str) -> None:
+        self.path(key).unlink(missing_ok=True)
+
+    def copy(self, source_key: str, dest_key: str) -> None:
+        self.put_file(dest_key, self.path(source_key))
+
+    def presign_get(self, key: str, expires: timedelta = timedelta(hours=1)) -> str:
+        if not self.exists(key):
+            raise ObjectNotFoundError(f"no object {key!r} in {self.uri}")
+        return self.path(key).as_uri()

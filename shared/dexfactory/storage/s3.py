@@ -1,0 +1,163 @@
+"""S3 backend through the ``minio`` client (MinIO in docker-compose, moto_server in tests, AWS S3).
+
+Objects over 16 MiB go up in multipart parts. Presigned URLs are signed for the *public* endpoint (what
+a browser or a laptop reaches), which may differ from the endpoint the services use inside the network.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterator
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, StorageError, check_key
+
+PART_SIZE = 16 * 1024 * 1024
+
+
+class S3Settings(BaseModel):
+    """Where and how to reach the bucket. ``endpoint`` is host:port without a scheme."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    endpoint: str = Field(min_length=1)
+    bucket: str = Field(min_length=3, max_length=63, pattern=r"^[a-z0-9][a-z0-9.\-]+[a-z0-9]$")
+    prefix: str = ""
+    access_key: str = "minioadmin"
+    secret_key: str = "minioadmin"
+    secure: bool = False
+    region: str = "us-east-1"
+    public_endpoint: str | None = None
+    public_secure: bool | None = None
+
+
+class S3Store(ObjectStore):
+    def __init__(self, settings: S3Settings, *, create_bucket: bool = True) -> None:
+        from minio import Minio
+
+        self.settings = settings
+        self.prefix = settings.prefix.strip("/")
+        self.uri = f"s3://{settings.bucket}/{self.prefix}".rstrip("/")
+        self._client = Minio(
+            settings.endpoint,
+            access_key=settings.access_key,
+            secret_key=settings.secret_key,
+            secure=settings.secure,
+            region=settings.region,
+        )
+        public = settings.public_endpoint or settings.endpoint
+        secure = settings.secure if settings.public_secure is None else settings.public_secure
+        # Region given, so signing never calls the (possibly unreachable) public endpoint.
+        self._signer = Minio(
+            public,
+            access_key=settings.access_key,
+            secret_key=settings.secret_key,
+            secure=secure,
+            region=settings.region,
+        )
+        if create_bucket:
+            self._call(self._ensure_bucket)
+
+    def _ensure_bucket(self) -> None:
+        if not self._client.bucket_exists(self.settings.bucket):
+            self._client.make_bucket(self.settings.bucket)
+
+    def _name(self, key: str) -> str:
+        check_key(key)
+        return f"{self.prefix}/{key}" if self.prefix else key
+
+    def _call(self, fn: Any, *args: Any, key: str | None = None, **kwargs: Any) -> Any:
+        from minio.error import S3Error
+        from urllib3.exceptions import HTTPError
+
+        try:
+            return fn(*args, **kwargs)
+        except S3Error as exc:
+            if exc.code in {"NoSuchKey", "NoSuchObject"}:
+                raise ObjectNotFoundError(f"no object {key!r} in {self.uri}") from None
+            raise StorageError(f"S3 error on {key or self.settings.bucket!r}: {exc.code}: {exc.message}") from exc
+        except (HTTPError, OSError) as exc:
+            raise StorageError(f"cannot reach S3 endpoint {self.settings.endpoint}: {exc}") from exc
+
+    def put_bytes(self, key: str, data: bytes, content_type: str = "application/octet-stream") -> None:
+        self._call(
+            self._client.put_object,
+            self.settings.bucket,
+            self._name(key),
+            io.BytesIO(data),
+            len(data),
+            content_type=content_type,
+            part_size=PART_SIZE,
+            key=key,
+        )
+
+    def put_file(self, key: str, path: Path, content_type: str = "application/octet-stream") -> None:
+        self._call(
+            self._client.fput_object,
+            self.settings.bucket,
+            self._name(key),
+            str(path),
+            content_type=content_type,
+            part_size=PART_SIZE,
+            key=key,
+        )
+
+    def get_bytes(self, key: str) -> bytes:
+        def read() -> bytes:
+            response = self._client.get_object(self.settings.bucket, self._name(key))
+            try:
+                return bytes(response.read())
+            finally:
+                response.close()
+                response.release_conn()
+
+        result: bytes = self._call(read, key=key)
+        return result
+
+    def get_file(self, key: str, path: Path) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._call(self._client.fget_object, self.settings.bucket, self._name(key), str(path), key=key)
+        return path
+
+    def exists(self, key: str) -> bool:
+        try:
+            self.size(key)
+            return True
+        except ObjectNotFoundError:
+            return False
+
+    def size(self, key: str) -> int:
+        stat = self._call(self._client.stat_object, self.settings.bucket, self._name(key), key=key)
+        return int(stat.size)
+
+    def list(self, prefix: str = "") -> Iterator[str]:
+        full = self._name(prefix) if prefix else (f"{self.prefix}/" if self.prefix else "")
+        if prefix.endswith("/") and not full.endswith("/"):
+            full += "/"
+        objects = self._call(lambda: list(self._client.list_objects(self.settings.bucket, prefix=full, recursive=True)))
+        strip = len(self.prefix) + 1 if self.prefix else 0
+        yield from sorted(o.object_name[strip:] for o in objects)
+
+    def delete(self, key: str) -> None:
+        self._call(self._client.remove_object, self.settings.bucket, self._name(key), key=key)
+
+    def copy(self, source_key: str, dest_key: str) -> None:
+        from minio.commonconfig import CopySource
+
+        self._call(
+            self._client.copy_object,
+            self.settings.bucket,
+            self._name(dest_key),
+            CopySource(self.settings.bucket, self._name(source_key)),
+            key=source_key,
+        )
+
+    def presign_get(self, key: str, expires: timedelta = timedelta(hours=1)) -> str:
+        if not self.exists(key):
+            raise ObjectNotFoundError(f"no object {key!r} in {self.uri}")
+        url: str = self._signer.presigned_get_object(self.settings.bucket, self._name(key), expires=expires)
+        return url
