@@ -26,8 +26,8 @@ pictures: $(STAMP)
 	$(VENV)/bin/dexfactory pictures $(ARGS)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check shared bench tests
-	$(VENV)/bin/ruff format --check shared bench tests
+	$(VENV)/bin/ruff check shared services sdk bench tests
+	$(VENV)/bin/ruff format --check shared services sdk bench tests
 	$(VENV)/bin/mypy
 
 test: $(STAMP) lint

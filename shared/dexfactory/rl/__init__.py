@@ -1,0 +1,1 @@
+"""Residual RL: the Gymnasium environment over the grasp skill, PPO training, checkpoints."""

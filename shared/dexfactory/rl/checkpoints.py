@@ -1,0 +1,91 @@
+"""Residual-policy checkpoints in the object store, fetched and cached locally by content hash.
+
+Keys: ``policies/<policy_id>/policy.json`` (the record: status, spec, learning curve, evaluations, the
+final checkpoint's key and SHA-256) and ``policies/<policy_id>/checkpoints/<timesteps>.zip`` (SB3 PPO
+archives). The shipped default checkpoint lives in the repository (``checkpoints/default``) and answers
+to the id ``default`` when the store has none of that name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+
+REFERENCE = "reference"
+DEFAULT_POLICY_ID = "default"
+SHIPPED_DEFAULT = Path(__file__).resolve().parents[3] / "checkpoints" / DEFAULT_POLICY_ID
+
+
+class PolicyNotFoundError(LookupError):
+    """No policy of that id (or it has not finished training)."""
+
+
+def policy_record_key(policy_id: str) -> str:
+    return f"policies/{policy_id}/policy.json"
+
+
+def checkpoint_key(policy_id: str, timesteps: int) -> str:
+    return f"policies/{policy_id}/checkpoints/{timesteps:010d}.zip"
+
+
+class SB3ResidualPolicy:
+    """A trained SB3 PPO model as the skill's residual hook (deterministic actions)."""
+
+    def __init__(self, model: Any, policy_id: str) -> None:
+        self.model, self.policy_id = model, policy_id
+
+    def residual(self, privileged_state: NDArray[np.float32]) -> NDArray[np.float32]:
+        action, _ = self.model.predict(privileged_state, deterministic=True)
+        return np.asarray(action, dtype=np.float32)
+
+
+def _cache_dir() -> Path:
+    from dexfactory.datasets.reader import cache_root
+
+    return cache_root() / "policies"
+
+
+def fetch_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[Path, dict[str, Any]]:
+    """Local path of a policy's final checkpoint (downloaded once, cached by SHA-256) and its record."""
+    record: dict[str, Any] | None = None
+    if store is not None:
+        try:
+            record = store.get_json(policy_record_key(policy_id))
+        except ObjectNotFoundError:
+            record = None
+    if record is None:
+        if policy_id == DEFAULT_POLICY_ID and (SHIPPED_DEFAULT / "policy.json").is_file():
+            record = json.loads((SHIPPED_DEFAULT / "policy.json").read_text())
+            return SHIPPED_DEFAULT / "model.zip", record
+        raise PolicyNotFoundError(f"no policy {policy_id!r}; use 'reference' or the id of a trained policy")
+    if record.get("status") != "succeeded" or not record.get("checkpoint"):
+        raise PolicyNotFoundError(f"policy {policy_id!r} is {record.get('status')!r}, not ready to generate with")
+    sha = record["checkpoint"]["sha256"]
+    local = _cache_dir() / f"{sha}.zip"
+    if not local.is_file():
+        assert store is not None
+        tmp = local.with_suffix(".part")
+        store.get_file(record["checkpoint"]["key"], tmp)
+        if hashlib.sha256(tmp.read_bytes()).hexdigest() != sha:
+            tmp.unlink(missing_ok=True)
+            raise PolicyNotFoundError(f"policy {policy_id!r}: checkpoint does not match its SHA-256")
+        shutil.move(tmp, local)
+    return local, record
+
+
+def load_policy(store: ObjectStore | None, policy_id: str) -> SB3ResidualPolicy | None:
+    """The residual policy named by a job's ``policy`` field; None for "reference" (zero residual)."""
+    if policy_id == REFERENCE:
+        return None
+    from stable_baselines3 import PPO
+
+    path, _ = fetch_checkpoint(store, policy_id)
+    return SB3ResidualPolicy(PPO.load(path, device="cpu"), policy_id)

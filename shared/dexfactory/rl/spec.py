@@ -1,0 +1,50 @@
+"""A residual-policy training job, typed and validated (API, CLI and the rl worker take this)."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from dexfactory.config import RandomizationConfig, SceneConfig, SkillTiming, SuccessConfig
+from dexfactory.distributions import ObjectDistribution, SkillDistribution
+from dexfactory.skill.grasp_skill import ResidualBounds
+
+MAX_TIMESTEPS = 50_000_000
+
+
+class PPOParams(BaseModel):
+    """PPO hyperparameters (Schulman et al. 2017; stable-baselines3 names). Defaults from NOTES.md's first
+    measurement: [256, 256] MLP, 2048 steps per update, batch 256, lr 3e-4, small initial noise."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    learning_rate: float = Field(3e-4, gt=0.0, le=1.0)
+    n_steps: int = Field(1024, ge=16, le=65536)
+    batch_size: int = Field(256, ge=8, le=65536)
+    n_epochs: int = Field(10, ge=1, le=100)
+    gamma: float = Field(0.99, gt=0.0, le=1.0)
+    gae_lambda: float = Field(0.95, gt=0.0, le=1.0)
+    clip_range: float = Field(0.2, gt=0.0, le=1.0)
+    ent_coef: float = Field(0.0, ge=0.0, le=1.0)
+    log_std_init: float = Field(-1.6, ge=-5.0, le=1.0)
+    net_arch: tuple[int, ...] = Field((256, 256), min_length=1, max_length=6)
+
+
+class TrainingSpec(BaseModel):
+    """Train a residual policy π_θ with PPO on privileged state over the reference grasp skill."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    skill_distribution: SkillDistribution = SkillDistribution()
+    object_distribution: ObjectDistribution = ObjectDistribution()
+    scene: SceneConfig = SceneConfig()
+    randomization: RandomizationConfig = RandomizationConfig.off()
+    timing: SkillTiming = SkillTiming()
+    success: SuccessConfig = SuccessConfig()
+    bounds: ResidualBounds = ResidualBounds()
+    ppo: PPOParams = PPOParams()
+    total_timesteps: int = Field(200_000, ge=64, le=MAX_TIMESTEPS)
+    n_envs: int = Field(2, ge=1, le=64)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    eval_every_timesteps: int = Field(20_000, ge=64)
+    eval_shapes: int = Field(50, ge=1, le=10_000)
+    eval_seed: int = Field(12345, ge=0)
