@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import math
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -44,14 +43,21 @@ class ShardProgress:
 ProgressCallback = Callable[[ShardProgress], None]
 
 
-def shard_seed_sequence(job_seed: int, shard_index: int) -> np.random.SeedSequence:
-    return np.random.SeedSequence(entropy=job_seed, spawn_key=(shard_index,))
+def slot_seed_sequence(job_seed: int, slot: int) -> np.random.SeedSequence:
+    """Seeds of trajectory slot ``slot`` (0 … num_trajectories − 1): its shapes, approaches, randomization.
+
+    Seeds belong to slots, not shards, so the dataset is the same whatever the shard size or the number and
+    order of workers.
+    """
+    return np.random.SeedSequence(entropy=job_seed, spawn_key=(slot,))
 
 
 def vector_column(values: np.ndarray) -> pa.FixedSizeListArray:
     """(N, D) float32 → fixed_size_list<float32>[D], the type LeRobot's loader casts vectors to."""
     values = np.ascontiguousarray(values, dtype=np.float32)
-    return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1), type=pa.float32()), values.shape[1])
+    flat = pa.array(values.reshape(-1), type=pa.float32())
+    # pa.list_ names the child "item", as Hugging Face datasets' Sequence(length=D) does.
+    return pa.FixedSizeListArray.from_arrays(flat, type=pa.list_(pa.float32(), values.shape[1]))
 
 
 def parquet_bytes(table: pa.Table) -> bytes:
@@ -72,9 +78,10 @@ def image_moments(frames: np.ndarray) -> dict[str, list[float]]:
     }
 
 
-def episode_metadata(ep: Episode, attempt: int, accepted: bool, policy_id: str) -> dict[str, Any]:
+def episode_metadata(ep: Episode, slot: int, attempt: int, accepted: bool, policy_id: str) -> dict[str, Any]:
     """Our per-episode record beside LeRobot's: everything needed to see what the episode was."""
     return {
+        "slot": slot,
         "attempt": attempt,
         "accepted": accepted,
         "length": ep.length,
@@ -122,40 +129,45 @@ def run_shard(
         existing: dict[str, Any] = store.get_json(record_key)
         return existing
     target = spec.shard_target(shard_index)
-    budget = math.ceil(target * spec.max_attempts_per_trajectory)
+    budget = spec.max_attempts_per_trajectory
     config = spec.sim_config
     fps = round(config.timing.control_hz)
     sim = sim or GraspSimulation(config)
     if renderer is None and config.render.enabled:
         renderer = FrameRenderer(config.render.width, config.render.height, shadows=config.render.shadows)
     skill = GraspSkill(policy)
-    rng = np.random.default_rng(shard_seed_sequence(spec.seed, shard_index))
-
     kept: list[Episode] = []
     meta: list[dict[str, Any]] = []
     attempts: list[dict[str, Any]] = []  # every attempt, kept or not: for yield plots and failure studies
     attempted = accepted = 0
-    while accepted < target and attempted < budget:
-        shape = spec.object_distribution.sample(rng, 1)[0]
-        z = spec.skill_distribution.sample(rng, 1)[0]
-        ep_seed = int(rng.integers(0, 2**31 - 1))
-        ep = rollout(sim, shape, z, ep_seed, grasp_skill=skill, renderer=renderer)
-        attempted += 1
-        accepted += ep.success
-        attempts.append(
-            {
-                "shape": shape.to_dict(),
-                "skill": z.to_dict(),
-                "seed": ep_seed,
-                "success": ep.success,
-                "reason": ep.verdict.reason,
-            }
-        )
-        if ep.success or spec.keep_rejected:
-            kept.append(ep)
-            meta.append(episode_metadata(ep, attempted - 1, ep.success, spec.policy))
-        if progress is not None:
-            progress(ShardProgress(shard_index, attempted, accepted, target))
+    first_slot = shard_index * spec.shard_size
+    for slot in range(first_slot, first_slot + target):
+        # Each slot tries until one grasp is accepted or its attempt budget is spent.
+        rng = np.random.default_rng(slot_seed_sequence(spec.seed, slot))
+        for _ in range(budget):
+            shape = spec.object_distribution.sample(rng, 1)[0]
+            z = spec.skill_distribution.sample(rng, 1)[0]
+            ep_seed = int(rng.integers(0, 2**31 - 1))
+            ep = rollout(sim, shape, z, ep_seed, grasp_skill=skill, renderer=renderer)
+            attempted += 1
+            accepted += ep.success
+            attempts.append(
+                {
+                    "slot": slot,
+                    "shape": shape.to_dict(),
+                    "skill": z.to_dict(),
+                    "seed": ep_seed,
+                    "success": ep.success,
+                    "reason": ep.verdict.reason,
+                }
+            )
+            if ep.success or spec.keep_rejected:
+                kept.append(ep)
+                meta.append(episode_metadata(ep, slot, len(attempts) - 1, ep.success, spec.policy))
+            if progress is not None:
+                progress(ShardProgress(shard_index, attempted, accepted, target))
+            if ep.success:
+                break
 
     files: dict[str, dict[str, Any]] = {}
 
@@ -196,4 +208,5 @@ def run_shard(
         "files": files,
     }
     store.put_json(record_key, record)  # last: the shard now counts as done
-    return record
+    stored: dict[str, Any] = store.get_json(record_key)  # the same value a later call returns
+    return stored

@@ -36,8 +36,8 @@ class GenerationSpec(BaseModel):
     """``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ), in shards of ``shard_size``.
 
     :param policy: "reference" for the zero residual, or a residual policy checkpoint id.
-    :param max_attempts_per_trajectory: attempt budget; a shard stops when it has its accepted episodes
-        or has tried this many times its size (then the job reports the shortfall).
+    :param max_attempts_per_trajectory: attempt budget of each trajectory slot: a slot retries with its own
+        seeds until a grasp is accepted or the budget is spent (then the job reports the shortfall).
     :param keep_rejected: also store rejected episodes, flagged, for people who study failures.
     """
 
@@ -54,7 +54,7 @@ class GenerationSpec(BaseModel):
     success: SuccessConfig = SuccessConfig()
     seed: int = Field(0, ge=0, le=2**63 - 1)
     shard_size: int = Field(8, ge=1, le=1000)
-    max_attempts_per_trajectory: float = Field(5.0, ge=1.0, le=100.0)
+    max_attempts_per_trajectory: int = Field(8, ge=1, le=100)
     keep_rejected: bool = False
     dataset: DatasetTarget = DatasetTarget(id="dataset")
     task: str = Field(DEFAULT_TASK, min_length=1, max_length=500)

@@ -135,9 +135,7 @@ class S3Store(ObjectStore):
         return int(stat.size)
 
     def list(self, prefix: str = "") -> Iterator[str]:
-        full = self._name(prefix) if prefix else (f"{self.prefix}/" if self.prefix else "")
-        if prefix.endswith("/") and not full.endswith("/"):
-            full += "/"
+        full = (f"{self.prefix}/" if self.prefix else "") + prefix
         objects = self._call(lambda: list(self._client.list_objects(self.settings.bucket, prefix=full, recursive=True)))
         strip = len(self.prefix) + 1 if self.prefix else 0
         yield from sorted(o.object_name[strip:] for o in objects)
