@@ -112,6 +112,101 @@ def _table(kept: list[Episode], fps: int) -> pa.Table:
     })  # fmt: skip
 
 
+@dataclass
+class ShardEpisodes:
+    """What a shard generated, before it is written: kept episodes, their metadata, every attempt."""
+
+    shard_index: int
+    target: int
+    kept: list[Episode]
+    meta: list[dict[str, Any]]
+    attempts: list[dict[str, Any]]
+
+    @property
+    def attempted(self) -> int:
+        return len(self.attempts)
+
+    @property
+    def accepted(self) -> int:
+        return sum(a["success"] for a in self.attempts)
+
+
+def generate_shard(
+    spec: GenerationSpec,
+    shard_index: int,
+    *,
+    policy: ResidualPolicy | None = None,
+    sim: GraspSimulation | None = None,
+    renderer: FrameRenderer | None = None,
+    progress: ProgressCallback | None = None,
+) -> ShardEpisodes:
+    """Roll out the shard's trajectory slots; each slot retries with its own seeds until one grasp is
+    accepted or its attempt budget is spent."""
+    config = spec.sim_config
+    sim = sim or GraspSimulation(config)
+    if renderer is None and config.render.enabled:
+        renderer = FrameRenderer(config.render.width, config.render.height, shadows=config.render.shadows)
+    skill = GraspSkill(policy)
+    out = ShardEpisodes(shard_index, spec.shard_target(shard_index), [], [], [])
+    first_slot = shard_index * spec.shard_size
+    for slot in range(first_slot, first_slot + out.target):
+        rng = np.random.default_rng(slot_seed_sequence(spec.seed, slot))
+        for _ in range(spec.max_attempts_per_trajectory):
+            shape = spec.object_distribution.sample(rng, 1)[0]
+            z = spec.skill_distribution.sample(rng, 1)[0]
+            ep_seed = int(rng.integers(0, 2**31 - 1))
+            ep = rollout(sim, shape, z, ep_seed, grasp_skill=skill, renderer=renderer)
+            out.attempts.append({"slot": slot, "shape": shape.to_dict(), "skill": z.to_dict(), "seed": ep_seed,
+                                 "success": ep.success, "reason": ep.verdict.reason})  # fmt: skip
+            if ep.success or spec.keep_rejected:
+                out.kept.append(ep)
+                out.meta.append(episode_metadata(ep, slot, out.attempted - 1, ep.success, spec.policy))
+            if progress is not None:
+                progress(ShardProgress(shard_index, out.attempted, out.accepted, out.target))
+            if ep.success:
+                break
+    return out
+
+
+def write_shard(spec: GenerationSpec, job_id: str, episodes: ShardEpisodes, store: ObjectStore) -> dict[str, Any]:
+    """Store a shard: its data file, one MP4 per camera, then its record (last). Returns the record."""
+    config = spec.sim_config
+    fps = round(config.timing.control_hz)
+    index, kept = episodes.shard_index, episodes.kept
+    meta = [dict(m) for m in episodes.meta]  # the record adds file offsets and image moments
+    files: dict[str, dict[str, Any]] = {}
+
+    def put(key: str, data: bytes, content_type: str) -> None:
+        store.put_bytes(key, data, content_type)
+        files[key] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+
+    offset = 0
+    for ep, m in zip(kept, meta, strict=True):
+        m["from_frame"] = offset
+        offset += ep.length
+    cameras = list(config.render.cameras) if config.render.enabled else []
+    if kept:
+        put(layout.shard_data_key(job_id, index), parquet_bytes(_table(kept, fps)), "application/vnd.apache.parquet")
+        for camera in cameras:
+            for ep, m in zip(kept, meta, strict=True):
+                m.setdefault("image_moments", {})[camera] = image_moments(ep.frames[camera])
+            with tempfile.TemporaryDirectory() as tmp:
+                frames = np.concatenate([ep.frames[camera] for ep in kept])
+                path = video.encode(frames, Path(tmp) / "video.mp4", fps)
+                put(layout.shard_video_key(job_id, index, camera), path.read_bytes(), "video/mp4")
+    record = {
+        "job_id": job_id, "shard_index": index, "target": episodes.target,
+        "attempted": episodes.attempted, "accepted": episodes.accepted,
+        "budget_exhausted": episodes.accepted < episodes.target, "fps": fps, "cameras": cameras,
+        "image_size": [config.render.height, config.render.width],
+        "episodes": meta, "attempts": episodes.attempts, "files": files,
+    }  # fmt: skip
+    record_key = layout.shard_record_key(job_id, index)
+    store.put_json(record_key, record)  # last: the shard now counts as done
+    stored: dict[str, Any] = store.get_json(record_key)  # the same value a later call returns
+    return stored
+
+
 def run_shard(
     spec: GenerationSpec,
     job_id: str,
@@ -128,85 +223,5 @@ def run_shard(
     if store.exists(record_key):
         existing: dict[str, Any] = store.get_json(record_key)
         return existing
-    target = spec.shard_target(shard_index)
-    budget = spec.max_attempts_per_trajectory
-    config = spec.sim_config
-    fps = round(config.timing.control_hz)
-    sim = sim or GraspSimulation(config)
-    if renderer is None and config.render.enabled:
-        renderer = FrameRenderer(config.render.width, config.render.height, shadows=config.render.shadows)
-    skill = GraspSkill(policy)
-    kept: list[Episode] = []
-    meta: list[dict[str, Any]] = []
-    attempts: list[dict[str, Any]] = []  # every attempt, kept or not: for yield plots and failure studies
-    attempted = accepted = 0
-    first_slot = shard_index * spec.shard_size
-    for slot in range(first_slot, first_slot + target):
-        # Each slot tries until one grasp is accepted or its attempt budget is spent.
-        rng = np.random.default_rng(slot_seed_sequence(spec.seed, slot))
-        for _ in range(budget):
-            shape = spec.object_distribution.sample(rng, 1)[0]
-            z = spec.skill_distribution.sample(rng, 1)[0]
-            ep_seed = int(rng.integers(0, 2**31 - 1))
-            ep = rollout(sim, shape, z, ep_seed, grasp_skill=skill, renderer=renderer)
-            attempted += 1
-            accepted += ep.success
-            attempts.append(
-                {
-                    "slot": slot,
-                    "shape": shape.to_dict(),
-                    "skill": z.to_dict(),
-                    "seed": ep_seed,
-                    "success": ep.success,
-                    "reason": ep.verdict.reason,
-                }
-            )
-            if ep.success or spec.keep_rejected:
-                kept.append(ep)
-                meta.append(episode_metadata(ep, slot, len(attempts) - 1, ep.success, spec.policy))
-            if progress is not None:
-                progress(ShardProgress(shard_index, attempted, accepted, target))
-            if ep.success:
-                break
-
-    files: dict[str, dict[str, Any]] = {}
-
-    def put(key: str, data: bytes, content_type: str) -> None:
-        store.put_bytes(key, data, content_type)
-        files[key] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
-
-    offset = 0
-    for ep, m in zip(kept, meta, strict=True):
-        m["from_frame"] = offset
-        offset += ep.length
-    if kept:
-        put(
-            layout.shard_data_key(job_id, shard_index),
-            parquet_bytes(_table(kept, fps)),
-            "application/vnd.apache.parquet",
-        )
-        cameras = config.render.cameras if config.render.enabled else ()
-        for camera in cameras:
-            frames = np.concatenate([ep.frames[camera] for ep in kept])
-            for ep, m in zip(kept, meta, strict=True):
-                m.setdefault("image_moments", {})[camera] = image_moments(ep.frames[camera])
-            with tempfile.TemporaryDirectory() as tmp:
-                path = video.encode(frames, Path(tmp) / "video.mp4", fps)
-                put(layout.shard_video_key(job_id, shard_index, camera), path.read_bytes(), "video/mp4")
-    record = {
-        "job_id": job_id,
-        "shard_index": shard_index,
-        "target": target,
-        "attempted": attempted,
-        "accepted": accepted,
-        "budget_exhausted": accepted < target,
-        "fps": fps,
-        "cameras": list(config.render.cameras) if config.render.enabled else [],
-        "image_size": [config.render.height, config.render.width],
-        "episodes": meta,
-        "attempts": attempts,
-        "files": files,
-    }
-    store.put_json(record_key, record)  # last: the shard now counts as done
-    stored: dict[str, Any] = store.get_json(record_key)  # the same value a later call returns
-    return stored
+    episodes = generate_shard(spec, shard_index, policy=policy, sim=sim, renderer=renderer, progress=progress)
+    return write_shard(spec, job_id, episodes, store)
