@@ -38,3 +38,17 @@ bench-sim: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .venv-peer .mypy_cache .ruff_cache .pytest_cache
+
+# The factory as local processes (Redis, S3 via moto_server, the API on 127.0.0.1:8000, WORKERS sim workers,
+# an rl worker); `make down` stops exactly what `make up` started (pid files under .dexfactory/).
+.PHONY: up down openapi
+WORKERS ?= 2
+
+up: $(STAMP)
+	$(PY) -m dexfactory.jobs.stack up --workers $(WORKERS)
+
+down:
+	$(PY) -m dexfactory.jobs.stack down
+
+openapi: $(STAMP)
+	$(PY) -m services.api.export_openapi

@@ -1,0 +1,1 @@
+"""The job API (FastAPI): generation jobs, datasets, policies, health. ``create_app()`` builds it."""

@@ -56,3 +56,20 @@ def shard_video_key(job_id: str, shard_index: int, camera: str) -> str:
 def chunk_file(file_number: int) -> tuple[int, int]:
     """(chunk_index, file_index) of the n-th file of a kind."""
     return divmod(file_number, CHUNKS_SIZE)
+
+
+# The services' tenant namespace (services/api). A tenant's datasets live under datasets/<tenant>/<id>/, so
+# tenants never collide on dataset ids; small marker objects under tenants/<tenant>/ index what a tenant
+# owns, so listing never walks the (large) dataset or job trees.
+def tenant_dataset_id(tenant: str, dataset_id: str) -> str:
+    """The store-level dataset id (``datasets/<this>/``) of a tenant's dataset."""
+    return f"{tenant}/{dataset_id}"
+
+
+def tenant_prefix(tenant: str, kind: str) -> str:
+    """Marker folder of one kind of a tenant's resources: "jobs", "datasets" or "policies"."""
+    return f"tenants/{tenant}/{kind}/"
+
+
+def tenant_marker_key(tenant: str, kind: str, resource_id: str) -> str:
+    return tenant_prefix(tenant, kind) + resource_id

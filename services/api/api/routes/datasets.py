@@ -1,0 +1,90 @@
+"""Datasets: the tenant's finalized datasets, their manifests and presigned file URLs."""
+
+from __future__ import annotations
+
+from datetime import timedelta
+from typing import Annotated, Any
+
+from dexfactory.datasets import layout
+from dexfactory.datasets.finalize import load_manifest
+from dexfactory.datasets.spec import DATASET_ID
+from dexfactory.jobs.record import now
+from dexfactory.storage.base import ObjectNotFoundError
+from fastapi import APIRouter, HTTPException, Path, Query, status
+
+from services.api.api.deps import ContextDep, TenantDep
+from services.api.context import ServiceContext
+from services.api.models import DatasetFile, DatasetFiles, DatasetList, DatasetManifest, DatasetSummary, ErrorMessage
+from services.api.pagination import page
+
+router = APIRouter(prefix="/datasets", tags=["datasets"], responses={401: {"model": ErrorMessage}})
+
+DatasetIdPath = Annotated[str, Path(pattern=DATASET_ID, description="the dataset id a job's spec named")]
+
+
+def _manifest(ctx: ServiceContext, tenant: str, dataset_id: str) -> dict[str, Any]:
+    manifest = load_manifest(ctx.store, layout.tenant_dataset_id(tenant, dataset_id))
+    if manifest is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no dataset {dataset_id!r}")
+    return manifest
+
+
+@router.get("", operation_id="list_datasets", summary="List datasets")
+def list_datasets(
+    tenant: TenantDep,
+    ctx: ContextDep,
+    limit: Annotated[int, Query(ge=1, le=100)] = 20,
+    cursor: Annotated[str | None, Query(pattern=DATASET_ID, description="next_cursor of the previous page")] = None,
+) -> DatasetList:
+    """The tenant's datasets, by id."""
+
+    def load(dataset_id: str) -> DatasetSummary | None:
+        try:
+            marker = ctx.store.get_json(layout.tenant_marker_key(tenant, "datasets", dataset_id))
+        except ObjectNotFoundError:
+            return None
+        return DatasetSummary.model_validate(marker)
+
+    items, next_cursor = page(ctx.store, tenant, "datasets", limit=limit, cursor=cursor, load=load, newest_first=False)
+    return DatasetList(items=items, next_cursor=next_cursor)
+
+
+@router.get(
+    "/{dataset_id}",
+    operation_id="get_dataset",
+    summary="Get a dataset's manifest",
+    responses={404: {"model": ErrorMessage}},
+)
+def get_dataset(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: ContextDep) -> DatasetManifest:
+    manifest = _manifest(ctx, tenant, dataset_id)
+    return DatasetManifest.model_validate({**manifest, "dataset_id": dataset_id})
+
+
+@router.get(
+    "/{dataset_id}/files",
+    operation_id="list_dataset_files",
+    summary="Presigned download URLs of a dataset's files",
+    responses={404: {"model": ErrorMessage}},
+)
+def list_dataset_files(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: ContextDep) -> DatasetFiles:
+    """Every file of the dataset (LeRobot v3.0 layout and ``manifest.json``) with a URL that needs no
+    credentials until ``expires_at``. The manifest's SHA-256s let a client check what it downloaded."""
+    manifest = _manifest(ctx, tenant, dataset_id)
+    prefix = layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id))
+    expires = timedelta(seconds=ctx.settings.presign_expiry_s)
+    expires_at = now() + expires
+    files = [
+        DatasetFile(
+            path=path, size=info["size"], sha256=info["sha256"], url=ctx.store.presign_get(prefix + path, expires)
+        )
+        for path, info in sorted(manifest["files"].items())
+    ]
+    manifest_key = prefix + layout.MANIFEST_PATH
+    files.append(
+        DatasetFile(
+            path=layout.MANIFEST_PATH,
+            size=ctx.store.size(manifest_key),
+            url=ctx.store.presign_get(manifest_key, expires),
+        )
+    )
+    return DatasetFiles(dataset_id=dataset_id, expires_at=expires_at, files=files)

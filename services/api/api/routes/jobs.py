@@ -1,0 +1,267 @@
+"""Generation jobs: create (idempotent with ``Idempotency-Key``), inspect, list, cancel."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from typing import Annotated, Any
+
+from dexfactory.datasets import layout
+from dexfactory.datasets.finalize import load_manifest
+from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.jobs.progress import progress_from_store, read_shard_states, shard_errors, summarize
+from dexfactory.jobs.record import (
+    TERMINAL_STATES,
+    JobNotFoundError,
+    JobRecord,
+    JobState,
+    load_job,
+    new_resource_id,
+    now,
+    save_job,
+)
+from dexfactory.rl.checkpoints import REFERENCE, PolicyNotFoundError, fetch_checkpoint, policy_record_key
+from dexfactory.storage.base import ObjectNotFoundError
+from fastapi import APIRouter, Header, HTTPException, Path, Query, Response, status
+from fastapi.exceptions import RequestValidationError
+
+from services.api.api.deps import ContextDep, TenantDep
+from services.api.context import ServiceContext
+from services.api.models import ErrorMessage, Job, JobList
+from services.api.pagination import page
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+JOB_ID = r"^job-[0-9a-f]{12}-[0-9a-f]{8}$"
+JobIdPath = Annotated[str, Path(pattern=JOB_ID, description="a job id, as POST /jobs returned it")]
+#: How long a request whose Idempotency-Key is already taken waits for the first request's job record.
+IDEMPOTENCY_WAIT_S = 5.0
+
+
+def _invalid(field: str, message: str, value: object, where: str = "body") -> RequestValidationError:
+    """A 422 shaped like pydantic's own, for what only the server can check (limits, ownership, reuse)."""
+    return RequestValidationError([{"loc": (where, field), "msg": message, "type": "value_error", "input": value}])
+
+
+def job_view(ctx: ServiceContext, record: JobRecord) -> Job:
+    """The job as a client sees it: durable record plus live progress (``running`` is derived here)."""
+    state = record.state
+    if state in TERMINAL_STATES and record.progress is not None:
+        progress, errors = record.progress, record.errors
+    else:
+        states = read_shard_states(ctx.redis, record.job_id) or progress_from_store(ctx.store, record)
+        progress, errors = summarize(record, states), record.errors or shard_errors(states)
+        if state == JobState.queued and states:
+            state = JobState.running
+    return Job(
+        job_id=record.job_id,
+        state=state,
+        dataset_id=record.spec.dataset.id,
+        spec=record.spec,
+        progress=progress,
+        result=record.result,
+        errors=errors,
+        idempotency_key=record.idempotency_key,
+        created_at=record.created_at,
+        updated_at=record.updated_at,
+    )
+
+
+def _owned_job(ctx: ServiceContext, tenant: str, job_id: str) -> JobRecord:
+    try:
+        record = load_job(ctx.store, job_id)
+    except JobNotFoundError:
+        record = None
+    if record is None or record.tenant != tenant:  # another tenant's job does not exist for this one
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no job {job_id!r}")
+    return record
+
+
+def _check_limits(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> None:
+    s = ctx.settings
+    if spec.num_trajectories > s.max_trajectories:
+        raise _invalid(
+            "num_trajectories",
+            f"num_trajectories must be at most {s.max_trajectories} (this server's limit), got {spec.num_trajectories}",
+            spec.num_trajectories,
+        )
+    if spec.num_shards > s.max_shards_per_job:
+        raise _invalid(
+            "shard_size",
+            f"{spec.num_trajectories} trajectories in shards of {spec.shard_size} make {spec.num_shards} shards; "
+            f"at most {s.max_shards_per_job} are allowed: raise shard_size to at least "
+            f"{-(-spec.num_trajectories // s.max_shards_per_job)}",
+            spec.shard_size,
+        )
+    if spec.policy != REFERENCE:
+        _check_policy(ctx, tenant, spec.policy)
+    if not spec.dataset.append and load_manifest(ctx.store, layout.tenant_dataset_id(tenant, spec.dataset.id)):
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            f"dataset {spec.dataset.id!r} already exists; set dataset.append=true to add to it, or pick another id",
+        )
+
+
+def _check_policy(ctx: ServiceContext, tenant: str, policy_id: str) -> None:
+    try:
+        owner = ctx.store.get_json(policy_record_key(policy_id)).get("tenant")
+    except (ObjectNotFoundError, ValueError):
+        owner = None  # the shipped default has no record in the store: it belongs to everyone
+    try:
+        if owner not in {None, tenant}:
+            raise PolicyNotFoundError(f"no policy {policy_id!r}; use 'reference' or the id of a trained policy")
+        fetch_checkpoint(ctx.store, policy_id)
+    except PolicyNotFoundError as exc:
+        raise _invalid("policy", str(exc), policy_id) from None
+
+
+def request_hash(spec: GenerationSpec) -> str:
+    """Of the validated spec, defaults filled in: two bodies that mean the same job hash the same."""
+    return hashlib.sha256(json.dumps(spec.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
+
+
+def _idempotency_slot(tenant: str, key: str) -> str:
+    return f"dexfactory:idempotency:{tenant}:{hashlib.sha256(key.encode()).hexdigest()}"
+
+
+def _replay(ctx: ServiceContext, tenant: str, key: str, digest: str, claimed: dict[str, Any]) -> JobRecord:
+    if claimed["request_hash"] != digest:
+        raise _invalid(
+            "Idempotency-Key",
+            f"Idempotency-Key {key!r} was already used with a different request body (job {claimed['job_id']}); "
+            "use a new key for a new job",
+            key,
+            where="header",
+        )
+    deadline = time.monotonic() + IDEMPOTENCY_WAIT_S
+    while True:  # the first request may still be writing its record
+        try:
+            return load_job(ctx.store, claimed["job_id"])
+        except JobNotFoundError:
+            if time.monotonic() > deadline:
+                raise HTTPException(
+                    status.HTTP_409_CONFLICT, f"a request with Idempotency-Key {key!r} is still being processed"
+                ) from None
+            time.sleep(0.05)
+
+
+@router.post(
+    "",
+    operation_id="create_job",
+    status_code=status.HTTP_202_ACCEPTED,
+    summary="Create a generation job",
+    responses={
+        401: {"model": ErrorMessage},
+        409: {"model": ErrorMessage, "description": "the dataset exists (and append is false)"},
+    },
+)
+def create_job(
+    spec: GenerationSpec,
+    tenant: TenantDep,
+    ctx: ContextDep,
+    response: Response,
+    idempotency_key: Annotated[
+        str | None,
+        Header(
+            alias="Idempotency-Key",
+            min_length=1,
+            max_length=255,
+            description="the same key and body return the same job; the same key with another body is a 422",
+        ),
+    ] = None,
+) -> Job:
+    """Queue ``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ) into a dataset.
+
+    The job is split into shards on the ``sim`` queue; a finalize step writes the dataset's manifest.
+    """
+    digest = request_hash(spec)
+    slot = None
+    if idempotency_key is not None:
+        slot = _idempotency_slot(tenant, idempotency_key)
+        existing = ctx.redis.get(slot)
+        if existing is not None:
+            response.headers["Idempotent-Replayed"] = "true"
+            return job_view(ctx, _replay(ctx, tenant, idempotency_key, digest, json.loads(existing)))
+    _check_limits(ctx, tenant, spec)
+    t = now()
+    record = JobRecord(
+        job_id=new_resource_id("job"),
+        tenant=tenant,
+        spec=spec,
+        request_hash=digest,
+        idempotency_key=idempotency_key,
+        created_at=t,
+        updated_at=t,
+    )
+    if slot is not None:
+        claim = json.dumps({"job_id": record.job_id, "request_hash": digest})
+        if not ctx.redis.set(slot, claim, nx=True, ex=ctx.settings.idempotency_ttl_s):  # lost a race
+            response.headers["Idempotent-Replayed"] = "true"
+            claimed = json.loads(ctx.redis.get(slot) or claim)
+            return job_view(ctx, _replay(ctx, tenant, idempotency_key or "", digest, claimed))
+    try:
+        save_job(ctx.store, record)  # durable first: a queued shard always finds its job
+        ctx.store.put_json(layout.tenant_marker_key(tenant, "jobs", record.job_id), {"job_id": record.job_id})
+        ctx.queue.submit(record)
+    except Exception:
+        if slot is not None:
+            ctx.redis.delete(slot)
+        raise
+    ctx.metrics.jobs_created.inc()
+    return job_view(ctx, record)
+
+
+@router.get("", operation_id="list_jobs", summary="List jobs", responses={401: {"model": ErrorMessage}})
+def list_jobs(
+    tenant: TenantDep,
+    ctx: ContextDep,
+    state: Annotated[JobState | None, Query(description="only jobs in this state")] = None,
+    limit: Annotated[int, Query(ge=1, le=100)] = 20,
+    cursor: Annotated[str | None, Query(pattern=JOB_ID, description="next_cursor of the previous page")] = None,
+) -> JobList:
+    """The tenant's jobs, newest first."""
+
+    def load(job_id: str) -> Job | None:
+        try:
+            view = job_view(ctx, load_job(ctx.store, job_id))
+        except JobNotFoundError:
+            return None
+        return view if state is None or view.state == state else None
+
+    items, next_cursor = page(ctx.store, tenant, "jobs", limit=limit, cursor=cursor, load=load)
+    return JobList(items=items, next_cursor=next_cursor)
+
+
+@router.get(
+    "/{job_id}",
+    operation_id="get_job",
+    summary="Get a job and its progress",
+    responses={401: {"model": ErrorMessage}, 404: {"model": ErrorMessage}},
+)
+def get_job(job_id: JobIdPath, tenant: TenantDep, ctx: ContextDep) -> Job:
+    return job_view(ctx, _owned_job(ctx, tenant, job_id))
+
+
+@router.post(
+    "/{job_id}/cancel",
+    operation_id="cancel_job",
+    summary="Cancel a job",
+    responses={
+        401: {"model": ErrorMessage},
+        404: {"model": ErrorMessage},
+        409: {"model": ErrorMessage, "description": "the job has already ended"},
+    },
+)
+def cancel_job(job_id: JobIdPath, tenant: TenantDep, ctx: ContextDep) -> Job:
+    """Remove the job's pending shards; running shards stop after their current rollout. Finished shards
+    stay in the store, but no dataset is written."""
+    record = _owned_job(ctx, tenant, job_id)
+    if record.state in TERMINAL_STATES:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"job {job_id} has already {record.state.value}")
+    ctx.queue.cancel(record)
+    states = read_shard_states(ctx.redis, job_id)
+    cancelled = record.with_state(JobState.cancelled, progress=summarize(record, states), errors=shard_errors(states))
+    save_job(ctx.store, cancelled)
+    ctx.metrics.jobs_cancelled.inc()
+    return job_view(ctx, cancelled)

@@ -1,0 +1,74 @@
+"""The app factory: ``uvicorn --factory services.api.main:create_app`` (settings from ``DEXFACTORY_*``)."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from dexfactory import __version__
+from dexfactory.settings import Settings, get_settings
+from dexfactory.storage.base import ObjectStore, StorageError
+from fastapi import FastAPI, Request, status
+from fastapi.responses import JSONResponse
+from fastapi.routing import APIRoute
+from redis.exceptions import RedisError
+
+from services.api.api.routes import datasets, health, jobs, policies
+from services.api.context import ServiceContext
+from services.api.metrics import MetricsMiddleware
+from services.api.models import ErrorMessage
+
+DESCRIPTION = """Generate datasets of successful, camera-annotated dexterous grasps (MuJoCo Shadow Hand,
+superquadric objects) and train the residual policies that generate them.
+
+Authenticate with `Authorization: Bearer <API key>`; each key belongs to a tenant, and a tenant sees only
+its own jobs, datasets and policies. Every invalid value is a 422 that names the field and the allowed range.
+"""
+
+TAGS = [
+    {"name": "jobs", "description": "generation jobs: p(z), p(φ) and a count in; a dataset out"},
+    {"name": "datasets", "description": "finalized datasets (LeRobot v3.0 layout) and their files"},
+    {"name": "policies", "description": "residual PPO policies the jobs can generate with"},
+    {"name": "health", "description": "liveness, readiness and metrics"},
+]
+
+_UNAVAILABLE: dict[int | str, dict[str, Any]] = {
+    503: {"model": ErrorMessage, "description": "Redis or the object store is unreachable"}
+}
+
+
+def create_app(settings: Settings | None = None, *, store: ObjectStore | None = None) -> FastAPI:
+    """The API. ``store`` overrides the settings' store (tests hand one in)."""
+    context = ServiceContext(settings or get_settings(), store)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        yield
+        context.close()
+
+    app = FastAPI(
+        title="dexfactory",
+        version=__version__,
+        description=DESCRIPTION,
+        openapi_tags=TAGS,
+        lifespan=lifespan,
+    )
+    app.state.context = context
+    for router in (jobs.router, datasets.router, policies.router):
+        app.include_router(router, responses=_UNAVAILABLE)
+    app.include_router(health.router)
+    app.add_middleware(MetricsMiddleware, metrics=context.metrics)
+
+    @app.exception_handler(StorageError)
+    async def storage_unavailable(request: Request, exc: StorageError) -> JSONResponse:
+        return JSONResponse({"detail": f"object store unavailable: {exc}"}, status.HTTP_503_SERVICE_UNAVAILABLE)
+
+    @app.exception_handler(RedisError)
+    async def redis_unavailable(request: Request, exc: RedisError) -> JSONResponse:
+        return JSONResponse({"detail": f"queue (Redis) unavailable: {exc}"}, status.HTTP_503_SERVICE_UNAVAILABLE)
+
+    for route in app.routes:  # operation ids are set per route; this catches a route that forgot one
+        if isinstance(route, APIRoute) and not route.operation_id:
+            raise RuntimeError(f"route {route.path} has no operation_id")
+    return app

@@ -1,0 +1,121 @@
+"""Response models of the API (request bodies are the library's own specs: ``GenerationSpec``,
+``TrainingSpec``). Ids in responses are tenant-relative: a tenant never sees another tenant's names."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.jobs.record import JobProgress, JobResult, JobState
+from dexfactory.rl.spec import TrainingSpec
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class ErrorMessage(BaseModel):
+    """Every error other than a validation error: what went wrong, in words."""
+
+    detail: str
+
+
+class Job(BaseModel):
+    job_id: str
+    state: JobState
+    dataset_id: str = Field(description="the target dataset (the spec's dataset.id)")
+    spec: GenerationSpec
+    progress: JobProgress
+    result: JobResult | None = None
+    errors: list[str] = Field(default_factory=list, description="shard failures and the reason a job failed")
+    idempotency_key: str | None = None
+    created_at: datetime
+    updated_at: datetime
+
+
+class JobList(BaseModel):
+    items: list[Job]
+    next_cursor: str | None = Field(None, description="pass as ?cursor= for the next page; null on the last")
+
+
+class DatasetSummary(BaseModel):
+    dataset_id: str
+    episodes: int = Field(ge=0)
+    frames: int = Field(ge=0)
+    yield_: float = Field(alias="yield", ge=0.0, le=1.0)
+    jobs: list[str] = Field(description="ids of the jobs that wrote the dataset, oldest first")
+    created_at: datetime
+    updated_at: datetime
+
+    model_config = ConfigDict(populate_by_name=True, serialize_by_alias=True)
+
+
+class DatasetList(BaseModel):
+    items: list[DatasetSummary]
+    next_cursor: str | None = None
+
+
+class FileInfo(BaseModel):
+    sha256: str
+    size: int = Field(ge=0)
+
+
+class DatasetManifest(BaseModel):
+    """A dataset's ``manifest.json`` (LeRobot v3.0 layout beside it): counts, provenance, files."""
+
+    model_config = ConfigDict(extra="allow")
+
+    dataset_id: str
+    kind: Literal["accepted", "rejected"]
+    created_at: datetime
+    updated_at: datetime
+    code_version: str
+    info: dict[str, int]
+    counts: dict[str, int]
+    policies: list[str]
+    cameras: list[str]
+    tasks: list[str]
+    jobs: list[dict[str, Any]]
+    files: dict[str, FileInfo]
+
+
+class DatasetFile(BaseModel):
+    path: str = Field(description="path inside the dataset (LeRobot v3.0 layout)")
+    size: int = Field(ge=0)
+    sha256: str | None = Field(None, description="null for manifest.json itself")
+    url: str = Field(description="presigned GET URL, no credentials needed until expires_at")
+
+
+class DatasetFiles(BaseModel):
+    dataset_id: str
+    expires_at: datetime
+    files: list[DatasetFile]
+
+
+PolicyStatus = Literal["queued", "running", "succeeded", "failed"]
+
+
+class Policy(BaseModel):
+    """A residual-policy training job and, once it has succeeded, the checkpoint jobs can generate with."""
+
+    policy_id: str
+    status: PolicyStatus
+    spec: TrainingSpec
+    created_at: datetime
+    timesteps_done: int = 0
+    learning_curve: list[dict[str, Any]] = Field(default_factory=list)
+    evaluations: list[dict[str, Any]] = Field(default_factory=list)
+    checkpoint: dict[str, Any] | None = None
+    error: str | None = None
+
+
+class PolicyList(BaseModel):
+    items: list[Policy]
+    next_cursor: str | None = None
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+
+
+class Readiness(BaseModel):
+    status: Literal["ready", "unavailable"]
+    checks: dict[str, str] = Field(description="'ok' or what is wrong, per dependency (redis, store)")

@@ -1,0 +1,3 @@
+from services.sim_worker.worker import main
+
+main()

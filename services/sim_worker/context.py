@@ -1,0 +1,87 @@
+"""What a sim worker process keeps between tasks: its settings, store and Redis connection, compiled
+simulations, renderers and loaded policies (the worker runs tasks in-process, so these caches live)."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from functools import lru_cache
+from typing import TYPE_CHECKING, Generic, TypeVar
+
+from dexfactory.rl.checkpoints import REFERENCE, fetch_checkpoint, load_policy
+from dexfactory.settings import Settings, get_settings
+from dexfactory.storage.base import ObjectStore
+from redis import Redis
+
+if TYPE_CHECKING:
+    from dexfactory.config import RenderConfig, SimConfig
+    from dexfactory.sim.render import FrameRenderer
+    from dexfactory.sim.simulation import GraspSimulation
+    from dexfactory.skill.grasp_skill import ResidualPolicy
+
+#: Entries per cache: a worker usually serves one configuration at a time; two covers alternating jobs.
+CACHE_SIZE = 2
+
+
+K = TypeVar("K")
+V = TypeVar("V")
+
+
+class _LRU(Generic[K, V]):
+    def __init__(self, size: int) -> None:
+        self.size, self._items = size, OrderedDict[K, V]()
+
+    def get(self, key: K) -> V | None:
+        if key in self._items:
+            self._items.move_to_end(key)
+        return self._items.get(key)
+
+    def put(self, key: K, value: V) -> V:
+        self._items[key] = value
+        while len(self._items) > self.size:
+            self._items.popitem(last=False)
+        return value
+
+
+class WorkerContext:
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.store: ObjectStore = settings.open_store()
+        self.redis = Redis.from_url(settings.redis_url)
+        self._sims = _LRU[str, "GraspSimulation"](CACHE_SIZE)
+        self._renderers = _LRU[tuple[int, int, bool], "FrameRenderer"](CACHE_SIZE)
+        self._policies = _LRU[str, "ResidualPolicy"](CACHE_SIZE)
+
+    def simulation(self, config: SimConfig) -> GraspSimulation:
+        """A simulation for this config, reused across shards (compiled scenes are cached inside it)."""
+        from dexfactory.sim.simulation import GraspSimulation
+
+        key = config.model_dump_json()
+        return self._sims.get(key) or self._sims.put(key, GraspSimulation(config))
+
+    def renderer(self, render: RenderConfig) -> FrameRenderer | None:
+        if not render.enabled:
+            return None
+        from dexfactory.sim.render import FrameRenderer
+
+        key = (render.width, render.height, render.shadows)
+        cached = self._renderers.get(key)
+        return cached or self._renderers.put(key, FrameRenderer(render.width, render.height, shadows=render.shadows))
+
+    def policy(self, policy_id: str) -> ResidualPolicy | None:
+        """The job's residual policy; checkpoints are downloaded once per content hash (``fetch_checkpoint``)
+        and loaded once per worker."""
+        if policy_id == REFERENCE:
+            return None
+        path, record = fetch_checkpoint(self.store, policy_id)
+        digest = str((record.get("checkpoint") or {}).get("sha256") or path)
+        cached = self._policies.get(digest)
+        if cached is not None:
+            return cached
+        loaded = load_policy(self.store, policy_id)
+        assert loaded is not None
+        return self._policies.put(digest, loaded)
+
+
+@lru_cache(maxsize=1)
+def worker_context() -> WorkerContext:
+    return WorkerContext(get_settings())

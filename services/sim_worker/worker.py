@@ -1,0 +1,44 @@
+"""Entry point of a sim worker: ``python -m services.sim_worker [--burst] [--queue sim]``.
+
+An RQ ``SimpleWorker``: tasks run in the worker process itself rather than a forked child, so compiled
+scenes, the OpenGL renderer and loaded policies stay warm from one shard to the next (a fork per task
+would rebuild them and cannot share a GL context safely).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+
+from dexfactory.jobs.queue import SIM_QUEUE
+from dexfactory.settings import get_settings
+from redis import Redis
+from rq import SimpleWorker
+
+#: Seconds between RQ maintenance passes (RQ's default is 600): how soon a dead worker's shard is requeued.
+MAINTENANCE_INTERVAL_S = 30
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description="dexfactory sim worker (RQ)")
+    parser.add_argument("--queue", action="append", dest="queues", help=f"queue(s) to serve (default {SIM_QUEUE})")
+    parser.add_argument("--burst", action="store_true", help="exit when the queues are empty")
+    parser.add_argument("--name", default=None, help="worker name (default: RQ's)")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    import services.sim_worker.tasks  # noqa: F401  (the simulator is imported before the first shard)
+
+    settings = get_settings()
+    worker = SimpleWorker(
+        args.queues or [SIM_QUEUE],
+        connection=Redis.from_url(settings.redis_url),
+        name=args.name,
+        maintenance_interval=MAINTENANCE_INTERVAL_S,
+    )
+    worker.work(burst=args.burst, logging_level="INFO")
+
+
+if __name__ == "__main__":
+    main()

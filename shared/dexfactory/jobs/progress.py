@@ -1,0 +1,148 @@
+"""Live progress of a job's shards in Redis, and the cancel flag the workers watch.
+
+One hash per job, ``dexfactory:job:<id>:shards``, one field per shard index holding a small JSON state the
+shard's worker rewrites after every rollout. Redis is not the truth: if it is lost, progress is rebuilt from
+the shard records in the object store (``progress_from_store``), and finished jobs carry a final snapshot in
+their record.
+"""
+
+from __future__ import annotations
+
+import time
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field
+from redis import Redis
+
+from dexfactory.datasets import layout
+from dexfactory.datasets.shard import ShardProgress
+from dexfactory.jobs.record import JobProgress, JobRecord
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+
+ShardStatus = Literal["running", "done", "failed", "cancelled"]
+
+
+class JobCancelledError(RuntimeError):
+    """Raised inside a running shard when its job is cancelled: the worker stops after the current rollout."""
+
+
+class ShardState(BaseModel):
+    status: ShardStatus = "running"
+    target: int = Field(ge=0)
+    attempted: int = 0
+    accepted: int = 0
+    tries: int = 0
+    error: str | None = None
+    started_at: float = Field(description="Unix time of the shard's first try")
+    updated_at: float
+
+
+def shards_key(job_id: str) -> str:
+    return f"dexfactory:job:{job_id}:shards"
+
+
+def cancel_key(job_id: str) -> str:
+    return f"dexfactory:job:{job_id}:cancelled"
+
+
+def read_shard_states(redis: Redis, job_id: str) -> dict[int, ShardState]:
+    raw: dict[bytes, bytes] = redis.hgetall(shards_key(job_id))  # type: ignore[assignment]
+    return {int(k): ShardState.model_validate_json(v) for k, v in raw.items()}
+
+
+def mark_cancelled(redis: Redis, job_id: str, ttl_s: int) -> None:
+    redis.set(cancel_key(job_id), b"1", ex=ttl_s)
+
+
+class ShardReporter:
+    """The progress callback of one shard execution: writes its state after each rollout and stops the
+    shard (``JobCancelledError``) once its job is cancelled."""
+
+    def __init__(self, redis: Redis, job_id: str, shard_index: int, target: int, ttl_s: int) -> None:
+        self.redis, self.job_id, self.shard_index, self.ttl_s = redis, job_id, shard_index, ttl_s
+        previous = self.redis.hget(shards_key(job_id), str(shard_index))
+        t = time.time()
+        if previous is None:
+            self.state = ShardState(target=target, started_at=t, updated_at=t)
+        else:  # a retry: keep the first start (for the rate) and count the try
+            self.state = ShardState.model_validate_json(previous)
+        self.state = self.state.model_copy(update={"status": "running", "tries": self.state.tries + 1, "error": None})
+        self._write()
+
+    @property
+    def cancelled(self) -> bool:
+        return bool(self.redis.exists(cancel_key(self.job_id)))
+
+    def _write(self, **changes: Any) -> None:
+        self.state = self.state.model_copy(update={**changes, "updated_at": time.time()})
+        pipe = self.redis.pipeline(transaction=False)
+        pipe.hset(shards_key(self.job_id), str(self.shard_index), self.state.model_dump_json())
+        pipe.expire(shards_key(self.job_id), self.ttl_s)
+        pipe.exists(cancel_key(self.job_id))
+        *_, cancelled = pipe.execute()
+        if cancelled and self.state.status == "running":
+            raise JobCancelledError(f"job {self.job_id} was cancelled")
+
+    def __call__(self, progress: ShardProgress) -> None:
+        self._write(attempted=progress.attempted, accepted=progress.accepted)
+
+    def finished(self, record: dict[str, Any]) -> None:
+        self._write(status="done", attempted=record["attempted"], accepted=record["accepted"])
+
+    def failed(self, error: BaseException) -> None:
+        self._write(status="failed", error=f"{type(error).__name__}: {error}"[:2000])
+
+    def stopped(self) -> None:
+        self._write(status="cancelled")
+
+
+def summarize(record: JobRecord, states: dict[int, ShardState], now_s: float | None = None) -> JobProgress:
+    """Progress of a job from its shards' states (shards without a state have not started)."""
+    now_s = time.time() if now_s is None else now_s
+    accepted = sum(s.accepted for s in states.values())
+    attempted = sum(s.attempted for s in states.values())
+    target = record.spec.num_trajectories
+    started = min((s.started_at for s in states.values()), default=None)
+    running = any(s.status == "running" for s in states.values())
+    end = now_s if running else max((s.updated_at for s in states.values()), default=now_s)
+    rate = accepted / (end - started) if started is not None and end > started and accepted else None
+    remaining = max(0, target - accepted)
+    return JobProgress(
+        shards_total=record.spec.num_shards,
+        shards_done=sum(s.status == "done" for s in states.values()),
+        shards_running=sum(s.status == "running" for s in states.values()),
+        shards_failed=sum(s.status == "failed" for s in states.values()),
+        shard_tries=sum(s.tries for s in states.values()),
+        target=target,
+        attempted=attempted,
+        accepted=accepted,
+        yield_=accepted / attempted if attempted else 0.0,
+        rate_per_s=rate,
+        eta_s=(0.0 if remaining == 0 else remaining / rate) if rate else None,
+        started_at=datetime.fromtimestamp(started, UTC) if started is not None else None,
+    )
+
+
+def progress_from_store(store: ObjectStore, record: JobRecord) -> dict[int, ShardState]:
+    """Shard states rebuilt from the finished shards' records (what survives losing Redis)."""
+    done = {k for k in store.list(layout.job_prefix(record.job_id) + "shards/") if k.endswith("/shard.json")}
+    states: dict[int, ShardState] = {}
+    for index in range(record.spec.num_shards):
+        key = layout.shard_record_key(record.job_id, index)
+        if key not in done:
+            continue
+        try:
+            shard = store.get_json(key)
+        except ObjectNotFoundError:
+            continue
+        t = record.created_at.timestamp()
+        states[index] = ShardState(
+            status="done", target=shard["target"], attempted=shard["attempted"], accepted=shard["accepted"],
+            tries=1, started_at=t, updated_at=t,
+        )  # fmt: skip
+    return states
+
+
+def shard_errors(states: dict[int, ShardState]) -> list[str]:
+    return [f"shard {i} (try {s.tries}): {s.error}" for i, s in sorted(states.items()) if s.error]

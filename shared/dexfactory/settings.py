@@ -1,0 +1,91 @@
+"""Service settings: one pydantic-settings class read from ``DEXFACTORY_*`` environment variables or ``.env``.
+
+The API, the sim workers and the rl worker all read the same settings, so they agree on the object store,
+the Redis instance and the limits. ``get_settings()`` is cached per process; tests build ``Settings(...)``
+directly and pass it to the app factory.
+
+API keys map a Bearer token to a tenant: ``DEXFACTORY_API_KEYS='{"<token>": "<tenant>"}'`` (JSON).
+"""
+
+from __future__ import annotations
+
+import re
+from functools import lru_cache
+from pathlib import Path
+from urllib.parse import urlparse
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from dexfactory.datasets.spec import MAX_TRAJECTORIES
+from dexfactory.storage.base import ObjectStore
+from dexfactory.storage.local import LocalStore
+from dexfactory.storage.s3 import S3Settings, S3Store
+
+#: Tenant names become object-key segments (datasets/<tenant>/<dataset_id>/…), so they are key-safe.
+TENANT_PATTERN = r"^[a-z0-9][a-z0-9_\-]{0,62}$"
+
+
+class Settings(BaseSettings):
+    """Where the factory keeps things and how much one request may ask for."""
+
+    model_config = SettingsConfigDict(env_prefix="DEXFACTORY_", env_file=".env", extra="ignore", frozen=True)
+
+    store_uri: str = Field(".dexfactory/store", description="local folder, file:///path or s3://bucket/prefix")
+    s3_endpoint: str | None = Field(None, description="host:port of the S3 server (s3:// store URIs)")
+    s3_access_key: str = "minioadmin"
+    s3_secret_key: SecretStr = SecretStr("minioadmin")
+    s3_secure: bool = False
+    s3_region: str = "us-east-1"
+    s3_public_endpoint: str | None = Field(None, description="host:port presigned URLs are signed for")
+    redis_url: str = "redis://127.0.0.1:6379/0"
+    api_keys: dict[str, str] = Field(default_factory=dict, description="Bearer token → tenant")
+    max_trajectories: int = Field(MAX_TRAJECTORIES, ge=1, le=MAX_TRAJECTORIES)
+    max_shards_per_job: int = Field(2_000, ge=1, description="bounds the queue entries one POST /jobs makes")
+    shard_retries: int = Field(2, ge=0, le=20, description="RQ retries of a failed shard")
+    shard_timeout_s: int = Field(3_600, ge=10)
+    finalize_timeout_s: int = Field(1_800, ge=10)
+    rl_timeout_s: int = Field(7 * 24 * 3_600, ge=60)
+    presign_expiry_s: int = Field(3_600, ge=60, le=7 * 24 * 3_600)
+    idempotency_ttl_s: int = Field(24 * 3_600, ge=60)
+    progress_ttl_s: int = Field(7 * 24 * 3_600, ge=60, description="how long Redis keeps a job's live progress")
+
+    @field_validator("api_keys")
+    @classmethod
+    def _tenant_names(cls, keys: dict[str, str]) -> dict[str, str]:
+        for tenant in keys.values():
+            if not re.match(TENANT_PATTERN, tenant):
+                raise ValueError(f"tenant {tenant!r}: use lower-case letters, digits, '_' and '-' (max 63)")
+        return keys
+
+    def s3_settings(self) -> S3Settings:
+        parsed = urlparse(self.store_uri)
+        if not self.s3_endpoint:
+            raise ValueError("an s3:// store_uri needs DEXFACTORY_S3_ENDPOINT (host:port of the S3 server)")
+        return S3Settings(
+            endpoint=self.s3_endpoint,
+            bucket=parsed.netloc,
+            prefix=parsed.path.strip("/"),
+            access_key=self.s3_access_key,
+            secret_key=self.s3_secret_key.get_secret_value(),
+            secure=self.s3_secure,
+            region=self.s3_region,
+            public_endpoint=self.s3_public_endpoint,
+        )
+
+    def open_store(self) -> ObjectStore:
+        """The object store these settings name (a local folder is created if missing)."""
+        parsed = urlparse(self.store_uri)
+        if parsed.scheme == "s3":
+            return S3Store(self.s3_settings())
+        if parsed.scheme == "file":
+            return LocalStore(Path(parsed.path))
+        if parsed.scheme and len(parsed.scheme) > 1:
+            raise ValueError(f"store_uri {self.store_uri!r}: use a local path, file:///path or s3://bucket/prefix")
+        return LocalStore(Path(self.store_uri))
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """This process's settings (environment and ``.env`` are read once)."""
+    return Settings()
