@@ -115,5 +115,65 @@ def demo(
     typer.echo(f"open it  python -c \"import dexfactory.datasets as d; print(d.open('{root}').episodes)\"")
 
 
+@app.command("train-residual")
+def train_residual(
+    timesteps: Annotated[int, typer.Option(min=64, help="PPO environment steps")] = 200_000,
+    n_envs: Annotated[int, typer.Option(min=1, max=64, help="parallel environments (processes)")] = 2,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    eval_every: Annotated[int, typer.Option(min=64, help="timesteps between held-out evaluations")] = 20_000,
+    eval_shapes: Annotated[int, typer.Option(min=1, help="held-out shapes per evaluation")] = 50,
+    policy_id: Annotated[str, typer.Option(help="id of the policy in the store")] = "residual",
+    store_dir: Annotated[Path, typer.Option("--store", help="object store folder")] = Path("data"),
+    export: Annotated[Path | None, typer.Option(help="also copy the best checkpoint and its record here")] = None,
+    hand: Annotated[str, typer.Option(callback=_check_hand, help="shadow_hand or shadow_lite")] = "shadow_hand",
+) -> None:
+    """Train a residual PPO policy locally (no services), with a progress bar; checkpoints go to the store."""
+    import json
+    import shutil
+
+    from dexfactory.rl.checkpoints import fetch_checkpoint
+    from dexfactory.rl.spec import TrainingSpec
+    from dexfactory.storage import LocalStore
+    from services.rl_trainer.trainer import train
+
+    spec = TrainingSpec(
+        total_timesteps=timesteps,
+        n_envs=n_envs,
+        seed=seed,
+        eval_every_timesteps=eval_every,
+        eval_shapes=eval_shapes,
+        scene=SceneConfig(hand=hand),
+    )
+    store = LocalStore(store_dir)
+    bar = tqdm(total=timesteps, desc="training", unit="step")
+
+    def progress(done: int, total: int, latest: dict[str, object]) -> None:
+        bar.n = done
+        if latest:
+            bar.set_postfix(
+                residual=f"{latest['residual_success']:.0%}",
+                reference=f"{latest['reference_success']:.0%}",
+                refresh=False,
+            )
+        bar.refresh()
+
+    record = train(spec, policy_id, store, progress=progress, log_dir=store.root / "tensorboard")
+    bar.close()
+    best = record["best"]
+    typer.echo(
+        f"best checkpoint at {best['timesteps']} steps: residual {best['residual_success']:.0%} vs reference "
+        f"{best['reference_success']:.0%} on {eval_shapes} held-out shapes ({record['train_wall_s'] / 60:.1f} min)"
+    )
+    typer.echo(f"record   {store.root / 'policies' / policy_id / 'policy.json'}")
+    typer.echo(f"curve    {store.root / 'policies' / policy_id / 'learning_curve.png'}")
+    if export is not None:
+        path, record = fetch_checkpoint(store, policy_id)
+        export.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, export / "model.zip")
+        shutil.copyfile(store.root / "policies" / policy_id / "learning_curve.png", export / "learning_curve.png")
+        (export / "policy.json").write_text(json.dumps(record, indent=2))
+        typer.echo(f"exported {export}")
+
+
 if __name__ == "__main__":
     app()

@@ -1,0 +1,241 @@
+"""Residual PPO training → checkpoints and a policy record in the object store.
+
+PPO (Schulman et al. 2017, stable-baselines3) on ``GraspResidualEnv`` vectorised over the cores
+(SubprocVecEnv). Every ``eval_every_timesteps`` the policy is evaluated on a fixed held-out set beside the
+reference skill on the same episodes; each evaluation writes a checkpoint and updates the record
+(``policies/<id>/policy.json``: status, learning curve, evaluations, checkpoint key + SHA-256, config,
+code version). The record is read-modify-written, so fields owned by the API (tenant) survive.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tempfile
+import time
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from dexfactory.datasets.finalize import code_version
+from dexfactory.rl.checkpoints import SB3ResidualPolicy, checkpoint_key, policy_record_key
+from dexfactory.rl.env import GraspResidualEnv
+from dexfactory.rl.evaluation import eval_cases, evaluate, sim_config
+from dexfactory.rl.plots import learning_curve_png
+from dexfactory.rl.spec import TrainingSpec
+from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+from stable_baselines3 import PPO
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+ProgressFn = Callable[[int, int, dict[str, Any]], None]  # (timesteps done, total, latest evaluation)
+
+
+class PolicyRecord:
+    """Read-modify-write access to ``policies/<id>/policy.json``."""
+
+    def __init__(self, store: ObjectStore, policy_id: str) -> None:
+        self.store, self.key = store, policy_record_key(policy_id)
+
+    def update(self, **fields: Any) -> dict[str, Any]:
+        try:
+            record: dict[str, Any] = self.store.get_json(self.key)
+        except ObjectNotFoundError:
+            record = {}
+        record.update(fields, updated_at=datetime.now(UTC).isoformat())
+        self.store.put_json(self.key, record)
+        return record
+
+
+class _EvalAndCheckpoint(BaseCallback):
+    def __init__(self, trainer: ResidualTrainer) -> None:
+        super().__init__()
+        self.trainer = trainer
+        self.last_eval = 0
+        self._episode_terms: dict[str, list[float]] = {}
+        self._running: list[dict[str, float]] = []
+
+    def _on_training_start(self) -> None:
+        self._running = [dict.fromkeys(("r_dist", "r_force", "r_pick"), 0.0) for _ in range(self.training_env.num_envs)]
+
+    def _on_step(self) -> bool:
+        for k, (info, done) in enumerate(zip(self.locals["infos"], self.locals["dones"], strict=True)):
+            for name, value in info.get("reward_terms", {}).items():
+                self._running[k][name] += value
+            if done:
+                for name, value in self._running[k].items():
+                    self._episode_terms.setdefault(name, []).append(value)
+                    self._running[k][name] = 0.0
+                if "is_success" in info:
+                    self._episode_terms.setdefault("success", []).append(float(info["is_success"]))
+        for name, values in self._episode_terms.items():
+            if values:
+                self.logger.record(f"episode/{name}", float(np.mean(values[-50:])))
+        t = self.num_timesteps
+        self.trainer.report(t)
+        if t - self.last_eval >= self.trainer.spec.eval_every_timesteps:
+            self.last_eval = t
+            self.trainer.evaluate_and_save(self.model, t, self._episode_terms)
+        return True
+
+
+class ResidualTrainer:
+    """One training job: builds the envs and PPO, trains, evaluates, checkpoints, records."""
+
+    def __init__(
+        self,
+        spec: TrainingSpec,
+        policy_id: str,
+        store: ObjectStore,
+        progress: ProgressFn | None = None,
+        log_dir: Path | None = None,
+    ) -> None:
+        self.spec, self.policy_id, self.store, self.progress = spec, policy_id, store, progress
+        self.record = PolicyRecord(store, policy_id)
+        self.log_dir = log_dir
+        self.cases = eval_cases(spec)
+        self.eval_sim = GraspSimulation(sim_config(spec))
+        self.curve: list[dict[str, Any]] = []
+        self.evaluations: list[dict[str, Any]] = []
+        self.best: dict[str, Any] | None = None
+        self.reference: dict[str, Any] | None = None
+        self.started = time.perf_counter()
+        self._last_report = 0.0
+
+    def report(self, timesteps: int, force: bool = False) -> None:
+        now = time.perf_counter()
+        if self.progress is not None and (force or now - self._last_report > 0.5):
+            self._last_report = now
+            self.progress(timesteps, self.spec.total_timesteps, self.curve[-1] if self.curve else {})
+
+    def evaluate_and_save(self, model: BaseAlgorithm, timesteps: int, terms: dict[str, list[float]]) -> dict[str, Any]:
+        if self.reference is None:
+            self.reference = evaluate(None, self.cases, self.spec, self.eval_sim)
+        residual = evaluate(SB3ResidualPolicy(model, self.policy_id), self.cases, self.spec, self.eval_sim)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "model.zip"
+            model.save(path)
+            data = path.read_bytes()
+        key = checkpoint_key(self.policy_id, timesteps)
+        self.store.put_bytes(key, data, "application/zip")
+        checkpoint = {"key": key, "sha256": hashlib.sha256(data).hexdigest(), "timesteps": timesteps, "size": len(data)}
+        point = {
+            "timesteps": timesteps, "wall_s": time.perf_counter() - self.started,
+            "residual_success": residual["success_rate"], "reference_success": self.reference["success_rate"],
+            **{f"mean_{k}": float(np.mean(v[-50:])) for k, v in terms.items() if v},
+        }  # fmt: skip
+        self.curve.append(point)
+        self.evaluations.append(
+            {"timesteps": timesteps, "checkpoint": checkpoint, "residual": residual, "reference": self.reference}
+        )
+        if self.best is None or point["residual_success"] >= self.best["residual_success"]:
+            self.best = {**point, "checkpoint": checkpoint}
+        with tempfile.TemporaryDirectory() as tmp:
+            png = learning_curve_png(self.curve, Path(tmp) / "curve.png", title=self.policy_id)
+            self.store.put_bytes(f"policies/{self.policy_id}/learning_curve.png", png.read_bytes(), "image/png")
+        self.record.update(
+            timesteps_done=timesteps,
+            learning_curve=self.curve,
+            evaluations=[_summary(e) for e in self.evaluations],
+            best=self.best,
+        )
+        return point
+
+    def train(self) -> dict[str, Any]:
+        import torch
+
+        torch.set_num_threads(1)  # the envs own the cores; a small MLP update gains nothing from more threads
+        spec = self.spec
+        self.record.update(
+            policy_id=self.policy_id,
+            status="running",
+            spec=spec.model_dump(mode="json"),
+            code_version=code_version(),
+            started_at=datetime.now(UTC).isoformat(),
+            error=None,
+        )
+        vec_cls = SubprocVecEnv if spec.n_envs > 1 else DummyVecEnv
+        # fork: training also runs inside RQ work horses and CLI scripts without a __main__ guard; the envs
+        # render nothing, so no OpenGL context crosses the fork.
+        vec_kwargs = {"start_method": "fork"} if spec.n_envs > 1 else None
+        env = make_vec_env(
+            GraspResidualEnv,
+            n_envs=spec.n_envs,
+            seed=spec.seed,
+            vec_env_cls=vec_cls,
+            env_kwargs={"spec": spec},
+            vec_env_kwargs=vec_kwargs,
+        )
+        try:
+            p = spec.ppo
+            model = PPO(
+                "MlpPolicy",
+                env,
+                learning_rate=p.learning_rate,
+                n_steps=p.n_steps,
+                batch_size=p.batch_size,
+                n_epochs=p.n_epochs,
+                gamma=p.gamma,
+                gae_lambda=p.gae_lambda,
+                clip_range=p.clip_range,
+                ent_coef=p.ent_coef,
+                seed=spec.seed,
+                device="cpu",
+                verbose=0,
+                tensorboard_log=str(self.log_dir) if self.log_dir else None,
+                policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init},
+            )
+            callback = _EvalAndCheckpoint(self)
+            model.learn(total_timesteps=spec.total_timesteps, callback=callback, tb_log_name=self.policy_id)
+            if not self.curve or self.curve[-1]["timesteps"] != model.num_timesteps:
+                self.evaluate_and_save(model, model.num_timesteps, callback._episode_terms)
+            self.report(model.num_timesteps, force=True)
+        except BaseException as exc:
+            self.record.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+            raise
+        finally:
+            env.close()
+        assert self.best is not None
+        self._upload_logs()
+        return self.record.update(
+            status="succeeded",
+            checkpoint=self.best["checkpoint"],
+            train_wall_s=time.perf_counter() - self.started,
+            finished_at=datetime.now(UTC).isoformat(),
+        )
+
+    def _upload_logs(self) -> None:
+        if self.log_dir is None or not self.log_dir.exists():
+            return
+        for path in sorted(self.log_dir.rglob("events.out.tfevents.*")):
+            rel = path.relative_to(self.log_dir).as_posix()
+            self.store.put_file(f"policies/{self.policy_id}/tensorboard/{rel}", path)
+
+
+def _summary(evaluation: dict[str, Any]) -> dict[str, Any]:
+    """An evaluation without per-case outcomes except the failures (what a user looks at)."""
+    out: dict[str, Any] = {"timesteps": evaluation["timesteps"], "checkpoint": evaluation["checkpoint"]}
+    for name in ("residual", "reference"):
+        e = evaluation[name]
+        out[name] = {
+            "success_rate": e["success_rate"],
+            "successes": e["successes"],
+            "n": e["n"],
+            "failures": [o for o in e["outcomes"] if not o["success"]],
+        }
+    return out
+
+
+def train(
+    spec: TrainingSpec,
+    policy_id: str,
+    store: ObjectStore,
+    progress: ProgressFn | None = None,
+    log_dir: Path | None = None,
+) -> dict[str, Any]:
+    """Train a residual policy and return its final record."""
+    return ResidualTrainer(spec, policy_id, store, progress, log_dir).train()

@@ -1,0 +1,38 @@
+"""The ``rl`` queue's job: train a residual policy named by the API (``POST /policies``).
+
+The API enqueues ``services.rl_trainer.worker.train_policy`` by its dotted path, so it never imports torch.
+Run a worker with ``rq worker rl --url $DEXFACTORY_REDIS_URL`` (or ``python -m services.rl_trainer``).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from dexfactory.rl.spec import TrainingSpec
+from dexfactory.settings import get_settings
+
+from services.rl_trainer.trainer import PolicyRecord, train
+
+
+def train_policy(policy_id: str, spec: dict[str, Any]) -> dict[str, Any]:
+    """Train, checkpoint and record policy ``policy_id``; returns a summary of the final record."""
+    from rq import get_current_job
+
+    store = get_settings().open_store()
+    try:
+        training = TrainingSpec.model_validate(spec)
+    except ValueError as exc:
+        PolicyRecord(store, policy_id).update(status="failed", error=f"invalid training spec: {exc}")
+        raise
+    job = get_current_job()
+
+    def progress(done: int, total: int, latest: dict[str, Any]) -> None:
+        if job is not None:
+            job.meta["progress"] = {"timesteps": done, "total": total, **latest}
+            job.save_meta()  # type: ignore[no-untyped-call]
+
+    with tempfile.TemporaryDirectory(prefix="dexfactory-tb-") as logs:
+        record = train(training, policy_id, store, progress=progress, log_dir=Path(logs))
+    return {k: record.get(k) for k in ("policy_id", "status", "checkpoint", "best", "train_wall_s")}

@@ -1,0 +1,96 @@
+"""A Gymnasium environment over the grasp skill: the agent outputs the residual Δ on top of ξ_t.
+
+Each reset samples z ~ p(z) and φ ~ p(φ), builds the scene (compiled models are cached: a reset is
+milliseconds) and plans the reference trajectory. The observation is the privileged state; the action is
+the normalised residual in [−1, 1]^k, scaled by the bounds into wrist position (m), wrist rotation (rad)
+and finger target (rad) displacements. An episode is the reference skill's length (43 steps at 10 Hz).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from dexfactory.config import RenderConfig, SimConfig
+from dexfactory.rl.reward import RewardWeights, r_dist, r_force, r_pick
+from dexfactory.rl.spec import TrainingSpec
+from dexfactory.sim.observation import privileged_state
+from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.sim.success_filter import success_filter
+from dexfactory.skill.grasp_skill import apply_residual
+
+
+class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """Residual RL over the reference grasp skill (privileged observations, no images)."""
+
+    metadata = {"render_modes": []}  # noqa: RUF012 - gymnasium's class attribute
+
+    def __init__(self, spec: TrainingSpec | None = None, weights: RewardWeights | None = None) -> None:
+        self.training = spec or TrainingSpec()
+        self.weights = weights or RewardWeights()
+        config = SimConfig(
+            scene=self.training.scene,
+            randomization=self.training.randomization,
+            timing=self.training.timing,
+            success=self.training.success,
+            render=RenderConfig(enabled=False),
+        )
+        self.sim = GraspSimulation(config)
+        # One reset to learn the sizes of this hand variant's observation and action.
+        from dexfactory.geometry.superquadric import ShapeParams
+        from dexfactory.skill.params import SkillParams
+
+        self.sim.reset(ShapeParams(0.03, 0.03, 0.06, 1.0, 1.0), SkillParams(), np.random.default_rng(0))
+        obs = privileged_state(self.sim, self.sim.contacts())
+        n_action = self.training.bounds.action_size(len(self.sim.scene.index.finger_actuators))  # type: ignore[union-attr]
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=obs.shape, dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_action,), dtype=np.float32)
+        self._lift: list[float] = []
+        self._in_palm: list[NDArray[np.float64]] = []
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Options may fix the episode: ``shape`` (ShapeParams), ``skill`` (SkillParams), ``episode_seed``."""
+        super().reset(seed=seed)
+        options = options or {}
+        rng = self.np_random
+        shape = options.get("shape") or self.training.object_distribution.sample(rng, 1)[0]
+        skill = options.get("skill") or self.training.skill_distribution.sample(rng, 1)[0]
+        episode_seed = int(options.get("episode_seed", rng.integers(0, 2**31 - 1)))
+        self.sim.reset(shape, skill, np.random.default_rng(episode_seed))
+        self._lift, self._in_palm = [], []
+        info = {"shape": shape, "skill": skill, "episode_seed": episode_seed}
+        return privileged_state(self.sim, self.sim.contacts()), info
+
+    def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        sim = self.sim
+        assert sim.trajectory is not None
+        command = apply_residual(sim.trajectory(sim.t), np.asarray(action, dtype=np.float64), self.training.bounds)
+        sim.step(command)
+        contacts = sim.contacts()
+        lift = sim.object_lift_m
+        R_h, p_h = sim.wrist_pose
+        self._lift.append(lift)
+        self._in_palm.append(R_h.T @ (sim.object_pose[1] - p_h))
+        terms = {
+            "r_dist": r_dist(sim.fingertip_positions(), sim.contact_points_world(), self.weights),
+            "r_force": r_force(contacts.force, self.weights),
+            "r_pick": r_pick(lift, self.weights),
+        }
+        terminated = sim.done
+        info: dict[str, Any] = {"reward_terms": terms, "lift_m": lift}
+        if terminated:
+            verdict = success_filter(
+                np.asarray(self._lift),
+                np.asarray(self._in_palm),
+                self.training.timing.control_hz,
+                self.training.success,
+            )
+            terms["r_pick"] += self.weights.success * verdict.success
+            info["is_success"] = verdict.success
+            info["verdict"] = verdict
+        return privileged_state(sim, contacts), float(sum(terms.values())), terminated, False, info

@@ -1,0 +1,64 @@
+"""Held-out evaluation: success of a residual policy and of the reference skill on the *same* episodes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dexfactory.config import RenderConfig, SimConfig
+from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.rl.spec import TrainingSpec
+from dexfactory.sim.rollout import rollout
+from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.skill.grasp_skill import GraspSkill, ResidualPolicy
+from dexfactory.skill.params import SkillParams
+
+
+@dataclass(frozen=True)
+class EvalCase:
+    shape: ShapeParams
+    skill: SkillParams
+    episode_seed: int
+
+
+def eval_cases(spec: TrainingSpec, n: int | None = None, seed: int | None = None) -> list[EvalCase]:
+    """A fixed held-out set drawn from the training distributions with the eval seed (not the training seed)."""
+    n = spec.eval_shapes if n is None else n
+    rng = np.random.default_rng(spec.eval_seed if seed is None else seed)
+    shapes = spec.object_distribution.sample(rng, n)
+    skills = spec.skill_distribution.sample(rng, n)
+    seeds = rng.integers(0, 2**31 - 1, n)
+    return [EvalCase(s, z, int(e)) for s, z, e in zip(shapes, skills, seeds, strict=True)]
+
+
+def sim_config(spec: TrainingSpec) -> SimConfig:
+    return SimConfig(
+        scene=spec.scene,
+        randomization=spec.randomization,
+        timing=spec.timing,
+        success=spec.success,
+        render=RenderConfig(enabled=False),
+    )
+
+
+def evaluate(
+    policy: ResidualPolicy | None, cases: list[EvalCase], spec: TrainingSpec, sim: GraspSimulation | None = None
+) -> dict[str, Any]:
+    """Success rate and per-case outcomes (shape, verdict) of the skill with this residual (None: reference)."""
+    sim = sim or GraspSimulation(sim_config(spec))
+    skill = GraspSkill(policy, spec.bounds)
+    outcomes = []
+    for case in cases:
+        ep = rollout(sim, case.shape, case.skill, case.episode_seed, grasp_skill=skill)
+        outcomes.append({"shape": case.shape.to_dict(), "skill": case.skill.to_dict(), "seed": case.episode_seed,
+                         "success": ep.success, "reason": ep.verdict.reason,
+                         "lift_height_m": ep.verdict.lift_height_m})  # fmt: skip
+    successes = sum(bool(o["success"]) for o in outcomes)
+    return {
+        "success_rate": successes / max(1, len(cases)),
+        "successes": successes,
+        "n": len(cases),
+        "outcomes": outcomes,
+    }

@@ -1,0 +1,121 @@
+"""Residual RL: the environment, the reward terms, training through the rl queue, generating with it."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from redis import Redis
+from rq import Queue, SimpleWorker
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from dexfactory.config import RenderConfig
+from dexfactory.datasets import DatasetTarget, GenerationSpec
+from dexfactory.datasets.shard import run_shard
+from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy, policy_record_key
+from dexfactory.rl.env import GraspResidualEnv
+from dexfactory.rl.reward import RewardWeights, r_dist, r_force, r_pick
+from dexfactory.rl.spec import PPOParams, TrainingSpec
+from dexfactory.storage import LocalStore
+
+TINY = TrainingSpec(
+    total_timesteps=128,
+    n_envs=1,
+    ppo=PPOParams(n_steps=64, batch_size=32, n_epochs=1),
+    eval_every_timesteps=64,
+    eval_shapes=2,
+)
+
+
+def test_env_passes_gymnasium_and_sb3_checkers() -> None:
+    check_env(GraspResidualEnv(), skip_render_check=True)
+    sb3_check_env(GraspResidualEnv(), warn=False)
+
+
+def test_reward_terms() -> None:
+    w = RewardWeights()
+    targets = np.zeros((5, 3))
+    far, near = r_dist(np.full((5, 3), 0.05), targets, w), r_dist(np.full((5, 3), 0.01), targets, w)
+    assert far < near < 0.0 and r_dist(targets, targets, w) == 0.0
+    assert r_pick(0.0, w) == 0.0 and r_pick(w.pick_height_m - 1e-4, w) == 0.0 and r_pick(0.08, w) == w.pick
+    forces = np.zeros((5, 3))
+    forces[:2, 2] = 2.0  # two fingertips pressing 2 N
+    forces[2, 2] = 500.0  # one crushing: outside the stable band
+    assert r_force(forces, w) == pytest.approx(w.force * 2 / 5)
+
+
+def test_reward_follows_the_episode() -> None:
+    env = GraspResidualEnv()
+    env.reset(seed=1)
+    terms, lifts = [], []
+    done = False
+    while not done:
+        _, _, done, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        terms.append(info["reward_terms"])
+        lifts.append(info["lift_m"])
+    dists = [t["r_dist"] for t in terms]
+    assert max(dists[10:25]) > dists[0]  # the fingertips close in on the predicted contacts
+    for t, lift in zip(terms[:-1], lifts[:-1], strict=True):
+        assert (t["r_pick"] > 0) == (lift >= RewardWeights().pick_height_m)
+    assert info["is_success"] == (terms[-1]["r_pick"] >= RewardWeights().success)
+
+
+def test_same_seed_same_rollout() -> None:
+    a, b = GraspResidualEnv(), GraspResidualEnv()
+    oa, _ = a.reset(seed=9)
+    ob, _ = b.reset(seed=9)
+    np.testing.assert_array_equal(oa, ob)
+    actions = np.random.default_rng(0).uniform(-1, 1, (12, *a.action_space.shape)).astype(np.float32)
+    for act in actions:
+        ra, rb = a.step(act), b.step(act)
+        np.testing.assert_array_equal(ra[0], rb[0])
+        assert ra[1] == rb[1]
+
+
+def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from dexfactory.settings import get_settings
+
+    monkeypatch.setenv("DEXFACTORY_STORE_URI", str(tmp_path / "store"))
+    monkeypatch.setenv("DEXFACTORY_REDIS_URL", "redis://127.0.0.1:6379/14")
+    get_settings.cache_clear()
+    try:
+        redis = Redis.from_url("redis://127.0.0.1:6379/14")
+        redis.flushdb()
+        queue = Queue("rl", connection=redis)
+        job = queue.enqueue(
+            "services.rl_trainer.worker.train_policy", "tiny", TINY.model_dump(mode="json"), job_timeout=600
+        )
+        SimpleWorker([queue], connection=redis).work(burst=True)
+        job.refresh()
+        assert job.get_status() == "finished", job.latest_result()
+        store = LocalStore(tmp_path / "store")
+        record = store.get_json(policy_record_key("tiny"))
+        assert record["status"] == "succeeded" and record["timesteps_done"] == 128
+        for field in ("spec", "code_version", "checkpoint", "learning_curve", "evaluations", "best", "train_wall_s"):
+            assert record[field] is not None, field
+        assert record["checkpoint"]["sha256"] and store.exists(record["checkpoint"]["key"])
+        point = record["learning_curve"][-1]
+        assert {"residual_success", "reference_success", "timesteps"} <= set(point)
+        assert store.exists("policies/tiny/learning_curve.png")
+        assert job.meta["progress"]["timesteps"] == 128
+
+        # A sim worker generates with it: same shard code, the policy loaded from the store by id.
+        policy = load_policy(store, "tiny")
+        assert policy is not None
+        spec = GenerationSpec(
+            num_trajectories=1,
+            shard_size=1,
+            policy="tiny",
+            render=RenderConfig(enabled=False),
+            dataset=DatasetTarget(id="with-policy"),
+            max_attempts_per_trajectory=2,
+        )
+        shard = run_shard(spec, "job-p", 0, store, policy=policy)
+        assert all(e["policy"] == "tiny" for e in shard["episodes"])
+        with pytest.raises(PolicyNotFoundError, match="no policy 'missing'"):
+            load_policy(store, "missing")
+        redis.flushdb()
+    finally:
+        get_settings.cache_clear()
