@@ -4,11 +4,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
-from redis import Redis
-from rq import Queue, SimpleWorker
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
 from dexfactory.config import RenderConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets.shard import run_shard
@@ -17,6 +12,10 @@ from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.reward import RewardWeights, r_dist, r_force, r_pick
 from dexfactory.rl.spec import PPOParams, TrainingSpec
 from dexfactory.storage import LocalStore
+from gymnasium.utils.env_checker import check_env
+from redis import Redis
+from rq import Queue, SimpleWorker
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 TINY = TrainingSpec(
     total_timesteps=128,
