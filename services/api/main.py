@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -10,6 +11,8 @@ from dexfactory import __version__
 from dexfactory.settings import Settings, get_settings
 from dexfactory.storage.base import ObjectStore, StorageError
 from fastapi import FastAPI, Request, status
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from redis.exceptions import RedisError
@@ -60,6 +63,13 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
     app.include_router(health.router)
     app.add_middleware(MetricsMiddleware, metrics=context.metrics)
 
+    @app.exception_handler(RequestValidationError)
+    async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own handler, except that an offending NaN or Infinity is echoed as a string: JSON has
+        # no such numbers, and the default handler would fail with a 500 trying to write them.
+        errors = _finite(jsonable_encoder(exc.errors()))
+        return JSONResponse({"detail": errors}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+
     @app.exception_handler(StorageError)
     async def storage_unavailable(request: Request, exc: StorageError) -> JSONResponse:
         return JSONResponse({"detail": f"object store unavailable: {exc}"}, status.HTTP_503_SERVICE_UNAVAILABLE)
@@ -72,3 +82,13 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
         if isinstance(route, APIRoute) and not route.operation_id:
             raise RuntimeError(f"route {route.path} has no operation_id")
     return app
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value

@@ -18,6 +18,12 @@ class ErrorMessage(BaseModel):
     detail: str
 
 
+#: Documented on every operation with a JSON body.
+UNREADABLE_BODY: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorMessage, "description": "the body is not readable JSON"}
+}
+
+
 class Job(BaseModel):
     job_id: str
     state: JobState

@@ -28,7 +28,7 @@ from fastapi.exceptions import RequestValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.context import ServiceContext
-from services.api.models import ErrorMessage, Job, JobList
+from services.api.models import UNREADABLE_BODY, ErrorMessage, Job, JobList
 from services.api.pagination import page
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
@@ -96,7 +96,10 @@ def _check_limits(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> Non
         )
     if spec.policy != REFERENCE:
         _check_policy(ctx, tenant, spec.policy)
-    if not spec.dataset.append and load_manifest(ctx.store, layout.tenant_dataset_id(tenant, spec.dataset.id)):
+    if (
+        not spec.dataset.append
+        and load_manifest(ctx.store, layout.tenant_dataset_id(tenant, spec.dataset.id)) is not None
+    ):
         raise HTTPException(
             status.HTTP_409_CONFLICT,
             f"dataset {spec.dataset.id!r} already exists; set dataset.append=true to add to it, or pick another id",
@@ -152,6 +155,7 @@ def _replay(ctx: ServiceContext, tenant: str, key: str, digest: str, claimed: di
     status_code=status.HTTP_202_ACCEPTED,
     summary="Create a generation job",
     responses={
+        **UNREADABLE_BODY,
         401: {"model": ErrorMessage},
         409: {"model": ErrorMessage, "description": "the dataset exists (and append is false)"},
     },

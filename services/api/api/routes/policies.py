@@ -18,7 +18,7 @@ from fastapi import APIRouter, HTTPException, Path, Query, status
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.context import ServiceContext
-from services.api.models import ErrorMessage, Policy, PolicyList
+from services.api.models import UNREADABLE_BODY, ErrorMessage, Policy, PolicyList
 from services.api.pagination import page
 
 router = APIRouter(prefix="/policies", tags=["policies"], responses={401: {"model": ErrorMessage}})
@@ -35,7 +35,13 @@ def _owned_record(ctx: ServiceContext, tenant: str, policy_id: str) -> dict[str,
     return record if record.get("tenant") == tenant else None
 
 
-@router.post("", operation_id="create_policy", status_code=status.HTTP_202_ACCEPTED, summary="Train a policy")
+@router.post(
+    "",
+    operation_id="create_policy",
+    status_code=status.HTTP_202_ACCEPTED,
+    summary="Train a policy",
+    responses=UNREADABLE_BODY,
+)
 def create_policy(spec: TrainingSpec, tenant: TenantDep, ctx: ContextDep) -> Policy:
     """Queue residual PPO training; generate with the policy (a job's ``policy``) once it has succeeded."""
     policy_id = new_resource_id("pol")

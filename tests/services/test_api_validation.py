@@ -1,0 +1,136 @@
+"""Every invalid value is a 422 that names the field and the allowed range."""
+
+import json
+from typing import Any
+
+import pytest
+from dexfactory.datasets.spec import MAX_TRAJECTORIES
+from fastapi.testclient import TestClient
+
+from tests.services.conftest import MAX_SHARDS, auth, job_body
+from tests.services.conftest import MAX_TRAJECTORIES as SERVER_LIMIT
+
+
+def errors_of(response: Any) -> list[dict[str, Any]]:
+    assert response.status_code == 422, response.text
+    detail: list[dict[str, Any]] = response.json()["detail"]
+    return detail
+
+
+def one_error(response: Any, *loc_part: str) -> dict[str, Any]:
+    """The error whose location contains ``loc_part`` (in order)."""
+    for error in errors_of(response):
+        loc = [str(p) for p in error["loc"]]
+        if all(part in loc for part in loc_part):
+            return error
+    raise AssertionError(f"no error at {loc_part} in {response.json()}")
+
+
+def uniform(low: float, high: float) -> dict[str, Any]:
+    return {"kind": "uniform", "low": low, "high": high}
+
+
+def constant(value: float) -> dict[str, Any]:
+    return {"kind": "constant", "value": value}
+
+
+@pytest.mark.parametrize(
+    ("field", "dist", "expected"),
+    [
+        ("eps1", constant(2.5), "(0, 2]"),
+        ("eps2", uniform(0.0, 1.0), "(0, 2]"),
+        ("eps1", {"kind": "normal", "mean": 1.0, "std": 0.5}, "(0, 2]"),  # unclipped normal leaves any range
+        ("a1", constant(0.0), "(0, 1]"),
+        ("a3", uniform(-0.02, 0.05), "(0, 1]"),
+    ],
+    ids=["eps1-constant", "eps2-uniform", "eps1-normal", "a1-zero", "a3-negative"],
+)
+def test_shape_outside_its_range(client: TestClient, field: str, dist: dict[str, Any], expected: str) -> None:
+    response = client.post("/jobs", json=job_body(object_distribution={field: dist}), headers=auth())
+    error = one_error(response, "body", "object_distribution")
+    assert field in error["msg"] and expected in error["msg"]
+
+
+def test_low_above_high(client: TestClient) -> None:
+    response = client.post(
+        "/jobs", json=job_body(skill_distribution={"elevation_deg": uniform(90, 70)}), headers=auth()
+    )
+    error = one_error(response, "elevation_deg", "uniform")
+    assert "low (90.0) must be <= high (70.0)" in error["msg"]
+
+
+def test_skill_outside_its_range(client: TestClient) -> None:
+    response = client.post("/jobs", json=job_body(skill_distribution={"elevation_deg": constant(95)}), headers=auth())
+    assert "elevation_deg" in one_error(response, "skill_distribution")["msg"]
+
+
+def test_count_over_the_servers_limit(client: TestClient) -> None:
+    response = client.post("/jobs", json=job_body(num_trajectories=SERVER_LIMIT + 1, shard_size=100), headers=auth())
+    error = one_error(response, "num_trajectories")
+    assert f"at most {SERVER_LIMIT}" in error["msg"]
+
+
+def test_count_over_the_absolute_limit(client: TestClient) -> None:
+    response = client.post("/jobs", json=job_body(num_trajectories=MAX_TRAJECTORIES + 1), headers=auth())
+    error = one_error(response, "num_trajectories")
+    assert error["type"] == "less_than_equal" and error["ctx"]["le"] == MAX_TRAJECTORIES
+
+
+def test_count_below_one(client: TestClient) -> None:
+    assert one_error(client.post("/jobs", json=job_body(num_trajectories=0), headers=auth()), "num_trajectories")
+
+
+def test_too_many_shards(client: TestClient) -> None:
+    response = client.post("/jobs", json=job_body(num_trajectories=MAX_SHARDS + 1, shard_size=1), headers=auth())
+    error = one_error(response, "shard_size")
+    assert f"at most {MAX_SHARDS}" in error["msg"] and "raise shard_size to at least 2" in error["msg"]
+
+
+@pytest.mark.parametrize("literal", ["NaN", "Infinity", "-Infinity"], ids=["nan", "inf", "minus-inf"])
+def test_non_finite_numbers(client: TestClient, literal: str) -> None:
+    # Python's json (what the API parses with) reads these literals; the spec must refuse them.
+    placeholder = job_body(object_distribution={"a1": constant(0.03)})
+    body = json.dumps(placeholder).replace("0.03", literal)
+    response = client.post("/jobs", content=body, headers={**auth(), "Content-Type": "application/json"})
+    error = one_error(response, "object_distribution", "a1")
+    assert error["type"] == "finite_number"
+
+
+def test_negative_std_and_bad_weights(client: TestClient) -> None:
+    response = client.post(
+        "/jobs",
+        json=job_body(
+            object_distribution={
+                "a1": {"kind": "normal", "mean": 0.03, "std": -1, "clip_low": 0.02, "clip_high": 0.05}
+            },
+            skill_distribution={"azimuth_deg": {"kind": "choice", "values": [0, 90], "weights": [1]}},
+        ),
+        headers=auth(),
+    )
+    assert one_error(response, "a1", "normal", "std")["type"] == "greater_than_equal"
+    assert "1 weights for 2 values" in one_error(response, "azimuth_deg", "choice")["msg"]
+
+
+def test_unknown_policy(client: TestClient) -> None:
+    error = one_error(client.post("/jobs", json=job_body(policy="no-such-policy"), headers=auth()), "policy")
+    assert "no policy 'no-such-policy'" in error["msg"]
+
+
+def test_unknown_field_and_odd_image(client: TestClient) -> None:
+    response = client.post("/jobs", json=job_body(trajectories=5), headers=auth())
+    assert one_error(response, "trajectories")["type"] == "extra_forbidden"
+    response = client.post("/jobs", json=job_body(render={"width": 65, "height": 64}), headers=auth())
+    assert "must be even" in errors_of(response)[0]["msg"]
+
+
+def test_bad_query_and_path_values(client: TestClient) -> None:
+    assert one_error(client.get("/jobs?limit=0", headers=auth()), "query", "limit")
+    assert one_error(client.get("/jobs?state=exploded", headers=auth()), "query", "state")
+    assert one_error(client.get("/jobs/not-a-job", headers=auth()), "path", "job_id")
+    assert one_error(client.get("/datasets/Bad Id", headers=auth()), "path", "dataset_id")
+
+
+def test_training_spec_is_validated(client: TestClient) -> None:
+    response = client.post("/policies", json={"total_timesteps": 1, "ppo": {"learning_rate": 0}}, headers=auth())
+    assert one_error(response, "total_timesteps")["type"] == "greater_than_equal"
+    assert one_error(response, "ppo", "learning_rate")["type"] == "greater_than"

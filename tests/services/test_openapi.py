@@ -1,0 +1,52 @@
+"""The committed OpenAPI document is the app's, and it reads well as a generated client."""
+
+import json
+
+from services.api.export_openapi import DEFAULT_PATH, openapi_document, render
+
+EXPECTED_OPERATIONS = {
+    ("post", "/jobs"): ("create_job", "jobs"),
+    ("get", "/jobs"): ("list_jobs", "jobs"),
+    ("get", "/jobs/{job_id}"): ("get_job", "jobs"),
+    ("post", "/jobs/{job_id}/cancel"): ("cancel_job", "jobs"),
+    ("get", "/datasets"): ("list_datasets", "datasets"),
+    ("get", "/datasets/{dataset_id}"): ("get_dataset", "datasets"),
+    ("get", "/datasets/{dataset_id}/files"): ("list_dataset_files", "datasets"),
+    ("post", "/policies"): ("create_policy", "policies"),
+    ("get", "/policies"): ("list_policies", "policies"),
+    ("get", "/policies/{policy_id}"): ("get_policy", "policies"),
+    ("get", "/healthz"): ("get_health", "health"),
+    ("get", "/readyz"): ("get_readiness", "health"),
+    ("get", "/metrics"): ("get_metrics", "health"),
+}
+
+
+def test_committed_document_is_the_apps() -> None:
+    committed = DEFAULT_PATH.read_text()
+    assert committed == render(openapi_document()), (
+        "openapi/openapi.json is stale: run `make openapi` (python -m services.api.export_openapi) and commit it"
+    )
+
+
+def test_operation_ids_and_tags() -> None:
+    document = json.loads(DEFAULT_PATH.read_text())
+    found = {
+        (method, path): (op["operationId"], *op["tags"])
+        for path, ops in document["paths"].items()
+        for method, op in ops.items()
+    }
+    assert found == EXPECTED_OPERATIONS
+
+
+def test_resources_need_a_bearer_key_and_health_does_not() -> None:
+    document = json.loads(DEFAULT_PATH.read_text())
+    assert document["components"]["securitySchemes"]["HTTPBearer"] == {
+        "type": "http",
+        "scheme": "bearer",
+        "description": "an API key; each key belongs to one tenant",
+    }
+    for path, ops in document["paths"].items():
+        for op in ops.values():
+            secured = "security" in op
+            assert secured == (op["tags"] != ["health"]), path
+            assert secured <= ("401" in op["responses"]), path
