@@ -70,7 +70,9 @@ def demo(
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     store = LocalStore(out)
-    policy_note = "reference skill (zero residual)"
+    policy_note = (
+        "reference skill (zero residual)" if spec.policy == "reference" else f"residual policy {spec.policy!r}"
+    )
     typer.echo(f"generating {count} accepted grasps with the {hand}, {policy_note}, into {store.root}")
     bar = tqdm(total=count, desc="accepted", unit="traj")
     done_before: dict[int, tuple[int, int]] = {}

@@ -11,6 +11,7 @@ from typing import Any
 from dexfactory.datasets.finalize import finalize_job
 from dexfactory.datasets.shard import ShardProgress, run_shard
 from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.rl.checkpoints import load_policy
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.grasp_skill import ResidualPolicy
@@ -31,8 +32,14 @@ def run_job(
     policy: ResidualPolicy | None = None,
     on_progress: Callable[[ShardProgress], None] | None = None,
 ) -> dict[str, Any]:
-    """Run every shard in order (finished shards are skipped), then finalize. Returns the manifest."""
+    """Run every shard in order (finished shards are skipped), then finalize. Returns the manifest.
+
+    The residual policy is the one the spec names (loaded from the store, or the shipped default) unless
+    one is passed in.
+    """
     job_id = job_id or job_id_for(spec)
+    if policy is None:
+        policy = load_policy(store, spec.policy)
     store.put_json(
         f"jobs/{job_id}/job.json",
         {"job_id": job_id, "spec": spec.model_dump(mode="json"), "created_at": time.time()},

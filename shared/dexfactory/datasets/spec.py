@@ -16,6 +16,7 @@ from dexfactory.config import (
     SuccessConfig,
 )
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
+from dexfactory.rl.checkpoints import default_policy_id
 
 #: Largest job one request may ask for; the API can lower it through its settings.
 MAX_TRAJECTORIES = 100_000
@@ -35,7 +36,8 @@ class DatasetTarget(BaseModel):
 class GenerationSpec(BaseModel):
     """``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ), in shards of ``shard_size``.
 
-    :param policy: "reference" for the zero residual, or a residual policy checkpoint id.
+    :param policy: "reference" for the zero residual, or a residual policy checkpoint id; by default the
+        shipped default checkpoint when there is one that beats the reference, else "reference".
     :param max_attempts_per_trajectory: attempt budget of each trajectory slot: a slot retries with its own
         seeds until a grasp is accepted or the budget is spent (then the job reports the shortfall).
     :param keep_rejected: also store rejected episodes, flagged, for people who study failures.
@@ -46,7 +48,7 @@ class GenerationSpec(BaseModel):
     skill_distribution: SkillDistribution = SkillDistribution()
     object_distribution: ObjectDistribution = ObjectDistribution()
     num_trajectories: int = Field(24, ge=1, le=MAX_TRAJECTORIES)
-    policy: str = Field("reference", min_length=1, max_length=128)
+    policy: str = Field(default_factory=default_policy_id, min_length=1, max_length=128)
     scene: SceneConfig = SceneConfig()
     render: RenderConfig = RenderConfig()
     randomization: RandomizationConfig = RandomizationConfig()

@@ -24,6 +24,16 @@ DEFAULT_POLICY_ID = "default"
 SHIPPED_DEFAULT = Path(__file__).resolve().parents[3] / "checkpoints" / DEFAULT_POLICY_ID
 
 
+def default_policy_id() -> str:
+    """The policy generation uses when a job names none: the shipped default checkpoint if it is in the
+    repository and beat the reference skill in its recorded evaluation, else the reference skill."""
+    record = SHIPPED_DEFAULT / "policy.json"
+    if not (record.is_file() and (SHIPPED_DEFAULT / "model.zip").is_file()):
+        return REFERENCE
+    best = json.loads(record.read_text()).get("best") or {}
+    return DEFAULT_POLICY_ID if best.get("residual_success", 0) > best.get("reference_success", 1) else REFERENCE
+
+
 class PolicyNotFoundError(LookupError):
     """No policy of that id (or it has not finished training)."""
 
