@@ -9,12 +9,14 @@ from typing import Any
 
 import httpx
 import pytest
+from dexfactory.datasets import open as open_dataset
 from dexfactory.jobs.stack import ProcessGroup, api_command, settings_env, sim_env, wait_until_listening, worker_command
 from dexfactory.settings import Settings
+from dexfactory_sdk import Client
 from redis import Redis
 
 from tests.conftest import free_port
-from tests.services.conftest import auth, job_body
+from tests.services.conftest import KEYS, auth, job_body
 
 pytestmark = pytest.mark.slow
 
@@ -50,7 +52,7 @@ def wait_for(client: httpx.Client, job_id: str, timeout_s: float = 240) -> dict[
     raise TimeoutError(f"job {job_id} still {job['state']} after {timeout_s} s: {job['progress']}")
 
 
-def test_a_job_becomes_a_downloadable_dataset(factory: httpx.Client, redis_db: Redis) -> None:
+def test_a_job_becomes_a_downloadable_dataset(factory: httpx.Client, redis_db: Redis, tmp_path: Path) -> None:
     response = factory.post("/jobs", json=job_body(num_trajectories=16, shard_size=4), headers=auth())
     assert response.status_code == 202, response.text
     job = wait_for(factory, response.json()["job_id"])
@@ -78,6 +80,12 @@ def test_a_job_becomes_a_downloadable_dataset(factory: httpx.Client, redis_db: R
     listed = factory.get("/datasets", headers=auth()).json()["items"]
     assert [(d["dataset_id"], d["episodes"]) for d in listed] == [("grasps", 16)]
     assert factory.get("/datasets/grasps", headers=auth("beta")).status_code == 404
+
+    # The SDK downloads the same files (hash-checked) into a folder the dataset reader opens.
+    sdk = Client(str(factory.base_url), KEYS["alpha"])
+    folder = sdk.download_dataset("grasps", tmp_path / "grasps")
+    dataset = open_dataset(folder)
+    assert dataset.num_episodes == 16 and len(dataset.episodes) == 16
 
     # Losing Redis loses no finished work: the record carries the outcome.
     redis_db.flushdb()
