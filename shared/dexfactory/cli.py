@@ -32,12 +32,26 @@ def _check_hand(hand: str) -> str:
 def pictures(
     out: Annotated[Path, typer.Option(help="folder for the PNG files")] = Path("pictures"),
     size: Annotated[int, typer.Option(min=64, max=512, help="tile size, pixels")] = 192,
+    grasps: Annotated[int, typer.Option(min=0, max=12, help="successful grasps in the strip")] = 4,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
 ) -> None:
-    """Write the superquadric contact sheet (ε2 swept from 0.1 to 2, one row per ε1)."""
-    from dexfactory.pictures import save, shape_sweep
+    """Write (a) the superquadric contact sheet (ε2 swept from 0.1 to 2, one row per ε1) and (b) a strip of
+    frames from successful reference grasps on different shapes."""
+    import numpy as np
 
-    path = save(shape_sweep(size=size), out / "superquadric_sweep.png")
-    typer.echo(f"wrote {path}")
+    from dexfactory.config import SimConfig
+    from dexfactory.distributions import ObjectDistribution, SkillDistribution
+    from dexfactory.pictures import grasp_strip, save, shape_sweep, successful_grasps
+    from dexfactory.sim.render import FrameRenderer
+
+    renderer = FrameRenderer(size, size)
+    typer.echo(f"wrote {save(shape_sweep(size=size, renderer=renderer), out / 'superquadric_sweep.png')}")
+    if grasps:
+        rng = np.random.default_rng(seed)
+        shapes, skills = ObjectDistribution().sample(rng, 4 * grasps), SkillDistribution().sample(rng, 4 * grasps)
+        config = SimConfig(render=RenderConfig(width=size, height=size))
+        episodes = successful_grasps(shapes, skills, grasps, config, renderer, seed=seed)
+        typer.echo(f"wrote {save(grasp_strip(episodes), out / 'grasp_strip.png')}")
 
 
 @app.command()

@@ -105,6 +105,8 @@ def _remove_little_finger(spec: mujoco.MjSpec) -> None:
 #: Visual meshes above this many triangles get a decimated copy for rendering. On the CPU (llvmpipe) the
 #: hand's 46k visual triangles cost ~9 ms a frame (≈5 ms decimated); collision geoms keep the originals.
 VISUAL_LOD_FACES = 600
+#: Thin open shells that quadric decimation tears into a cage; rendered as they are.
+KEEP_FULL_DETAIL = frozenset({"forearm_1.obj"})
 
 
 @lru_cache(maxsize=8)
@@ -131,7 +133,7 @@ def use_visual_lod(spec: mujoco.MjSpec, prefix: str, max_faces: int = VISUAL_LOD
         if geom.type != mujoco.mjtGeom.mjGEOM_MESH or geom.group != 2 or not geom.meshname.startswith(prefix):
             continue
         mesh = spec.mesh(geom.meshname)
-        if mesh is None or not mesh.file:
+        if mesh is None or not mesh.file or Path(mesh.file).name in KEEP_FULL_DETAIL:
             continue
         if geom.meshname not in copies:
             lod_mesh = visual_lod_mesh(Path(mesh.file).name, max_faces)
