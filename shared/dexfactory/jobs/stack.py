@@ -83,9 +83,9 @@ class ProcessGroup:
                 argv, env={**os.environ, **env}, cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL, start_new_session=True,  # outlives `make up`; its own signal group
             )  # fmt: skip
-        # The command line as the kernel reports it (a script's shebang puts its interpreter first): what
-        # `stop` checks the pid against.
-        (self.pids / f"{name}.json").write_text(json.dumps({"pid": proc.pid, "argv": _cmdline(proc.pid) or argv}))
+        # The start time identifies the process (a pid may be reused by another once this one is gone).
+        entry = {"pid": proc.pid, "started": _start_time(proc.pid), "argv": argv}
+        (self.pids / f"{name}.json").write_text(json.dumps(entry))
         return proc
 
     def running(self) -> list[str]:
@@ -109,21 +109,23 @@ class ProcessGroup:
         return [p.stem for p in live]
 
 
-def _cmdline(pid: int) -> list[str] | None:
+def _stat(pid: int) -> list[str] | None:
+    """/proc/<pid>/stat fields after the command name (state is [0], start time [19])."""
     try:
-        return [c.decode() for c in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[:-1]]
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
         return None
 
 
+def _start_time(pid: int) -> str | None:
+    fields = _stat(pid)
+    return fields[19] if fields else None
+
+
 def _alive(entry: dict[str, object]) -> bool:
-    """The recorded pid still runs the recorded command (a reused pid is someone else's process)."""
-    pid = int(str(entry["pid"]))
-    try:
-        status = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return status != "Z" and _cmdline(pid) == entry["argv"]
+    """The recorded process still runs: same pid and same start time, and not a zombie."""
+    fields = _stat(int(str(entry["pid"])))
+    return fields is not None and fields[0] != "Z" and fields[19] == entry["started"]
 
 
 def _redis_up(url: str) -> bool:
@@ -160,7 +162,9 @@ def up(workers: int, api_port: int, s3_port: int, redis_url: str, state_dir: Pat
         port = int(redis_url.split(":")[2].split("/")[0])
         group.start("redis", [server, "--port", str(port), "--bind", "127.0.0.1", "--save", ""], {})
         wait_until_listening(port)
-    moto = shutil.which("moto_server") or str(Path(sys.executable).with_name("moto_server"))
+    moto = str(Path(sys.executable).with_name("moto_server"))  # this environment's, not a shim on PATH
+    if not Path(moto).is_file():
+        moto = shutil.which("moto_server") or "moto_server"
     group.start("s3", [moto, "-H", "127.0.0.1", "-p", str(s3_port)], {})
     wait_until_listening(s3_port)
     key = dev_api_key(state_dir)
@@ -196,12 +200,14 @@ def main(argv: list[str] | None = None) -> None:
     start.add_argument("--api-port", type=int, default=8000)
     start.add_argument("--s3-port", type=int, default=9000)
     start.add_argument("--redis-url", default="redis://127.0.0.1:6379/1")
-    sub.add_parser("down", help="stop what `up` started")
+    stop = sub.add_parser("down", help="stop what `up` started")
+    for command in (start, stop):
+        command.add_argument("--state-dir", type=Path, default=STATE_DIR, help="pid files, logs, the dev key")
     args = parser.parse_args(argv)
     if args.command == "up":
-        up(args.workers, args.api_port, args.s3_port, args.redis_url)
+        up(args.workers, args.api_port, args.s3_port, args.redis_url, args.state_dir)
     else:
-        down()
+        down(args.state_dir)
 
 
 if __name__ == "__main__":
