@@ -55,24 +55,3 @@ def proprioception(sim: GraspSimulation) -> NDArray[np.float32]:
     return np.concatenate([p, quat_from_matrix(R), sim.finger_joint_positions(), sim.finger_torques()]).astype(
         np.float32
     )
-
-
-def state_names(sim: GraspSimulation) -> list[str]:
-    """Names of the ``observation.state`` entries, in order."""
-    assert sim.scene is not None
-    m, idx = sim.scene.model, sim.scene.index
-    joints = [m.joint(int(j)).name.removeprefix("hand/") for j in range(m.njnt) if m.joint(j).name.startswith("hand/")][
-        2:
-    ]
-    torques = [f"torque_{n.removeprefix('rh_')}" for n in idx.hand.torque_joints]
-    return [
-        "wrist_x",
-        "wrist_y",
-        "wrist_z",
-        "wrist_qw",
-        "wrist_qx",
-        "wrist_qy",
-        "wrist_qz",
-        *joints,
-        *torques,
-    ]

@@ -301,6 +301,11 @@ class Scene:
     nominal_cam_quat: FloatArray
     nominal_light_pos: FloatArray
     nominal_light_diffuse: FloatArray
+    data: mujoco.MjData = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # One MjData per compiled scene, reused by every episode on it (mj_resetData clears it fully).
+        self.data = mujoco.MjData(self.model)
 
 
 class SceneCache:

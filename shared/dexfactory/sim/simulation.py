@@ -74,7 +74,6 @@ class GraspSimulation:
         self.rest_height_m = 0.0
         self.contact_points_object: FloatArray = np.zeros((0, 3))
         self._force6 = np.zeros(6)
-        self._datas: dict[int, mujoco.MjData] = {}
 
     # ------------------------------------------------------------------ episode lifecycle
     def load(self, shape: ShapeParams) -> Scene:
@@ -88,12 +87,7 @@ class GraspSimulation:
             table_friction=sc.table_friction,
         )
         self.scene = scene
-        key = id(scene.model)
-        if key not in self._datas:
-            if len(self._datas) > 64:
-                self._datas.clear()
-            self._datas[key] = mujoco.MjData(scene.model)
-        self.data = self._datas[key]
+        self.data = scene.data
         return scene
 
     def reset(self, shape: ShapeParams, skill: SkillParams, rng: np.random.Generator) -> ReferenceTrajectory:
