@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 import dexfactory.datasets as datasets
+import duckdb
 import numpy as np
 import pandas as pd
 import pyarrow as pa
@@ -104,6 +105,11 @@ def test_reader_and_torch_dataset(generated: tuple[LocalStore, GenerationSpec, d
     assert float(item["observation.images.left"].max()) <= 1.0
     np.testing.assert_allclose(item["observation.images.left"].permute(1, 2, 0).numpy() * 255, frames[5], atol=1)
     assert tuple(item["action"].shape) == (24,)
+    # The files open directly in DuckDB and pyarrow, no dexfactory needed.
+    root = store.root / "datasets" / "ds"
+    counts = duckdb.sql(f"SELECT count(*), count(DISTINCT episode_index) FROM '{root}/data/*/*.parquet'").fetchall()[0]
+    assert counts == (manifest["counts"]["frames"], 4)
+    assert pq.ParquetDataset(root / "data").read(columns=["action"]).num_rows == manifest["counts"]["frames"]
     with pytest.raises(datasets.DatasetError, match=r"no manifest\.json"):
         datasets.open(store.root / "jobs")
 
