@@ -8,8 +8,10 @@ would rebuild them and cannot share a GL context safely).
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import logging
 import os
+import signal
 
 from dexfactory.jobs.queue import SIM_QUEUE
 from dexfactory.settings import get_settings
@@ -18,6 +20,26 @@ from rq import SimpleWorker
 
 #: Seconds between RQ maintenance passes (RQ's default is 600): how soon a dead worker's shard is requeued.
 MAINTENANCE_INTERVAL_S = 30
+#: Seconds the command listener waits per poll: bounds how long a stopping worker waits for it.
+PUBSUB_POLL_S = 1.0
+
+
+class SimWorker(SimpleWorker):
+    """RQ's SimpleWorker, with a pubsub listener that can be stopped promptly.
+
+    RQ (3.1) listens for worker commands with ``run_in_thread(sleep_time=60)``; redis-py 8's
+    ``PubSubWorkerThread.stop()`` joins that thread without a timeout, and after unsubscribing the thread
+    waits up to ``sleep_time`` for a subscription. A worker asked to stop while busy then took up to 60 s
+    to exit. A 1 s poll bounds that.
+    """
+
+    def subscribe(self) -> None:
+        self.log.info("Worker %s: subscribing to channel %s", self.name, self.pubsub_channel_name)
+        self.pubsub = self.connection.pubsub()
+        self.pubsub.subscribe(**{self.pubsub_channel_name: self.handle_payload})
+        self.pubsub_thread = self.pubsub.run_in_thread(  # type: ignore[assignment]
+            sleep_time=PUBSUB_POLL_S, daemon=True, exception_handler=self._pubsub_exception_handler
+        )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -27,11 +49,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--name", default=None, help="worker name (default: RQ's)")
     args = parser.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack to the log
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     import services.sim_worker.tasks  # noqa: F401  (the simulator is imported before the first shard)
 
     settings = get_settings()
-    worker = SimpleWorker(
+    worker = SimWorker(
         args.queues or [SIM_QUEUE],
         connection=Redis.from_url(settings.redis_url),
         name=args.name,

@@ -1,0 +1,208 @@
+"""Pipeline benchmark: accepted episodes per second through the services, and POST /jobs latency.
+
+    python bench/pipeline.py [--trajectories 16] [--shard-size 4] [--size 64] [--clients 32] [--posts 320]
+
+Starts its own S3 endpoint (moto_server), the API (uvicorn) and sim workers as processes on a dedicated
+Redis DB, and measures, for the same shards (same spec and seed, so the same episodes):
+- the in-process rate: ``run_shard`` for every shard in this process (one core), no services;
+- the rate through the API with 1 sim worker and with 2 (POST to the job's ``succeeded``, finalize included);
+- POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue).
+Prints a summary, then one JSON line: ``scaling_ratio`` = 2-worker / 1-worker rate (target ≥ 1.8 on 2
+cores), ``service_overhead_ratio`` = in-process / 1-worker rate (target ≤ 1.1), ``post_jobs_p50_ms``,
+``post_jobs_p99_ms`` (target p99 < 25 ms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+from dexfactory.datasets.shard import run_shard
+from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.jobs.stack import (
+    ProcessGroup,
+    api_command,
+    settings_env,
+    sim_env,
+    wait_until_listening,
+    worker_command,
+)
+from dexfactory.settings import Settings
+from dexfactory.sim.render import FrameRenderer
+from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.storage import ObjectStore
+from redis import Redis
+from rq import Worker
+
+BENCH_KEY = "bench-key"
+BENCH_DB = "redis://127.0.0.1:6379/14"
+
+
+def log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def job_body(args: argparse.Namespace, dataset_id: str, seed: int | None = None) -> dict[str, Any]:
+    return {
+        "num_trajectories": args.trajectories,
+        "shard_size": args.shard_size,
+        "seed": args.seed if seed is None else seed,
+        "render": {"width": args.size, "height": args.size},
+        "dataset": {"id": dataset_id},
+    }
+
+
+def in_process_rate(spec: GenerationSpec, store: ObjectStore) -> float:
+    """Accepted episodes per second of ``run_shard`` over every shard, one process, reused sim and renderer
+    (as a worker keeps them)."""
+    start = time.perf_counter()
+    sim = GraspSimulation(spec.sim_config)
+    renderer = FrameRenderer(spec.render.width, spec.render.height)
+    accepted = 0
+    for index in range(spec.num_shards):
+        accepted += run_shard(spec, "bench-in-process", index, store, sim=sim, renderer=renderer)["accepted"]
+    return accepted / (time.perf_counter() - start)
+
+
+def wait_for_workers(redis: Redis, count: int, timeout_s: float = 120.0) -> None:
+    """Worker start-up (imports, EGL) is not part of a job's time: wait until they listen."""
+    deadline = time.monotonic() + timeout_s
+    while len(Worker.all(connection=redis)) < count:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{count} worker(s) did not register in {timeout_s} s")
+        time.sleep(0.2)
+
+
+def api_rate(client: httpx.Client, body: dict[str, Any]) -> tuple[float, dict[str, Any]]:
+    start = time.perf_counter()
+    job = client.post("/jobs", json=body).json()
+    while job["state"] not in {"succeeded", "failed", "cancelled"}:
+        time.sleep(0.1)
+        job = client.get(f"/jobs/{job['job_id']}").json()
+    elapsed = time.perf_counter() - start
+    if job["state"] != "succeeded":
+        raise RuntimeError(f"bench job {job['job_id']} {job['state']}: {job['errors']}")
+    return job["progress"]["accepted"] / elapsed, job
+
+
+def post_latencies(base_url: str, clients: int, posts: int, args: argparse.Namespace) -> list[float]:
+    """Seconds per POST /jobs, ``clients`` threads each with its own connection."""
+    latencies: list[float] = []
+    lock = threading.Lock()
+    per_client = posts // clients
+
+    def run(worker: int) -> None:
+        with httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {BENCH_KEY}"}, timeout=30) as c:
+            c.get("/healthz")  # connect first: the latency is the request's, not the TCP handshake's
+            mine = []
+            for i in range(per_client):
+                t = time.perf_counter()
+                response = c.post("/jobs", json={**job_body(args, f"lat-{worker}-{i}"), "num_trajectories": 1})
+                mine.append(time.perf_counter() - t)
+                assert response.status_code == 202, response.text
+            with lock:
+                latencies.extend(mine)
+
+    threads = [threading.Thread(target=run, args=(w,)) for w in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return latencies
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--trajectories", type=int, default=16)
+    parser.add_argument("--shard-size", type=int, default=4)
+    parser.add_argument("--size", type=int, default=64, help="camera image size, pixels")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--clients", type=int, default=32)
+    parser.add_argument("--posts", type=int, default=320)
+    args = parser.parse_args()
+
+    redis = Redis.from_url(BENCH_DB)
+    redis.flushdb()
+    with tempfile.TemporaryDirectory() as tmp:
+        group = ProcessGroup(Path(tmp))
+        try:
+            s3_port, api_port = free_port(), free_port()
+            moto = str(Path(sys.executable).with_name("moto_server"))
+            group.start("s3", [moto, "-H", "127.0.0.1", "-p", str(s3_port)], {})
+            wait_until_listening(s3_port)
+            settings = Settings(
+                store_uri="s3://bench/factory",
+                s3_endpoint=f"127.0.0.1:{s3_port}",
+                redis_url=BENCH_DB,
+                api_keys={BENCH_KEY: "bench"},
+            )
+            env = {**settings_env(settings), **sim_env()}
+            group.start("api", api_command(api_port), env)
+            wait_until_listening(api_port)
+            base_url = f"http://127.0.0.1:{api_port}"
+            client = httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {BENCH_KEY}"}, timeout=30)
+
+            spec = GenerationSpec.model_validate(job_body(args, "in-process"))
+            log(f"{spec.num_trajectories} trajectories in {spec.num_shards} shards, {args.size}x{args.size} images")
+            in_process = in_process_rate(spec, settings.open_store())
+            log(f"in-process: {in_process:.2f} accepted/s")
+
+            rates: dict[int, float] = {}
+            for n in (1, 2):
+                names = [f"sim-{n}-{i}" for i in range(n)]
+                procs = [group.start(name, worker_command("sim"), env) for name in names]
+                wait_for_workers(redis, n)
+                rates[n], job = api_rate(client, job_body(args, f"api-{n}-workers"))
+                log(f"{n} worker(s): {rates[n]:.2f} accepted/s (attempted {job['progress']['attempted']})")
+                for proc in procs:
+                    proc.terminate()
+                for proc in procs:
+                    proc.wait(timeout=60)
+                while Worker.all(connection=redis):  # a stopped worker deregisters itself
+                    time.sleep(0.1)
+
+            latencies = post_latencies(base_url, args.clients, args.posts, args)
+            cuts = statistics.quantiles(latencies, n=100, method="inclusive")
+            p50, p99 = cuts[49] * 1e3, cuts[98] * 1e3
+            log(f"POST /jobs at {args.clients} clients: p50 {p50:.1f} ms, p99 {p99:.1f} ms ({len(latencies)} posts)")
+            client.close()
+        finally:
+            group.stop()
+            redis.flushdb()
+    print(
+        json.dumps(
+            {
+                "trajectories": args.trajectories,
+                "shard_size": args.shard_size,
+                "image_size": args.size,
+                "in_process_accepted_per_s": round(in_process, 3),
+                "api_1_worker_accepted_per_s": round(rates[1], 3),
+                "api_2_workers_accepted_per_s": round(rates[2], 3),
+                "scaling_ratio": round(rates[2] / rates[1], 3),
+                "service_overhead_ratio": round(in_process / rates[1], 3),
+                "post_jobs_clients": args.clients,
+                "post_jobs_p50_ms": round(p50, 2),
+                "post_jobs_p99_ms": round(p99, 2),
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
