@@ -177,10 +177,12 @@ def main() -> None:
                 while Worker.all(connection=redis):  # a stopped worker deregisters itself
                     time.sleep(0.1)
 
+            start = time.perf_counter()
             latencies = post_latencies(base_url, args.clients, args.posts, args)
+            posts_per_s = len(latencies) / (time.perf_counter() - start)
             cuts = statistics.quantiles(latencies, n=100, method="inclusive")
             p50, p99 = cuts[49] * 1e3, cuts[98] * 1e3
-            log(f"POST /jobs at {args.clients} clients: p50 {p50:.1f} ms, p99 {p99:.1f} ms ({len(latencies)} posts)")
+            log(f"POST /jobs at {args.clients} clients: p50 {p50:.1f} ms, p99 {p99:.1f} ms, {posts_per_s:.0f}/s")
             client.close()
         finally:
             group.stop()
@@ -199,6 +201,7 @@ def main() -> None:
                 "post_jobs_clients": args.clients,
                 "post_jobs_p50_ms": round(p50, 2),
                 "post_jobs_p99_ms": round(p99, 2),
+                "post_jobs_per_s": round(posts_per_s, 1),
             }
         )
     )

@@ -44,11 +44,14 @@ def _invalid(field: str, message: str, value: object, where: str = "body") -> Re
     return RequestValidationError([{"loc": (where, field), "msg": message, "type": "value_error", "input": value}])
 
 
-def job_view(ctx: ServiceContext, record: JobRecord) -> Job:
-    """The job as a client sees it: durable record plus live progress (``running`` is derived here)."""
+def job_view(ctx: ServiceContext, record: JobRecord, *, fresh: bool = False) -> Job:
+    """The job as a client sees it: durable record plus live progress (``running`` is derived here).
+    ``fresh``: the job was created by this request, so there is no progress to look up yet."""
     state = record.state
     if state in TERMINAL_STATES and record.progress is not None:
         progress, errors = record.progress, record.errors
+    elif fresh:
+        progress, errors = summarize(record, {}), []
     else:
         states = read_shard_states(ctx.redis, record.job_id) or progress_from_store(ctx.store, record)
         progress, errors = summarize(record, states), record.errors or shard_errors(states)
@@ -213,7 +216,7 @@ def create_job(
             ctx.redis.delete(slot)
         raise
     ctx.metrics.jobs_created.inc()
-    return job_view(ctx, record)
+    return job_view(ctx, record, fresh=True)
 
 
 @router.get("", operation_id="list_jobs", summary="List jobs", responses={401: {"model": ErrorMessage}})
