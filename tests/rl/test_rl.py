@@ -1,5 +1,6 @@
 """Residual RL: the environment, the reward terms, training through the rl queue, generating with it."""
 
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -81,8 +82,8 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
     get_settings.cache_clear()
     try:
         redis = Redis.from_url("redis://127.0.0.1:6379/14")
-        redis.flushdb()
-        queue = Queue("rl", connection=redis)
+        # A queue of its own (not the whole DB), so concurrent test runs never see each other's jobs.
+        queue = Queue(f"rl-test-{uuid.uuid4().hex[:12]}", connection=redis)
         job = queue.enqueue(
             "services.rl_trainer.worker.train_policy", "tiny", TINY.model_dump(mode="json"), job_timeout=600
         )
@@ -115,6 +116,7 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
         assert all(e["policy"] == "tiny" for e in shard["episodes"])
         with pytest.raises(PolicyNotFoundError, match="no policy 'missing'"):
             load_policy(store, "missing")
-        redis.flushdb()
+        job.delete()
+        queue.delete(delete_jobs=True)
     finally:
         get_settings.cache_clear()
