@@ -4,6 +4,7 @@ simulations, renderers and loaded policies (the worker runs tasks in-process, so
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Callable
 from functools import lru_cache
 from typing import TYPE_CHECKING, Generic, TypeVar
 
@@ -50,6 +51,8 @@ class WorkerContext:
         self._sims = _LRU[str, "GraspSimulation"](CACHE_SIZE)
         self._renderers = _LRU[tuple[int, int, bool], "FrameRenderer"](CACHE_SIZE)
         self._policies = _LRU[str, "ResidualPolicy"](CACHE_SIZE)
+        #: Renews the running task's RQ heartbeat; the worker entry point installs it.
+        self.heartbeat: Callable[[], None] = lambda: None
 
     def simulation(self, config: SimConfig) -> GraspSimulation:
         """A simulation for this config, reused across shards (compiled scenes are cached inside it)."""

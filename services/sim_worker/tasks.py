@@ -30,7 +30,12 @@ def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
     spec = record.spec
     try:
         reporter = ShardReporter(
-            ctx.redis, job_id, shard_index, spec.shard_target(shard_index), ctx.settings.progress_ttl_s
+            ctx.redis,
+            job_id,
+            shard_index,
+            spec.shard_target(shard_index),
+            ctx.settings.progress_ttl_s,
+            heartbeat=ctx.heartbeat,
         )
     except JobCancelledError:
         return {"shard_index": shard_index, "skipped": "job cancelled"}

@@ -17,21 +17,41 @@ from dexfactory.jobs.queue import SIM_QUEUE
 from dexfactory.settings import get_settings
 from redis import Redis
 from rq import SimpleWorker
+from rq.job import Job
+
+from services.sim_worker.context import worker_context
 
 #: Seconds between RQ maintenance passes (RQ's default is 600): how soon a dead worker's shard is requeued.
 MAINTENANCE_INTERVAL_S = 30
+#: Seconds a running shard's heartbeat lasts; renewed after every rollout (one rollout takes about a second).
+HEARTBEAT_TTL_S = 120
 #: Seconds the command listener waits per poll: bounds how long a stopping worker waits for it.
 PUBSUB_POLL_S = 1.0
 
 
 class SimWorker(SimpleWorker):
-    """RQ's SimpleWorker, with a pubsub listener that can be stopped promptly.
+    """RQ's SimpleWorker, with heartbeats from the running shard and a listener that stops promptly.
+
+    A SimpleWorker has no monitoring loop to renew a running job's heartbeat, so RQ would give it the whole
+    job timeout (an hour) before a killed worker's shard counts as abandoned. Here the shard's progress
+    callback renews it (``beat``) and the TTL is short: a shard of a dead worker is retried within
+    ``HEARTBEAT_TTL_S`` + one maintenance pass.
 
     RQ (3.1) listens for worker commands with ``run_in_thread(sleep_time=60)``; redis-py 8's
     ``PubSubWorkerThread.stop()`` joins that thread without a timeout, and after unsubscribing the thread
     waits up to ``sleep_time`` for a subscription. A worker asked to stop while busy then took up to 60 s
     to exit. A 1 s poll bounds that.
     """
+
+    def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
+        return HEARTBEAT_TTL_S
+
+    def beat(self) -> None:
+        """Renew the running job's heartbeat (called from the shard's progress callback)."""
+        execution = self.execution
+        job = self.get_current_job()
+        if execution is not None and job is not None:
+            self.maintain_heartbeats(job, execution)
 
     def subscribe(self) -> None:
         self.log.info("Worker %s: subscribing to channel %s", self.name, self.pubsub_channel_name)
@@ -60,6 +80,7 @@ def main(argv: list[str] | None = None) -> None:
         name=args.name,
         maintenance_interval=MAINTENANCE_INTERVAL_S,
     )
+    worker_context().heartbeat = worker.beat
     worker.work(burst=args.burst, logging_level="INFO")
 
 

@@ -119,3 +119,26 @@ def test_progress_survives_losing_redis(client: TestClient, s3_store: S3Store, r
     seen = client.get(f"/jobs/{job['job_id']}", headers=auth()).json()
     assert seen["state"] == "running"
     assert seen["progress"] == {**seen["progress"], "shards_done": 1, "accepted": 4, "attempted": 6, "target": 8}
+
+
+@pytest.mark.slow
+def test_a_running_shard_renews_its_heartbeat(worker_settings: Settings, s3_store: S3Store, redis_db: Redis) -> None:
+    """A SimpleWorker has no monitor renewing heartbeats: the shard's progress callback does, so a killed
+    worker's shard is abandoned after HEARTBEAT_TTL_S, not after the whole job timeout."""
+    from dexfactory.jobs.queue import shard_task_id
+    from rq.job import Job
+
+    from services.sim_worker.context import worker_context
+    from services.sim_worker.worker import HEARTBEAT_TTL_S, SimWorker
+
+    record = make_record(num_trajectories=1, shard_size=1)
+    save_job(s3_store, record)
+    JobQueue(redis_db, worker_settings).submit(record)
+    worker = SimWorker(["sim"], connection=redis_db)
+    assert worker.get_heartbeat_ttl(Job.fetch(shard_task_id(record.job_id, 0), connection=redis_db)) == HEARTBEAT_TTL_S
+    worker_context().heartbeat = worker.beat
+    worker.work(burst=True)
+    shard = Job.fetch(shard_task_id(record.job_id, 0), connection=redis_db)
+    assert shard.started_at is not None and shard.last_heartbeat is not None
+    assert (shard.last_heartbeat - shard.started_at).total_seconds() > 0.2  # renewed after the first rollout
+    assert load_job(s3_store, record.job_id).state == JobState.succeeded

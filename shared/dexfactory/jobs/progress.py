@@ -9,6 +9,7 @@ their record.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from typing import Any, Literal
 
@@ -59,8 +60,18 @@ class ShardReporter:
     """The progress callback of one shard execution: writes its state after each rollout and stops the
     shard (``JobCancelledError``) once its job is cancelled."""
 
-    def __init__(self, redis: Redis, job_id: str, shard_index: int, target: int, ttl_s: int) -> None:
+    def __init__(
+        self,
+        redis: Redis,
+        job_id: str,
+        shard_index: int,
+        target: int,
+        ttl_s: int,
+        heartbeat: Callable[[], None] | None = None,
+    ) -> None:
+        """:param heartbeat: called after each rollout, to tell the queue the shard is still alive."""
         self.redis, self.job_id, self.shard_index, self.ttl_s = redis, job_id, shard_index, ttl_s
+        self.heartbeat = heartbeat
         previous = self.redis.hget(shards_key(job_id), str(shard_index))
         t = time.time()
         if previous is None:
@@ -86,6 +97,8 @@ class ShardReporter:
 
     def __call__(self, progress: ShardProgress) -> None:
         self._write(attempted=progress.attempted, accepted=progress.accepted)
+        if self.heartbeat is not None:
+            self.heartbeat()
 
     def finished(self, record: dict[str, Any]) -> None:
         self._write(status="done", attempted=record["attempted"], accepted=record["accepted"])
