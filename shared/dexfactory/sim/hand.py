@@ -109,7 +109,7 @@ VISUAL_LOD_FACES = 600
 KEEP_FULL_DETAIL = frozenset({"forearm_1.obj"})
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=64)  # one entry per hand mesh file
 def visual_lod_mesh(
     file_name: str, max_faces: int = VISUAL_LOD_FACES
 ) -> tuple[tuple[float, ...], tuple[int, ...]] | None:

@@ -35,11 +35,20 @@ class FrameRenderer:
         self._viewport = mujoco.MjrRect(0, 0, width, height)
         self._rgb = np.zeros((height, width, 3), dtype=np.uint8)
         self.context_builds = 0
+        self.mesh_uploads = 0
 
     def _bind(self, model: mujoco.MjModel) -> None:
         if model is self._model:
             return
         self._gl.make_current()
+        if self._model is not None and self._mjr is not None and _same_assets_but_meshes(self._model, model):
+            # Scenes of different shapes differ only in the object's mesh: upload that (~1 ms) instead of
+            # rebuilding the whole context (~60 ms: every hand mesh and texture).
+            for mesh_id in _changed_meshes(self._model, model):
+                mujoco.mjr_uploadMesh(model, self._mjr, mesh_id)
+            self._model = model
+            self.mesh_uploads += 1
+            return
         self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
         self._scene = mujoco.MjvScene(model, maxgeom=2000)
@@ -68,3 +77,22 @@ class FrameRenderer:
         self._scene = None
         self._model = None
         self._gl.free()
+
+
+def _same_assets_but_meshes(a: mujoco.MjModel, b: mujoco.MjModel) -> bool:
+    """Whether a render context built for ``a`` serves ``b`` once changed mesh vertices are re-uploaded."""
+    return bool(
+        a.ngeom == b.ngeom and a.nmesh == b.nmesh and a.ntex == b.ntex and a.nmat == b.nmat
+        and a.nskin == b.nskin and a.nhfield == b.nhfield and a.nflex == b.nflex
+        and np.array_equal(a.mesh_vertnum, b.mesh_vertnum) and np.array_equal(a.mesh_facenum, b.mesh_facenum)
+        and np.array_equal(a.tex_width, b.tex_width) and np.array_equal(a.tex_height, b.tex_height)
+    )  # fmt: skip
+
+
+def _changed_meshes(a: mujoco.MjModel, b: mujoco.MjModel) -> list[int]:
+    changed = []
+    for i in range(b.nmesh):
+        adr, num = int(b.mesh_vertadr[i]), int(b.mesh_vertnum[i])
+        if not np.array_equal(a.mesh_vert[adr : adr + num], b.mesh_vert[adr : adr + num]):
+            changed.append(i)
+    return changed

@@ -1,0 +1,26 @@
+import mujoco
+import numpy as np
+from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.sim.render import FrameRenderer
+from dexfactory.sim.scene import SceneCache
+
+
+def _scene(cache: SceneCache, shape: ShapeParams):  # type: ignore[no-untyped-def]
+    scene = cache.get(
+        shape, "shadow_hand", timestep_s=0.002, density_kg_m3=150.0, object_friction=1.0, table_friction=0.8
+    )
+    mujoco.mj_forward(scene.model, scene.data)
+    return scene
+
+
+def test_switching_shapes_reuses_the_render_context_and_renders_the_same_pixels() -> None:
+    cache = SceneCache()
+    a = _scene(cache, ShapeParams(0.03, 0.03, 0.08, 1.0, 1.0))
+    b = _scene(cache, ShapeParams(0.05, 0.02, 0.06, 0.2, 1.8))
+    expected_b = FrameRenderer(96, 96).render(b.model, b.data, "closeup")
+    renderer = FrameRenderer(96, 96)
+    expected_a = renderer.render(a.model, a.data, "closeup")
+    np.testing.assert_array_equal(renderer.render(b.model, b.data, "closeup"), expected_b)
+    np.testing.assert_array_equal(renderer.render(a.model, a.data, "closeup"), expected_a)  # and back
+    assert renderer.context_builds == 1 and renderer.mesh_uploads == 2
+    assert np.abs(expected_a.astype(int) - expected_b).max() > 50  # the two shapes do look different
