@@ -49,6 +49,10 @@ def test_lerobot_v3_layout_invariants(generated: tuple[LocalStore, GenerationSpe
     assert info["splits"] == {"train": "0:4"} and info["total_tasks"] == 1
     assert info["features"]["observation.images.left"]["shape"] == [64, 64, 3]
     assert info["features"]["action"]["shape"] == [24] and info["features"]["observation.state"]["dtype"] == "float32"
+    state_names = info["features"]["observation.state"]["names"]
+    assert len(state_names) == 34 and state_names[:3] == ["wrist_x", "wrist_y", "wrist_z"]
+    assert state_names[-5:] == ["torque_FFJ3", "torque_MFJ3", "torque_RFJ3", "torque_LFJ3", "torque_THJ2"]
+    assert info["features"]["action"]["names"][6:8] == ["THJ5", "THJ4"]
 
     frames = pd.concat([pd.read_parquet(p) for p in sorted((root / "data").glob("*/*.parquet"))])
     assert len(frames) == info["total_frames"] == manifest["counts"]["frames"]

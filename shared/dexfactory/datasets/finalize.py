@@ -26,6 +26,7 @@ from dexfactory.datasets.shard import parquet_bytes
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.datasets.stats import aggregate_image_moments, vector_stats
 from dexfactory.datasets.video import CODEC, PIX_FMT
+from dexfactory.sim.observation import feature_names
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 #: Shard-record fields that are not episode metadata (LeRobot's rows carry the length and locations).
@@ -74,28 +75,6 @@ def _features(
     for key in ("frame_index", "episode_index", "index", "task_index"):
         features[key] = {"dtype": "int64", "shape": [1], "names": None}
     return features
-
-
-def feature_names(n_state: int, n_action: int, n_fingers: int, spec: GenerationSpec) -> dict[str, list[str] | None]:
-    from dexfactory.sim.hand import HAND_INFO
-
-    hand = HAND_INFO[spec.scene.hand]
-    tips = [t.removeprefix("rh_").removesuffix("distal") for t in hand.fingertips]
-    action = [
-        "d_wrist_x",
-        "d_wrist_y",
-        "d_wrist_z",
-        "d_wrist_rx",
-        "d_wrist_ry",
-        "d_wrist_rz",
-        *[a.removeprefix("rh_A_") for a in hand.finger_actuators],
-    ]
-    return {
-        "observation.contacts": [f"contact_{t}" for t in tips][:n_fingers],
-        "action": action if len(action) == n_action else None,
-        "observation.state": None,
-        "observation.privileged": None,
-    }
 
 
 def load_manifest(store: ObjectStore, dataset_id: str) -> dict[str, Any] | None:
@@ -265,7 +244,9 @@ def finalize_job(
     put(layout.STATS_PATH, _json(stats), "application/json")
 
     dims = {k: int(np.concatenate(all_vectors[k]).shape[1]) for k in VECTOR_FEATURES if all_vectors[k]}
-    names = feature_names(dims["observation.state"], dims["action"], dims["observation.contacts"], spec)
+    names: dict[str, list[str] | None] = {"observation.privileged": None}
+    for key, values in feature_names(spec.scene.hand).items():
+        names[key] = values if len(values) == dims[key] else None
     info = {
         "codebase_version": "v3.0", "robot_type": f"{spec.scene.hand}_floating_wrist",
         "total_episodes": episode, "total_frames": frame, "total_tasks": len(tasks),

@@ -4,9 +4,12 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from numpy.typing import NDArray
 
+from dexfactory.sim.hand import HAND_INFO, HandVariant, hand_spec
 from dexfactory.sim.simulation import ContactReading, GraspSimulation
 
 FloatArray = NDArray[np.float64]
@@ -55,3 +58,20 @@ def proprioception(sim: GraspSimulation) -> NDArray[np.float32]:
     return np.concatenate([p, quat_from_matrix(R), sim.finger_joint_positions(), sim.finger_torques()]).astype(
         np.float32
     )
+
+
+@lru_cache(maxsize=4)
+def feature_names(hand: HandVariant) -> dict[str, list[str]]:
+    """Names of the entries of ``observation.state``, ``observation.contacts`` and ``action``, in order."""
+    info = HAND_INFO[hand]
+    model = hand_spec(hand).compile()
+    joints = [model.joint(j).name.removeprefix("rh_") for j in range(model.njnt)][2:]  # without WRJ2, WRJ1
+    wrist = ["wrist_x", "wrist_y", "wrist_z", "wrist_qw", "wrist_qx", "wrist_qy", "wrist_qz"]
+    torques = [f"torque_{name.removeprefix('rh_')}" for name in info.torque_joints]
+    tips = [t.removeprefix("rh_").removesuffix("distal") for t in info.fingertips]
+    deltas = ["d_wrist_x", "d_wrist_y", "d_wrist_z", "d_wrist_rx", "d_wrist_ry", "d_wrist_rz"]
+    return {
+        "observation.state": [*wrist, *joints, *torques],
+        "observation.contacts": [f"contact_{t}" for t in tips],
+        "action": [*deltas, *[a.removeprefix("rh_A_") for a in info.finger_actuators]],
+    }
