@@ -7,6 +7,7 @@ COPY pyproject.toml README.md ./
 COPY shared shared
 COPY services services
 COPY sdk sdk
+COPY checkpoints checkpoints
 RUN pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
     && pip install --no-cache-dir -e .
 ENV MUJOCO_GL=egl MENAGERIE_ROOT=/menagerie
