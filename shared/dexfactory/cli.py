@@ -51,6 +51,9 @@ def pictures(
         shapes, skills = ObjectDistribution().sample(rng, 4 * grasps), SkillDistribution().sample(rng, 4 * grasps)
         config = SimConfig(render=RenderConfig(width=size, height=size))
         episodes = successful_grasps(shapes, skills, grasps, config, renderer, seed=seed)
+        if not episodes:
+            typer.echo(f"error: no successful grasp in {len(shapes)} tries; try another --seed", err=True)
+            raise typer.Exit(1)
         typer.echo(f"wrote {save(grasp_strip(episodes), out / 'grasp_strip.png')}")
 
 
@@ -68,7 +71,7 @@ def demo(
 ) -> None:
     """The main job on the embedded default: generate a dataset of successful grasps from the seed's
     distributions into a local folder, then print a summary and write pictures."""
-    from dexfactory.datasets import DatasetTarget, GenerationSpec, job_id_for, run_job
+    from dexfactory.datasets import DatasetTarget, GenerationSpec, job_id_for, layout, run_job
     from dexfactory.datasets import open as open_dataset
     from dexfactory.datasets.finalize import FinalizeError
     from dexfactory.pictures import episode_contact_sheet, save, success_plot
@@ -113,9 +116,7 @@ def demo(
     root = store.root / "datasets" / dataset_id
     ds = open_dataset(root)
     attempts = [
-        a
-        for k in range(spec.num_shards)
-        for a in store.get_json(f"jobs/{job['job_id']}/shards/{k:05d}/shard.json")["attempts"]
+        a for k in range(spec.num_shards) for a in store.get_json(layout.shard_record_key(job["job_id"], k))["attempts"]
     ]
     pictures_dir = store.root / "pictures" / dataset_id
     sheet = save(episode_contact_sheet(ds), pictures_dir / "episodes_first_last.png")

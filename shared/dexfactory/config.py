@@ -87,10 +87,10 @@ class SkillTiming(_Config):
     """Phases of the reference grasp skill, seconds, and the lift height in metres."""
 
     control_hz: float = Field(10.0, gt=0.0, le=100.0)
-    approach_s: float = Field(1.5, gt=0.0)
-    close_s: float = Field(1.0, gt=0.0)
-    lift_s: float = Field(1.0, gt=0.0)
-    hold_s: float = Field(0.8, ge=0.0)
+    approach_s: float = Field(1.5, gt=0.0, le=10.0)
+    close_s: float = Field(1.0, gt=0.0, le=10.0)
+    lift_s: float = Field(1.0, gt=0.0, le=10.0)
+    hold_s: float = Field(0.8, ge=0.0, le=10.0)
     lift_height_m: float = Field(0.12, gt=0.0, le=0.5)
 
 
@@ -119,6 +119,21 @@ class SimConfig(_Config):
             raise ValueError(
                 f"control_hz ({self.timing.control_hz}) must divide the physics rate "
                 f"({1 / self.scene.timestep_s:g} Hz) into a whole number of substeps"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _filter_can_pass(self) -> SimConfig:
+        # An impossible filter would burn every attempt and end as "no accepted episodes".
+        if self.success.lift_height_m >= self.timing.lift_height_m:
+            raise ValueError(
+                f"success.lift_height_m ({self.success.lift_height_m} m) must be below the skill's lift "
+                f"(timing.lift_height_m = {self.timing.lift_height_m} m)"
+            )
+        if self.success.hold_s > self.timing.hold_s + self.timing.lift_s:
+            raise ValueError(
+                f"success.hold_s ({self.success.hold_s} s) is longer than the lift and hold phases "
+                f"({self.timing.lift_s + self.timing.hold_s} s): no episode could pass"
             )
         return self
 

@@ -12,12 +12,12 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from dexfactory.config import RenderConfig
+from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec, run_job
 from dexfactory.datasets.finalize import FinalizeError, finalize_job
 from dexfactory.datasets.shard import run_shard
+from dexfactory.datasets.spec import DEFAULT_TASK
 from dexfactory.datasets.video import frame_count
-from dexfactory.distributions import Constant, ObjectDistribution
 from dexfactory.storage import LocalStore, ObjectStore
 
 SMALL = RenderConfig(width=64, height=64)
@@ -28,7 +28,7 @@ def spec(n: int = 4, shard_size: int = 2, dataset: str = "ds", **kw: Any) -> Gen
         num_trajectories=n,
         shard_size=shard_size,
         render=SMALL,
-        seed=7,
+        seed=kw.pop("seed", 7),
         dataset=DatasetTarget(id=dataset, append=kw.pop("append", False)),
         **kw,
     )
@@ -126,7 +126,7 @@ def test_one_and_two_shards_give_the_same_episodes(tmp_path: Path) -> None:
     a, b = datasets.open(one.root / "datasets/ds"), datasets.open(two.root / "datasets/ds")
     for feature in ("observation.state", "action", "observation.contacts", "observation.privileged"):
         np.testing.assert_array_equal(a.arrays(feature), b.arrays(feature), err_msg=feature)
-    cols = ["shape.a1", "shape.eps1", "skill.elevation_deg", "seed", "verdict.lift_height_m", "slot"]
+    cols = ["shape.a1", "shape.eps1", "skill.elevation_deg", "seed", "verdict.lift_height_m", "slot", "attempt"]
     pd.testing.assert_frame_equal(a.episodes[cols], b.episodes[cols])
     for k in range(2):  # videos are encoded per shard: same frames up to lossy compression
         diff = np.abs(a.episode_frames(k).astype(int) - b.episode_frames(k).astype(int))
@@ -183,27 +183,47 @@ def test_append_adds_episodes_without_rewriting(tmp_path: Path) -> None:
     before = {k: store.get_bytes(f"datasets/grow/{k}") for k in first["files"] if k.startswith(("data/", "videos/"))}
     with pytest.raises(FinalizeError, match=r"already exists; set dataset\.append=true"):
         run_job(spec(n=1, shard_size=1, dataset="grow").model_copy(update={"seed": 8}), store)
-    second = run_job(spec(n=1, shard_size=1, dataset="grow", append=True).model_copy(update={"seed": 8}), store)
+    other_task = "Pick up the object."
+    second = run_job(spec(n=1, shard_size=1, dataset="grow", append=True, seed=8, task=other_task), store)
     assert second["counts"]["episodes"] == 3 and len(second["jobs"]) == 2
     for key, data in before.items():
         assert store.get_bytes(f"datasets/grow/{key}") == data
     ds = datasets.open(store.root / "datasets/grow")
     assert ds.episodes["episode_index"].tolist() == [0, 1, 2]
     assert ds.episodes["job_id"].nunique() == 2
+    tasks = pd.read_parquet(store.root / "datasets/grow/meta/tasks.parquet")
+    assert tasks.index.tolist() == [DEFAULT_TASK, other_task] and tasks["task_index"].tolist() == [0, 1]
+    frames = ds.frames()
+    assert set(frames[frames["episode_index"] < 2]["task_index"]) == {0}
+    assert set(frames[frames["episode_index"] == 2]["task_index"]) == {1}
+    assert (
+        len(ds.arrays("action"))
+        == json.loads((store.root / "datasets/grow/meta/stats.json").read_text())["timestamp"]["count"][0]
+    )  # stats cover the whole dataset, old episodes included
+    bigger = spec(n=1, shard_size=1, dataset="grow", append=True, seed=9).model_copy(
+        update={"render": RenderConfig(width=96, height=96)}
+    )
+    with pytest.raises(FinalizeError, match=r"differ in .*image_size"):
+        run_job(bigger, store)
+
+
+def test_an_interrupted_append_is_not_read_as_the_dataset(tmp_path: Path) -> None:
+    store = LocalStore(tmp_path)
+    run_job(spec(n=1, shard_size=1, dataset="half"), store)
+    info = store.get_json("datasets/half/meta/info.json")
+    store.put_json("datasets/half/meta/info.json", {**info, "total_episodes": 2})  # what a crashed append leaves
+    with pytest.raises(datasets.DatasetError, match="append to this dataset is in progress or was interrupted"):
+        datasets.open(store.root / "datasets/half")
 
 
 def test_rejected_episodes_are_kept_apart_when_asked(tmp_path: Path) -> None:
-    hard = ObjectDistribution(
-        a1=Constant(value=0.02), a2=Constant(value=0.02), eps1=Constant(value=2.0), eps2=Constant(value=2.0)
-    )
     store = LocalStore(tmp_path)
-    s = spec(n=1, shard_size=1, object_distribution=hard, keep_rejected=True, max_attempts_per_trajectory=3)
-    try:
-        run_job(s, store)
-    except FinalizeError as exc:  # no attempt succeeded at all: the accepted dataset is empty
-        assert "no accepted episodes" in str(exc)
-    rejected = datasets.open(store.root / "datasets/ds-rejected")
-    assert rejected.manifest["kind"] == "rejected"
+    too_heavy = SceneConfig(object_density_kg_m3=5000.0)  # kilograms: the hand cannot lift it
+    s = spec(n=1, shard_size=1, scene=too_heavy, keep_rejected=True, max_attempts_per_trajectory=2)
+    with pytest.raises(FinalizeError, match="no accepted episodes"):
+        run_job(s, store)  # nothing accepted ...
+    rejected = datasets.open(store.root / "datasets/ds-rejected")  # ... but the failures are kept
+    assert rejected.manifest["kind"] == "rejected" and rejected.num_episodes == 2
     assert not rejected.episodes["verdict.success"].any()
     assert rejected.episodes["verdict.reason"].str.len().gt(0).all()
 

@@ -113,7 +113,7 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
             max_attempts_per_trajectory=2,
         )
         shard = run_shard(spec, "job-p", 0, store, policy=policy)
-        assert all(e["policy"] == "tiny" for e in shard["episodes"])
+        assert shard["episodes"] and all(e["policy"] == "tiny" for e in shard["episodes"])
         with pytest.raises(PolicyNotFoundError, match="no policy 'missing'"):
             load_policy(store, "missing")
         job.delete()

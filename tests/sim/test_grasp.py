@@ -90,3 +90,8 @@ def test_residual_is_bounded_and_checked() -> None:
         rollout(sim, BOX, TOP_DOWN, seed=0, grasp_skill=GraspSkill(_Constant(np.zeros(3))))
     ep = rollout(sim, BOX, TOP_DOWN, seed=0, grasp_skill=GraspSkill(_Constant(np.full(24, 0.5))))
     np.testing.assert_allclose(ep.residual, 0.5)
+    ep = rollout(sim, BOX, TOP_DOWN, seed=0, grasp_skill=GraspSkill(_Constant(np.full(24, 7.0))))
+    np.testing.assert_allclose(ep.residual, 1.0)  # recorded as applied: clipped
+    assert sim.scene is not None
+    ctrl = sim.scene.model.actuator_ctrlrange[sim.scene.index.finger_actuators]
+    assert np.all(ep.action[:, 6:] <= ctrl[:, 1] + 1e-6) and np.all(ep.action[:, 6:] >= ctrl[:, 0] - 1e-6)

@@ -9,7 +9,6 @@ written, is what makes a dataset (or its new version) exist.
 from __future__ import annotations
 
 import hashlib
-import io
 import subprocess
 from datetime import UTC, datetime
 from pathlib import Path
@@ -18,11 +17,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 import dexfactory
 from dexfactory.datasets import layout
-from dexfactory.datasets.shard import parquet_bytes
+from dexfactory.datasets.arrow import parquet_bytes, read_parquet_bytes, vectors
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.datasets.stats import aggregate_image_moments, vector_stats
 from dexfactory.datasets.video import CODEC, PIX_FMT
@@ -31,7 +29,9 @@ from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 #: Shard-record fields that are not episode metadata (LeRobot's rows carry the length and locations).
 _SHARD_LOCAL = {"image_moments", "length", "from_frame"}
+#: Features whose statistics come from the data files (images come from per-episode moments).
 VECTOR_FEATURES = ("observation.state", "observation.contacts", "observation.privileged", "action")
+STATS_FEATURES = (*VECTOR_FEATURES, "timestamp")
 
 
 class FinalizeError(RuntimeError):
@@ -113,11 +113,18 @@ def finalize_job(
 
     fps = int(records[0]["fps"])
     cameras = list(records[0]["cameras"])
-    if old is not None and (old["info"]["fps"] != fps or sorted(old["cameras"]) != sorted(cameras)):
-        raise FinalizeError(
-            f"cannot append to {dataset_id!r}: fps/cameras differ ({old['info']['fps']} Hz, "
-            f"{old['cameras']}) from this job ({fps} Hz, {cameras})"
-        )
+    # What every episode of a dataset must share: the same features, shapes and frame rate.
+    signature = {"fps": fps, "cameras": sorted(cameras), "hand": spec.scene.hand,
+                 "image_size": list(records[0]["image_size"]) if cameras else None}  # fmt: skip
+    if old is not None and old.get("signature") != signature:
+        differ = {k: (old.get("signature", {}).get(k), v) for k, v in signature.items()
+                  if old.get("signature", {}).get(k) != v}  # fmt: skip
+        raise FinalizeError(f"cannot append to {dataset_id!r}: (dataset, this job) differ in {differ}")
+    # Task indices stay stable across appends: a new task string is added at the end.
+    tasks = list(old["tasks"]) if old else []
+    if spec.task not in tasks:
+        tasks.append(spec.task)
+    task_index = tasks.index(spec.task)
     files: dict[str, dict[str, Any]] = dict(old["files"]) if old else {}
     episode0 = old["info"]["total_episodes"] if old else 0
     frame0 = old["info"]["total_frames"] if old else 0
@@ -130,7 +137,7 @@ def finalize_job(
 
     episode_rows: list[dict[str, Any]] = []
     ours: list[dict[str, Any]] = []
-    vectors: dict[str, list[np.ndarray]] = {k: [] for k in VECTOR_FEATURES}
+    columns: dict[str, list[np.ndarray]] = {k: [] for k in STATS_FEATURES}
     moments: dict[str, list[dict[str, list[float]]]] = {c: [] for c in cameras}
     episode, frame, data_file = episode0, frame0, data_file0
     attempted = accepted_count = rejected_count = 0
@@ -141,7 +148,7 @@ def finalize_job(
         chosen = [(k, e) for k, e in enumerate(rec["episodes"]) if e["accepted"] == accepted]
         if not chosen:
             continue
-        table = pq.read_table(io.BytesIO(store.get_bytes(layout.shard_data_key(job_id, rec["shard_index"]))))
+        table = read_parquet_bytes(store.get_bytes(layout.shard_data_key(job_id, rec["shard_index"])))
         local = table.column("episode_index").to_numpy()
         keep_local = np.array([k for k, _ in chosen])
         table = table.filter(pa.array(np.isin(local, keep_local)))
@@ -158,14 +165,17 @@ def finalize_job(
             "index",
             pa.array(np.arange(frame, frame + n_rows, dtype=np.int64)),
         )
+        table = table.set_column(
+            table.schema.get_field_index("task_index"), "task_index", pa.array(np.full(n_rows, task_index, np.int64))
+        )
         chunk, file_index = layout.chunk_file(data_file)
         put(
             layout.DATA_PATH.format(chunk_index=chunk, file_index=file_index),
             parquet_bytes(table),
             "application/vnd.apache.parquet",
         )
-        for key in VECTOR_FEATURES:
-            vectors[key].append(np.asarray(table.column(key).combine_chunks().flatten()).reshape(n_rows, -1))
+        for key in STATS_FEATURES:
+            columns[key].append(vectors(table, key))
         for camera in cameras:
             src = layout.shard_video_key(job_id, rec["shard_index"], camera)
             dst = layout.VIDEO_PATH.format(video_key=layout.image_key(camera), chunk_index=chunk, file_index=file_index)
@@ -219,31 +229,25 @@ def finalize_job(
             parquet_bytes(pa.Table.from_pylist(ours)),
             "application/vnd.apache.parquet",
         )
-    tasks = sorted({*(old["tasks"] if old else []), spec.task})
     tasks_df = pd.DataFrame({"task_index": np.arange(len(tasks), dtype=np.int64)}, index=pd.Index(tasks, name="task"))
     put(layout.TASKS_PATH, parquet_bytes(pa.Table.from_pandas(tasks_df)), "application/vnd.apache.parquet")
 
     # Statistics over the whole dataset: earlier data files are read back (cheap: arrays only); image
     # statistics combine the per-episode moments kept in the manifest.
-    all_vectors = {k: v for k, v in vectors.items()}
     if old is not None:
         for n in range(data_file0):
             chunk, fi = layout.chunk_file(n)
-            t = pq.read_table(
-                io.BytesIO(store.get_bytes(prefix + layout.DATA_PATH.format(chunk_index=chunk, file_index=fi)))
-            )
-            for key in VECTOR_FEATURES:
-                all_vectors[key].append(np.asarray(t.column(key).combine_chunks().flatten()).reshape(t.num_rows, -1))
+            t = read_parquet_bytes(store.get_bytes(prefix + layout.DATA_PATH.format(chunk_index=chunk, file_index=fi)))
+            for key in STATS_FEATURES:
+                columns[key].append(vectors(t, key))
     all_moments = {c: [*(old["image_moments"][c] if old else []), *moments[c]] for c in cameras}
-    stats: dict[str, Any] = {k: vector_stats(np.concatenate(v)) for k, v in all_vectors.items() if v}
-    ts = np.concatenate([np.arange(r["length"]) for r in episode_rows]) / fps if episode_rows else np.zeros(1)
-    stats["timestamp"] = vector_stats(ts.reshape(-1, 1))
+    stats: dict[str, Any] = {k: vector_stats(np.concatenate(v)) for k, v in columns.items() if v}
     for camera in cameras:
         if all_moments[camera]:
             stats[layout.image_key(camera)] = aggregate_image_moments(all_moments[camera])
     put(layout.STATS_PATH, _json(stats), "application/json")
 
-    dims = {k: int(np.concatenate(all_vectors[k]).shape[1]) for k in VECTOR_FEATURES if all_vectors[k]}
+    dims = {k: int(columns[k][0].shape[1]) for k in VECTOR_FEATURES if columns[k]}
     names: dict[str, list[str] | None] = {"observation.privileged": None}
     for key, values in feature_names(spec.scene.hand).items():
         names[key] = values if len(values) == dims[key] else None
@@ -281,6 +285,7 @@ def finalize_job(
         "yield": sum(j["accepted"] for j in jobs) / max(1, sum(j["attempted"] for j in jobs)),
         "policies": sorted({j["policy"] for j in jobs}),
         "cameras": cameras,
+        "signature": signature,
         "tasks": tasks,
         "jobs": jobs,
         "image_moments": all_moments,

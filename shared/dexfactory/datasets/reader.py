@@ -21,6 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dexfactory.datasets import layout, video
+from dexfactory.datasets.arrow import vectors
 from dexfactory.storage.base import sha256_file
 
 
@@ -53,7 +54,10 @@ def _fetch_s3(uri: str) -> Path:
                 continue
             store.get_file(key_prefix + key, target)
             if sha256_file(target) != meta["sha256"]:
-                raise DatasetError(f"{uri}: {key} does not match its manifest hash; the upload may be corrupt")
+                raise DatasetError(
+                    f"{uri}: {key} does not match its manifest hash: an append is in progress or was interrupted, "
+                    "or the object is corrupt; open it again once the job has finished"
+                )
         (local / layout.MANIFEST_PATH).write_bytes(manifest)
     return local
 
@@ -70,7 +74,14 @@ class GraspDataset:
                 "(a job that is still running has no manifest yet)"
             )
         self.manifest: dict[str, Any] = json.loads(manifest.read_text())
-        self.info: dict[str, Any] = json.loads((self.root / layout.INFO_PATH).read_text())
+        # The manifest is the truth: metadata rewritten by an unfinished append must not be read as the dataset.
+        info_path = self.root / layout.INFO_PATH
+        if sha256_file(info_path) != self.manifest["files"][layout.INFO_PATH]["sha256"]:
+            raise DatasetError(
+                f"{self.root}: {layout.INFO_PATH} does not match the manifest: an append to this dataset is in "
+                "progress or was interrupted; let it finish (or re-run that job) and open it again"
+            )
+        self.info: dict[str, Any] = json.loads(info_path.read_text())
         self.fps = int(self.info["fps"])
         self.cameras: list[str] = list(self.manifest["cameras"])
 
@@ -88,12 +99,16 @@ class GraspDataset:
     def episodes(self) -> pd.DataFrame:
         """One row per episode: LeRobot's episode index and file locations joined with our metadata
         (skill parameters, shape, randomization, seed, success measurements, policy)."""
-        lerobot = pd.concat([pd.read_parquet(p) for p in sorted((self.root / "meta/episodes").glob("*/*.parquet"))])
-        ours = pd.concat([pd.read_parquet(p) for p in sorted((self.root / "meta/dexfactory").glob("*.parquet"))])
+        lerobot = pd.concat([pd.read_parquet(p) for p in self._listed("meta/episodes/")])
+        ours = pd.concat([pd.read_parquet(p) for p in self._listed("meta/dexfactory/")])
         return lerobot.merge(ours, on="episode_index", how="left").sort_values("episode_index").reset_index(drop=True)
 
+    def _listed(self, prefix: str) -> list[Path]:
+        """Files of the manifest under a prefix, in order (never a file an unfinished job left behind)."""
+        return [self.root / key for key in sorted(self.manifest["files"]) if key.startswith(prefix)]
+
     def data_files(self) -> list[Path]:
-        return sorted((self.root / "data").glob("*/*.parquet"))
+        return [p for p in self._listed("data/") if p.suffix == ".parquet"]
 
     def table(self, columns: list[str] | None = None) -> pa.Table:
         """All frames as one pyarrow Table (vectors are fixed-size lists)."""
@@ -105,8 +120,7 @@ class GraspDataset:
 
     def arrays(self, feature: str) -> np.ndarray:
         """One vector feature for every frame as an (N, D) float32 array."""
-        col = self.table([feature]).column(feature).combine_chunks()
-        return np.asarray(col.flatten(), dtype=np.float32).reshape(len(col), -1)
+        return vectors(self.table([feature]), feature)
 
     def video_path(self, camera: str, episode_index: int) -> tuple[Path, int, int]:
         """(mp4 file, first frame, end frame) of an episode's video."""

@@ -9,7 +9,6 @@ record and is simply run again; a shard that has a record is never run twice.
 from __future__ import annotations
 
 import hashlib
-import io
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -18,11 +17,11 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from dexfactory.datasets import layout, video
+from dexfactory.datasets.arrow import parquet_bytes, vector_column
 from dexfactory.datasets.spec import GenerationSpec
-from dexfactory.sim.render import FrameRenderer
+from dexfactory.sim.render import FrameRenderer, renderer_for
 from dexfactory.sim.rollout import Episode, rollout
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.grasp_skill import GraspSkill, ResidualPolicy
@@ -50,20 +49,6 @@ def slot_seed_sequence(job_seed: int, slot: int) -> np.random.SeedSequence:
     order of workers.
     """
     return np.random.SeedSequence(entropy=job_seed, spawn_key=(slot,))
-
-
-def vector_column(values: np.ndarray) -> pa.FixedSizeListArray:
-    """(N, D) float32 → fixed_size_list<float32>[D], the type LeRobot's loader casts vectors to."""
-    values = np.ascontiguousarray(values, dtype=np.float32)
-    flat = pa.array(values.reshape(-1), type=pa.float32())
-    # pa.list_ names the child "item", as Hugging Face datasets' Sequence(length=D) does.
-    return pa.FixedSizeListArray.from_arrays(flat, type=pa.list_(pa.float32(), values.shape[1]))
-
-
-def parquet_bytes(table: pa.Table) -> bytes:
-    sink = io.BytesIO()
-    pq.write_table(table, sink, compression="snappy")
-    return sink.getvalue()
 
 
 def image_moments(frames: np.ndarray) -> dict[str, list[float]]:
@@ -144,23 +129,23 @@ def generate_shard(
     accepted or its attempt budget is spent."""
     config = spec.sim_config
     sim = sim or GraspSimulation(config)
-    if renderer is None and config.render.enabled:
-        renderer = FrameRenderer(config.render.width, config.render.height, shadows=config.render.shadows)
+    renderer = renderer or renderer_for(config.render)
     skill = GraspSkill(policy)
     out = ShardEpisodes(shard_index, spec.shard_target(shard_index), [], [], [])
     first_slot = shard_index * spec.shard_size
     for slot in range(first_slot, first_slot + out.target):
         rng = np.random.default_rng(slot_seed_sequence(spec.seed, slot))
-        for _ in range(spec.max_attempts_per_trajectory):
+        for attempt in range(spec.max_attempts_per_trajectory):  # counted per slot: independent of sharding
             shape = spec.object_distribution.sample(rng, 1)[0]
             z = spec.skill_distribution.sample(rng, 1)[0]
             ep_seed = int(rng.integers(0, 2**31 - 1))
             ep = rollout(sim, shape, z, ep_seed, grasp_skill=skill, renderer=renderer)
-            out.attempts.append({"slot": slot, "shape": shape.to_dict(), "skill": z.to_dict(), "seed": ep_seed,
+            out.attempts.append({"slot": slot, "attempt": attempt, "shape": shape.to_dict(), "skill": z.to_dict(),
+                                 "seed": ep_seed,
                                  "success": ep.success, "reason": ep.verdict.reason})  # fmt: skip
             if ep.success or spec.keep_rejected:
                 out.kept.append(ep)
-                out.meta.append(episode_metadata(ep, slot, out.attempted - 1, ep.success, spec.policy))
+                out.meta.append(episode_metadata(ep, slot, attempt, ep.success, spec.policy))
             if progress is not None:
                 progress(ShardProgress(shard_index, out.attempted, out.accepted, out.target))
             if ep.success:

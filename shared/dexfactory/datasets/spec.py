@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import re
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from dexfactory.config import (
     RandomizationConfig,
@@ -21,6 +21,8 @@ from dexfactory.rl.checkpoints import default_policy_id
 #: Largest job one request may ask for; the API can lower it through its settings.
 MAX_TRAJECTORIES = 100_000
 DATASET_ID = r"^[a-z0-9][a-z0-9_\-]{0,62}$"
+#: Frames a shard holds in memory before encoding (decoded RGB); keeps one request from exhausting a worker.
+MAX_SHARD_FRAMES_GB = 4.0
 DEFAULT_TASK = "Grasp the object on the table and lift it."
 
 
@@ -74,6 +76,21 @@ class GenerationSpec(BaseModel):
             raise ValueError("render width and height must be even (H.264 video)")
         if abs(self.timing.control_hz - round(self.timing.control_hz)) > 1e-9:
             raise ValueError("timing.control_hz must be a whole number: it is the dataset's frame rate (fps)")
+        try:
+            config = self.sim_config  # its own checks (whole substeps, a filter that can pass) apply here
+        except ValidationError as exc:
+            raise ValueError("; ".join(str(e["msg"]).removeprefix("Value error, ") for e in exc.errors())) from None
+        if config.render.enabled:
+            t = config.timing
+            steps = round((t.approach_s + t.close_s + t.lift_s + t.hold_s) * t.control_hz)
+            frame_bytes = config.render.width * config.render.height * 3 * len(config.render.cameras)
+            kept = self.shard_size * (self.max_attempts_per_trajectory if self.keep_rejected else 1)
+            gb = kept * steps * frame_bytes / 1e9
+            if gb > MAX_SHARD_FRAMES_GB:
+                raise ValueError(
+                    f"a shard would hold up to {gb:.1f} GB of frames in memory (limit {MAX_SHARD_FRAMES_GB} GB): "
+                    "lower shard_size, the image size or the number of cameras"
+                )
         return self
 
     @property

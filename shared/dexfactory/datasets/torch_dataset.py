@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch
 from torch.utils.data import Dataset
 
 from dexfactory.datasets import layout
+from dexfactory.datasets.arrow import vectors
 from dexfactory.datasets.reader import EpisodeFrameCache, GraspDataset
 
 
@@ -26,13 +26,9 @@ class BCFrameDataset(Dataset[dict[str, Any]]):
         self.dataset, self.cameras = dataset, cameras
         table = dataset.table(["observation.state", "observation.contacts", "action", "episode_index", "frame_index"])
 
-        def vectors(name: str) -> np.ndarray:
-            col = table.column(name).combine_chunks()
-            return np.array(col.flatten(), dtype=np.float32).reshape(len(col), -1)
-
-        self.state = torch.from_numpy(vectors("observation.state"))
-        self.contacts = torch.from_numpy(vectors("observation.contacts"))
-        self.action = torch.from_numpy(vectors("action"))
+        self.state = torch.from_numpy(vectors(table, "observation.state"))
+        self.contacts = torch.from_numpy(vectors(table, "observation.contacts"))
+        self.action = torch.from_numpy(vectors(table, "action"))
         self.episode_index = table.column("episode_index").to_numpy()
         self.frame_index = table.column("frame_index").to_numpy()
         self._frames = EpisodeFrameCache(dataset, cache_episodes)

@@ -8,16 +8,16 @@ to the id ``default`` when the store has none of that name.
 
 from __future__ import annotations
 
-import hashlib
 import json
-import shutil
+import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, sha256_file
 
 REFERENCE = "reference"
 DEFAULT_POLICY_ID = "default"
@@ -82,12 +82,18 @@ def fetch_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[Path, d
     local = _cache_dir() / f"{sha}.zip"
     if not local.is_file():
         assert store is not None
-        tmp = local.with_suffix(".part")
-        store.get_file(record["checkpoint"]["key"], tmp)
-        if hashlib.sha256(tmp.read_bytes()).hexdigest() != sha:
+        local.parent.mkdir(parents=True, exist_ok=True)
+        # A private temporary name: workers on one host may fetch the same checkpoint at once.
+        fd, name = tempfile.mkstemp(dir=local.parent, prefix=f".{sha[:12]}-", suffix=".part")
+        os.close(fd)
+        tmp = Path(name)
+        try:
+            store.get_file(record["checkpoint"]["key"], tmp)
+            if sha256_file(tmp) != sha:
+                raise PolicyNotFoundError(f"policy {policy_id!r}: checkpoint does not match its SHA-256")
+            os.replace(tmp, local)
+        finally:
             tmp.unlink(missing_ok=True)
-            raise PolicyNotFoundError(f"policy {policy_id!r}: checkpoint does not match its SHA-256")
-        shutil.move(tmp, local)
     return local, record
 
 

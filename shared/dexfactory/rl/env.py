@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from dexfactory.config import RenderConfig, SimConfig
+from dexfactory.rl.evaluation import sim_config
 from dexfactory.rl.reward import RewardWeights, r_dist, r_force, r_pick
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.sim.observation import privileged_state
@@ -31,13 +31,7 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def __init__(self, spec: TrainingSpec | None = None, weights: RewardWeights | None = None) -> None:
         self.training = spec or TrainingSpec()
         self.weights = weights or RewardWeights()
-        config = SimConfig(
-            scene=self.training.scene,
-            randomization=self.training.randomization,
-            timing=self.training.timing,
-            success=self.training.success,
-            render=RenderConfig(enabled=False),
-        )
+        config = sim_config(self.training)
         self.sim = GraspSimulation(config)
         # One reset to learn the sizes of this hand variant's observation and action.
         from dexfactory.geometry.superquadric import ShapeParams

@@ -12,8 +12,9 @@ MAX_TIMESTEPS = 50_000_000
 
 
 class PPOParams(BaseModel):
-    """PPO hyperparameters (Schulman et al. 2017; stable-baselines3 names). Defaults from NOTES.md's first
-    measurement: [256, 256] MLP, 2048 steps per update, batch 256, lr 3e-4, small initial noise."""
+    """PPO hyperparameters (Schulman et al. 2017; stable-baselines3 names). Defaults follow NOTES.md's first
+    measurement: [256, 256] MLP, 2048 steps per update (``n_steps`` is per environment: 1024 × 2 envs),
+    batch 256, lr 3e-4, and a small initial action noise (std e^-1.6 ≈ 0.2 of the bounds)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 

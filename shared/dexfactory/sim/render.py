@@ -1,15 +1,21 @@
 """Offscreen RGB rendering that survives model changes.
 
-One OpenGL context for the process (EGL or OSMesa through ``MUJOCO_GL``); the MuJoCo render context is
-rebuilt only when the scene model changes (a new shape), so consecutive episodes on cached scenes pay
-nothing. Shadows and reflections are off unless asked for: on the CPU they cost ~30x.
+Each renderer owns one OpenGL context (EGL or OSMesa through ``MUJOCO_GL``) and one MuJoCo render
+context. Scenes of different shapes differ only in the object mesh, so switching scenes re-uploads that
+mesh (~1 ms) instead of rebuilding the render context. Shadows and reflections are off unless asked
+for: on the CPU they cost ~30x.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from dexfactory.config import RenderConfig
 
 MAX_SIZE = 1024
 
@@ -59,6 +65,7 @@ class FrameRenderer:
 
     def render(self, model: mujoco.MjModel, data: mujoco.MjData, camera: int | str) -> NDArray[np.uint8]:
         """An (H, W, 3) uint8 image from a fixed camera (id or name). Returns a new array."""
+        self._gl.make_current()  # another renderer in this process may have made its context current
         self._bind(model)
         assert self._scene is not None and self._mjr is not None
         cam_id = camera if isinstance(camera, int) else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
@@ -96,3 +103,10 @@ def _changed_meshes(a: mujoco.MjModel, b: mujoco.MjModel) -> list[int]:
         if not np.array_equal(a.mesh_vert[adr : adr + num], b.mesh_vert[adr : adr + num]):
             changed.append(i)
     return changed
+
+
+def renderer_for(render: RenderConfig) -> FrameRenderer | None:
+    """The renderer a render config asks for (None when rendering is off)."""
+    if not render.enabled:
+        return None
+    return FrameRenderer(render.width, render.height, shadows=render.shadows)

@@ -33,7 +33,6 @@ class Episode:
     seed: int
     draw: RandomizationDraw
     verdict: SuccessVerdict
-    control_hz: float
     state: NDArray[np.float32]  # (T, S) observation.state: proprioception
     contacts: NDArray[np.float32]  # (T, n_fingers) binarized fingertip contacts
     action: NDArray[np.float32]  # (T, 6 + n_q) observable action
@@ -86,7 +85,7 @@ def rollout(
             frames[cam][t] = renderer.render(sim.scene.model, sim.data, sim.scene.index.cameras[cam])
         command, residual = grasp_skill.command(trajectory, t, priv if grasp_skill.policy else None)
         actions.append(np.concatenate([
-            command.p - p_meas, rotvec_from_matrix(command.R @ R_meas.T), command.q,
+            command.p - p_meas, rotvec_from_matrix(command.R @ R_meas.T), sim.clip_finger_targets(command.q),
         ]).astype(np.float32))  # fmt: skip
         residuals.append(residual.astype(np.float32))
         sim.step(command)
@@ -102,7 +101,6 @@ def rollout(
         seed=seed,
         draw=sim.draw,
         verdict=verdict,
-        control_hz=hz,
         state=np.stack(states),
         contacts=np.stack(contacts),
         action=np.stack(actions),

@@ -223,7 +223,6 @@ class SceneIndex:
     wrist_actuators: NDArray[np.int64]
     torque_dofs: NDArray[np.int64]
     hand_joint_qpos: NDArray[np.int64]  # qpos addresses of all hand joints
-    grasp_site: int
     cameras: dict[str, int]
     lights: tuple[int, int]
     object_materials: NDArray[np.int64]
@@ -275,7 +274,6 @@ class SceneIndex:
             wrist_actuators=np.array([actuator(n) for n in hand.wrist_actuators]),
             torque_dofs=np.array([int(model.jnt_dofadr[joint(n)]) for n in hand.torque_joints]),
             hand_joint_qpos=np.array([int(model.jnt_qposadr[j]) for j in hand_joints]),
-            grasp_site=lookup(mujoco.mjtObj.mjOBJ_SITE, "grasp_site"),
             cameras={n: int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, n)) for n in CAMERA_NAMES},
             lights=(
                 int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_LIGHT, "key")),

@@ -43,8 +43,6 @@ class ContactReading:
 
     touching: NDArray[np.bool_]  # (n_fingers,)
     force: FloatArray  # (n_fingers, 3) summed contact force each fingertip applies to the object
-    n_object_contacts: int  # all contacts of the object with the hand (not the table)
-    table_contact: bool  # object touches the table
 
     @property
     def force_direction(self) -> FloatArray:
@@ -185,8 +183,6 @@ class GraspSimulation:
         n = idx.hand.n_fingers
         touching = np.zeros(n, dtype=bool)
         force = np.zeros((n, 3))
-        hand_contacts = 0
-        table = False
         ncon = d.ncon
         if ncon:
             geoms = d.contact.geom[:ncon]
@@ -194,12 +190,8 @@ class GraspSimulation:
             for i in np.nonzero((geoms[:, 0] == obj) | (geoms[:, 1] == obj))[0]:
                 g1, g2 = int(geoms[i, 0]), int(geoms[i, 1])
                 other = g2 if g1 == obj else g1
-                if other == idx.table_geom:
-                    table = True
-                    continue
                 if not idx.hand_geom[other]:
                     continue
-                hand_contacts += 1
                 tip = int(idx.geom_fingertip[other])
                 if tip < 0:
                     continue
@@ -209,7 +201,7 @@ class GraspSimulation:
                 f_world = frame.T @ self._force6[:3]
                 # The force acts on geom2 along the contact normal (which points from geom1 to geom2).
                 force[tip] += f_world if g2 == obj else -f_world
-        return ContactReading(touching=touching, force=force, n_object_contacts=hand_contacts, table_contact=table)
+        return ContactReading(touching=touching, force=force)
 
     # ------------------------------------------------------------------ internals
     def _set_wrist(self, R: FloatArray, p: FloatArray, *, teleport: bool) -> None:
@@ -223,12 +215,17 @@ class GraspSimulation:
             d.qpos[idx.wrist_qpos + 3 : idx.wrist_qpos + 7] = q
             d.qvel[idx.wrist_dof : idx.wrist_dof + 6] = 0.0
 
+    def clip_finger_targets(self, q: FloatArray) -> FloatArray:
+        """Finger targets limited to the actuators' control ranges (what the hand is actually sent)."""
+        assert self.scene is not None
+        m, acts = self.scene.model, self.scene.index.finger_actuators
+        result: FloatArray = np.clip(q, m.actuator_ctrlrange[acts, 0], m.actuator_ctrlrange[acts, 1])
+        return result
+
     def _set_fingers(self, q: FloatArray, *, teleport: bool) -> None:
         assert self.scene is not None and self.data is not None
-        m, d, idx = self.scene.model, self.data, self.scene.index
-        acts = idx.finger_actuators
-        lo, hi = m.actuator_ctrlrange[acts, 0], m.actuator_ctrlrange[acts, 1]
-        d.ctrl[acts] = np.clip(q, lo, hi)
+        d, idx = self.data, self.scene.index
+        d.ctrl[idx.finger_actuators] = self.clip_finger_targets(q)
         d.ctrl[idx.wrist_actuators] = 0.0
         if teleport:
             self._teleport_fingers()

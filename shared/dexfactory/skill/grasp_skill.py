@@ -71,4 +71,5 @@ class GraspSkill:
         action = np.asarray(self.policy.residual(privileged_state), dtype=np.float64).reshape(-1)
         if action.shape != (n,):
             raise ValueError(f"residual policy returned {action.shape[0]} values, the skill needs {n}")
+        action = np.clip(action, -1.0, 1.0)  # what is applied, so what is recorded
         return apply_residual(reference, action, self.bounds), action

@@ -34,6 +34,12 @@ class LocalStore(ObjectStore):
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, target)
+            # The rename itself must reach the disk before a later "written last" marker does.
+            dir_fd = os.open(target.parent, os.O_RDONLY)
+            try:
+                os.fsync(dir_fd)
+            finally:
+                os.close(dir_fd)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
@@ -73,7 +79,9 @@ class LocalStore(ObjectStore):
 
     def list(self, prefix: str = "") -> Iterator[str]:
         keys = []
-        for dirpath, _, files in os.walk(self.root):
+        # Walk only the folder the prefix names (its directory part), not the whole store.
+        start = self.root / prefix.rpartition("/")[0] if "/" in prefix else self.root
+        for dirpath, _, files in os.walk(start):
             for name in files:
                 if name.startswith(_TMP_PREFIX):
                     continue

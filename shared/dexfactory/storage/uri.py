@@ -32,14 +32,15 @@ def s3_settings_from_env(bucket: str, prefix: str) -> S3Settings:
     )
 
 
-def open_store(uri: str | Path) -> ObjectStore:
-    """The store a URI names. Local folders are created if missing."""
+def open_store(uri: str | Path, s3: S3Settings | None = None) -> ObjectStore:
+    """The store a URI names. Local folders are created if missing. For s3:// URIs, ``s3`` (endpoint,
+    credentials) is used when given, else the DEXFACTORY_S3_* environment."""
     text = str(uri)
     parsed = urlparse(text)
     if parsed.scheme == "s3":
         if not parsed.netloc:
             raise ValueError(f"{text!r}: an S3 URI looks like s3://bucket/prefix")
-        return S3Store(s3_settings_from_env(parsed.netloc, parsed.path.strip("/")))
+        return S3Store(s3 or s3_settings_from_env(parsed.netloc, parsed.path.strip("/")))
     if parsed.scheme == "file":
         return LocalStore(Path(parsed.path))
     if parsed.scheme and len(parsed.scheme) > 1:
