@@ -145,10 +145,7 @@ def train_residual(
     hand: Annotated[str, typer.Option(callback=_check_hand, help="shadow_hand or shadow_lite")] = "shadow_hand",
 ) -> None:
     """Train a residual PPO policy locally (no services), with a progress bar; checkpoints go to the store."""
-    import json
-    import shutil
 
-    from dexfactory.rl.checkpoints import fetch_checkpoint
     from dexfactory.rl.spec import TrainingSpec
     from dexfactory.storage import LocalStore
     from services.rl_trainer.trainer import train
@@ -184,12 +181,44 @@ def train_residual(
     typer.echo(f"record   {store.root / 'policies' / policy_id / 'policy.json'}")
     typer.echo(f"curve    {store.root / 'policies' / policy_id / 'learning_curve.png'}")
     if export is not None:
-        path, record = fetch_checkpoint(store, policy_id)
-        export.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(path, export / "model.zip")
-        shutil.copyfile(store.root / "policies" / policy_id / "learning_curve.png", export / "learning_curve.png")
-        (export / "policy.json").write_text(json.dumps(record, indent=2))
-        typer.echo(f"exported {export}")
+        export_policy(policy_id=policy_id, store_dir=store_dir, out=export)
+
+
+@app.command("export-policy")
+def export_policy(
+    policy_id: Annotated[str, typer.Option(help="id of the policy in the store")],
+    store_dir: Annotated[Path, typer.Option("--store", help="object store folder")] = Path("data"),
+    out: Annotated[Path, typer.Option(help="folder to write model.zip, policy.json, learning_curve.png")] = Path(
+        "checkpoints/default"
+    ),
+) -> None:
+    """Copy a policy's best checkpoint so far (by held-out success) and its record out of the store, e.g. to
+    ship it as checkpoints/default. Works on a finished run and on one still training or stopped."""
+    import json
+
+    from dexfactory.rl.checkpoints import policy_record_key
+    from dexfactory.storage import LocalStore
+    from dexfactory.storage.base import ObjectNotFoundError
+
+    store = LocalStore(store_dir)
+    try:
+        record = store.get_json(policy_record_key(policy_id))
+    except ObjectNotFoundError:
+        raise typer.BadParameter(f"no policy {policy_id!r} in {store.root}") from None
+    best = record.get("best")
+    if not best:
+        raise typer.BadParameter(f"policy {policy_id!r} has no evaluated checkpoint yet")
+    out.mkdir(parents=True, exist_ok=True)
+    store.get_file(best["checkpoint"]["key"], out / "model.zip")
+    store.get_file(f"policies/{policy_id}/learning_curve.png", out / "learning_curve.png")
+    if record.get("status") != "succeeded":
+        record["note"] = f"exported while {record.get('status')}: best of {record.get('timesteps_done')} timesteps"
+    record["checkpoint"] = best["checkpoint"]
+    (out / "policy.json").write_text(json.dumps(record, indent=2))
+    typer.echo(
+        f"exported {policy_id} at {best['timesteps']} steps (residual {best['residual_success']:.0%}, "
+        f"reference {best['reference_success']:.0%}) to {out}"
+    )
 
 
 if __name__ == "__main__":
