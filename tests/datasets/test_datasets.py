@@ -29,6 +29,7 @@ def spec(n: int = 4, shard_size: int = 2, dataset: str = "ds", **kw: Any) -> Gen
         shard_size=shard_size,
         render=SMALL,
         seed=kw.pop("seed", 7),
+        policy=kw.pop("policy", "reference"),  # these tests are about the files, not the shipped policy
         dataset=DatasetTarget(id=dataset, append=kw.pop("append", False)),
         **kw,
     )
@@ -237,3 +238,15 @@ def test_s3_dataset_opens_through_the_reader(
     ds = datasets.open(f"{s3_store.uri}/datasets/remote")
     assert ds.num_episodes == 1 and ds.manifest["files"] == manifest["files"]
     assert ds.torch()[0]["observation.images.left"].shape[0] == 3
+
+
+def test_jobs_default_to_the_shipped_policy_only_when_it_beats_the_reference() -> None:
+    from dexfactory.rl.checkpoints import SHIPPED_DEFAULT, default_policy_id
+
+    assert GenerationSpec().policy == default_policy_id()
+    if (SHIPPED_DEFAULT / "policy.json").is_file():
+        best = json.loads((SHIPPED_DEFAULT / "policy.json").read_text())["best"]
+        beats = best["residual_success"] > best["reference_success"]
+        assert default_policy_id() == ("default" if beats else "reference")
+    else:
+        assert default_policy_id() == "reference"
