@@ -4,9 +4,11 @@ describes every field)."""
 from __future__ import annotations
 
 import hashlib
+import os
+import tempfile
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any
 
 import httpx
@@ -99,20 +101,32 @@ class Client:
 
     def download_dataset(self, dataset_id: str, target: str | Path) -> Path:
         """Download every file into ``target`` (LeRobot v3.0 layout), checking each SHA-256; files already
-        there with the right hash are kept. ``dexfactory.datasets.open(target)`` reads the result."""
+        there with the right hash are kept. ``dexfactory.datasets.open(target)`` reads the result.
+
+        Each file is written under a temporary name and renamed into place once complete and checked, so an
+        interrupted or corrupt download never leaves a partial file under its real name. A path the server
+        names outside ``target`` (absolute, or with ``..``) is refused with ``ValueError``."""
         root = Path(target)
         for file in self.dataset_files(dataset_id):
-            path = root / file["path"]
+            path = _inside(root, file["path"])
             if file["sha256"] and path.is_file() and _sha256(path) == file["sha256"]:
                 continue
             path.parent.mkdir(parents=True, exist_ok=True)
-            with httpx.stream("GET", file["url"], timeout=self._http.timeout) as response:
-                response.raise_for_status()
-                with path.open("wb") as out:
+            fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+            part = Path(name)
+            try:
+                with (
+                    os.fdopen(fd, "wb") as out,
+                    httpx.stream("GET", file["url"], timeout=self._http.timeout) as response,
+                ):
+                    response.raise_for_status()
                     for chunk in response.iter_bytes():
                         out.write(chunk)
-            if file["sha256"] and _sha256(path) != file["sha256"]:
-                raise OSError(f"{file['path']}: downloaded bytes do not match the manifest's SHA-256")
+                if file["sha256"] and _sha256(part) != file["sha256"]:
+                    raise OSError(f"{file['path']}: downloaded bytes do not match the manifest's SHA-256")
+                os.replace(part, path)
+            finally:
+                part.unlink(missing_ok=True)
         return root
 
     # Policies
@@ -134,6 +148,23 @@ class Client:
             cursor = page.get("next_cursor")
             if not cursor:
                 return
+
+
+def _inside(root: Path, relative: str) -> Path:
+    """``root / relative`` for a server-given relative POSIX path that stays inside ``root``."""
+    parts = PurePosixPath(relative).parts
+    if (
+        not parts
+        or PurePosixPath(relative).is_absolute()
+        or PureWindowsPath(relative).drive
+        or "\\" in relative
+        or any(part in {"..", "."} for part in parts)
+    ):
+        raise ValueError(f"refusing dataset file path {relative!r}: not a relative path inside the dataset")
+    path = root.joinpath(*parts)
+    if not path.resolve().is_relative_to(root.resolve()):  # e.g. through a symlink already in target
+        raise ValueError(f"refusing dataset file path {relative!r}: it leads outside {root}")
+    return path
 
 
 def _sha256(path: Path) -> str:

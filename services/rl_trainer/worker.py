@@ -1,7 +1,8 @@
 """The ``rl`` queue's job: train a residual policy named by the API (``POST /policies``).
 
 The API enqueues ``services.rl_trainer.worker.train_policy`` by its dotted path, so it never imports torch.
-Run a worker with ``rq worker rl --url $DEXFACTORY_REDIS_URL`` (or ``python -m services.rl_trainer``).
+Its worker is the sim worker's entry point on the ``rl`` queue, ``python -m services.sim_worker --queue rl``
+(what ``make up`` and deploy/docker-compose.yml run): it renews the job's heartbeat while training runs.
 """
 
 from __future__ import annotations

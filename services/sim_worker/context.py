@@ -28,8 +28,10 @@ V = TypeVar("V")
 
 
 class _LRU(Generic[K, V]):
-    def __init__(self, size: int) -> None:
-        self.size, self._items = size, OrderedDict[K, V]()
+    """A small least-recently-used cache; ``on_evict`` releases what falls out (a renderer's GL context)."""
+
+    def __init__(self, size: int, on_evict: Callable[[V], None] | None = None) -> None:
+        self.size, self.on_evict, self._items = size, on_evict, OrderedDict[K, V]()
 
     def get(self, key: K) -> V | None:
         if key in self._items:
@@ -38,9 +40,16 @@ class _LRU(Generic[K, V]):
 
     def put(self, key: K, value: V) -> V:
         self._items[key] = value
+        self._items.move_to_end(key)
         while len(self._items) > self.size:
-            self._items.popitem(last=False)
+            _, evicted = self._items.popitem(last=False)
+            if self.on_evict is not None:
+                self.on_evict(evicted)
         return value
+
+
+def _close_renderer(renderer: FrameRenderer) -> None:
+    renderer.close()
 
 
 class WorkerContext:
@@ -49,10 +58,8 @@ class WorkerContext:
         self.store: ObjectStore = settings.open_store()
         self.redis = Redis.from_url(settings.redis_url)
         self._sims = _LRU[str, "GraspSimulation"](CACHE_SIZE)
-        self._renderers = _LRU[tuple[int, int, bool], "FrameRenderer"](CACHE_SIZE)
+        self._renderers = _LRU[tuple[int, int, bool], "FrameRenderer"](CACHE_SIZE, on_evict=_close_renderer)
         self._policies = _LRU[str, "ResidualPolicy"](CACHE_SIZE)
-        #: Renews the running task's RQ heartbeat; the worker entry point installs it.
-        self.heartbeat: Callable[[], None] = lambda: None
 
     def simulation(self, config: SimConfig) -> GraspSimulation:
         """A simulation for this config, reused across shards (compiled scenes are cached inside it)."""

@@ -5,17 +5,30 @@ from __future__ import annotations
 from typing import Any
 
 from dexfactory.datasets import layout
+from dexfactory.datasets.embedded import rejected_dataset_id
 from dexfactory.datasets.finalize import FinalizeError, finalize_job
 from dexfactory.datasets.shard import run_shard
 from dexfactory.jobs.progress import (
     JobCancelledError,
     ShardReporter,
+    ShardState,
+    mark_finalizing,
     progress_from_store,
     read_shard_states,
     shard_errors,
     summarize,
+    transition_lock,
 )
-from dexfactory.jobs.record import JobRecord, JobResult, JobState, load_job, now, save_job
+from dexfactory.jobs.record import (
+    TERMINAL_STATES,
+    JobRecord,
+    JobResult,
+    JobState,
+    load_job,
+    now,
+    save_job,
+)
+from rq import get_current_job
 
 from services.sim_worker.context import worker_context
 
@@ -25,8 +38,8 @@ def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
     so a retry or a duplicate delivery never duplicates episodes. Exceptions propagate so RQ retries."""
     ctx = worker_context()
     record = load_job(ctx.store, job_id)
-    if record.state == JobState.cancelled:
-        return {"shard_index": shard_index, "skipped": "job cancelled"}
+    if record.state in TERMINAL_STATES:  # cancelled, or failed before it could be queued completely
+        return {"shard_index": shard_index, "skipped": f"job {record.state.value}"}
     spec = record.spec
     try:
         reporter = ShardReporter(
@@ -35,7 +48,6 @@ def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
             shard_index,
             spec.shard_target(shard_index),
             ctx.settings.progress_ttl_s,
-            heartbeat=ctx.heartbeat,
         )
     except JobCancelledError:
         return {"shard_index": shard_index, "skipped": "job cancelled"}
@@ -61,26 +73,60 @@ def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
 
 
 def finalize_task(job_id: str) -> dict[str, Any]:
-    """Merge a job's shards into its dataset (runs after every shard succeeded or used up its retries)."""
+    """Merge a job's shards into its dataset (runs after every shard succeeded or used up its retries).
+
+    Every way out ends the record: a ``FinalizeError`` fails the job with its message; any other error
+    (the store or Redis failing) fails it too on the last try, then propagates so RQ records it (an earlier
+    try leaves the record queued for the retry)."""
     ctx = worker_context()
     record = load_job(ctx.store, job_id)
-    if record.state in {JobState.cancelled, JobState.succeeded}:
+    if record.state in TERMINAL_STATES:
         return {"job_id": job_id, "state": record.state.value}
-    states = read_shard_states(ctx.redis, job_id) or progress_from_store(ctx.store, record)
-    missing = [i for i in range(record.spec.num_shards) if not ctx.store.exists(layout.shard_record_key(job_id, i))]
-    if missing:
-        errors = shard_errors(states) or [f"shards {missing} did not finish"]
-        return _end(record, JobState.failed, states, errors=errors)
-    # One finalize at a time per dataset: two jobs appending to the same dataset must not interleave.
-    lock = ctx.redis.lock(f"dexfactory:lock:dataset:{record.store_dataset_id}", timeout=ctx.settings.finalize_timeout_s)
-    with lock:
-        try:
-            manifest = finalize_job(record.spec, job_id, ctx.store, dataset_id=record.store_dataset_id)
-            rejected_id = _finalize_rejected(record)
-        except FinalizeError as exc:
-            return _end(record, JobState.failed, states, errors=[str(exc)])
-        _write_dataset_marker(record, manifest)
-    job = next(j for j in manifest["jobs"] if j["job_id"] == job_id)
+    states: dict[int, ShardState] = {}
+    try:
+        states = read_shard_states(ctx.redis, job_id) or progress_from_store(ctx.store, record)
+        missing = [i for i in range(record.spec.num_shards) if not ctx.store.exists(layout.shard_record_key(job_id, i))]
+        if missing:
+            errors = shard_errors(states) or [f"shards {missing} did not finish"]
+            return _end(record, JobState.failed, states, errors=errors)
+        # One finalize at a time per dataset: two jobs appending to the same dataset must not interleave.
+        lock = ctx.redis.lock(
+            f"dexfactory:lock:dataset:{record.store_dataset_id}", timeout=ctx.settings.finalize_timeout_s
+        )
+        with lock:
+            if not _claim(record):  # cancelled before finalize could start: the cancel stands
+                return {"job_id": job_id, "state": JobState.cancelled.value}
+            return _merge(record, states)
+    except Exception as exc:
+        current = get_current_job()
+        if current is None or not current.retries_left:
+            _end(record, JobState.failed, states, errors=[f"finalize failed: {type(exc).__name__}: {exc}"[:2000]])
+        raise
+
+
+def _claim(record: JobRecord) -> bool:
+    """Mark the job as finalizing, unless it was cancelled first (the transition lock orders the two)."""
+    ctx = worker_context()
+    with transition_lock(ctx.redis, record.job_id):
+        if load_job(ctx.store, record.job_id).state == JobState.cancelled:
+            return False
+        mark_finalizing(ctx.redis, record.job_id, ctx.settings.finalize_timeout_s)
+        return True
+
+
+def _merge(record: JobRecord, states: dict[int, ShardState]) -> dict[str, Any]:
+    """Write the rejected dataset (with ``keep_rejected``) and then the dataset, and end the record.
+
+    Rejected first: they are kept even when no episode was accepted (the accepted finalize then fails the
+    job with "no accepted episodes")."""
+    ctx = worker_context()
+    try:
+        rejected_id = _finalize_rejected(record)
+        manifest = finalize_job(record.spec, record.job_id, ctx.store, dataset_id=record.store_dataset_id)
+    except FinalizeError as exc:
+        return _end(record, JobState.failed, states, errors=[str(exc)])
+    _write_dataset_marker(record, record.spec.dataset.id, manifest)
+    job = next(j for j in manifest["jobs"] if j["job_id"] == record.job_id)
     result = JobResult(
         dataset_id=record.spec.dataset.id,
         rejected_dataset_id=rejected_id,
@@ -92,31 +138,33 @@ def finalize_task(job_id: str) -> dict[str, Any]:
 
 
 def _finalize_rejected(record: JobRecord) -> str | None:
-    """With ``keep_rejected``, the rejected episodes go to ``<dataset>-rejected`` (as in the embedded run)."""
+    """With ``keep_rejected``, the rejected episodes go to ``<dataset>-rejected`` (as in the embedded run),
+    a dataset of the tenant's like any other (the API reserves the suffix, so the id is never a user's)."""
     ctx = worker_context()
     if not record.spec.keep_rejected:
         return None
     shards = [ctx.store.get_json(layout.shard_record_key(record.job_id, i)) for i in range(record.spec.num_shards)]
     if not any(not e["accepted"] for s in shards for e in s["episodes"]):
         return None
-    dataset_id = f"{record.spec.dataset.id}-rejected"
-    finalize_job(
+    dataset_id = rejected_dataset_id(record.spec.dataset.id)
+    manifest = finalize_job(
         record.spec,
         record.job_id,
         ctx.store,
         accepted=False,
         dataset_id=layout.tenant_dataset_id(record.tenant, dataset_id),
     )
+    _write_dataset_marker(record, dataset_id, manifest)
     return dataset_id
 
 
-def _write_dataset_marker(record: JobRecord, manifest: dict[str, Any]) -> None:
-    """The tenant's index entry for the dataset: what GET /datasets lists without reading manifests."""
+def _write_dataset_marker(record: JobRecord, dataset_id: str, manifest: dict[str, Any]) -> None:
+    """The tenant's index entry for a dataset: what GET /datasets lists without reading manifests."""
     ctx = worker_context()
     ctx.store.put_json(
-        layout.tenant_marker_key(record.tenant, "datasets", record.spec.dataset.id),
+        layout.tenant_marker_key(record.tenant, "datasets", dataset_id),
         {
-            "dataset_id": record.spec.dataset.id,
+            "dataset_id": dataset_id,
             "episodes": manifest["info"]["total_episodes"],
             "frames": manifest["info"]["total_frames"],
             "yield": manifest["yield"],
@@ -127,10 +175,10 @@ def _write_dataset_marker(record: JobRecord, manifest: dict[str, Any]) -> None:
     )
 
 
-def _end(record: JobRecord, state: JobState, states: Any, **changes: Any) -> dict[str, Any]:
+def _end(record: JobRecord, state: JobState, states: dict[int, ShardState], **changes: Any) -> dict[str, Any]:
     ctx = worker_context()
     latest = load_job(ctx.store, record.job_id)
-    if latest.state == JobState.cancelled:  # cancelled while finalizing: the cancel stands
+    if latest.state in TERMINAL_STATES:  # cancelled before finalize started: the cancel stands
         return {"job_id": record.job_id, "state": latest.state.value}
     save_job(ctx.store, latest.with_state(state, progress=summarize(latest, states), **changes))
     return {"job_id": record.job_id, "state": state.value, "at": now().isoformat()}

@@ -12,30 +12,34 @@ import faulthandler
 import logging
 import os
 import signal
+import threading
 
 from dexfactory.jobs.queue import SIM_QUEUE
 from dexfactory.settings import get_settings
 from redis import Redis
-from rq import SimpleWorker
+from rq import Queue, SimpleWorker
+from rq.executions import Execution
 from rq.job import Job
 
-from services.sim_worker.context import worker_context
-
-#: Seconds between RQ maintenance passes (RQ's default is 600): how soon a dead worker's shard is requeued.
+#: Seconds between RQ maintenance passes (RQ's default is 600): how soon a dead worker's job is requeued.
 MAINTENANCE_INTERVAL_S = 30
-#: Seconds a running shard's heartbeat lasts; renewed after every rollout (one rollout takes about a second).
+#: Seconds a running job's heartbeat lasts: a killed worker's job counts as abandoned this long after.
 HEARTBEAT_TTL_S = 120
+#: Seconds between the heartbeats the worker sends while a job runs (well inside ``HEARTBEAT_TTL_S``).
+HEARTBEAT_INTERVAL_S = 30
 #: Seconds the command listener waits per poll: bounds how long a stopping worker waits for it.
 PUBSUB_POLL_S = 1.0
 
 
 class SimWorker(SimpleWorker):
-    """RQ's SimpleWorker, with heartbeats from the running shard and a listener that stops promptly.
+    """RQ's SimpleWorker, with heartbeats while a job runs and a listener that stops promptly.
 
     A SimpleWorker has no monitoring loop to renew a running job's heartbeat, so RQ would give it the whole
-    job timeout (an hour) before a killed worker's shard counts as abandoned. Here the shard's progress
-    callback renews it (``beat``) and the TTL is short: a shard of a dead worker is retried within
-    ``HEARTBEAT_TTL_S`` + one maintenance pass.
+    job timeout (an hour for a shard, a week for training) before a killed worker's job counts as
+    abandoned. Here a thread of the worker renews it every ``HEARTBEAT_INTERVAL_S`` while the job runs,
+    whatever the job does (rollouts, a long finalize, a shard's video encode and upload, PPO training on the
+    ``rl`` queue), and the TTL is short: the job of a dead worker (the thread dies with it) is retried within
+    ``HEARTBEAT_TTL_S`` + one maintenance pass. A job that hangs is still bounded by its RQ timeout.
 
     RQ (3.1) listens for worker commands with ``run_in_thread(sleep_time=60)``; redis-py 8's
     ``PubSubWorkerThread.stop()`` joins that thread without a timeout, and after unsubscribing the thread
@@ -46,12 +50,24 @@ class SimWorker(SimpleWorker):
     def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
         return HEARTBEAT_TTL_S
 
-    def beat(self) -> None:
-        """Renew the running job's heartbeat (called from the shard's progress callback)."""
-        execution = self.execution
-        job = self.get_current_job()
-        if execution is not None and job is not None:
-            self.maintain_heartbeats(job, execution)
+    def perform_job(self, job: Job, queue: Queue, execution: Execution) -> bool:
+        stop = threading.Event()
+        beats = threading.Thread(
+            target=self._beat_until, args=(stop, job, execution), name=f"heartbeat-{job.id}", daemon=True
+        )
+        beats.start()
+        try:
+            return super().perform_job(job, queue, execution)
+        finally:
+            stop.set()
+            beats.join()
+
+    def _beat_until(self, stop: threading.Event, job: Job, execution: Execution) -> None:
+        while not stop.wait(HEARTBEAT_INTERVAL_S):
+            try:
+                self.maintain_heartbeats(job, execution)
+            except Exception:  # a Redis hiccup: the next beat (or the job itself) will tell
+                self.log.warning("Worker %s: heartbeat of job %s failed", self.name, job.id, exc_info=True)
 
     def subscribe(self) -> None:
         self.log.info("Worker %s: subscribing to channel %s", self.name, self.pubsub_channel_name)
@@ -80,7 +96,6 @@ def main(argv: list[str] | None = None) -> None:
         name=args.name,
         maintenance_interval=MAINTENANCE_INTERVAL_S,
     )
-    worker_context().heartbeat = worker.beat
     worker.work(burst=args.burst, logging_level="INFO")
 
 

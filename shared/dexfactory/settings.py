@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import re
 from functools import lru_cache
-from pathlib import Path
 from urllib.parse import urlparse
 
 from pydantic import Field, SecretStr, field_validator
@@ -19,8 +18,8 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from dexfactory.datasets.spec import MAX_TRAJECTORIES
 from dexfactory.storage.base import ObjectStore
-from dexfactory.storage.local import LocalStore
 from dexfactory.storage.s3 import S3Settings, S3Store
+from dexfactory.storage.uri import open_store
 
 #: Tenant names become object-key segments (datasets/<tenant>/<dataset_id>/…), so they are key-safe.
 TENANT_PATTERN = r"^[a-z0-9][a-z0-9_\-]{0,62}$"
@@ -47,7 +46,10 @@ class Settings(BaseSettings):
     finalize_timeout_s: int = Field(1_800, ge=10)
     rl_timeout_s: int = Field(7 * 24 * 3_600, ge=60)
     presign_expiry_s: int = Field(3_600, ge=60, le=7 * 24 * 3_600)
-    idempotency_ttl_s: int = Field(24 * 3_600, ge=60)
+    idempotency_ttl_s: int = Field(24 * 3_600, ge=60, description="how long an Idempotency-Key names its job")
+    idempotency_claim_ttl_s: int = Field(
+        60, ge=1, description="how long a key stays taken by a request that has not saved its job record yet"
+    )
     progress_ttl_s: int = Field(7 * 24 * 3_600, ge=60, description="how long Redis keeps a job's live progress")
 
     @field_validator("api_keys")
@@ -74,15 +76,12 @@ class Settings(BaseSettings):
         )
 
     def open_store(self) -> ObjectStore:
-        """The object store these settings name (a local folder is created if missing)."""
-        parsed = urlparse(self.store_uri)
-        if parsed.scheme == "s3":
+        """The object store these settings name (a local folder is created if missing). URIs are read by
+        ``dexfactory.storage.uri.open_store``; an s3:// one gets the endpoint and credentials of these
+        settings rather than the environment's."""
+        if urlparse(self.store_uri).scheme == "s3":
             return S3Store(self.s3_settings())
-        if parsed.scheme == "file":
-            return LocalStore(Path(parsed.path))
-        if parsed.scheme and len(parsed.scheme) > 1:
-            raise ValueError(f"store_uri {self.store_uri!r}: use a local path, file:///path or s3://bucket/prefix")
-        return LocalStore(Path(self.store_uri))
+        return open_store(self.store_uri)
 
 
 @lru_cache(maxsize=1)

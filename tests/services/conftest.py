@@ -4,7 +4,8 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from dexfactory.settings import Settings
+from dexfactory.jobs.stack import settings_env
+from dexfactory.settings import Settings, get_settings
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
@@ -59,3 +60,17 @@ def client(settings: Settings) -> Iterator[TestClient]:
 
     with TestClient(create_app(settings)) as test_client:
         yield test_client
+
+
+@pytest.fixture
+def worker_settings(settings: Settings, monkeypatch: pytest.MonkeyPatch) -> Iterator[Settings]:
+    """The settings an in-process worker reads from its environment, as a deployed one would."""
+    from services.sim_worker.context import worker_context
+
+    for name, value in settings_env(settings).items():
+        monkeypatch.setenv(name, value)
+    get_settings.cache_clear()
+    worker_context.cache_clear()
+    yield settings
+    get_settings.cache_clear()
+    worker_context.cache_clear()

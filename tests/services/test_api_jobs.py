@@ -4,11 +4,13 @@ and Idempotency-Key do to the record in the store and the entries on the queue."
 import threading
 from typing import Any
 
+import pytest
 from dexfactory.datasets import layout
 from dexfactory.jobs.queue import FINALIZE_TASK, SHARD_TASK, finalize_task_id, shard_task_id
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
+from redis.exceptions import ConnectionError as RedisConnectionError
 from rq import Queue
 from rq.job import Job, JobStatus
 
@@ -149,3 +151,73 @@ def test_readiness_reports_a_dead_redis(settings: Any, s3_store: S3Store) -> Non
         assert response.json()["checks"]["store"] == "ok" and "Connection" in response.json()["checks"]["redis"]
         unavailable = client.post("/jobs", json=job_body(), headers=auth())
         assert unavailable.status_code == 503 and "Redis" in unavailable.json()["detail"]
+
+
+def test_a_job_that_cannot_be_queued_is_failed_not_left_queued(
+    worker_settings: Any, client: TestClient, s3_store: S3Store, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Redis fails after the shards were queued but before the finalize job was: the client gets a 503, the
+    shards are taken off again and the record says failed (a shard that got through skips a failed job)."""
+    ctx = client.app.state.context  # type: ignore[attr-defined]
+
+    def lost_redis(*args: Any, **kwargs: Any) -> None:
+        raise RedisConnectionError("Connection reset by peer")
+
+    monkeypatch.setattr(ctx.queue.sim, "enqueue_call", lost_redis)
+    response = client.post("/jobs", json=job_body(), headers={**auth(), "Idempotency-Key": "k-lost"})
+    assert response.status_code == 503 and "Redis" in response.json()["detail"]
+    (job_id,) = [k.split("/")[-1] for k in s3_store.list("tenants/alpha/jobs/")]
+    record = s3_store.get_json(layout.job_record_key(job_id))
+    assert record["state"] == "failed" and record["errors"][0].startswith("could not be queued: ConnectionError")
+    assert Queue("sim", connection=redis_db).job_ids == []
+    assert redis_db.keys("dexfactory:idempotency:*") == []  # the key may be used again
+
+    from services.sim_worker.tasks import run_shard_task
+
+    assert run_shard_task(job_id, 0) == {"shard_index": 0, "skipped": "job failed"}
+
+
+def test_an_idempotency_key_is_claimed_briefly_until_its_record_is_saved(
+    client: TestClient, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """While the record is being saved the key's claim lasts idempotency_claim_ttl_s (a request that dies
+    there frees the key soon); once saved it names the job for idempotency_ttl_s."""
+    from services.api.api.routes.jobs import _idempotency_slot
+
+    ctx = client.app.state.context  # type: ignore[attr-defined]
+    slot = _idempotency_slot("alpha", "k-claim")
+    seen: list[int] = []
+    put_json = ctx.store.put_json
+
+    def observing_put_json(key: str, value: object) -> None:
+        if key.endswith("/job.json"):
+            seen.append(redis_db.ttl(slot))
+        put_json(key, value)
+
+    monkeypatch.setattr(ctx.store, "put_json", observing_put_json)
+    create(client, headers={"Idempotency-Key": "k-claim"})
+    assert seen and 0 < seen[0] <= ctx.settings.idempotency_claim_ttl_s
+    assert redis_db.ttl(slot) > ctx.settings.idempotency_claim_ttl_s
+
+
+def test_reserved_and_too_long_dataset_ids_are_refused(client: TestClient) -> None:
+    reserved = client.post("/jobs", json=job_body(dataset={"id": "grasps-rejected"}), headers=auth())
+    assert reserved.status_code == 422
+    (error,) = reserved.json()["detail"]
+    assert error["loc"] == ["body", "dataset", "id"] and "reserved" in error["msg"]
+    long_id = "d" * 55  # + "-rejected" is 64 characters, one too many
+    too_long = client.post("/jobs", json=job_body(keep_rejected=True, dataset={"id": long_id}), headers=auth())
+    assert too_long.status_code == 422 and "at most 54 characters" in too_long.json()["detail"][0]["msg"]
+    assert create(client, keep_rejected=True, dataset={"id": long_id[:54]})["state"] == "queued"
+    assert create(client, dataset={"id": long_id})["state"] == "queued"  # no rejected dataset to name
+
+
+def test_a_trained_policy_is_checked_by_its_record_alone(client: TestClient, s3_store: S3Store) -> None:
+    """POST /jobs reads the policy's record; it does not download the checkpoint (the workers do)."""
+    record = {"status": "succeeded", "tenant": "alpha", "checkpoint": {"key": "policies/pol-x/none.zip", "sha256": "0"}}
+    s3_store.put_json("policies/pol-trained/policy.json", record)
+    assert create(client, policy="pol-trained")["spec"]["policy"] == "pol-trained"
+    theirs = client.post("/jobs", json=job_body(policy="pol-trained"), headers=auth("beta"))
+    assert theirs.status_code == 422 and "no policy 'pol-trained'" in theirs.json()["detail"][0]["msg"]
+    missing = client.post("/jobs", json=job_body(policy="pol-missing"), headers=auth())
+    assert missing.status_code == 422 and "no policy 'pol-missing'" in missing.json()["detail"][0]["msg"]

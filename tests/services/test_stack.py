@@ -55,3 +55,11 @@ def test_up_then_down(tmp_path: Path, redis_db: Redis) -> None:
 
 def _zombie(pid: int) -> bool:
     return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+
+
+def test_redis_port_of_urls_with_and_without_one() -> None:
+    from dexfactory.jobs.stack import redis_port
+
+    assert redis_port("redis://127.0.0.1:6380/1") == 6380
+    assert redis_port("redis://localhost/1") == 6379
+    assert redis_port("redis://:secret@redis:6390") == 6390

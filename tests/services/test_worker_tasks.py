@@ -1,7 +1,7 @@
 """The sim worker's tasks on a real RQ worker (in-process, burst) and real Redis + S3: retries, the finalize
 step's verdict, cancellation of a running shard, and progress that survives losing Redis."""
 
-from collections.abc import Iterator
+from typing import Any
 
 import pytest
 from dexfactory.datasets import layout
@@ -9,28 +9,13 @@ from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.progress import JobCancelledError, ShardReporter, mark_cancelled, read_shard_states, summarize
 from dexfactory.jobs.queue import JobQueue
 from dexfactory.jobs.record import JobRecord, JobState, load_job, new_resource_id, now, save_job
-from dexfactory.jobs.stack import settings_env
-from dexfactory.settings import Settings, get_settings
+from dexfactory.settings import Settings
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
 from rq import SimpleWorker
 
 from tests.services.conftest import auth, job_body
-
-
-@pytest.fixture
-def worker_settings(settings: Settings, monkeypatch: pytest.MonkeyPatch) -> Iterator[Settings]:
-    """The settings an in-process worker reads from its environment, as a deployed one would."""
-    from services.sim_worker.context import worker_context
-
-    for name, value in settings_env(settings).items():
-        monkeypatch.setenv(name, value)
-    get_settings.cache_clear()
-    worker_context.cache_clear()
-    yield settings
-    get_settings.cache_clear()
-    worker_context.cache_clear()
 
 
 def make_record(tenant: str = "alpha", **spec: object) -> JobRecord:
@@ -121,24 +106,116 @@ def test_progress_survives_losing_redis(client: TestClient, s3_store: S3Store, r
     assert seen["progress"] == {**seen["progress"], "shards_done": 1, "accepted": 4, "attempted": 6, "target": 8}
 
 
-@pytest.mark.slow
-def test_a_running_shard_renews_its_heartbeat(worker_settings: Settings, s3_store: S3Store, redis_db: Redis) -> None:
-    """A SimpleWorker has no monitor renewing heartbeats: the shard's progress callback does, so a killed
-    worker's shard is abandoned after HEARTBEAT_TTL_S, not after the whole job timeout."""
-    from dexfactory.jobs.queue import shard_task_id
-    from rq.job import Job
+def test_a_job_that_outlives_the_heartbeat_ttl_is_not_abandoned(
+    worker_settings: Settings, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A SimpleWorker has no monitor renewing heartbeats: the sim worker's heartbeat thread does, for every
+    job (a long finalize, a shard's encode, PPO training on `rl`), so only a dead worker's job is abandoned."""
+    from rq import Queue
 
-    from services.sim_worker.context import worker_context
-    from services.sim_worker.worker import HEARTBEAT_TTL_S, SimWorker
+    import services.sim_worker.worker as sim_worker
+
+    monkeypatch.setattr(sim_worker, "HEARTBEAT_TTL_S", 2)  # seconds; the real one is 120
+    monkeypatch.setattr(sim_worker, "HEARTBEAT_INTERVAL_S", 0.3)
+    queue = Queue("rl", connection=redis_db)
+    job = queue.enqueue("tests.services.rq_tasks.outlive_the_heartbeat_ttl", 3.5, job_timeout=60)
+    sim_worker.SimWorker([queue], connection=redis_db).work(burst=True)
+    job.refresh()
+    assert job.get_status() == "finished", job.latest_result()
+    assert job.return_value() == {"still_started": True}
+    assert job.started_at is not None and job.last_heartbeat is not None
+    assert (job.last_heartbeat - job.started_at).total_seconds() > 2.5
+
+
+def test_an_unexpected_finalize_error_fails_the_record_on_the_last_try(
+    worker_settings: Settings, s3_store: S3Store, redis_db: Redis
+) -> None:
+    """Not only a FinalizeError ends the record: any error of the finalize step does, once it has used up
+    its retry (the first try leaves the record queued for the retry), and RQ still records the error."""
+    from dexfactory.jobs.queue import finalize_task_id
+    from rq.job import Job
 
     record = make_record(num_trajectories=1, shard_size=1)
     save_job(s3_store, record)
-    JobQueue(redis_db, worker_settings).submit(record)
-    worker = SimWorker(["sim"], connection=redis_db)
-    assert worker.get_heartbeat_ttl(Job.fetch(shard_task_id(record.job_id, 0), connection=redis_db)) == HEARTBEAT_TTL_S
-    worker_context().heartbeat = worker.beat
+    s3_store.put_json(layout.shard_record_key(record.job_id, 0), {"target": 1, "episodes": []})  # corrupt
+    JobQueue(redis_db, worker_settings).submit(record, skip_shards=frozenset({0}))
+    worker = SimpleWorker(["sim"], connection=redis_db)
+    worker.work(burst=True, max_jobs=1)
+    assert load_job(s3_store, record.job_id).state == JobState.queued  # its retry is coming
     worker.work(burst=True)
-    shard = Job.fetch(shard_task_id(record.job_id, 0), connection=redis_db)
-    assert shard.started_at is not None and shard.last_heartbeat is not None
-    assert (shard.last_heartbeat - shard.started_at).total_seconds() > 0.2  # renewed after the first rollout
-    assert load_job(s3_store, record.job_id).state == JobState.succeeded
+    final = load_job(s3_store, record.job_id)
+    assert final.state == JobState.failed and final.progress is not None
+    assert final.errors and final.errors[0].startswith("finalize failed: KeyError")
+    assert Job.fetch(finalize_task_id(record.job_id), connection=redis_db).get_status() == "failed"
+
+
+def test_cancel_and_finalize_are_ordered_by_the_transition_lock(
+    worker_settings: Settings, client: TestClient, s3_store: S3Store, redis_db: Redis
+) -> None:
+    """A cancel that arrives while the finalize step claims the job waits for it, then is refused (the
+    dataset is being written); a finalize that comes after a cancel writes nothing."""
+    import threading
+
+    from dexfactory.jobs.progress import mark_finalizing, transition_lock
+
+    from services.sim_worker.tasks import finalize_task
+
+    job = client.post("/jobs", json=job_body(dataset={"id": "late"}), headers=auth()).json()
+    answers: list[Any] = []
+    with transition_lock(redis_db, job["job_id"]):  # as the finalize step holds it while it claims the job
+        waiting = threading.Thread(
+            target=lambda: answers.append(client.post(f"/jobs/{job['job_id']}/cancel", headers=auth()))
+        )
+        waiting.start()
+        waiting.join(timeout=1.0)
+        assert waiting.is_alive()  # the cancel waits for the lock
+        mark_finalizing(redis_db, job["job_id"], 60)
+    waiting.join(timeout=30)
+    (refused,) = answers
+    assert refused.status_code == 409 and "being finalized" in refused.json()["detail"]
+    assert load_job(s3_store, job["job_id"]).state == JobState.queued
+
+    other = client.post("/jobs", json=job_body(dataset={"id": "early"}), headers=auth()).json()
+    assert client.post(f"/jobs/{other['job_id']}/cancel", headers=auth()).status_code == 200
+    assert finalize_task(other["job_id"])["state"] == "cancelled"
+    assert load_job(s3_store, other["job_id"]).state == JobState.cancelled
+    assert not s3_store.exists(layout.dataset_prefix(layout.tenant_dataset_id("alpha", "early")) + "manifest.json")
+
+
+def test_evicted_renderers_are_closed() -> None:
+    from services.sim_worker.context import _LRU
+
+    class Closeable:
+        closed = False
+
+        def close(self) -> None:
+            self.closed = True
+
+    items = [Closeable() for _ in range(3)]
+    cache = _LRU[int, Closeable](2, on_evict=Closeable.close)
+    for i, item in enumerate(items):
+        cache.put(i, item)
+    assert [item.closed for item in items] == [True, False, False]
+    assert cache.get(0) is None and cache.get(1) is items[1]
+    cache.put(3, Closeable())  # 1 was used last, so 2 goes
+    assert items[2].closed and not items[1].closed
+
+
+@pytest.mark.slow
+def test_rejected_episodes_are_kept_even_when_none_was_accepted(
+    worker_settings: Settings, client: TestClient, s3_store: S3Store, redis_db: Redis
+) -> None:
+    """keep_rejected: the rejected dataset is written first (so also when the job fails for want of accepted
+    episodes) and gets the tenant's marker, so GET /datasets lists it."""
+    body = job_body(
+        num_trajectories=1, shard_size=1, max_attempts_per_trajectory=1, keep_rejected=True,
+        success={"max_slip_m": 1e-6},  # no grasp holds this still: every episode is rejected
+    )  # fmt: skip
+    job = client.post("/jobs", json=body, headers=auth()).json()
+    SimpleWorker(["sim"], connection=redis_db).work(burst=True)
+    final = load_job(s3_store, job["job_id"])
+    assert final.state == JobState.failed and "no accepted episodes" in final.errors[0]
+    listed = client.get("/datasets", headers=auth()).json()["items"]
+    assert [(d["dataset_id"], d["episodes"]) for d in listed] == [("grasps-rejected", 1)]
+    assert client.get("/datasets/grasps-rejected", headers=auth()).json()["counts"]["episodes"] == 1
+    assert client.get("/datasets/grasps", headers=auth()).status_code == 404

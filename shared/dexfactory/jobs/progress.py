@@ -9,12 +9,12 @@ their record.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from datetime import UTC, datetime
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 from redis import Redis
+from redis.lock import Lock
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.shard import ShardProgress
@@ -56,22 +56,38 @@ def mark_cancelled(redis: Redis, job_id: str, ttl_s: int) -> None:
     redis.set(cancel_key(job_id), b"1", ex=ttl_s)
 
 
+def finalizing_key(job_id: str) -> str:
+    return f"dexfactory:job:{job_id}:finalizing"
+
+
+#: Seconds a job's transition lock is held at most (a cancel, or the finalize step claiming the job).
+TRANSITION_LOCK_S = 30
+
+
+def transition_lock(redis: Redis, job_id: str) -> Lock:
+    """The lock the two writers of a queued job's record take before deciding: a cancel (API) and the start
+    of the finalize step (worker). Whoever gets it first wins; the other sees its mark and backs off."""
+    lock: Lock = redis.lock(
+        f"dexfactory:lock:job:{job_id}", timeout=TRANSITION_LOCK_S, blocking_timeout=TRANSITION_LOCK_S
+    )
+    return lock
+
+
+def mark_finalizing(redis: Redis, job_id: str, ttl_s: int) -> None:
+    """Finalize has started (hold the transition lock): from now on a cancel is refused."""
+    redis.set(finalizing_key(job_id), b"1", ex=ttl_s)
+
+
+def is_finalizing(redis: Redis, job_id: str) -> bool:
+    return bool(redis.exists(finalizing_key(job_id)))
+
+
 class ShardReporter:
     """The progress callback of one shard execution: writes its state after each rollout and stops the
     shard (``JobCancelledError``) once its job is cancelled."""
 
-    def __init__(
-        self,
-        redis: Redis,
-        job_id: str,
-        shard_index: int,
-        target: int,
-        ttl_s: int,
-        heartbeat: Callable[[], None] | None = None,
-    ) -> None:
-        """:param heartbeat: called after each rollout, to tell the queue the shard is still alive."""
+    def __init__(self, redis: Redis, job_id: str, shard_index: int, target: int, ttl_s: int) -> None:
         self.redis, self.job_id, self.shard_index, self.ttl_s = redis, job_id, shard_index, ttl_s
-        self.heartbeat = heartbeat
         previous = self.redis.hget(shards_key(job_id), str(shard_index))
         t = time.time()
         if previous is None:
@@ -97,8 +113,6 @@ class ShardReporter:
 
     def __call__(self, progress: ShardProgress) -> None:
         self._write(attempted=progress.attempted, accepted=progress.accepted)
-        if self.heartbeat is not None:
-            self.heartbeat()
 
     def finished(self, record: dict[str, Any]) -> None:
         self._write(status="done", attempted=record["attempted"], accepted=record["accepted"])

@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from urllib.parse import urlparse
 
 from dexfactory.settings import Settings
 
@@ -138,6 +139,11 @@ def _redis_up(url: str) -> bool:
         return False
 
 
+def redis_port(url: str) -> int:
+    """The port a redis:// URL names (6379 when it names none, as in ``redis://host/1``)."""
+    return urlparse(url).port or 6379
+
+
 def dev_api_key(state_dir: Path = STATE_DIR) -> str:
     """The development key, kept across ``make up`` runs so scripts keep working."""
     path = state_dir / "dev-api-key"
@@ -159,7 +165,7 @@ def up(workers: int, api_port: int, s3_port: int, redis_url: str, state_dir: Pat
         server = shutil.which("redis-server")
         if server is None:
             raise SystemExit(f"no Redis at {redis_url} and no redis-server on PATH")
-        port = int(redis_url.split(":")[2].split("/")[0])
+        port = redis_port(redis_url)
         group.start("redis", [server, "--port", str(port), "--bind", "127.0.0.1", "--save", ""], {})
         wait_until_listening(port)
     moto = str(Path(sys.executable).with_name("moto_server"))  # this environment's, not a shim on PATH

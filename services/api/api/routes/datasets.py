@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from datetime import timedelta
 from typing import Annotated, Any
 
@@ -10,6 +11,7 @@ from dexfactory.datasets.finalize import load_manifest
 from dexfactory.datasets.spec import DATASET_ID
 from dexfactory.jobs.record import now
 from dexfactory.storage.base import ObjectNotFoundError
+from dexfactory.storage.local import LocalStore
 from fastapi import APIRouter, HTTPException, Path, Query, status
 
 from services.api.api.deps import ContextDep, TenantDep
@@ -18,6 +20,9 @@ from services.api.models import DatasetFile, DatasetFiles, DatasetList, DatasetM
 from services.api.pagination import page
 
 router = APIRouter(prefix="/datasets", tags=["datasets"], responses={401: {"model": ErrorMessage}})
+
+#: Presigned URLs made at once for one /files request.
+PRESIGN_THREADS = 16
 
 DatasetIdPath = Annotated[str, Path(pattern=DATASET_ID, description="the dataset id a job's spec named")]
 
@@ -64,27 +69,37 @@ def get_dataset(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: ContextDep) -
     "/{dataset_id}/files",
     operation_id="list_dataset_files",
     summary="Presigned download URLs of a dataset's files",
-    responses={404: {"model": ErrorMessage}},
+    responses={
+        404: {"model": ErrorMessage},
+        501: {"model": ErrorMessage, "description": "this server's store is a local folder: it has no download URLs"},
+    },
 )
 def list_dataset_files(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: ContextDep) -> DatasetFiles:
     """Every file of the dataset (LeRobot v3.0 layout and ``manifest.json``) with a URL that needs no
-    credentials until ``expires_at``. The manifest's SHA-256s let a client check what it downloaded."""
+    credentials until ``expires_at``. The manifest's SHA-256s let a client check what it downloaded.
+
+    Only an S3 store has such URLs; a server whose store is a local folder answers 501 (its files are on the
+    server's disk: read them there, e.g. ``dexfactory.datasets.open``)."""
+    if isinstance(ctx.store, LocalStore):  # its "URLs" would be file:// paths on the server's disk
+        raise HTTPException(
+            status.HTTP_501_NOT_IMPLEMENTED,
+            "this server keeps its datasets in a local folder, which has no download URLs; "
+            "run it with an s3:// store_uri to download over HTTP",
+        )
     manifest = _manifest(ctx, tenant, dataset_id)
     prefix = layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id))
     expires = timedelta(seconds=ctx.settings.presign_expiry_s)
     expires_at = now() + expires
-    files = [
-        DatasetFile(
-            path=path, size=info["size"], sha256=info["sha256"], url=ctx.store.presign_get(prefix + path, expires)
-        )
-        for path, info in sorted(manifest["files"].items())
-    ]
+    listed = sorted(manifest["files"].items())
     manifest_key = prefix + layout.MANIFEST_PATH
-    files.append(
-        DatasetFile(
-            path=layout.MANIFEST_PATH,
-            size=ctx.store.size(manifest_key),
-            url=ctx.store.presign_get(manifest_key, expires),
-        )
-    )
+    # Each presign costs the store a round trip: run them side by side, not one after another.
+    with ThreadPoolExecutor(max_workers=PRESIGN_THREADS) as pool:
+        urls = list(pool.map(lambda path: ctx.store.presign_get(prefix + path, expires), [p for p, _ in listed]))
+        manifest_size = pool.submit(ctx.store.size, manifest_key)
+        manifest_url = pool.submit(ctx.store.presign_get, manifest_key, expires)
+        files = [
+            DatasetFile(path=path, size=info["size"], sha256=info["sha256"], url=url)
+            for (path, info), url in zip(listed, urls, strict=True)
+        ]
+        files.append(DatasetFile(path=layout.MANIFEST_PATH, size=manifest_size.result(), url=manifest_url.result()))
     return DatasetFiles(dataset_id=dataset_id, expires_at=expires_at, files=files)

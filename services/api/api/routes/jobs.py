@@ -2,15 +2,24 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import time
+from collections.abc import Callable
 from typing import Annotated, Any
 
 from dexfactory.datasets import layout
-from dexfactory.datasets.finalize import load_manifest
+from dexfactory.datasets.embedded import rejected_dataset_id
 from dexfactory.datasets.spec import GenerationSpec
-from dexfactory.jobs.progress import progress_from_store, read_shard_states, shard_errors, summarize
+from dexfactory.jobs.progress import (
+    is_finalizing,
+    progress_from_store,
+    read_shard_states,
+    shard_errors,
+    summarize,
+    transition_lock,
+)
 from dexfactory.jobs.record import (
     TERMINAL_STATES,
     JobNotFoundError,
@@ -21,7 +30,7 @@ from dexfactory.jobs.record import (
     now,
     save_job,
 )
-from dexfactory.rl.checkpoints import REFERENCE, PolicyNotFoundError, fetch_checkpoint, policy_record_key
+from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, SHIPPED_DEFAULT, policy_record_key
 from dexfactory.storage.base import ObjectNotFoundError
 from fastapi import APIRouter, Header, HTTPException, Path, Query, Response, status
 from fastapi.exceptions import RequestValidationError
@@ -37,11 +46,24 @@ JOB_ID = r"^job-[0-9a-f]{12}-[0-9a-f]{8}$"
 JobIdPath = Annotated[str, Path(pattern=JOB_ID, description="a job id, as POST /jobs returned it")]
 #: How long a request whose Idempotency-Key is already taken waits for the first request's job record.
 IDEMPOTENCY_WAIT_S = 5.0
+#: What a ``keep_rejected`` job's rejected dataset adds to its dataset id ("-rejected"); reserved here.
+REJECTED_SUFFIX = rejected_dataset_id("")
+#: Longest dataset id (``DATASET_ID``); a ``keep_rejected`` job's id must leave room for ``REJECTED_SUFFIX``.
+MAX_DATASET_ID_LENGTH = 63
+#: Sets an Idempotency-Key's claim to the final TTL, unless another request's claim holds the key.
+_EXTEND_CLAIM = """
+local held = redis.call('GET', KEYS[1])
+if held == false or held == ARGV[1] then
+  return redis.call('SET', KEYS[1], ARGV[1], 'EX', ARGV[2])
+end
+return false
+"""
 
 
-def _invalid(field: str, message: str, value: object, where: str = "body") -> RequestValidationError:
+def _invalid(field: str | tuple[str, ...], message: str, value: object, where: str = "body") -> RequestValidationError:
     """A 422 shaped like pydantic's own, for what only the server can check (limits, ownership, reuse)."""
-    return RequestValidationError([{"loc": (where, field), "msg": message, "type": "value_error", "input": value}])
+    loc = (where, *((field,) if isinstance(field, str) else field))
+    return RequestValidationError([{"loc": loc, "msg": message, "type": "value_error", "input": value}])
 
 
 def job_view(ctx: ServiceContext, record: JobRecord, *, fresh: bool = False) -> Job:
@@ -99,31 +121,55 @@ def _check_limits(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> Non
         )
     if spec.policy != REFERENCE:
         _check_policy(ctx, tenant, spec.policy)
-    if (
-        not spec.dataset.append
-        and load_manifest(ctx.store, layout.tenant_dataset_id(tenant, spec.dataset.id)) is not None
-    ):
+    _check_dataset(ctx, tenant, spec)
+
+
+def _check_dataset(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> None:
+    dataset_id = spec.dataset.id
+    if dataset_id.endswith(REJECTED_SUFFIX):
+        raise _invalid(
+            ("dataset", "id"),
+            f"dataset ids ending in {REJECTED_SUFFIX!r} are reserved for the rejected episodes of keep_rejected jobs "
+            f"(a job of dataset 'x' with keep_rejected writes them to 'x{REJECTED_SUFFIX}'): pick another id",
+            dataset_id,
+        )
+    longest = MAX_DATASET_ID_LENGTH - len(REJECTED_SUFFIX)
+    if spec.keep_rejected and len(dataset_id) > longest:
+        raise _invalid(
+            ("dataset", "id"),
+            f"with keep_rejected the dataset id may have at most {longest} characters (the rejected episodes go "
+            f"to '<id>{REJECTED_SUFFIX}', which must be a valid id too), got {len(dataset_id)}",
+            dataset_id,
+        )
+    manifest = layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id)) + layout.MANIFEST_PATH
+    if not spec.dataset.append and ctx.store.exists(manifest):
         raise HTTPException(
             status.HTTP_409_CONFLICT,
-            f"dataset {spec.dataset.id!r} already exists; set dataset.append=true to add to it, or pick another id",
+            f"dataset {dataset_id!r} already exists; set dataset.append=true to add to it, or pick another id",
         )
 
 
 def _check_policy(ctx: ServiceContext, tenant: str, policy_id: str) -> None:
+    """The policy exists for this tenant and has finished training, from its record alone (the checkpoint
+    itself is fetched by the workers that generate with it)."""
     try:
-        owner = ctx.store.get_json(policy_record_key(policy_id)).get("tenant")
+        record = ctx.store.get_json(policy_record_key(policy_id))
     except (ObjectNotFoundError, ValueError):
-        owner = None  # the shipped default has no record in the store: it belongs to everyone
-    try:
-        if owner not in {None, tenant}:
-            raise PolicyNotFoundError(f"no policy {policy_id!r}; use 'reference' or the id of a trained policy")
-        fetch_checkpoint(ctx.store, policy_id)
-    except PolicyNotFoundError as exc:
-        raise _invalid("policy", str(exc), policy_id) from None
+        record = None
+    if record is None and policy_id == DEFAULT_POLICY_ID and (SHIPPED_DEFAULT / "policy.json").is_file():
+        return  # the shipped default has no record in the store: it belongs to everyone
+    if not isinstance(record, dict) or record.get("tenant") not in {None, tenant}:
+        raise _invalid("policy", f"no policy {policy_id!r}; use 'reference' or the id of a trained policy", policy_id)
+    if record.get("status") != "succeeded" or not record.get("checkpoint"):
+        raise _invalid(
+            "policy", f"policy {policy_id!r} is {record.get('status')!r}, not ready to generate with", policy_id
+        )
 
 
 def request_hash(spec: GenerationSpec) -> str:
-    """Of the validated spec, defaults filled in: two bodies that mean the same job hash the same."""
+    """Of the validated spec, defaults filled in: two bodies that mean the same job hash the same (the full
+    SHA-256 hex digest, which the record keeps; ``dexfactory.datasets.embedded.job_id_for`` names a job by
+    a prefix of the same digest)."""
     return hashlib.sha256(json.dumps(spec.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
 
 
@@ -201,22 +247,43 @@ def create_job(
         created_at=t,
         updated_at=t,
     )
-    if slot is not None:
-        claim = json.dumps({"job_id": record.job_id, "request_hash": digest})
-        if not ctx.redis.set(slot, claim, nx=True, ex=ctx.settings.idempotency_ttl_s):  # lost a race
-            response.headers["Idempotent-Replayed"] = "true"
-            claimed = json.loads(ctx.redis.get(slot) or claim)
-            return job_view(ctx, _replay(ctx, tenant, idempotency_key or "", digest, claimed))
+    claim = json.dumps({"job_id": record.job_id, "request_hash": digest})
+    # A short claim until the record is saved: if this process dies before that, the key frees itself within
+    # idempotency_claim_ttl_s instead of answering 409 for a day.
+    if slot is not None and not ctx.redis.set(slot, claim, nx=True, ex=ctx.settings.idempotency_claim_ttl_s):
+        response.headers["Idempotent-Replayed"] = "true"  # lost a race to another request with this key
+        claimed = json.loads(ctx.redis.get(slot) or claim)
+        return job_view(ctx, _replay(ctx, tenant, idempotency_key or "", digest, claimed))
+    saved = False
     try:
         save_job(ctx.store, record)  # durable first: a queued shard always finds its job
+        saved = True
         ctx.store.put_json(layout.tenant_marker_key(tenant, "jobs", record.job_id), {"job_id": record.job_id})
         ctx.queue.submit(record)
-    except Exception:
         if slot is not None:
-            ctx.redis.delete(slot)
+            ctx.redis.eval(_EXTEND_CLAIM, 1, slot, claim, ctx.settings.idempotency_ttl_s)
+    except Exception as exc:
+        if slot is not None:
+            _quietly(lambda: ctx.redis.delete(slot))
+        if saved:
+            _abandon(ctx, record, exc)
         raise
     ctx.metrics.jobs_created.inc()
     return job_view(ctx, record, fresh=True)
+
+
+def _abandon(ctx: ServiceContext, record: JobRecord, error: Exception) -> None:
+    """A job whose record was saved but that could not be queued completely (the client gets a 503): take
+    off what was queued and fail the record, so no shard runs for it and it never shows as queued."""
+    _quietly(lambda: ctx.queue.cancel(record))
+    failed = record.with_state(JobState.failed, errors=[f"could not be queued: {type(error).__name__}: {error}"])
+    _quietly(lambda: save_job(ctx.store, failed))
+
+
+def _quietly(action: Callable[[], object]) -> None:
+    """Best effort while another error is being answered: that error is the one to report."""
+    with contextlib.suppress(Exception):
+        action()
 
 
 @router.get("", operation_id="list_jobs", summary="List jobs", responses={401: {"model": ErrorMessage}})
@@ -257,18 +324,31 @@ def get_job(job_id: JobIdPath, tenant: TenantDep, ctx: ContextDep) -> Job:
     responses={
         401: {"model": ErrorMessage},
         404: {"model": ErrorMessage},
-        409: {"model": ErrorMessage, "description": "the job has already ended"},
+        409: {"model": ErrorMessage, "description": "the job has already ended, or is being finalized"},
     },
 )
 def cancel_job(job_id: JobIdPath, tenant: TenantDep, ctx: ContextDep) -> Job:
     """Remove the job's pending shards; running shards stop after their current rollout. Finished shards
-    stay in the store, but no dataset is written."""
+    stay in the store, but no dataset is written. Once the finalize step has started writing the dataset the
+    job can no longer be cancelled (409): it ends on its own."""
     record = _owned_job(ctx, tenant, job_id)
     if record.state in TERMINAL_STATES:
         raise HTTPException(status.HTTP_409_CONFLICT, f"job {job_id} has already {record.state.value}")
-    ctx.queue.cancel(record)
-    states = read_shard_states(ctx.redis, job_id)
-    cancelled = record.with_state(JobState.cancelled, progress=summarize(record, states), errors=shard_errors(states))
-    save_job(ctx.store, cancelled)
+    with transition_lock(ctx.redis, job_id):  # the finalize step takes it too before it starts writing
+        record = _owned_job(ctx, tenant, job_id)
+        if record.state in TERMINAL_STATES:
+            raise HTTPException(status.HTTP_409_CONFLICT, f"job {job_id} has already {record.state.value}")
+        if is_finalizing(ctx.redis, job_id):
+            raise HTTPException(
+                status.HTTP_409_CONFLICT,
+                f"job {job_id} is being finalized (its dataset is being written) and can no longer be cancelled; "
+                "it ends on its own",
+            )
+        ctx.queue.cancel(record)
+        states = read_shard_states(ctx.redis, job_id)
+        cancelled = record.with_state(
+            JobState.cancelled, progress=summarize(record, states), errors=shard_errors(states)
+        )
+        save_job(ctx.store, cancelled)
     ctx.metrics.jobs_cancelled.inc()
     return job_view(ctx, cancelled)
