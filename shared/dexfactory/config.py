@@ -19,7 +19,7 @@ class SceneConfig(_Config):
     """Physical scene. Physics runs at 1 / timestep_s (500 Hz by default)."""
 
     hand: HandVariant = "shadow_hand"
-    timestep_s: float = Field(0.002, gt=0.0, le=0.01)
+    timestep_s: float = Field(0.002, ge=0.0001, le=0.01)
     object_density_kg_m3: float = Field(150.0, gt=0.0, le=5000.0)
     object_friction: float = Field(1.0, gt=0.0, le=3.0)
     table_friction: float = Field(0.8, gt=0.0, le=3.0)
@@ -86,7 +86,7 @@ class RandomizationConfig(_Config):
 class SkillTiming(_Config):
     """Phases of the reference grasp skill, seconds, and the lift height in metres."""
 
-    control_hz: float = Field(10.0, gt=0.0, le=100.0)
+    control_hz: float = Field(10.0, ge=1.0, le=100.0)
     approach_s: float = Field(1.5, gt=0.0, le=10.0)
     close_s: float = Field(1.0, gt=0.0, le=10.0)
     lift_s: float = Field(1.0, gt=0.0, le=10.0)

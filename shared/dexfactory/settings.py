@@ -18,7 +18,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from dexfactory.datasets.spec import MAX_TRAJECTORIES
 from dexfactory.storage.base import ObjectStore
-from dexfactory.storage.s3 import S3Settings, S3Store
+from dexfactory.storage.s3 import S3Settings
 from dexfactory.storage.uri import open_store
 
 #: Tenant names become object-key segments (datasets/<tenant>/<dataset_id>/…), so they are key-safe.
@@ -79,9 +79,8 @@ class Settings(BaseSettings):
         """The object store these settings name (a local folder is created if missing). URIs are read by
         ``dexfactory.storage.uri.open_store``; an s3:// one gets the endpoint and credentials of these
         settings rather than the environment's."""
-        if urlparse(self.store_uri).scheme == "s3":
-            return S3Store(self.s3_settings())
-        return open_store(self.store_uri)
+        s3 = self.s3_settings() if urlparse(self.store_uri).scheme == "s3" else None
+        return open_store(self.store_uri, s3=s3)
 
 
 @lru_cache(maxsize=1)

@@ -61,6 +61,10 @@ def run_job(
     return finalize_job(spec, job_id, store)
 
 
+#: A job's kept rejected episodes go to the dataset "<id>-rejected" (the API reserves ids ending in it).
+REJECTED_SUFFIX = "-rejected"
+
+
 def rejected_dataset_id(dataset_id: str) -> str:
     """Where a job's kept rejected episodes go."""
-    return f"{dataset_id}-rejected"
+    return dataset_id + REJECTED_SUFFIX

@@ -75,8 +75,9 @@ class ObjectStore(ABC):
     def copy(self, source_key: str, dest_key: str) -> None: ...
 
     @abstractmethod
-    def presign_get(self, key: str, expires: timedelta = timedelta(hours=1)) -> str:
-        """A URL a client can GET the object from without credentials."""
+    def presign_get(self, key: str, expires: timedelta = timedelta(hours=1), *, check_exists: bool = True) -> str:
+        """A URL a client can GET the object from without credentials. ``check_exists=False`` skips the
+        round trip that checks the object is there (for keys a manifest lists)."""
 
     def delete_prefix(self, prefix: str) -> int:
         keys = list(self.list(prefix))

@@ -96,7 +96,7 @@ class LocalStore(ObjectStore):
     def copy(self, source_key: str, dest_key: str) -> None:
         self.put_file(dest_key, self.path(source_key))
 
-    def presign_get(self, key: str, expires: timedelta = timedelta(hours=1)) -> str:
-        if not self.exists(key):
+    def presign_get(self, key: str, expires: timedelta = timedelta(hours=1), *, check_exists: bool = True) -> str:
+        if check_exists and not self.exists(key):
             raise ObjectNotFoundError(f"no object {key!r} in {self.uri}")
         return self.path(key).as_uri()

@@ -154,8 +154,8 @@ class S3Store(ObjectStore):
             key=source_key,
         )
 
-    def presign_get(self, key: str, expires: timedelta = timedelta(hours=1)) -> str:
-        if not self.exists(key):
+    def presign_get(self, key: str, expires: timedelta = timedelta(hours=1), *, check_exists: bool = True) -> str:
+        if check_exists and not self.exists(key):
             raise ObjectNotFoundError(f"no object {key!r} in {self.uri}")
         url: str = self._signer.presigned_get_object(self.settings.bucket, self._name(key), expires=expires)
         return url

@@ -94,7 +94,11 @@ def list_dataset_files(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Contex
     manifest_key = prefix + layout.MANIFEST_PATH
     # Each presign costs the store a round trip: run them side by side, not one after another.
     with ThreadPoolExecutor(max_workers=PRESIGN_THREADS) as pool:
-        urls = list(pool.map(lambda path: ctx.store.presign_get(prefix + path, expires), [p for p, _ in listed]))
+        urls = list(
+            pool.map(
+                lambda path: ctx.store.presign_get(prefix + path, expires, check_exists=False), [p for p, _ in listed]
+            )
+        )
         manifest_size = pool.submit(ctx.store.size, manifest_key)
         manifest_url = pool.submit(ctx.store.presign_get, manifest_key, expires)
         files = [

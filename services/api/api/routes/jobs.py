@@ -10,7 +10,7 @@ from collections.abc import Callable
 from typing import Annotated, Any
 
 from dexfactory.datasets import layout
-from dexfactory.datasets.embedded import rejected_dataset_id
+from dexfactory.datasets.embedded import REJECTED_SUFFIX
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.progress import (
     is_finalizing,
@@ -46,8 +46,6 @@ JOB_ID = r"^job-[0-9a-f]{12}-[0-9a-f]{8}$"
 JobIdPath = Annotated[str, Path(pattern=JOB_ID, description="a job id, as POST /jobs returned it")]
 #: How long a request whose Idempotency-Key is already taken waits for the first request's job record.
 IDEMPOTENCY_WAIT_S = 5.0
-#: What a ``keep_rejected`` job's rejected dataset adds to its dataset id ("-rejected"); reserved here.
-REJECTED_SUFFIX = rejected_dataset_id("")
 #: Longest dataset id (``DATASET_ID``); a ``keep_rejected`` job's id must leave room for ``REJECTED_SUFFIX``.
 MAX_DATASET_ID_LENGTH = 63
 #: Sets an Idempotency-Key's claim to the final TTL, unless another request's claim holds the key.
