@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from dexfactory.config import RenderConfig
+from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets.shard import run_shard
 from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy, policy_record_key
@@ -114,6 +114,10 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
         )
         shard = run_shard(spec, "job-p", 0, store, policy=policy)
         assert shard["episodes"] and all(e["policy"] == "tiny" for e in shard["episodes"])
+        assert policy.training is not None and policy.training.bounds == TINY.bounds  # generation uses its bounds
+        lite = spec.model_copy(update={"scene": SceneConfig(hand="shadow_lite"), "dataset": DatasetTarget(id="lite")})
+        with pytest.raises(ValueError, match="trained for the shadow_hand, the job uses the shadow_lite"):
+            run_shard(lite, "job-lite", 0, store, policy=policy)
         with pytest.raises(PolicyNotFoundError, match="no policy 'missing'"):
             load_policy(store, "missing")
         job.delete()

@@ -24,7 +24,7 @@ from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.sim.render import FrameRenderer, renderer_for
 from dexfactory.sim.rollout import Episode, rollout
 from dexfactory.sim.simulation import GraspSimulation
-from dexfactory.skill.grasp_skill import GraspSkill, ResidualPolicy
+from dexfactory.skill.grasp_skill import GraspSkill, ResidualBounds, ResidualPolicy
 from dexfactory.storage.base import ObjectStore
 
 #: Every k-th frame of an episode goes into the image statistics.
@@ -97,6 +97,20 @@ def _table(kept: list[Episode], fps: int) -> pa.Table:
     })  # fmt: skip
 
 
+def _policy_bounds(policy: ResidualPolicy | None, spec: GenerationSpec) -> ResidualBounds | None:
+    """The residual bounds the policy was trained with; refuses a policy trained for another hand or timing."""
+    training = getattr(policy, "training", None)
+    if training is None:
+        return None
+    from dexfactory.rl.checkpoints import policy_mismatch
+
+    problem = policy_mismatch({"spec": training.model_dump(mode="json")}, spec.scene.hand, spec.timing)
+    if problem:
+        raise ValueError(f"policy {spec.policy!r} cannot generate this job: {problem}")
+    bounds: ResidualBounds = training.bounds
+    return bounds
+
+
 @dataclass
 class ShardEpisodes:
     """What a shard generated, before it is written: kept episodes, their metadata, every attempt."""
@@ -130,7 +144,7 @@ def generate_shard(
     config = spec.sim_config
     sim = sim or GraspSimulation(config)
     renderer = renderer or renderer_for(config.render)
-    skill = GraspSkill(policy)
+    skill = GraspSkill(policy, bounds=_policy_bounds(policy, spec))
     out = ShardEpisodes(shard_index, spec.shard_target(shard_index), [], [], [])
     first_slot = shard_index * spec.shard_size
     for slot in range(first_slot, first_slot + out.target):

@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dexfactory.config import SkillTiming
+from dexfactory.rl.spec import TrainingSpec
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, sha256_file
 
 REFERENCE = "reference"
@@ -47,14 +49,33 @@ def checkpoint_key(policy_id: str, timesteps: int) -> str:
 
 
 class SB3ResidualPolicy:
-    """A trained SB3 PPO model as the skill's residual hook (deterministic actions)."""
+    """A trained SB3 PPO model as the skill's residual hook (deterministic actions).
 
-    def __init__(self, model: Any, policy_id: str) -> None:
-        self.model, self.policy_id = model, policy_id
+    :param training: the spec it was trained with, when known: generation applies its residual bounds and
+        checks its hand and timing (the observation includes the phase t/T).
+    """
+
+    def __init__(self, model: Any, policy_id: str, training: TrainingSpec | None = None) -> None:
+        self.model, self.policy_id, self.training = model, policy_id, training
 
     def residual(self, privileged_state: NDArray[np.float32]) -> NDArray[np.float32]:
         action, _ = self.model.predict(privileged_state, deterministic=True)
         return np.asarray(action, dtype=np.float32)
+
+
+def policy_mismatch(record: dict[str, Any], hand: str, timing: SkillTiming) -> str | None:
+    """Why a policy cannot serve a job of this hand and skill timing (None when it can)."""
+    try:
+        trained = TrainingSpec.model_validate(record.get("spec") or {})
+    except ValueError:
+        return "its record has no valid training spec"
+    if trained.scene.hand != hand:
+        return f"it was trained for the {trained.scene.hand}, the job uses the {hand}"
+    if trained.timing != timing:
+        return (
+            f"it was trained with other skill timing ({trained.timing.model_dump()}), the job has {timing.model_dump()}"
+        )
+    return None
 
 
 def _cache_dir() -> Path:
@@ -103,5 +124,8 @@ def load_policy(store: ObjectStore | None, policy_id: str) -> SB3ResidualPolicy 
         return None
     from stable_baselines3 import PPO
 
-    path, _ = fetch_checkpoint(store, policy_id)
-    return SB3ResidualPolicy(PPO.load(path, device="cpu"), policy_id)
+    path, record = fetch_checkpoint(store, policy_id)
+    spec = record.get("spec")
+    return SB3ResidualPolicy(
+        PPO.load(path, device="cpu"), policy_id, TrainingSpec.model_validate(spec) if spec else None
+    )

@@ -30,7 +30,7 @@ from dexfactory.jobs.record import (
     now,
     save_job,
 )
-from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, SHIPPED_DEFAULT, policy_record_key
+from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, SHIPPED_DEFAULT, policy_mismatch, policy_record_key
 from dexfactory.storage.base import ObjectNotFoundError
 from fastapi import APIRouter, Header, HTTPException, Path, Query, Response, status
 from fastapi.exceptions import RequestValidationError
@@ -118,7 +118,7 @@ def _check_limits(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> Non
             spec.shard_size,
         )
     if spec.policy != REFERENCE:
-        _check_policy(ctx, tenant, spec.policy)
+        _check_policy(ctx, tenant, spec.policy, spec)
     _check_dataset(ctx, tenant, spec)
 
 
@@ -147,7 +147,7 @@ def _check_dataset(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> No
         )
 
 
-def _check_policy(ctx: ServiceContext, tenant: str, policy_id: str) -> None:
+def _check_policy(ctx: ServiceContext, tenant: str, policy_id: str, spec: GenerationSpec) -> None:
     """The policy exists for this tenant and has finished training, from its record alone (the checkpoint
     itself is fetched by the workers that generate with it)."""
     try:
@@ -155,13 +155,21 @@ def _check_policy(ctx: ServiceContext, tenant: str, policy_id: str) -> None:
     except (ObjectNotFoundError, ValueError):
         record = None
     if record is None and policy_id == DEFAULT_POLICY_ID and (SHIPPED_DEFAULT / "policy.json").is_file():
-        return  # the shipped default has no record in the store: it belongs to everyone
+        # The shipped default has no record in the store: it belongs to everyone and is trained.
+        shipped = json.loads((SHIPPED_DEFAULT / "policy.json").read_text())
+        problem = policy_mismatch(shipped, spec.scene.hand, spec.timing)
+        if problem:
+            raise _invalid("policy", f"policy {policy_id!r} cannot generate this job: {problem}", policy_id)
+        return
     if not isinstance(record, dict) or record.get("tenant") not in {None, tenant}:
         raise _invalid("policy", f"no policy {policy_id!r}; use 'reference' or the id of a trained policy", policy_id)
     if record.get("status") != "succeeded" or not record.get("checkpoint"):
         raise _invalid(
             "policy", f"policy {policy_id!r} is {record.get('status')!r}, not ready to generate with", policy_id
         )
+    problem = policy_mismatch(record, spec.scene.hand, spec.timing)
+    if problem:
+        raise _invalid("policy", f"policy {policy_id!r} cannot generate this job: {problem}", policy_id)
 
 
 def request_hash(spec: GenerationSpec) -> str:
