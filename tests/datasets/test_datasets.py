@@ -248,5 +248,8 @@ def test_jobs_default_to_the_shipped_policy_only_when_it_beats_the_reference() -
         best = json.loads((SHIPPED_DEFAULT / "policy.json").read_text())["best"]
         beats = best["residual_success"] > best["reference_success"]
         assert default_policy_id() == ("default" if beats else "reference")
+        # A job for another hand than the shipped policy's, naming no policy, falls back to the reference.
+        assert GenerationSpec(scene=SceneConfig(hand="shadow_lite")).policy == "reference"
+        assert GenerationSpec(policy="default").policy == "default"
     else:
         assert default_policy_id() == "reference"

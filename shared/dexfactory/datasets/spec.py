@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
 
@@ -16,7 +17,7 @@ from dexfactory.config import (
     SuccessConfig,
 )
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
-from dexfactory.rl.checkpoints import default_policy_id
+from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, SHIPPED_DEFAULT, default_policy_id, policy_mismatch
 
 #: Largest job one request may ask for; the API can lower it through its settings.
 MAX_TRAJECTORIES = 100_000
@@ -69,6 +70,16 @@ class GenerationSpec(BaseModel):
         if value != "reference" and not re.match(r"^[A-Za-z0-9][A-Za-z0-9_\-.]*$", value):
             raise ValueError("policy must be 'reference' or a checkpoint id (letters, digits, '_', '-', '.')")
         return value
+
+    @model_validator(mode="after")
+    def _default_policy_fits(self) -> GenerationSpec:
+        # The shipped default serves the hand and timing it was trained for; a job that names no policy
+        # and asks for another hand or timing gets the reference skill instead of an error.
+        if "policy" not in self.model_fields_set and self.policy == DEFAULT_POLICY_ID:
+            record = json.loads((SHIPPED_DEFAULT / "policy.json").read_text())
+            if policy_mismatch(record, self.scene.hand, self.timing):
+                object.__setattr__(self, "policy", REFERENCE)
+        return self
 
     @model_validator(mode="after")
     def _video_compatible(self) -> GenerationSpec:
