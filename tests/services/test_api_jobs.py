@@ -7,6 +7,7 @@ from typing import Any
 import pytest
 from dexfactory.datasets import layout
 from dexfactory.jobs.queue import FINALIZE_TASK, SHARD_TASK, finalize_task_id, shard_task_id
+from dexfactory.rl.checkpoints import default_policy_id
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
@@ -73,7 +74,7 @@ def test_idempotency_key_same_body_same_job(client: TestClient, redis_db: Redis)
     key = {"Idempotency-Key": "run-42"}
     first = client.post("/jobs", json=job_body(), headers={**auth(), **key})
     # Same meaning, different spelling: defaults written out still name the same job.
-    replay = client.post("/jobs", json=job_body(seed=0, policy="reference"), headers={**auth(), **key})
+    replay = client.post("/jobs", json=job_body(seed=0, policy=default_policy_id()), headers={**auth(), **key})
     assert replay.status_code == 202 and replay.json()["job_id"] == first.json()["job_id"]
     assert replay.headers["Idempotent-Replayed"] == "true" and "Idempotent-Replayed" not in first.headers
     assert len(Queue("sim", connection=redis_db).job_ids) == 2  # queued once
