@@ -12,10 +12,8 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import socket
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -26,23 +24,15 @@ from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets import open as open_dataset
 from dexfactory.datasets.finalize import finalize_job
 from dexfactory.datasets.shard import ShardEpisodes, generate_shard, write_shard
+from dexfactory.jobs.stack import free_port, moto_command, wait_until_listening
 from dexfactory.storage import LocalStore, ObjectStore, S3Settings, S3Store
 
 
 def _moto() -> tuple[subprocess.Popen[bytes], str]:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    exe = shutil.which("moto_server") or str(Path(sys.executable).with_name("moto_server"))
-    proc = subprocess.Popen(
-        [exe, "-H", "127.0.0.1", "-p", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
-    for _ in range(300):
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return proc, f"127.0.0.1:{port}"
-        time.sleep(0.1)
-    raise RuntimeError("moto_server did not start")
+    port = free_port()
+    proc = subprocess.Popen(moto_command(port), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_until_listening(port)
+    return proc, f"127.0.0.1:{port}"
 
 
 def write_all(spec: GenerationSpec, shards: list[ShardEpisodes], store: ObjectStore, job_id: str) -> tuple[float, int]:

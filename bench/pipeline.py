@@ -30,6 +30,8 @@ from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.stack import (
     ProcessGroup,
     api_command,
+    free_port,
+    moto_command,
     settings_env,
     sim_env,
     wait_until_listening,
@@ -48,14 +50,6 @@ BENCH_DB = "redis://127.0.0.1:6379/14"
 
 def log(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def job_body(args: argparse.Namespace, dataset_id: str, seed: int | None = None) -> dict[str, Any]:
@@ -143,8 +137,7 @@ def main() -> None:
         group = ProcessGroup(Path(tmp))
         try:
             s3_port, api_port = free_port(), free_port()
-            moto = str(Path(sys.executable).with_name("moto_server"))
-            group.start("s3", [moto, "-H", "127.0.0.1", "-p", str(s3_port)], {})
+            group.start("s3", moto_command(s3_port), {})
             wait_until_listening(s3_port)
             settings = Settings(
                 store_uri="s3://bench/factory",

@@ -60,6 +60,21 @@ def wait_until_listening(port: int, timeout_s: float = 30.0, host: str = "127.0.
     raise TimeoutError(f"nothing listening on {host}:{port} after {timeout_s:g} s")
 
 
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def moto_command(port: int) -> list[str]:
+    """An in-memory S3 endpoint (moto_server) on loopback: this environment's, not a shim on PATH."""
+    moto = str(Path(sys.executable).with_name("moto_server"))
+    if not Path(moto).is_file():
+        moto = shutil.which("moto_server") or "moto_server"
+    return [moto, "-H", "127.0.0.1", "-p", str(port)]
+
+
 def api_command(port: int) -> list[str]:
     return [sys.executable, "-m", "uvicorn", "--factory", "services.api.main:create_app",
             "--host", "127.0.0.1", "--port", str(port), "--no-access-log"]  # fmt: skip
@@ -168,10 +183,7 @@ def up(workers: int, api_port: int, s3_port: int, redis_url: str, state_dir: Pat
         port = redis_port(redis_url)
         group.start("redis", [server, "--port", str(port), "--bind", "127.0.0.1", "--save", ""], {})
         wait_until_listening(port)
-    moto = str(Path(sys.executable).with_name("moto_server"))  # this environment's, not a shim on PATH
-    if not Path(moto).is_file():
-        moto = shutil.which("moto_server") or "moto_server"
-    group.start("s3", [moto, "-H", "127.0.0.1", "-p", str(s3_port)], {})
+    group.start("s3", moto_command(s3_port), {})
     wait_until_listening(s3_port)
     key = dev_api_key(state_dir)
     settings = Settings(
