@@ -3,11 +3,10 @@ simulations, renderers and loaded policies (the worker runs tasks in-process, so
 
 from __future__ import annotations
 
-from collections import OrderedDict
-from collections.abc import Callable
 from functools import lru_cache
-from typing import TYPE_CHECKING, Generic, TypeVar
+from typing import TYPE_CHECKING
 
+from dexfactory.lru import LRUCache
 from dexfactory.rl.checkpoints import REFERENCE, fetch_checkpoint, load_policy
 from dexfactory.settings import Settings, get_settings
 from dexfactory.storage.base import ObjectStore
@@ -23,31 +22,6 @@ if TYPE_CHECKING:
 CACHE_SIZE = 2
 
 
-K = TypeVar("K")
-V = TypeVar("V")
-
-
-class _LRU(Generic[K, V]):
-    """A small least-recently-used cache; ``on_evict`` releases what falls out (a renderer's GL context)."""
-
-    def __init__(self, size: int, on_evict: Callable[[V], None] | None = None) -> None:
-        self.size, self.on_evict, self._items = size, on_evict, OrderedDict[K, V]()
-
-    def get(self, key: K) -> V | None:
-        if key in self._items:
-            self._items.move_to_end(key)
-        return self._items.get(key)
-
-    def put(self, key: K, value: V) -> V:
-        self._items[key] = value
-        self._items.move_to_end(key)
-        while len(self._items) > self.size:
-            _, evicted = self._items.popitem(last=False)
-            if self.on_evict is not None:
-                self.on_evict(evicted)
-        return value
-
-
 def _close_renderer(renderer: FrameRenderer) -> None:
     renderer.close()
 
@@ -57,9 +31,9 @@ class WorkerContext:
         self.settings = settings
         self.store: ObjectStore = settings.open_store()
         self.redis = Redis.from_url(settings.redis_url)
-        self._sims = _LRU[str, "GraspSimulation"](CACHE_SIZE)
-        self._renderers = _LRU[tuple[int, int, bool], "FrameRenderer"](CACHE_SIZE, on_evict=_close_renderer)
-        self._policies = _LRU[str, "ResidualPolicy"](CACHE_SIZE)
+        self._sims = LRUCache[str, "GraspSimulation"](CACHE_SIZE)
+        self._renderers = LRUCache[tuple[int, int, bool], "FrameRenderer"](CACHE_SIZE, on_evict=_close_renderer)
+        self._policies = LRUCache[str, "ResidualPolicy"](CACHE_SIZE)
 
     def simulation(self, config: SimConfig) -> GraspSimulation:
         """A simulation for this config, reused across shards (compiled scenes are cached inside it)."""

@@ -183,7 +183,7 @@ def test_cancel_and_finalize_are_ordered_by_the_transition_lock(
 
 
 def test_evicted_renderers_are_closed() -> None:
-    from services.sim_worker.context import _LRU
+    from dexfactory.lru import LRUCache
 
     class Closeable:
         closed = False
@@ -192,7 +192,7 @@ def test_evicted_renderers_are_closed() -> None:
             self.closed = True
 
     items = [Closeable() for _ in range(3)]
-    cache = _LRU[int, Closeable](2, on_evict=Closeable.close)
+    cache = LRUCache[int, Closeable](2, on_evict=Closeable.close)
     for i, item in enumerate(items):
         cache.put(i, item)
     assert [item.closed for item in items] == [True, False, False]

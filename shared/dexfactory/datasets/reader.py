@@ -9,7 +9,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections import OrderedDict
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ import pyarrow.parquet as pq
 
 from dexfactory.datasets import layout, video
 from dexfactory.datasets.arrow import vectors
+from dexfactory.lru import LRUCache
 from dexfactory.storage.base import sha256_file
 
 
@@ -151,18 +151,13 @@ class EpisodeFrameCache:
     """Decoded episodes, least recently used evicted (video decoding is the expensive part of reading)."""
 
     def __init__(self, dataset: GraspDataset, capacity: int) -> None:
-        self.dataset, self.capacity = dataset, capacity
-        self._items: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
+        self.dataset = dataset
+        self._items = LRUCache[tuple[str, int], np.ndarray](capacity)
 
     def get(self, camera: str, episode_index: int) -> np.ndarray:
-        key = (camera, episode_index)
-        if key in self._items:
-            self._items.move_to_end(key)
-            return self._items[key]
-        frames = self.dataset.episode_frames(episode_index, camera)
-        self._items[key] = frames
-        if len(self._items) > self.capacity:
-            self._items.popitem(last=False)
+        frames = self._items.get((camera, episode_index))
+        if frames is None:
+            frames = self._items.put((camera, episode_index), self.dataset.episode_frames(episode_index, camera))
         return frames
 
 

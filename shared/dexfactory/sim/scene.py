@@ -12,7 +12,6 @@ compiled model or the state per episode, never recompiled.
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import mujoco
@@ -21,6 +20,7 @@ from numpy.typing import NDArray
 
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.geometry.transforms import look_at, quat_from_matrix
+from dexfactory.lru import LRUCache
 from dexfactory.sim.hand import HAND_INFO, WRIST_IN_MODEL_M, HandInfo, hand_spec, use_visual_lod
 
 FloatArray = NDArray[np.float64]
@@ -310,8 +310,7 @@ class SceneCache:
     """Compiled scenes by (shape, physical config), least recently used evicted."""
 
     def __init__(self, capacity: int = 64) -> None:
-        self.capacity = capacity
-        self._scenes: OrderedDict[tuple[object, ...], Scene] = OrderedDict()
+        self._scenes = LRUCache[tuple[object, ...], Scene](capacity)
         self.hits = 0
         self.misses = 0
 
@@ -329,7 +328,6 @@ class SceneCache:
         scene = self._scenes.get(key)
         if scene is not None:
             self.hits += 1
-            self._scenes.move_to_end(key)
             return scene
         self.misses += 1
         spec = build_spec(
@@ -350,7 +348,4 @@ class SceneCache:
             nominal_light_pos=model.light_pos.copy(),
             nominal_light_diffuse=model.light_diffuse.copy(),
         )
-        self._scenes[key] = scene
-        if len(self._scenes) > self.capacity:
-            self._scenes.popitem(last=False)
-        return scene
+        return self._scenes.put(key, scene)
