@@ -21,7 +21,7 @@ import numpy as np
 from dexfactory.rl.checkpoints import SHIPPED_DEFAULT, SB3ResidualPolicy
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import eval_cases, evaluate
-from dexfactory.rl.spec import TrainingSpec
+from dexfactory.rl.spec import HardEpisodeReplay, TrainingSpec
 
 #: Held-out evaluation uses a seed no training run uses.
 BENCH_EVAL_SEED = 2026
@@ -68,6 +68,7 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=300_000)
     parser.add_argument("--n-envs", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--hard-replay", type=float, default=0.5, help="probability a reset replays a failed shape")
     parser.add_argument("--out", type=Path, default=Path("out/bench-rl"))
     args = parser.parse_args()
     from stable_baselines3 import PPO
@@ -79,6 +80,7 @@ def main() -> None:
         seed=args.seed,
         eval_every_timesteps=max(64, args.timesteps // 10),
         eval_shapes=50,
+        replay=HardEpisodeReplay(prob=args.hard_replay),
     )
     if args.eval_only:
         if not args.checkpoint.is_file():

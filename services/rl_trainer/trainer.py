@@ -72,6 +72,7 @@ class _EvalAndCheckpoint(BaseCallback):
                     self._running[k][name] = 0.0
                 if "is_success" in info:
                     self._episode_terms.setdefault("success", []).append(float(info["is_success"]))
+                    self._episode_terms.setdefault("replayed", []).append(float(info["replayed"]))
         for name, values in self._episode_terms.items():
             if values:
                 self.logger.record(f"episode/{name}", float(np.mean(values[-50:])))

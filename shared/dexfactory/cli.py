@@ -143,10 +143,13 @@ def train_residual(
     store_dir: Annotated[Path, typer.Option("--store", help="object store folder")] = Path("data"),
     export: Annotated[Path | None, typer.Option(help="also copy the best checkpoint and its record here")] = None,
     hand: Annotated[str, typer.Option(callback=_check_hand, help="shadow_hand or shadow_lite")] = "shadow_hand",
+    hard_replay: Annotated[
+        float, typer.Option(min=0.0, max=1.0, help="probability that a reset replays a recently failed shape")
+    ] = 0.5,
 ) -> None:
     """Train a residual PPO policy locally (no services), with a progress bar; checkpoints go to the store."""
 
-    from dexfactory.rl.spec import TrainingSpec
+    from dexfactory.rl.spec import HardEpisodeReplay, TrainingSpec
     from dexfactory.storage import LocalStore
     from services.rl_trainer.trainer import train
 
@@ -157,6 +160,7 @@ def train_residual(
         eval_every_timesteps=eval_every,
         eval_shapes=eval_shapes,
         scene=SceneConfig(hand=hand),
+        replay=HardEpisodeReplay(prob=hard_replay),
     )
     store = LocalStore(store_dir)
     bar = tqdm(total=timesteps, desc="training", unit="step")

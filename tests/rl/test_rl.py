@@ -72,6 +72,29 @@ def test_same_seed_same_rollout() -> None:
         assert ra[1] == rb[1]
 
 
+def test_failed_cases_are_replayed_until_they_succeed() -> None:
+    from dexfactory.geometry.superquadric import ShapeParams
+    from dexfactory.rl.spec import HardEpisodeReplay
+    from dexfactory.skill.params import SkillParams
+
+    env = GraspResidualEnv(TrainingSpec(replay=HardEpisodeReplay(prob=1.0)))
+    # A flat, wide shape the reference skill does not lift (from the shipped checkpoint's evaluation).
+    hard = ShapeParams(0.0317, 0.0345, 0.0504, 1.039, 1.382)
+    skill = SkillParams(elevation_deg=71.13, azimuth_deg=-7.47)
+    env.reset(seed=0, options={"shape": hard, "skill": skill, "episode_seed": 1049283240})
+    done, info = False, {}
+    while not done:
+        _, _, done, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
+    assert not info["is_success"] and not info["replayed"]
+    assert env.hard_cases == 1
+    _, info = env.reset()
+    assert info["replayed"] and info["shape"] == hard and info["skill"] == skill
+    env._remember(success=True)  # a replayed case that succeeds leaves the buffer
+    assert env.hard_cases == 0
+    _, info = env.reset()
+    assert not info["replayed"] and info["shape"] != hard
+
+
 def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

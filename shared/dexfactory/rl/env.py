@@ -1,9 +1,10 @@
 """A Gymnasium environment over the grasp skill: the agent outputs the residual Δ on top of ξ_t.
 
-Each reset samples z ~ p(z) and φ ~ p(φ), builds the scene (compiled models are cached: a reset is
-milliseconds) and plans the reference trajectory. The observation is the privileged state; the action is
-the normalised residual in [−1, 1]^k, scaled by the bounds into wrist position (m), wrist rotation (rad)
-and finger target (rad) displacements. An episode is the reference skill's length (43 steps at 10 Hz).
+Each reset samples z ~ p(z) and φ ~ p(φ), or replays a recently failed pair (``TrainingSpec.replay``), builds
+the scene (compiled models are cached: a reset is milliseconds) and plans the reference trajectory. The
+observation is the privileged state; the action is the normalised residual in [−1, 1]^k, scaled by the bounds
+into wrist position (m), wrist rotation (rad) and finger target (rad) displacements. An episode is the
+reference skill's length (43 steps at 10 Hz).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.rl.evaluation import sim_config
 from dexfactory.rl.reward import RewardWeights, r_dist, r_force, r_pick
 from dexfactory.rl.spec import TrainingSpec
@@ -21,6 +23,7 @@ from dexfactory.sim.observation import privileged_state
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.sim.success_filter import success_filter
 from dexfactory.skill.grasp_skill import apply_residual
+from dexfactory.skill.params import SkillParams
 
 
 class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -34,9 +37,6 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         config = sim_config(self.training)
         self.sim = GraspSimulation(config)
         # One reset to learn the sizes of this hand variant's observation and action.
-        from dexfactory.geometry.superquadric import ShapeParams
-        from dexfactory.skill.params import SkillParams
-
         self.sim.reset(ShapeParams(0.03, 0.03, 0.06, 1.0, 1.0), SkillParams(), np.random.default_rng(0))
         obs = privileged_state(self.sim, self.sim.contacts())
         n_action = self.training.bounds.action_size(len(self.sim.scene.index.finger_actuators))  # type: ignore[union-attr]
@@ -44,6 +44,9 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_action,), dtype=np.float32)
         self._lift: list[float] = []
         self._in_palm: list[NDArray[np.float64]] = []
+        self._hard: list[tuple[ShapeParams, SkillParams]] = []  # failed cases to replay, oldest first
+        self._case: tuple[ShapeParams, SkillParams] | None = None
+        self._replayed = False
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -52,12 +55,18 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         super().reset(seed=seed)
         options = options or {}
         rng = self.np_random
-        shape = options.get("shape") or self.training.object_distribution.sample(rng, 1)[0]
-        skill = options.get("skill") or self.training.skill_distribution.sample(rng, 1)[0]
+        replay = self.training.replay
+        self._replayed = bool("shape" not in options and self._hard and rng.random() < replay.prob)
+        if self._replayed:
+            shape, skill = self._hard[int(rng.integers(len(self._hard)))]
+        else:
+            shape = options.get("shape") or self.training.object_distribution.sample(rng, 1)[0]
+            skill = options.get("skill") or self.training.skill_distribution.sample(rng, 1)[0]
         episode_seed = int(options.get("episode_seed", rng.integers(0, 2**31 - 1)))
         self.sim.reset(shape, skill, np.random.default_rng(episode_seed))
         self._lift, self._in_palm = [], []
-        info = {"shape": shape, "skill": skill, "episode_seed": episode_seed}
+        self._case = (shape, skill)
+        info = {"shape": shape, "skill": skill, "episode_seed": episode_seed, "replayed": self._replayed}
         return privileged_state(self.sim, self.sim.contacts()), info
 
     def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
@@ -86,5 +95,22 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             )
             terms["r_pick"] += self.weights.success * verdict.success
             info["is_success"] = verdict.success
+            info["replayed"] = self._replayed
+            self._remember(verdict.success)
             info["verdict"] = verdict
         return privileged_state(sim, contacts), float(sum(terms.values())), terminated, False, info
+
+    @property
+    def hard_cases(self) -> int:
+        """How many failed cases wait to be replayed."""
+        return len(self._hard)
+
+    def _remember(self, success: bool) -> None:
+        case = self._case
+        if case is None or self.training.replay.prob == 0.0:
+            return
+        if self._replayed and success:
+            self._hard.remove(case)
+        elif not self._replayed and not success:
+            self._hard.append(case)
+            del self._hard[: -self.training.replay.buffer_size]

@@ -30,6 +30,18 @@ class PPOParams(BaseModel):
     net_arch: tuple[int, ...] = Field((256, 256), min_length=1, max_length=6)
 
 
+class HardEpisodeReplay(BaseModel):
+    """Replay of episodes the policy failed (after prioritised level replay, Jiang et al. 2021): the reference
+    skill already grasps most shapes, so fresh samples teach little; re-drawing a recently failed (φ, z) with
+    probability ``prob`` spends the steps where the residual is needed. A replayed case leaves the buffer once
+    it succeeds. Evaluation always uses fresh draws from p(φ) and p(z)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    prob: float = Field(0.5, ge=0.0, le=1.0)
+    buffer_size: int = Field(256, ge=1, le=100_000)
+
+
 class TrainingSpec(BaseModel):
     """Train a residual policy π_θ with PPO on privileged state over the reference grasp skill."""
 
@@ -49,3 +61,4 @@ class TrainingSpec(BaseModel):
     eval_every_timesteps: int = Field(20_000, ge=64)
     eval_shapes: int = Field(50, ge=1, le=10_000)
     eval_seed: int = Field(12345, ge=0)
+    replay: HardEpisodeReplay = HardEpisodeReplay()
