@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import re
 
@@ -17,7 +16,7 @@ from dexfactory.config import (
     SuccessConfig,
 )
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
-from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, SHIPPED_DEFAULT, default_policy_id, policy_mismatch
+from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, default_policy_id, policy_mismatch, shipped_record
 
 #: Largest job one request may ask for; the API can lower it through its settings.
 MAX_TRAJECTORIES = 100_000
@@ -76,8 +75,8 @@ class GenerationSpec(BaseModel):
         # The shipped default serves the hand and timing it was trained for; a job that names no policy
         # and asks for another hand or timing gets the reference skill instead of an error.
         if "policy" not in self.model_fields_set and self.policy == DEFAULT_POLICY_ID:
-            record = json.loads((SHIPPED_DEFAULT / "policy.json").read_text())
-            if policy_mismatch(record, self.scene.hand, self.timing):
+            record = shipped_record()
+            if record is None or policy_mismatch(record, self.scene.hand, self.timing):
                 object.__setattr__(self, "policy", REFERENCE)
         return self
 

@@ -8,6 +8,7 @@ to the id ``default`` when the store has none of that name.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
@@ -26,13 +27,30 @@ DEFAULT_POLICY_ID = "default"
 SHIPPED_DEFAULT = Path(__file__).resolve().parents[3] / "checkpoints" / DEFAULT_POLICY_ID
 
 
+def shipped_record() -> dict[str, Any] | None:
+    """The shipped default's record (``checkpoints/default/policy.json``), or None when the repository has no
+    complete default. Parsed once per file version (every job's validation consults it); do not modify it."""
+    record, model = SHIPPED_DEFAULT / "policy.json", SHIPPED_DEFAULT / "model.zip"
+    try:
+        version = (record.stat().st_mtime_ns, record.stat().st_size, model.stat().st_size)
+    except FileNotFoundError:
+        return None
+    return _parse_record(record, version)
+
+
+@functools.lru_cache(maxsize=2)
+def _parse_record(path: Path, version: tuple[int, int, int]) -> dict[str, Any]:
+    parsed: dict[str, Any] = json.loads(path.read_text())
+    return parsed
+
+
 def default_policy_id() -> str:
     """The policy generation uses when a job names none: the shipped default checkpoint if it is in the
     repository and beat the reference skill in its recorded evaluation, else the reference skill."""
-    record = SHIPPED_DEFAULT / "policy.json"
-    if not (record.is_file() and (SHIPPED_DEFAULT / "model.zip").is_file()):
+    record = shipped_record()
+    if record is None:
         return REFERENCE
-    best = json.loads(record.read_text()).get("best") or {}
+    best = record.get("best") or {}
     return DEFAULT_POLICY_ID if best.get("residual_success", 0) > best.get("reference_success", 1) else REFERENCE
 
 
@@ -93,9 +111,9 @@ def fetch_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[Path, d
         except ObjectNotFoundError:
             record = None
     if record is None:
-        if policy_id == DEFAULT_POLICY_ID and (SHIPPED_DEFAULT / "policy.json").is_file():
-            record = json.loads((SHIPPED_DEFAULT / "policy.json").read_text())
-            return SHIPPED_DEFAULT / "model.zip", record
+        shipped = shipped_record() if policy_id == DEFAULT_POLICY_ID else None
+        if shipped is not None:
+            return SHIPPED_DEFAULT / "model.zip", shipped
         raise PolicyNotFoundError(f"no policy {policy_id!r}; use 'reference' or the id of a trained policy")
     if record.get("status") != "succeeded" or not record.get("checkpoint"):
         raise PolicyNotFoundError(f"policy {policy_id!r} is {record.get('status')!r}, not ready to generate with")
