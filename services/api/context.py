@@ -1,10 +1,12 @@
 """The API's connections, made once per app: settings, the object store (opened lazily, so the app starts
-and ``/readyz`` can say what is wrong while the store is down), Redis, the job queue and the metrics."""
+and ``/readyz`` can say what is wrong while the store is down), Redis, the job queue, the metrics and the
+admitter (``dexfactory.jobs.admission``) that the app's lifespan runs."""
 
 from __future__ import annotations
 
 import threading
 
+from dexfactory.jobs.admission import Admitter
 from dexfactory.jobs.queue import JobQueue
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectStore
@@ -22,6 +24,7 @@ class ServiceContext:
         self.metrics = ApiMetrics(self.queue)
         self._store = store
         self._lock = threading.Lock()
+        self.admitter = Admitter(self.redis, lambda: self.store, self.queue, settings)
 
     @property
     def store(self) -> ObjectStore:
@@ -32,4 +35,5 @@ class ServiceContext:
         return self._store
 
     def close(self) -> None:
+        self.admitter.stop()
         self.redis.close()

@@ -8,6 +8,7 @@ from dexfactory.datasets import layout
 from dexfactory.datasets.embedded import rejected_dataset_id
 from dexfactory.datasets.finalize import FinalizeError, finalize_job
 from dexfactory.datasets.shard import run_shard
+from dexfactory.jobs.admission import index_dataset
 from dexfactory.jobs.progress import (
     JobCancelledError,
     ShardReporter,
@@ -120,11 +121,13 @@ def _merge(record: JobRecord, states: dict[int, ShardState]) -> dict[str, Any]:
     Rejected first: they are kept even when no episode was accepted (the accepted finalize then fails the
     job with "no accepted episodes")."""
     ctx = worker_context()
+    rejected_id = None
     try:
         rejected_id = _finalize_rejected(record)
         manifest = finalize_job(record.spec, record.job_id, ctx.store, dataset_id=record.store_dataset_id)
     except FinalizeError as exc:
-        return _end(record, JobState.failed, states, errors=[str(exc)])
+        kept = f"; the rejected episodes are in dataset {rejected_id!r}" if rejected_id else ""
+        return _end(record, JobState.failed, states, errors=[f"{exc}{kept}"])
     _write_dataset_marker(record, record.spec.dataset.id, manifest)
     job = next(j for j in manifest["jobs"] if j["job_id"] == record.job_id)
     result = JobResult(
@@ -159,8 +162,10 @@ def _finalize_rejected(record: JobRecord) -> str | None:
 
 
 def _write_dataset_marker(record: JobRecord, dataset_id: str, manifest: dict[str, Any]) -> None:
-    """The tenant's index entry for a dataset: what GET /datasets lists without reading manifests."""
+    """The tenant's index entry for a dataset: what GET /datasets lists without reading manifests (and the
+    Redis index POST /jobs checks new dataset ids against)."""
     ctx = worker_context()
+    index_dataset(ctx.redis, record.tenant, dataset_id)
     ctx.store.put_json(
         layout.tenant_marker_key(record.tenant, "datasets", dataset_id),
         {

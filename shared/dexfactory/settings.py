@@ -47,10 +47,12 @@ class Settings(BaseSettings):
     rl_timeout_s: int = Field(7 * 24 * 3_600, ge=60)
     presign_expiry_s: int = Field(3_600, ge=60, le=7 * 24 * 3_600)
     idempotency_ttl_s: int = Field(24 * 3_600, ge=60, description="how long an Idempotency-Key names its job")
-    idempotency_claim_ttl_s: int = Field(
-        60, ge=1, description="how long a key stays taken by a request that has not saved its job record yet"
-    )
     progress_ttl_s: int = Field(7 * 24 * 3_600, ge=60, description="how long Redis keeps a job's live progress")
+    reconcile_interval_s: float = Field(
+        15.0, gt=0.0, description="seconds between the API's checks for jobs a lost Redis or worker left behind"
+    )
+    admission_stale_s: int = Field(60, ge=1, description="an admission unfinished this long is taken up again")
+    max_recoveries: int = Field(2, ge=0, le=20, description="resubmissions of a job whose finalize step was lost")
 
     @field_validator("api_keys")
     @classmethod

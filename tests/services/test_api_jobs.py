@@ -6,6 +6,7 @@ from typing import Any
 
 import pytest
 from dexfactory.datasets import layout
+from dexfactory.jobs.admission import EPOCH, datasets_key
 from dexfactory.jobs.queue import FINALIZE_TASK, SHARD_TASK, finalize_task_id, shard_task_id
 from dexfactory.rl.checkpoints import default_policy_id
 from dexfactory.storage import S3Store
@@ -15,13 +16,14 @@ from redis.exceptions import ConnectionError as RedisConnectionError
 from rq import Queue
 from rq.job import Job, JobStatus
 
-from tests.services.conftest import auth, job_body
+from services.api.api.routes.jobs import _idempotency_slot
+from tests.services.conftest import admitted, auth, job_body
 
 
 def create(client: TestClient, tenant: str = "alpha", headers: dict[str, str] | None = None, **body: Any) -> Any:
     response = client.post("/jobs", json=job_body(**body), headers={**auth(tenant), **(headers or {})})
     assert response.status_code == 202, response.text
-    return response.json()
+    return admitted(client, response.json())
 
 
 def test_create_writes_the_record_and_queues_shards_then_finalize(
@@ -73,6 +75,7 @@ def test_cancel_removes_the_pending_shards(client: TestClient, s3_store: S3Store
 def test_idempotency_key_same_body_same_job(client: TestClient, redis_db: Redis) -> None:
     key = {"Idempotency-Key": "run-42"}
     first = client.post("/jobs", json=job_body(), headers={**auth(), **key})
+    admitted(client, first.json())
     # Same meaning, different spelling: defaults written out still name the same job.
     replay = client.post("/jobs", json=job_body(seed=0, policy=default_policy_id()), headers={**auth(), **key})
     assert replay.status_code == 202 and replay.json()["job_id"] == first.json()["job_id"]
@@ -105,13 +108,27 @@ def test_concurrent_requests_with_one_key_make_one_job(client: TestClient, redis
     for t in threads:
         t.join()
     assert len(results) == 8 and len(set(results)) == 1
+    admitted(client, {"job_id": results[0]})
     assert len(Queue("sim", connection=redis_db).job_ids) == 2
 
 
-def test_existing_dataset_needs_append(client: TestClient, s3_store: S3Store) -> None:
-    s3_store.put_json(layout.dataset_prefix(layout.tenant_dataset_id("alpha", "grasps")) + "manifest.json", {})
+def test_existing_dataset_needs_append(client: TestClient, s3_store: S3Store, redis_db: Redis) -> None:
+    """Known from the Redis dataset index (which the finalize step adds to), or from the store while the index
+    is rebuilt after a Redis loss."""
+    ctx = client.app.state.context  # type: ignore[attr-defined]
+    ctx.admitter.stop()
+    manifest = layout.dataset_prefix(layout.tenant_dataset_id("alpha", "grasps")) + "manifest.json"
+    s3_store.put_json(manifest, {})
+    s3_store.put_json(layout.tenant_marker_key("alpha", "datasets", "grasps"), {"dataset_id": "grasps"})
+    redis_db.delete(EPOCH)  # Redis lost, the index not rebuilt yet: the store answers
     response = client.post("/jobs", json=job_body(), headers=auth())
     assert response.status_code == 409 and "append" in response.json()["detail"]
+    ctx.admitter.reconcile()
+    assert redis_db.sismember(datasets_key("alpha"), "grasps") and redis_db.exists(EPOCH)
+    s3_store.delete(manifest)  # from now on the index answers, without asking the store
+    response = client.post("/jobs", json=job_body(), headers=auth())
+    assert response.status_code == 409 and "append" in response.json()["detail"]
+    ctx.admitter.start()
     assert create(client, dataset={"id": "grasps", "append": True})["state"] == "queued"
     assert create(client, "beta")["state"] == "queued"  # beta's "grasps" is another dataset
 
@@ -154,51 +171,48 @@ def test_readiness_reports_a_dead_redis(settings: Any, s3_store: S3Store) -> Non
         assert unavailable.status_code == 503 and "Redis" in unavailable.json()["detail"]
 
 
-def test_a_job_that_cannot_be_queued_is_failed_not_left_queued(
-    worker_settings: Any, client: TestClient, s3_store: S3Store, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+def test_a_job_whose_queueing_fails_is_queued_on_the_next_try(
+    client: TestClient, s3_store: S3Store, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Redis fails after the shards were queued but before the finalize job was: the client gets a 503, the
-    shards are taken off again and the record says failed (a shard that got through skips a failed job)."""
+    """Redis fails after the shards were queued but before the finalize job was: the client already has its
+    202; the admitter tries again and adds only what is missing (each shard is queued once)."""
     ctx = client.app.state.context  # type: ignore[attr-defined]
+    enqueue_call = ctx.queue.sim.enqueue_call
+    calls: list[int] = []
 
-    def lost_redis(*args: Any, **kwargs: Any) -> None:
-        raise RedisConnectionError("Connection reset by peer")
+    def lost_once(*args: Any, **kwargs: Any) -> Any:
+        calls.append(1)
+        if len(calls) == 1:
+            raise RedisConnectionError("Connection reset by peer")
+        return enqueue_call(*args, **kwargs)
 
-    monkeypatch.setattr(ctx.queue.sim, "enqueue_call", lost_redis)
-    response = client.post("/jobs", json=job_body(), headers={**auth(), "Idempotency-Key": "k-lost"})
-    assert response.status_code == 503 and "Redis" in response.json()["detail"]
-    (job_id,) = [k.split("/")[-1] for k in s3_store.list("tenants/alpha/jobs/")]
-    record = s3_store.get_json(layout.job_record_key(job_id))
-    assert record["state"] == "failed" and record["errors"][0].startswith("could not be queued: ConnectionError")
+    monkeypatch.setattr(ctx.queue.sim, "enqueue_call", lost_once)
+    job = create(client, headers={"Idempotency-Key": "k-lost"})
+    assert len(calls) == 2
+    assert Queue("sim", connection=redis_db).job_ids == [shard_task_id(job["job_id"], i) for i in range(2)]
+    assert Job.fetch(finalize_task_id(job["job_id"]), connection=redis_db).get_status() == JobStatus.DEFERRED
+    assert s3_store.get_json(layout.job_record_key(job["job_id"]))["state"] == "queued"
+
+
+def test_a_staged_job_is_visible_and_can_be_cancelled_before_admission(
+    client: TestClient, s3_store: S3Store, redis_db: Redis
+) -> None:
+    ctx = client.app.state.context  # type: ignore[attr-defined]
+    ctx.admitter.stop()
+    key = {"Idempotency-Key": "k-staged"}
+    job = client.post("/jobs", json=job_body(), headers={**auth(), **key}).json()
+    assert redis_db.ttl(_idempotency_slot("alpha", "k-staged")) > ctx.settings.idempotency_ttl_s - 60
+    assert client.get(f"/jobs/{job['job_id']}", headers=auth()).json()["state"] == "queued"
+    assert not s3_store.exists(layout.job_record_key(job["job_id"]))  # not durable yet
+    cancelled = client.post(f"/jobs/{job['job_id']}/cancel", headers=auth()).json()
+    assert cancelled["state"] == "cancelled"
+    assert s3_store.get_json(layout.job_record_key(job["job_id"]))["state"] == "cancelled"
+    assert ctx.admitter.admit_next() == job["job_id"]  # taken off the staged list, and nothing queued
     assert Queue("sim", connection=redis_db).job_ids == []
-    assert redis_db.keys("dexfactory:idempotency:*") == []  # the key may be used again
-
-    from services.sim_worker.tasks import run_shard_task
-
-    assert run_shard_task(job_id, 0) == {"shard_index": 0, "skipped": "job failed"}
-
-
-def test_an_idempotency_key_is_claimed_briefly_until_its_record_is_saved(
-    client: TestClient, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """While the record is being saved the key's claim lasts idempotency_claim_ttl_s (a request that dies
-    there frees the key soon); once saved it names the job for idempotency_ttl_s."""
-    from services.api.api.routes.jobs import _idempotency_slot
-
-    ctx = client.app.state.context  # type: ignore[attr-defined]
-    slot = _idempotency_slot("alpha", "k-claim")
-    seen: list[int] = []
-    put_json = ctx.store.put_json
-
-    def observing_put_json(key: str, value: object) -> None:
-        if key.endswith("/job.json"):
-            seen.append(redis_db.ttl(slot))
-        put_json(key, value)
-
-    monkeypatch.setattr(ctx.store, "put_json", observing_put_json)
-    create(client, headers={"Idempotency-Key": "k-claim"})
-    assert seen and 0 < seen[0] <= ctx.settings.idempotency_claim_ttl_s
-    assert redis_db.ttl(slot) > ctx.settings.idempotency_claim_ttl_s
+    assert [j["job_id"] for j in client.get("/jobs", headers=auth()).json()["items"]] == [job["job_id"]]
+    replay = client.post("/jobs", json=job_body(), headers={**auth(), **key})
+    assert replay.json()["job_id"] == job["job_id"] and replay.json()["state"] == "cancelled"
+    ctx.admitter.start()
 
 
 def test_reserved_and_too_long_dataset_ids_are_refused(client: TestClient) -> None:

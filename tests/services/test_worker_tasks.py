@@ -15,7 +15,7 @@ from fastapi.testclient import TestClient
 from redis import Redis
 from rq import SimpleWorker
 
-from tests.services.conftest import auth, job_body
+from tests.services.conftest import admitted, auth, job_body
 
 
 def make_record(tenant: str = "alpha", **spec: object) -> JobRecord:
@@ -94,7 +94,7 @@ def test_rate_and_eta() -> None:
 
 
 def test_progress_survives_losing_redis(client: TestClient, s3_store: S3Store, redis_db: Redis) -> None:
-    job = client.post("/jobs", json=job_body(num_trajectories=8, shard_size=4), headers=auth()).json()
+    job = admitted(client, client.post("/jobs", json=job_body(num_trajectories=8, shard_size=4), headers=auth()).json())
     # Shard 0 finished (its record is in the store), then Redis was lost with everything in it.
     s3_store.put_json(
         layout.shard_record_key(job["job_id"], 0),
@@ -160,7 +160,7 @@ def test_cancel_and_finalize_are_ordered_by_the_transition_lock(
 
     from services.sim_worker.tasks import finalize_task
 
-    job = client.post("/jobs", json=job_body(dataset={"id": "late"}), headers=auth()).json()
+    job = admitted(client, client.post("/jobs", json=job_body(dataset={"id": "late"}), headers=auth()).json())
     answers: list[Any] = []
     with transition_lock(redis_db, job["job_id"]):  # as the finalize step holds it while it claims the job
         waiting = threading.Thread(
@@ -175,7 +175,7 @@ def test_cancel_and_finalize_are_ordered_by_the_transition_lock(
     assert refused.status_code == 409 and "being finalized" in refused.json()["detail"]
     assert load_job(s3_store, job["job_id"]).state == JobState.queued
 
-    other = client.post("/jobs", json=job_body(dataset={"id": "early"}), headers=auth()).json()
+    other = admitted(client, client.post("/jobs", json=job_body(dataset={"id": "early"}), headers=auth()).json())
     assert client.post(f"/jobs/{other['job_id']}/cancel", headers=auth()).status_code == 200
     assert finalize_task(other["job_id"])["state"] == "cancelled"
     assert load_job(s3_store, other["job_id"]).state == JobState.cancelled
@@ -211,10 +211,11 @@ def test_rejected_episodes_are_kept_even_when_none_was_accepted(
         num_trajectories=1, shard_size=1, max_attempts_per_trajectory=1, keep_rejected=True,
         success={"max_slip_m": 1e-6},  # no grasp holds this still: every episode is rejected
     )  # fmt: skip
-    job = client.post("/jobs", json=body, headers=auth()).json()
+    job = admitted(client, client.post("/jobs", json=body, headers=auth()).json())
     SimpleWorker(["sim"], connection=redis_db).work(burst=True)
     final = load_job(s3_store, job["job_id"])
     assert final.state == JobState.failed and "no accepted episodes" in final.errors[0]
+    assert "the rejected episodes are in dataset 'grasps-rejected'" in final.errors[0]
     listed = client.get("/datasets", headers=auth()).json()["items"]
     assert [(d["dataset_id"], d["episodes"]) for d in listed] == [("grasps-rejected", 1)]
     assert client.get("/datasets/grasps-rejected", headers=auth()).json()["counts"]["episodes"] == 1

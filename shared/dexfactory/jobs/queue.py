@@ -27,6 +27,8 @@ FINALIZE_TASK = "services.sim_worker.tasks.finalize_task"
 TRAIN_TASK = "services.rl_trainer.worker.train_policy"
 #: RQ states of a job that has not started: cancelling removes these from the queue.
 PENDING = frozenset({JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED})
+#: RQ states of a finalize job that has ended (whether or not it ended its job's record).
+FINALIZE_ENDED = frozenset({JobStatus.FINISHED, JobStatus.FAILED, JobStatus.STOPPED, JobStatus.CANCELED})
 
 
 def shard_task_id(job_id: str, shard_index: int) -> str:
@@ -50,14 +52,20 @@ class JobQueue:
         self.rl = Queue(RL_QUEUE, connection=redis)
 
     def submit(self, record: JobRecord, skip_shards: frozenset[int] = frozenset()) -> None:
-        """Enqueue the job's shards (except ``skip_shards``, already finished) and its finalize job."""
+        """Enqueue the job's shards (except ``skip_shards``, finished in the store) and its finalize job.
+
+        Idempotent, so a submission cut short can simply be repeated: a shard that already has an RQ job is
+        not enqueued again, and neither is a finalize job that can still run."""
         s = self.settings
         retry = Retry(max=s.shard_retries) if s.shard_retries else None
-        shards = [
+        ids = [shard_task_id(record.job_id, i) for i in range(record.spec.num_shards)]
+        finalize = finalize_task_id(record.job_id)
+        known = {j.id for j in Job.fetch_many([*ids, finalize], connection=self.redis) if j is not None}
+        queued = [
             Queue.prepare_data(
                 SHARD_TASK,
                 args=(record.job_id, index),
-                job_id=shard_task_id(record.job_id, index),
+                job_id=ids[index],
                 timeout=s.shard_timeout_s,
                 retry=retry,
                 result_ttl=s.progress_ttl_s,
@@ -65,22 +73,23 @@ class JobQueue:
                 description=f"{record.job_id} shard {index}",
             )
             for index in range(record.spec.num_shards)
-            if index not in skip_shards
+            if index not in skip_shards and ids[index] not in known
         ]
         with self.redis.pipeline() as pipe:
-            self.sim.enqueue_many(shards, pipeline=pipe)
+            self.sim.enqueue_many(queued, pipeline=pipe)
             pipe.execute()
+        if finalize in known and Job.fetch(finalize, connection=self.redis).get_status() not in FINALIZE_ENDED:
+            return
+        pending = [ids[i] for i in range(record.spec.num_shards) if i not in skip_shards]
         # After the shards, through RQ's own dependency set-up (WATCH/MULTI), so a shard that has already
         # finished or failed by now counts as met.
         self.sim.enqueue_call(
             FINALIZE_TASK,
             args=(record.job_id,),
-            job_id=finalize_task_id(record.job_id),
+            job_id=finalize,
             timeout=s.finalize_timeout_s,
             retry=Retry(max=1),
-            depends_on=Dependency(jobs=[d.job_id for d in shards], allow_failure=True, enqueue_at_front=True)
-            if shards
-            else None,
+            depends_on=Dependency(jobs=pending, allow_failure=True, enqueue_at_front=True) if pending else None,
             result_ttl=s.progress_ttl_s,
             failure_ttl=s.progress_ttl_s,
             description=f"{record.job_id} finalize",

@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import time
-from collections.abc import Callable
 from typing import Annotated, Any
 
-from dexfactory.datasets import layout
 from dexfactory.datasets.embedded import REJECTED_SUFFIX
 from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.jobs.admission import dataset_exists, find_job, stage, staged_job_ids, unstage_cancelled
 from dexfactory.jobs.progress import (
     is_finalizing,
+    mark_cancelled,
     progress_from_store,
     read_shard_states,
     shard_errors,
@@ -25,12 +23,11 @@ from dexfactory.jobs.record import (
     JobNotFoundError,
     JobRecord,
     JobState,
-    load_job,
     new_resource_id,
     now,
     save_job,
 )
-from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, SHIPPED_DEFAULT, policy_mismatch, policy_record_key
+from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, policy_mismatch, policy_record_key, shipped_record
 from dexfactory.storage.base import ObjectNotFoundError
 from fastapi import APIRouter, Header, HTTPException, Path, Query, Response, status
 from fastapi.exceptions import RequestValidationError
@@ -44,18 +41,8 @@ router = APIRouter(prefix="/jobs", tags=["jobs"])
 
 JOB_ID = r"^job-[0-9a-f]{12}-[0-9a-f]{8}$"
 JobIdPath = Annotated[str, Path(pattern=JOB_ID, description="a job id, as POST /jobs returned it")]
-#: How long a request whose Idempotency-Key is already taken waits for the first request's job record.
-IDEMPOTENCY_WAIT_S = 5.0
 #: Longest dataset id (``DATASET_ID``); a ``keep_rejected`` job's id must leave room for ``REJECTED_SUFFIX``.
 MAX_DATASET_ID_LENGTH = 63
-#: Sets an Idempotency-Key's claim to the final TTL, unless another request's claim holds the key.
-_EXTEND_CLAIM = """
-local held = redis.call('GET', KEYS[1])
-if held == false or held == ARGV[1] then
-  return redis.call('SET', KEYS[1], ARGV[1], 'EX', ARGV[2])
-end
-return false
-"""
 
 
 def _invalid(field: str | tuple[str, ...], message: str, value: object, where: str = "body") -> RequestValidationError:
@@ -93,7 +80,7 @@ def job_view(ctx: ServiceContext, record: JobRecord, *, fresh: bool = False) -> 
 
 def _owned_job(ctx: ServiceContext, tenant: str, job_id: str) -> JobRecord:
     try:
-        record = load_job(ctx.store, job_id)
+        record = find_job(ctx.redis, ctx.store, job_id)
     except JobNotFoundError:
         record = None
     if record is None or record.tenant != tenant:  # another tenant's job does not exist for this one
@@ -139,8 +126,7 @@ def _check_dataset(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> No
             f"to '<id>{REJECTED_SUFFIX}', which must be a valid id too), got {len(dataset_id)}",
             dataset_id,
         )
-    manifest = layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id)) + layout.MANIFEST_PATH
-    if not spec.dataset.append and ctx.store.exists(manifest):
+    if not spec.dataset.append and dataset_exists(ctx.redis, ctx.store, tenant, dataset_id):
         raise HTTPException(
             status.HTTP_409_CONFLICT,
             f"dataset {dataset_id!r} already exists; set dataset.append=true to add to it, or pick another id",
@@ -154,9 +140,9 @@ def _check_policy(ctx: ServiceContext, tenant: str, policy_id: str, spec: Genera
         record = ctx.store.get_json(policy_record_key(policy_id))
     except (ObjectNotFoundError, ValueError):
         record = None
-    if record is None and policy_id == DEFAULT_POLICY_ID and (SHIPPED_DEFAULT / "policy.json").is_file():
+    shipped = shipped_record() if record is None and policy_id == DEFAULT_POLICY_ID else None
+    if shipped is not None:
         # The shipped default has no record in the store: it belongs to everyone and is trained.
-        shipped = json.loads((SHIPPED_DEFAULT / "policy.json").read_text())
         problem = policy_mismatch(shipped, spec.scene.hand, spec.timing)
         if problem:
             raise _invalid("policy", f"policy {policy_id!r} cannot generate this job: {problem}", policy_id)
@@ -192,16 +178,13 @@ def _replay(ctx: ServiceContext, tenant: str, key: str, digest: str, claimed: di
             key,
             where="header",
         )
-    deadline = time.monotonic() + IDEMPOTENCY_WAIT_S
-    while True:  # the first request may still be writing its record
-        try:
-            return load_job(ctx.store, claimed["job_id"])
-        except JobNotFoundError:
-            if time.monotonic() > deadline:
-                raise HTTPException(
-                    status.HTTP_409_CONFLICT, f"a request with Idempotency-Key {key!r} is still being processed"
-                ) from None
-            time.sleep(0.05)
+    try:  # the claim and the staged record were written in one step: the job is there
+        return find_job(ctx.redis, ctx.store, claimed["job_id"])
+    except JobNotFoundError:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            f"Idempotency-Key {key!r} names job {claimed['job_id']}, which no longer exists; use a new key",
+        ) from None
 
 
 @router.post(
@@ -232,7 +215,9 @@ def create_job(
 ) -> Job:
     """Queue ``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ) into a dataset.
 
-    The job is split into shards on the ``sim`` queue; a finalize step writes the dataset's manifest.
+    The job is split into shards on the ``sim`` queue; a finalize step writes the dataset's manifest. The
+    job is staged in Redis and admitted (made durable and queued) in the background, within milliseconds;
+    GET and cancel see it at once.
     """
     digest = request_hash(spec)
     slot = None
@@ -253,43 +238,15 @@ def create_job(
         created_at=t,
         updated_at=t,
     )
-    claim = json.dumps({"job_id": record.job_id, "request_hash": digest})
-    # A short claim until the record is saved: if this process dies before that, the key frees itself within
-    # idempotency_claim_ttl_s instead of answering 409 for a day.
-    if slot is not None and not ctx.redis.set(slot, claim, nx=True, ex=ctx.settings.idempotency_claim_ttl_s):
-        response.headers["Idempotent-Replayed"] = "true"  # lost a race to another request with this key
-        claimed = json.loads(ctx.redis.get(slot) or claim)
-        return job_view(ctx, _replay(ctx, tenant, idempotency_key or "", digest, claimed))
-    saved = False
-    try:
-        save_job(ctx.store, record)  # durable first: a queued shard always finds its job
-        saved = True
-        ctx.store.put_json(layout.tenant_marker_key(tenant, "jobs", record.job_id), {"job_id": record.job_id})
-        ctx.queue.submit(record)
-        if slot is not None:
-            ctx.redis.eval(_EXTEND_CLAIM, 1, slot, claim, ctx.settings.idempotency_ttl_s)
-    except Exception as exc:
-        if slot is not None:
-            _quietly(lambda: ctx.redis.delete(slot))
-        if saved:
-            _abandon(ctx, record, exc)
-        raise
+    claim = None
+    if slot is not None:
+        claim = (slot, json.dumps({"job_id": record.job_id, "request_hash": digest}), ctx.settings.idempotency_ttl_s)
+    held = stage(ctx.redis, record, ctx.settings.progress_ttl_s, claim)
+    if held is not None:  # lost a race to another request with this key
+        response.headers["Idempotent-Replayed"] = "true"
+        return job_view(ctx, _replay(ctx, tenant, idempotency_key or "", digest, json.loads(held)))
     ctx.metrics.jobs_created.inc()
     return job_view(ctx, record, fresh=True)
-
-
-def _abandon(ctx: ServiceContext, record: JobRecord, error: Exception) -> None:
-    """A job whose record was saved but that could not be queued completely (the client gets a 503): take
-    off what was queued and fail the record, so no shard runs for it and it never shows as queued."""
-    _quietly(lambda: ctx.queue.cancel(record))
-    failed = record.with_state(JobState.failed, errors=[f"could not be queued: {type(error).__name__}: {error}"])
-    _quietly(lambda: save_job(ctx.store, failed))
-
-
-def _quietly(action: Callable[[], object]) -> None:
-    """Best effort while another error is being answered: that error is the one to report."""
-    with contextlib.suppress(Exception):
-        action()
 
 
 @router.get("", operation_id="list_jobs", summary="List jobs", responses={401: {"model": ErrorMessage}})
@@ -304,12 +261,13 @@ def list_jobs(
 
     def load(job_id: str) -> Job | None:
         try:
-            view = job_view(ctx, load_job(ctx.store, job_id))
+            view = job_view(ctx, find_job(ctx.redis, ctx.store, job_id))
         except JobNotFoundError:
             return None
         return view if state is None or view.state == state else None
 
-    items, next_cursor = page(ctx.store, tenant, "jobs", limit=limit, cursor=cursor, load=load)
+    staged = staged_job_ids(ctx.redis, tenant)
+    items, next_cursor = page(ctx.store, tenant, "jobs", limit=limit, cursor=cursor, load=load, also=staged)
     return JobList(items=items, next_cursor=next_cursor)
 
 
@@ -350,11 +308,14 @@ def cancel_job(job_id: JobIdPath, tenant: TenantDep, ctx: ContextDep) -> Job:
                 f"job {job_id} is being finalized (its dataset is being written) and can no longer be cancelled; "
                 "it ends on its own",
             )
-        ctx.queue.cancel(record)
         states = read_shard_states(ctx.redis, job_id)
         cancelled = record.with_state(
             JobState.cancelled, progress=summarize(record, states), errors=shard_errors(states)
         )
-        save_job(ctx.store, cancelled)
+        if unstage_cancelled(ctx.redis, ctx.store, cancelled):  # never admitted: nothing on the queue
+            mark_cancelled(ctx.redis, job_id, ctx.settings.progress_ttl_s)
+        else:
+            ctx.queue.cancel(record)
+            save_job(ctx.store, cancelled)
     ctx.metrics.jobs_cancelled.inc()
     return job_view(ctx, cancelled)

@@ -1,0 +1,300 @@
+"""Admission of generation jobs: POST /jobs answers from Redis alone; an admitter makes each job durable and
+queues it; a reconciler re-queues what a lost Redis, a lost admitter or a lost worker left behind.
+
+Why: every object-store call costs milliseconds (tens at S3's tail), and a POST that waited for three of them
+could not answer 32 concurrent clients within 25 ms. So POST stages the validated record in Redis, claiming
+its Idempotency-Key in the same atomic step, and returns 202. The admitter — a thread in every API process —
+writes the record and the tenant's index entry to the store, *then* enqueues the shards and the finalize job,
+so a queued shard still always finds its job in the store. GET, cancel and the listing see a staged job at
+once; it is usually admitted milliseconds later.
+
+The reconciler runs every ``reconcile_interval_s`` in one API process at a time:
+- Redis lost (the ``EPOCH`` key is gone): it rebuilds the set of active jobs and the dataset index from the
+  store's tenant markers, and every job the store still shows as queued is submitted again, minus the shards
+  the store says are done.
+- An admitter that died mid-admission: its staged jobs go back on the staged list.
+- A finalize step that ended without ending its job (its worker was killed on the last try): the job is
+  submitted again, at most ``max_recoveries`` times, then failed with that reason.
+
+What Redis holds only until admission (staged jobs) is lost with Redis: the window is the admitter's delay.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+from redis import Redis
+from rq.exceptions import NoSuchJobError
+from rq.job import Job
+
+from dexfactory.datasets import layout
+from dexfactory.jobs.progress import progress_from_store, transition_lock
+from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue, finalize_task_id
+from dexfactory.jobs.record import TERMINAL_STATES, JobNotFoundError, JobRecord, JobState, load_job, save_job
+from dexfactory.settings import Settings
+from dexfactory.storage.base import ObjectStore
+
+log = logging.getLogger(__name__)
+
+STAGED = "dexfactory:admission:staged"  # job ids waiting for an admitter (LPUSH; taken from the right)
+ADMITTING = "dexfactory:admission:admitting"  # job id → Unix time an admitter took it
+ACTIVE = "dexfactory:jobs:active"  # admitted jobs not yet seen ended: the reconciler's worklist
+EPOCH = "dexfactory:epoch"  # exists once this Redis' state was rebuilt from the store
+RECONCILE_LOCK = "dexfactory:lock:reconcile"
+
+# KEYS: staged record, staged list, the tenant's staged set[, idempotency slot];
+# ARGV: record, job id, ttl[, claim, claim ttl].
+# Returns the claim already holding the key (nothing staged), or nil once staged.
+_STAGE = """
+if #KEYS == 4 then
+  local held = redis.call('GET', KEYS[4])
+  if held then return held end
+  redis.call('SET', KEYS[4], ARGV[4], 'EX', ARGV[5])
+end
+redis.call('SET', KEYS[1], ARGV[1], 'EX', ARGV[3])
+redis.call('LPUSH', KEYS[2], ARGV[2])
+redis.call('SADD', KEYS[3], ARGV[2])
+return false
+"""
+
+
+def staged_key(job_id: str) -> str:
+    return f"dexfactory:job:{job_id}:staged"
+
+
+def tenant_staged_key(tenant: str) -> str:
+    """The tenant's staged job ids, so that GET /jobs lists a job the moment POST returns."""
+    return f"dexfactory:admission:staged:{tenant}"
+
+
+def staged_job_ids(redis: Redis, tenant: str) -> set[str]:
+    return {m.decode() for m in redis.smembers(tenant_staged_key(tenant))}  # type: ignore[union-attr]
+
+
+def recoveries_key(job_id: str) -> str:
+    return f"dexfactory:job:{job_id}:recoveries"
+
+
+def datasets_key(tenant: str) -> str:
+    """The tenant's dataset ids (an index of ``tenants/<tenant>/datasets/``, rebuilt after a Redis loss)."""
+    return f"dexfactory:datasets:{tenant}"
+
+
+def stage(redis: Redis, record: JobRecord, ttl_s: int, claim: tuple[str, str, int] | None = None) -> bytes | None:
+    """Stage a new job for admission, atomically with its Idempotency-Key claim ``(slot, claim, ttl_s)``.
+    Returns the claim that already holds the key (and stages nothing), or None once staged."""
+    keys = [staged_key(record.job_id), STAGED, tenant_staged_key(record.tenant)]
+    args: list[str | int] = [record.model_dump_json(by_alias=True), record.job_id, ttl_s]
+    if claim is not None:
+        keys.append(claim[0])
+        args += [claim[1], claim[2]]
+    held: bytes | None = redis.eval(_STAGE, len(keys), *keys, *args)
+    return held
+
+
+def find_job(redis: Redis, store: ObjectStore, job_id: str) -> JobRecord:
+    """A job's record: the staged one until it is admitted, then the store's."""
+    raw = redis.get(staged_key(job_id))
+    if raw is not None:
+        return JobRecord.model_validate_json(raw)
+    return load_job(store, job_id)
+
+
+def unstage_cancelled(redis: Redis, store: ObjectStore, record: JobRecord) -> bool:
+    """Cancel a job that is still staged (call under its transition lock): its cancelled record goes to the
+    store and it will never be admitted. False when it was admitted meanwhile."""
+    if not redis.exists(staged_key(record.job_id)):
+        return False
+    save_job(store, record)
+    store.put_json(layout.tenant_marker_key(record.tenant, "jobs", record.job_id), {"job_id": record.job_id})
+    _unstage(redis, record)
+    return True
+
+
+def _unstage(redis: Redis, record: JobRecord) -> None:
+    """The store has the job (and its tenant marker) now: drop the staged copy."""
+    pipe = redis.pipeline(transaction=False)
+    pipe.delete(staged_key(record.job_id))
+    pipe.srem(tenant_staged_key(record.tenant), record.job_id)
+    pipe.execute()
+
+
+def dataset_exists(redis: Redis, store: ObjectStore, tenant: str, dataset_id: str) -> bool:
+    """Whether the tenant has this dataset: from the Redis index, or from the store while the index is being
+    rebuilt after a Redis loss."""
+    pipe = redis.pipeline(transaction=False)
+    pipe.exists(EPOCH)
+    pipe.sismember(datasets_key(tenant), dataset_id)
+    rebuilt, member = pipe.execute()
+    if rebuilt:
+        return bool(member)
+    manifest = layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id)) + layout.MANIFEST_PATH
+    return store.exists(manifest)
+
+
+def index_dataset(redis: Redis, tenant: str, dataset_id: str) -> None:
+    redis.sadd(datasets_key(tenant), dataset_id)
+
+
+class Admitter:
+    """Admits staged jobs and reconciles, on a background thread (``start`` / ``stop``)."""
+
+    def __init__(
+        self, redis: Redis, store: ObjectStore | Callable[[], ObjectStore], queue: JobQueue, settings: Settings
+    ) -> None:
+        """``store`` may be a function that opens it: the API opens its store on first use."""
+        self.redis, self.queue, self.settings = redis, queue, settings
+        self._store = store
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.admitted = 0
+
+    @property
+    def store(self) -> ObjectStore:
+        return self._store() if callable(self._store) else self._store
+
+    # -- the thread -------------------------------------------------------------------------------------
+    def start(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="dexfactory-admitter", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+
+    def _run(self) -> None:
+        next_reconcile = 0.0
+        while not self._stop.is_set():
+            try:
+                if time.monotonic() >= next_reconcile:
+                    next_reconcile = time.monotonic() + self.settings.reconcile_interval_s
+                    self.reconcile()
+                self.admit_next(timeout_s=0.5)
+            except Exception:  # Redis or the store down: keep trying, the staged jobs wait in Redis
+                log.exception("admission failed; retrying")
+                self._stop.wait(1.0)
+
+    # -- admission --------------------------------------------------------------------------------------
+    def admit_next(self, timeout_s: float = 0.0) -> str | None:
+        """Take one staged job and admit it; None when none was staged within ``timeout_s``."""
+        if timeout_s > 0:
+            popped = self.redis.brpop([STAGED], timeout=timeout_s)
+            raw = popped[1] if popped else None
+        else:
+            raw = self.redis.rpop(STAGED)  # type: ignore[assignment]
+        if raw is None:
+            return None
+        job_id = raw.decode() if isinstance(raw, bytes) else str(raw)
+        self.redis.hset(ADMITTING, job_id, time.time())
+        try:
+            self.admit(job_id)
+        except Exception:
+            # Back on the list for the next try (the reconciler also returns it if this process dies here).
+            self.redis.lpush(STAGED, job_id)
+            raise
+        finally:
+            self.redis.hdel(ADMITTING, job_id)
+        return job_id
+
+    def admit(self, job_id: str) -> bool:
+        """Make one staged job durable, then queue it. Idempotent: an admitted or cancelled job is skipped,
+        and queueing again after a failure adds only what is missing."""
+        with transition_lock(self.redis, job_id):  # a cancel of a staged job takes it too
+            raw = self.redis.get(staged_key(job_id))
+            if raw is None:
+                return False
+            record = JobRecord.model_validate_json(raw)
+            self.redis.sadd(ACTIVE, job_id)
+            save_job(self.store, record)  # durable first: a queued shard always finds its job
+            self.store.put_json(layout.tenant_marker_key(record.tenant, "jobs", job_id), {"job_id": job_id})
+            self.queue.submit(record)
+            _unstage(self.redis, record)
+        self.admitted += 1
+        return True
+
+    # -- reconciliation ---------------------------------------------------------------------------------
+    def reconcile(self) -> dict[str, int]:
+        """One pass (skipped while another process holds the reconcile lock). Returns what it did."""
+        done = {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}
+        lock = self.redis.lock(RECONCILE_LOCK, timeout=300, blocking=False)
+        if not lock.acquire():
+            return done
+        try:
+            if not self.redis.exists(EPOCH):
+                done["rebuilt"] = self._rebuild()
+            done["restaged"] = self._restage_abandoned()
+            for job_id in sorted(m.decode() for m in self.redis.smembers(ACTIVE)):  # type: ignore[union-attr]
+                outcome = self._check(job_id)
+                if outcome:
+                    done[outcome] += 1
+        finally:
+            with contextlib.suppress(Exception):
+                lock.release()
+        if any(done.values()):
+            log.warning("reconciled: %s", done)
+        return done
+
+    def _rebuild(self) -> int:
+        """After a Redis loss: the dataset index and the active jobs, from the store's tenant markers."""
+        jobs = 0
+        pipe = self.redis.pipeline(transaction=False)
+        for key in self.store.list("tenants/"):
+            parts = key.split("/")  # tenants/<tenant>/<kind>/<id>
+            if len(parts) != 4:
+                continue
+            _, tenant, kind, resource_id = parts
+            if kind == "datasets":
+                pipe.sadd(datasets_key(tenant), resource_id)
+            elif kind == "jobs":
+                pipe.sadd(ACTIVE, resource_id)  # ended ones are dropped by the first check
+                jobs += 1
+        pipe.set(EPOCH, time.time())
+        pipe.execute()
+        return jobs
+
+    def _restage_abandoned(self) -> int:
+        stale = time.time() - self.settings.admission_stale_s
+        restaged = 0
+        for job_id, since in self.redis.hgetall(ADMITTING).items():
+            if float(since) < stale and self.redis.hdel(ADMITTING, job_id):
+                self.redis.lpush(STAGED, job_id)
+                restaged += 1
+        return restaged
+
+    def _check(self, job_id: str) -> str | None:
+        """Resubmit or fail an active job whose queue entries were lost; drop an ended one."""
+        with transition_lock(self.redis, job_id):
+            try:
+                record = load_job(self.store, job_id)
+            except JobNotFoundError:
+                self.redis.srem(ACTIVE, job_id)
+                return None
+            if record.state in TERMINAL_STATES:
+                self.redis.srem(ACTIVE, job_id)
+                return None
+            try:
+                status = Job.fetch(finalize_task_id(job_id), connection=self.redis).get_status(refresh=False)
+            except NoSuchJobError:
+                status = None  # Redis was lost, or the admitter died before queueing it
+            if status is not None and status not in FINALIZE_ENDED:
+                return None
+            if status is not None:  # the finalize step ended without ending the record
+                tries = int(self.redis.incr(recoveries_key(job_id)))
+                self.redis.expire(recoveries_key(job_id), self.settings.progress_ttl_s)
+                if tries > self.settings.max_recoveries:
+                    error = (
+                        f"the finalize step ended {status.value} without finishing the job "
+                        f"{tries} times (its worker was lost?); giving up"
+                    )
+                    save_job(self.store, record.with_state(JobState.failed, errors=[*record.errors, error]))
+                    self.redis.srem(ACTIVE, job_id)
+                    return "failed"
+            done = frozenset(progress_from_store(self.store, record))
+            self.queue.submit(record, skip_shards=done)
+            return "resubmitted"

@@ -1,0 +1,98 @@
+"""The admitter's reconciler: what a lost Redis, a lost admitter or a lost finalize worker leaves behind is
+queued again (real Redis and S3; the background thread is stopped so each pass runs when the test says)."""
+
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from dexfactory.datasets import layout
+from dexfactory.jobs.admission import ACTIVE, ADMITTING, STAGED, Admitter, staged_key
+from dexfactory.jobs.queue import finalize_task_id, shard_task_id
+from dexfactory.storage import S3Store
+from fastapi.testclient import TestClient
+from redis import Redis
+from rq import Queue
+from rq.job import Job, JobStatus
+
+from tests.services.conftest import admitted, auth, job_body
+
+
+@pytest.fixture
+def admitter(client: TestClient) -> Iterator[Admitter]:
+    admitter: Admitter = client.app.state.context.admitter  # type: ignore[attr-defined]
+    admitter.stop()
+    yield admitter
+    admitter.start()
+
+
+def create(client: TestClient, admitter: Admitter, **body: Any) -> str:
+    response = client.post("/jobs", json=job_body(**{"num_trajectories": 12, **body}), headers=auth())
+    assert response.status_code == 202, response.text
+    job_id: str = response.json()["job_id"]
+    assert admitter.admit_next() == job_id
+    return job_id
+
+
+def queued_shards(redis: Redis) -> list[str]:
+    return Queue("sim", connection=redis).job_ids
+
+
+def test_after_a_redis_loss_queued_jobs_are_queued_again_minus_their_finished_shards(
+    client: TestClient, admitter: Admitter, s3_store: S3Store, redis_db: Redis
+) -> None:
+    job_id = create(client, admitter)
+    ended = create(client, admitter, dataset={"id": "other"})
+    client.post(f"/jobs/{ended}/cancel", headers=auth())
+    # Shard 1 had finished (its record is in the store) when Redis was lost.
+    s3_store.put_json(layout.shard_record_key(job_id, 1), {"target": 4, "attempted": 5, "accepted": 4})
+    redis_db.flushdb()
+    assert queued_shards(redis_db) == []
+
+    done = admitter.reconcile()
+    assert done["rebuilt"] == 2 and done["resubmitted"] == 1
+    assert queued_shards(redis_db) == [shard_task_id(job_id, 0), shard_task_id(job_id, 2)]
+    finalize = Job.fetch(finalize_task_id(job_id), connection=redis_db)
+    assert finalize.get_status() == JobStatus.DEFERRED
+    assert redis_db.smembers(ACTIVE) == {job_id.encode()}  # the cancelled job was dropped
+    # The job's progress survives too, from the store.
+    progress = client.get(f"/jobs/{job_id}", headers=auth()).json()["progress"]
+    assert progress["shards_done"] == 1 and progress["accepted"] == 4
+    assert admitter.reconcile()["resubmitted"] == 0  # nothing more to do
+
+
+def test_a_job_whose_finalize_worker_was_lost_is_retried_then_failed(
+    client: TestClient, admitter: Admitter, s3_store: S3Store, redis_db: Redis
+) -> None:
+    job_id = create(client, admitter, num_trajectories=4)
+    s3_store.put_json(layout.shard_record_key(job_id, 0), {"target": 4, "attempted": 4, "accepted": 4})
+    for attempt in range(admitter.settings.max_recoveries + 1):
+        # The worker running finalize was killed on its last try: RQ marks it failed, the record stays queued.
+        Job.fetch(finalize_task_id(job_id), connection=redis_db).set_status(JobStatus.FAILED)
+        done = admitter.reconcile()
+        if attempt < admitter.settings.max_recoveries:
+            assert done["resubmitted"] == 1
+            assert Job.fetch(finalize_task_id(job_id), connection=redis_db).get_status() == JobStatus.QUEUED
+    assert done["failed"] == 1
+    record = s3_store.get_json(layout.job_record_key(job_id))
+    assert record["state"] == "failed" and "without finishing the job 3 times" in record["errors"][-1]
+    assert not redis_db.sismember(ACTIVE, job_id)
+
+
+def test_a_staged_job_whose_admitter_died_is_admitted_by_another(
+    client: TestClient, admitter: Admitter, s3_store: S3Store, redis_db: Redis
+) -> None:
+    response = client.post("/jobs", json=job_body(), headers=auth())
+    job_id = response.json()["job_id"]
+    # An admitter took it off the list a while ago and died before writing anything.
+    assert redis_db.rpop(STAGED) == job_id.encode()
+    redis_db.hset(ADMITTING, job_id, 0.0)
+    assert admitter.reconcile()["restaged"] == 1
+    assert admitter.admit_next() == job_id
+    assert not redis_db.exists(staged_key(job_id))
+    assert s3_store.get_json(layout.job_record_key(job_id))["state"] == "queued"
+    assert len(queued_shards(redis_db)) == 2
+
+
+def test_the_background_admitter_admits_what_post_staged(client: TestClient, redis_db: Redis) -> None:
+    job = admitted(client, client.post("/jobs", json=job_body(), headers=auth()).json())
+    assert len(queued_shards(redis_db)) == 2 and redis_db.sismember(ACTIVE, job["job_id"])
