@@ -65,6 +65,16 @@ class WorkerContext:
         assert loaded is not None
         return self._policies.put(digest, loaded)
 
+    def warm_up(self) -> None:
+        """Before the first task: load what a default job needs (torch, the default policy, its compiled
+        scene and a renderer), so the first shard costs what every later one does."""
+        from dexfactory.datasets.spec import GenerationSpec
+
+        spec = GenerationSpec()
+        self.policy(spec.policy)
+        self.simulation(spec.sim_config)
+        self.renderer(spec.render)
+
 
 @lru_cache(maxsize=1)
 def worker_context() -> WorkerContext:

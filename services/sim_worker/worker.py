@@ -88,7 +88,12 @@ def main(argv: list[str] | None = None) -> None:
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack to the log
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     import services.sim_worker.tasks  # noqa: F401  (the simulator is imported before the first shard)
+    from services.sim_worker.context import worker_context
 
+    try:
+        worker_context().warm_up()
+    except Exception:  # the store may be down: the first task will say so; the worker still starts
+        logging.getLogger(__name__).warning("warm-up failed", exc_info=True)
     settings = get_settings()
     worker = SimWorker(
         args.queues or [SIM_QUEUE],

@@ -220,3 +220,15 @@ def test_rejected_episodes_are_kept_even_when_none_was_accepted(
     assert [(d["dataset_id"], d["episodes"]) for d in listed] == [("grasps-rejected", 1)]
     assert client.get("/datasets/grasps-rejected", headers=auth()).json()["counts"]["episodes"] == 1
     assert client.get("/datasets/grasps", headers=auth()).status_code == 404
+
+
+def test_warm_up_loads_the_default_jobs_policy_before_the_first_task(worker_settings: Settings) -> None:
+    from dexfactory.rl.checkpoints import REFERENCE
+
+    from services.sim_worker.context import worker_context
+
+    ctx = worker_context()
+    ctx.warm_up()
+    policy_id = GenerationSpec().policy
+    assert len(ctx._policies) == (0 if policy_id == REFERENCE else 1) and len(ctx._sims) == 1
+    assert ctx.policy(policy_id) is ctx.policy(policy_id)  # the first task finds it loaded
