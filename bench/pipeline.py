@@ -1,12 +1,13 @@
 """Pipeline benchmark: accepted episodes per second through the services, and POST /jobs latency.
 
-    python bench/pipeline.py [--trajectories 16] [--shard-size 4] [--size 64] [--clients 32] [--posts 320]
+    python bench/pipeline.py [--trajectories 32] [--shard-size 4] [--size 64] [--clients 32] [--posts 640]
 
-Starts its own S3 endpoint (moto_server), the API (uvicorn) and sim workers as processes on a dedicated
+Starts its own S3 endpoint (moto_server), the API (uvicorn), its admitter and sim workers as processes on a dedicated
 Redis DB, and measures, for the same shards (same spec and seed, so the same episodes):
 - the in-process rate: ``run_shard`` for every shard in this process (one core), no services;
 - the rate through the API with 1 sim worker and with 2 (POST to the job's ``succeeded``, finalize included);
-- POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue).
+- POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue), and how fast
+  the API's admitter then makes those jobs durable and queues them (``admitted_per_s``).
 Prints a summary, then one JSON line: ``scaling_ratio`` = 2-worker / 1-worker rate (target ≥ 1.8 on 2
 cores), ``service_overhead_ratio`` = in-process / 1-worker rate (target ≤ 1.1), ``post_jobs_p50_ms``,
 ``post_jobs_p99_ms`` (target p99 < 25 ms).
@@ -27,8 +28,11 @@ from typing import Any
 import httpx
 from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.jobs.admission import ADMITTING, STAGED
 from dexfactory.jobs.stack import (
+    API_BESIDE_ADMITTER,
     ProcessGroup,
+    admitter_command,
     api_command,
     free_port,
     moto_command,
@@ -123,12 +127,13 @@ def post_latencies(base_url: str, clients: int, posts: int, args: argparse.Names
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--trajectories", type=int, default=16)
+    parser.add_argument("--trajectories", type=int, default=32)
     parser.add_argument("--shard-size", type=int, default=4)
     parser.add_argument("--size", type=int, default=64, help="camera image size, pixels")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--clients", type=int, default=32)
-    parser.add_argument("--posts", type=int, default=320)
+    parser.add_argument("--posts", type=int, default=640)
+    parser.add_argument("--posts-only", action="store_true", help="measure POST /jobs only (no workers)")
     args = parser.parse_args()
 
     redis = Redis.from_url(BENCH_DB)
@@ -146,58 +151,73 @@ def main() -> None:
                 api_keys={BENCH_KEY: "bench"},
             )
             env = {**settings_env(settings), **sim_env()}
-            group.start("api", api_command(api_port), env)
+            group.start("admitter", admitter_command(), env)
+            group.start("api", api_command(api_port), {**env, **API_BESIDE_ADMITTER})
             wait_until_listening(api_port)
             base_url = f"http://127.0.0.1:{api_port}"
             client = httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {BENCH_KEY}"}, timeout=30)
 
-            spec = GenerationSpec.model_validate(job_body(args, "in-process"))
-            log(f"{spec.num_trajectories} trajectories in {spec.num_shards} shards, {args.size}x{args.size} images")
-            in_process = in_process_rate(spec, settings.open_store())
-            log(f"in-process: {in_process:.2f} accepted/s")
-
-            rates: dict[int, float] = {}
-            for n in (1, 2):
-                names = [f"sim-{n}-{i}" for i in range(n)]
-                procs = [group.start(name, worker_command("sim"), env) for name in names]
-                wait_for_workers(redis, n)
-                rates[n], job = api_rate(client, job_body(args, f"api-{n}-workers"))
-                log(f"{n} worker(s): {rates[n]:.2f} accepted/s (attempted {job['progress']['attempted']})")
-                for proc in procs:
-                    proc.terminate()
-                for proc in procs:
-                    proc.wait(timeout=60)
-                while Worker.all(connection=redis):  # a stopped worker deregisters itself
-                    time.sleep(0.1)
-
+            result: dict[str, Any] = {"trajectories": args.trajectories, "shard_size": args.shard_size,
+                                      "image_size": args.size}  # fmt: skip
+            if not args.posts_only:
+                result.update(generation_rates(args, settings, env, group, redis, client))
             start = time.perf_counter()
             latencies = post_latencies(base_url, args.clients, args.posts, args)
             posts_per_s = len(latencies) / (time.perf_counter() - start)
+            while redis.llen(STAGED) or redis.hlen(ADMITTING):
+                time.sleep(0.01)
+            admitted_per_s = len(latencies) / (time.perf_counter() - start)
             cuts = statistics.quantiles(latencies, n=100, method="inclusive")
             p50, p99 = cuts[49] * 1e3, cuts[98] * 1e3
             log(f"POST /jobs at {args.clients} clients: p50 {p50:.1f} ms, p99 {p99:.1f} ms, {posts_per_s:.0f}/s")
+            log(f"admitted (stored and queued): {admitted_per_s:.0f} jobs/s")
             client.close()
         finally:
             group.stop()
             redis.flushdb()
-    print(
-        json.dumps(
-            {
-                "trajectories": args.trajectories,
-                "shard_size": args.shard_size,
-                "image_size": args.size,
-                "in_process_accepted_per_s": round(in_process, 3),
-                "api_1_worker_accepted_per_s": round(rates[1], 3),
-                "api_2_workers_accepted_per_s": round(rates[2], 3),
-                "scaling_ratio": round(rates[2] / rates[1], 3),
-                "service_overhead_ratio": round(in_process / rates[1], 3),
-                "post_jobs_clients": args.clients,
-                "post_jobs_p50_ms": round(p50, 2),
-                "post_jobs_p99_ms": round(p99, 2),
-                "post_jobs_per_s": round(posts_per_s, 1),
-            }
-        )
-    )
+    result.update({
+        "post_jobs_clients": args.clients,
+        "post_jobs_p50_ms": round(p50, 2),
+        "post_jobs_p99_ms": round(p99, 2),
+        "post_jobs_per_s": round(posts_per_s, 1),
+        "admitted_per_s": round(admitted_per_s, 1),
+    })  # fmt: skip
+    print(json.dumps(result))
+
+
+def generation_rates(
+    args: argparse.Namespace,
+    settings: Settings,
+    env: dict[str, str],
+    group: ProcessGroup,
+    redis: Redis,
+    client: httpx.Client,
+) -> dict[str, float]:
+    """In-process, 1-worker and 2-worker accepted episodes per second for the same job."""
+    spec = GenerationSpec.model_validate(job_body(args, "in-process"))
+    log(f"{spec.num_trajectories} trajectories in {spec.num_shards} shards, {args.size}x{args.size} images")
+    in_process = in_process_rate(spec, settings.open_store())
+    log(f"in-process: {in_process:.2f} accepted/s")
+    rates: dict[int, float] = {}
+    for n in (1, 2):
+        names = [f"sim-{n}-{i}" for i in range(n)]
+        procs = [group.start(name, worker_command("sim"), env) for name in names]
+        wait_for_workers(redis, n)
+        rates[n], job = api_rate(client, job_body(args, f"api-{n}-workers"))
+        log(f"{n} worker(s): {rates[n]:.2f} accepted/s (attempted {job['progress']['attempted']})")
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.wait(timeout=60)
+        while Worker.all(connection=redis):  # a stopped worker deregisters itself
+            time.sleep(0.1)
+    return {
+        "in_process_accepted_per_s": round(in_process, 3),
+        "api_1_worker_accepted_per_s": round(rates[1], 3),
+        "api_2_workers_accepted_per_s": round(rates[2], 3),
+        "scaling_ratio": round(rates[2] / rates[1], 3),
+        "service_overhead_ratio": round(in_process / rates[1], 3),
+    }
 
 
 if __name__ == "__main__":

@@ -47,9 +47,10 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        context.admitter.start()
+        if context.settings.admit_in_api:
+            context.admitter.start()
         yield
-        context.close()
+        await context.close()
 
     app = FastAPI(
         title="dexfactory",

@@ -48,6 +48,11 @@ class Settings(BaseSettings):
     presign_expiry_s: int = Field(3_600, ge=60, le=7 * 24 * 3_600)
     idempotency_ttl_s: int = Field(24 * 3_600, ge=60, description="how long an Idempotency-Key names its job")
     progress_ttl_s: int = Field(7 * 24 * 3_600, ge=60, description="how long Redis keeps a job's live progress")
+    admit_in_api: bool = Field(
+        True,
+        description="run the admitter as a thread of each API process; false where admitter processes "
+        "(python -m services.api.admitter) run on their own, as make up and compose do",
+    )
     reconcile_interval_s: float = Field(
         15.0, gt=0.0, description="seconds between the API's checks for jobs a lost Redis or worker left behind"
     )

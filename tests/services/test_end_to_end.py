@@ -1,5 +1,6 @@
-"""The whole factory as processes: the API under uvicorn and two sim workers, real Redis and S3. A job of 16
-trajectories goes in over HTTP; a dataset of 16 accepted episodes comes out, downloadable at its URLs."""
+"""The whole factory as processes: the API under uvicorn, its admitter and two sim workers, real Redis and S3.
+A job of 16 trajectories goes in over HTTP; a dataset of 16 accepted episodes comes out, downloadable at its
+URLs."""
 
 import hashlib
 import time
@@ -10,7 +11,16 @@ from typing import Any
 import httpx
 import pytest
 from dexfactory.datasets import open as open_dataset
-from dexfactory.jobs.stack import ProcessGroup, api_command, settings_env, sim_env, wait_until_listening, worker_command
+from dexfactory.jobs.stack import (
+    API_BESIDE_ADMITTER,
+    ProcessGroup,
+    admitter_command,
+    api_command,
+    settings_env,
+    sim_env,
+    wait_until_listening,
+    worker_command,
+)
 from dexfactory.settings import Settings
 from dexfactory_sdk import Client
 from redis import Redis
@@ -23,12 +33,14 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture
 def factory(settings: Settings, tmp_path: Path) -> Iterator[httpx.Client]:
-    """API + two sim workers; everything started is stopped (and checked stopped) afterwards."""
+    """API, its admitter and two sim workers, as compose runs them; everything started is stopped (and checked
+    stopped) afterwards."""
     group = ProcessGroup(tmp_path / "state")
     env = {**settings_env(settings), **sim_env()}
     port = free_port()
     try:
-        group.start("api", api_command(port), env)
+        group.start("admitter", admitter_command(), env)
+        group.start("api", api_command(port), {**env, **API_BESIDE_ADMITTER})
         for i in range(2):
             group.start(f"sim-worker-{i}", worker_command("sim"), env)
         wait_until_listening(port)

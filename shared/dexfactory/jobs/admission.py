@@ -8,7 +8,10 @@ writes the record and the tenant's index entry to the store, *then* enqueues the
 so a queued shard still always finds its job in the store. GET, cancel and the listing see a staged job at
 once; it is usually admitted milliseconds later.
 
-The reconciler runs every ``reconcile_interval_s`` in one API process at a time:
+The admitter runs as its own process (``python -m services.api.admitter``, as ``make up`` and compose run it)
+or as a thread of each API process (``admit_in_api``, the default, so a lone API serves on its own).
+Several admitters share the staged list safely. The reconciler runs every ``reconcile_interval_s`` in one
+admitter at a time:
 - Redis lost (the ``EPOCH`` key is gone): it rebuilds the set of active jobs and the dataset index from the
   store's tenant markers, and every job the store still shows as queued is submitted again, minus the shards
   the store says are done.
@@ -27,7 +30,9 @@ import threading
 import time
 from collections.abc import Callable
 
+import anyio.to_thread
 from redis import Redis
+from redis.asyncio import Redis as AsyncRedis
 from rq.exceptions import NoSuchJobError
 from rq.job import Job
 
@@ -84,15 +89,17 @@ def datasets_key(tenant: str) -> str:
     return f"dexfactory:datasets:{tenant}"
 
 
-def stage(redis: Redis, record: JobRecord, ttl_s: int, claim: tuple[str, str, int] | None = None) -> bytes | None:
-    """Stage a new job for admission, atomically with its Idempotency-Key claim ``(slot, claim, ttl_s)``.
-    Returns the claim that already holds the key (and stages nothing), or None once staged."""
+async def stage(
+    redis: AsyncRedis, record: JobRecord, ttl_s: int, claim: tuple[str, str, int] | None = None
+) -> bytes | None:
+    """Stage a new job for admission, atomically with its Idempotency-Key claim ``(slot, claim, ttl_s)``: one
+    round trip. Returns the claim that already holds the key (and stages nothing), or None once staged."""
     keys = [staged_key(record.job_id), STAGED, tenant_staged_key(record.tenant)]
     args: list[str | int] = [record.model_dump_json(by_alias=True), record.job_id, ttl_s]
     if claim is not None:
         keys.append(claim[0])
         args += [claim[1], claim[2]]
-    held: bytes | None = redis.eval(_STAGE, len(keys), *keys, *args)
+    held: bytes | None = await redis.eval(_STAGE, len(keys), *keys, *args)
     return held
 
 
@@ -123,17 +130,17 @@ def _unstage(redis: Redis, record: JobRecord) -> None:
     pipe.execute()
 
 
-def dataset_exists(redis: Redis, store: ObjectStore, tenant: str, dataset_id: str) -> bool:
+async def dataset_exists(redis: AsyncRedis, store: ObjectStore, tenant: str, dataset_id: str) -> bool:
     """Whether the tenant has this dataset: from the Redis index, or from the store while the index is being
     rebuilt after a Redis loss."""
-    pipe = redis.pipeline(transaction=False)
-    pipe.exists(EPOCH)
-    pipe.sismember(datasets_key(tenant), dataset_id)
-    rebuilt, member = pipe.execute()
+    async with redis.pipeline(transaction=False) as pipe:
+        pipe.exists(EPOCH)
+        pipe.sismember(datasets_key(tenant), dataset_id)
+        rebuilt, member = await pipe.execute()
     if rebuilt:
         return bool(member)
     manifest = layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id)) + layout.MANIFEST_PATH
-    return store.exists(manifest)
+    return bool(await anyio.to_thread.run_sync(store.exists, manifest))
 
 
 def index_dataset(redis: Redis, tenant: str, dataset_id: str) -> None:
@@ -160,7 +167,7 @@ class Admitter:
     # -- the thread -------------------------------------------------------------------------------------
     def start(self) -> None:
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="dexfactory-admitter", daemon=True)
+        self._thread = threading.Thread(target=self.run, name="dexfactory-admitter", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
@@ -168,7 +175,8 @@ class Admitter:
         if self._thread is not None:
             self._thread.join(timeout=10)
 
-    def _run(self) -> None:
+    def run(self) -> None:
+        """Admit and reconcile until ``stop`` (the thread's body, or a process's main loop)."""
         next_reconcile = 0.0
         while not self._stop.is_set():
             try:

@@ -2,8 +2,8 @@
 people without docker, and for tests and benchmarks.
 
 Redis (the one on 127.0.0.1:6379 when it answers, else a ``redis-server`` started here), the S3 endpoint
-(``moto_server`` on loopback, in memory: its objects go with ``make down``), the API on 127.0.0.1:8000, n sim
-workers and an rl worker. Every process started is recorded in ``.dexfactory/pids/<name>.json`` (pid and
+(``moto_server`` on loopback, in memory: its objects go with ``make down``), the API on 127.0.0.1:8000 and its
+admitter, n sim workers and an rl worker. Every process started is recorded in ``.dexfactory/pids/<name>.json`` (pid and
 command line); ``down`` stops exactly those, and only while the pid still runs that command line.
 """
 
@@ -78,6 +78,14 @@ def moto_command(port: int) -> list[str]:
 def api_command(port: int) -> list[str]:
     return [sys.executable, "-m", "uvicorn", "--factory", "services.api.main:create_app",
             "--host", "127.0.0.1", "--port", str(port), "--no-access-log"]  # fmt: skip
+
+
+def admitter_command() -> list[str]:
+    return [sys.executable, "-m", "services.api.admitter"]
+
+
+#: The API's environment beside an admitter process: it leaves admission to that process.
+API_BESIDE_ADMITTER = {"DEXFACTORY_ADMIT_IN_API": "false"}
 
 
 def worker_command(queue: str = "sim") -> list[str]:
@@ -193,7 +201,8 @@ def up(workers: int, api_port: int, s3_port: int, redis_url: str, state_dir: Pat
         api_keys={key: DEV_TENANT},
     )
     env = {**settings_env(settings), **sim_env()}
-    group.start("api", api_command(api_port), env)
+    group.start("admitter", admitter_command(), env)
+    group.start("api", api_command(api_port), {**env, **API_BESIDE_ADMITTER})
     for i in range(workers):
         group.start(f"sim-worker-{i}", worker_command("sim"), env)
     group.start("rl-worker", worker_command("rl"), env)
