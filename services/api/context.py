@@ -5,14 +5,27 @@ admitter (``dexfactory.jobs.admission``) that the app's lifespan runs."""
 from __future__ import annotations
 
 import threading
+import time
+from typing import Any
 
+import anyio.to_thread
 from dexfactory.jobs.admission import Admitter
 from dexfactory.jobs.queue import JobQueue
+from dexfactory.lru import LRUCache
+from dexfactory.rl.checkpoints import policy_record_key
 from dexfactory.settings import Settings
-from dexfactory.storage.base import ObjectStore
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 from redis import Redis
+from redis.asyncio import Redis as AsyncRedis
 
 from services.api.metrics import ApiMetrics
+
+#: Seconds a policy record that is not (yet) trained, or missing, is answered from the cache.
+POLICY_RECORD_TTL_S = 5.0
+
+
+def _trained(record: dict[str, Any] | None) -> bool:
+    return record is not None and record.get("status") == "succeeded"
 
 
 class ServiceContext:
@@ -20,10 +33,13 @@ class ServiceContext:
         self.settings = settings
         # Pooled: the API serves requests from a thread pool.
         self.redis = Redis.from_url(settings.redis_url, socket_timeout=5, socket_connect_timeout=2)
+        # For the async routes (POST /jobs): no thread hop per request.
+        self.aredis = AsyncRedis.from_url(settings.redis_url, socket_timeout=5, socket_connect_timeout=2)
         self.queue = JobQueue(self.redis, settings)
         self.metrics = ApiMetrics(self.queue)
         self._store = store
         self._lock = threading.Lock()
+        self._policy_records = LRUCache[str, tuple[float, dict[str, Any] | None]](256)
         self.admitter = Admitter(self.redis, lambda: self.store, self.queue, settings)
 
     @property
@@ -34,6 +50,28 @@ class ServiceContext:
                     self._store = self.settings.open_store()
         return self._store
 
-    def close(self) -> None:
+    def policy_record(self, policy_id: str) -> dict[str, Any] | None:
+        """A policy's record from the store, or None. Every job naming a policy checks it, so records are
+        cached: a trained one for good (it no longer changes), any other answer for ``POLICY_RECORD_TTL_S``."""
+        cached = self._policy_records.get(policy_id)
+        if cached is not None and (_trained(cached[1]) or time.monotonic() - cached[0] < POLICY_RECORD_TTL_S):
+            return cached[1]
+        try:
+            record = self.store.get_json(policy_record_key(policy_id))
+        except (ObjectNotFoundError, ValueError):
+            record = None
+        record = record if isinstance(record, dict) else None
+        self._policy_records.put(policy_id, (time.monotonic(), record))
+        return record
+
+    async def policy_record_async(self, policy_id: str) -> dict[str, Any] | None:
+        """``policy_record`` from an async route: the store is only asked (on a thread) on a cache miss."""
+        cached = self._policy_records.get(policy_id)
+        if cached is not None and (_trained(cached[1]) or time.monotonic() - cached[0] < POLICY_RECORD_TTL_S):
+            return cached[1]
+        return await anyio.to_thread.run_sync(self.policy_record, policy_id)
+
+    async def close(self) -> None:
         self.admitter.stop()
         self.redis.close()
+        await self.aredis.aclose()

@@ -236,3 +236,22 @@ def test_a_trained_policy_is_checked_by_its_record_alone(client: TestClient, s3_
     assert theirs.status_code == 422 and "no policy 'pol-trained'" in theirs.json()["detail"][0]["msg"]
     missing = client.post("/jobs", json=job_body(policy="pol-missing"), headers=auth())
     assert missing.status_code == 422 and "no policy 'pol-missing'" in missing.json()["detail"][0]["msg"]
+
+
+def test_policy_records_are_cached_until_trained(
+    client: TestClient, s3_store: S3Store, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A record still training is looked up again after POLICY_RECORD_TTL_S; a trained one is kept."""
+    import services.api.context
+
+    key = "policies/pol-late/policy.json"
+    s3_store.put_json(key, {"status": "running", "tenant": "alpha"})
+    running = client.post("/jobs", json=job_body(policy="pol-late"), headers=auth())
+    assert running.status_code == 422 and "'running'" in running.json()["detail"][0]["msg"]
+    s3_store.put_json(key, {"status": "succeeded", "tenant": "alpha", "checkpoint": {"key": "k", "sha256": "0"}})
+    cached = client.post("/jobs", json=job_body(policy="pol-late"), headers=auth())
+    assert cached.status_code == 422  # within the TTL: the cached answer
+    monkeypatch.setattr(services.api.context, "POLICY_RECORD_TTL_S", 0.0)
+    assert create(client, policy="pol-late")["spec"]["policy"] == "pol-late"
+    s3_store.delete(key)  # trained: no longer read from the store
+    assert create(client, policy="pol-late", dataset={"id": "again"})["spec"]["policy"] == "pol-late"

@@ -1,4 +1,7 @@
-"""Typed dependencies: ``Annotated[..., Depends()]`` aliases the routes declare as parameters."""
+"""Typed dependencies: ``Annotated[..., Depends()]`` aliases the routes declare as parameters.
+
+They are ``async`` although none awaits anything: FastAPI runs a plain ``def`` dependency on a worker
+thread, and three such hops per request cost more than the work they do."""
 
 from __future__ import annotations
 
@@ -17,7 +20,7 @@ from services.api.context import ServiceContext
 bearer = HTTPBearer(auto_error=False, description="an API key; each key belongs to one tenant")
 
 
-def get_context(request: Request) -> ServiceContext:
+async def get_context(request: Request) -> ServiceContext:
     context: ServiceContext = request.app.state.context
     return context
 
@@ -25,19 +28,19 @@ def get_context(request: Request) -> ServiceContext:
 ContextDep = Annotated[ServiceContext, Depends(get_context)]
 
 
-def get_settings(ctx: ContextDep) -> Settings:
+async def get_settings(ctx: ContextDep) -> Settings:
     return ctx.settings
 
 
-def get_store(ctx: ContextDep) -> ObjectStore:
+async def get_store(ctx: ContextDep) -> ObjectStore:
     return ctx.store
 
 
-def get_redis(ctx: ContextDep) -> Redis:
+async def get_redis(ctx: ContextDep) -> Redis:
     return ctx.redis
 
 
-def get_queue(ctx: ContextDep) -> JobQueue:
+async def get_queue(ctx: ContextDep) -> JobQueue:
     return ctx.queue
 
 
@@ -47,7 +50,7 @@ RedisDep = Annotated[Redis, Depends(get_redis)]
 QueueDep = Annotated[JobQueue, Depends(get_queue)]
 
 
-def get_tenant(
+async def get_tenant(
     settings: SettingsDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 ) -> str:
     """The tenant owning the Bearer API key; 401 without a valid one."""

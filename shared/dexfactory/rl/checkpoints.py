@@ -12,6 +12,7 @@ import functools
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dexfactory.config import SkillTiming
+from dexfactory.lru import LRUCache
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, sha256_file
 
@@ -30,12 +32,20 @@ SHIPPED_DEFAULT = Path(__file__).resolve().parents[3] / "checkpoints" / DEFAULT_
 def shipped_record() -> dict[str, Any] | None:
     """The shipped default's record (``checkpoints/default/policy.json``), or None when the repository has no
     complete default. Parsed once per file version (every job's validation consults it); do not modify it."""
-    record, model = SHIPPED_DEFAULT / "policy.json", SHIPPED_DEFAULT / "model.zip"
-    try:
-        version = (record.stat().st_mtime_ns, record.stat().st_size, model.stat().st_size)
-    except FileNotFoundError:
-        return None
-    return _parse_record(record, version)
+    global _shipped_checked
+    now = time.monotonic()
+    if now - _shipped_checked[0] > 1.0:  # look at the files at most once a second
+        record, model = SHIPPED_DEFAULT / "policy.json", SHIPPED_DEFAULT / "model.zip"
+        try:
+            version = (record.stat().st_mtime_ns, record.stat().st_size, model.stat().st_size)
+        except FileNotFoundError:
+            version = None
+        _shipped_checked = (now, version)
+    version = _shipped_checked[1]
+    return None if version is None else _parse_record(SHIPPED_DEFAULT / "policy.json", version)
+
+
+_shipped_checked: tuple[float, tuple[int, int, int] | None] = (-1e9, None)
 
 
 @functools.lru_cache(maxsize=2)
@@ -83,9 +93,8 @@ class SB3ResidualPolicy:
 
 def policy_mismatch(record: dict[str, Any], hand: str, timing: SkillTiming) -> str | None:
     """Why a policy cannot serve a job of this hand and skill timing (None when it can)."""
-    try:
-        trained = TrainingSpec.model_validate(record.get("spec") or {})
-    except ValueError:
+    trained = _training_spec(record)
+    if trained is None:
         return "its record has no valid training spec"
     if trained.scene.hand != hand:
         return f"it was trained for the {trained.scene.hand}, the job uses the {hand}"
@@ -94,6 +103,23 @@ def policy_mismatch(record: dict[str, Any], hand: str, timing: SkillTiming) -> s
             f"it was trained with other skill timing ({trained.timing.model_dump()}), the job has {timing.model_dump()}"
         )
     return None
+
+
+#: Parsed training specs of recently checked records, by identity (each entry holds its record, so the id
+#: cannot be reused while cached): every job's validation checks the same few records.
+_SPECS = LRUCache[int, tuple[dict[str, Any], TrainingSpec | None]](64)
+
+
+def _training_spec(record: dict[str, Any]) -> TrainingSpec | None:
+    cached = _SPECS.get(id(record))
+    if cached is not None and cached[0] is record:
+        return cached[1]
+    try:
+        trained: TrainingSpec | None = TrainingSpec.model_validate(record.get("spec") or {})
+    except ValueError:
+        trained = None
+    _SPECS.put(id(record), (record, trained))
+    return trained
 
 
 def _cache_dir() -> Path:

@@ -27,9 +27,9 @@ from dexfactory.jobs.record import (
     now,
     save_job,
 )
-from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, policy_mismatch, policy_record_key, shipped_record
-from dexfactory.storage.base import ObjectNotFoundError
+from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, policy_mismatch, shipped_record
 from fastapi import APIRouter, Header, HTTPException, Path, Query, Response, status
+from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
@@ -88,7 +88,7 @@ def _owned_job(ctx: ServiceContext, tenant: str, job_id: str) -> JobRecord:
     return record
 
 
-def _check_limits(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> None:
+async def _check_limits(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> None:
     s = ctx.settings
     if spec.num_trajectories > s.max_trajectories:
         raise _invalid(
@@ -105,11 +105,11 @@ def _check_limits(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> Non
             spec.shard_size,
         )
     if spec.policy != REFERENCE:
-        _check_policy(ctx, tenant, spec.policy, spec)
-    _check_dataset(ctx, tenant, spec)
+        _check_policy(tenant, spec.policy, spec, await ctx.policy_record_async(spec.policy))
+    await _check_dataset(ctx, tenant, spec)
 
 
-def _check_dataset(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> None:
+async def _check_dataset(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> None:
     dataset_id = spec.dataset.id
     if dataset_id.endswith(REJECTED_SUFFIX):
         raise _invalid(
@@ -126,20 +126,16 @@ def _check_dataset(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> No
             f"to '<id>{REJECTED_SUFFIX}', which must be a valid id too), got {len(dataset_id)}",
             dataset_id,
         )
-    if not spec.dataset.append and dataset_exists(ctx.redis, ctx.store, tenant, dataset_id):
+    if not spec.dataset.append and await dataset_exists(ctx.aredis, ctx.store, tenant, dataset_id):
         raise HTTPException(
             status.HTTP_409_CONFLICT,
             f"dataset {dataset_id!r} already exists; set dataset.append=true to add to it, or pick another id",
         )
 
 
-def _check_policy(ctx: ServiceContext, tenant: str, policy_id: str, spec: GenerationSpec) -> None:
-    """The policy exists for this tenant and has finished training, from its record alone (the checkpoint
-    itself is fetched by the workers that generate with it)."""
-    try:
-        record = ctx.store.get_json(policy_record_key(policy_id))
-    except (ObjectNotFoundError, ValueError):
-        record = None
+def _check_policy(tenant: str, policy_id: str, spec: GenerationSpec, record: dict[str, Any] | None) -> None:
+    """The policy exists for this tenant and has finished training, from its record in the store alone (the
+    checkpoint itself is fetched by the workers that generate with it)."""
     shipped = shipped_record() if record is None and policy_id == DEFAULT_POLICY_ID else None
     if shipped is not None:
         # The shipped default has no record in the store: it belongs to everyone and is trained.
@@ -169,7 +165,8 @@ def _idempotency_slot(tenant: str, key: str) -> str:
     return f"dexfactory:idempotency:{tenant}:{hashlib.sha256(key.encode()).hexdigest()}"
 
 
-def _replay(ctx: ServiceContext, tenant: str, key: str, digest: str, claimed: dict[str, Any]) -> JobRecord:
+def _replayed_view(ctx: ServiceContext, tenant: str, key: str, digest: str, claimed: dict[str, Any]) -> Job:
+    """The job an Idempotency-Key already names (blocking: reads the store)."""
     if claimed["request_hash"] != digest:
         raise _invalid(
             "Idempotency-Key",
@@ -179,7 +176,7 @@ def _replay(ctx: ServiceContext, tenant: str, key: str, digest: str, claimed: di
             where="header",
         )
     try:  # the claim and the staged record were written in one step: the job is there
-        return find_job(ctx.redis, ctx.store, claimed["job_id"])
+        return job_view(ctx, find_job(ctx.redis, ctx.store, claimed["job_id"]))
     except JobNotFoundError:
         raise HTTPException(
             status.HTTP_409_CONFLICT,
@@ -198,7 +195,7 @@ def _replay(ctx: ServiceContext, tenant: str, key: str, digest: str, claimed: di
         409: {"model": ErrorMessage, "description": "the dataset exists (and append is false)"},
     },
 )
-def create_job(
+async def create_job(
     spec: GenerationSpec,
     tenant: TenantDep,
     ctx: ContextDep,
@@ -223,11 +220,12 @@ def create_job(
     slot = None
     if idempotency_key is not None:
         slot = _idempotency_slot(tenant, idempotency_key)
-        existing = ctx.redis.get(slot)
+        existing = await ctx.aredis.get(slot)
         if existing is not None:
             response.headers["Idempotent-Replayed"] = "true"
-            return job_view(ctx, _replay(ctx, tenant, idempotency_key, digest, json.loads(existing)))
-    _check_limits(ctx, tenant, spec)
+            claimed = json.loads(existing)
+            return await run_in_threadpool(_replayed_view, ctx, tenant, idempotency_key, digest, claimed)
+    await _check_limits(ctx, tenant, spec)
     t = now()
     record = JobRecord(
         job_id=new_resource_id("job"),
@@ -241,10 +239,10 @@ def create_job(
     claim = None
     if slot is not None:
         claim = (slot, json.dumps({"job_id": record.job_id, "request_hash": digest}), ctx.settings.idempotency_ttl_s)
-    held = stage(ctx.redis, record, ctx.settings.progress_ttl_s, claim)
+    held = await stage(ctx.aredis, record, ctx.settings.progress_ttl_s, claim)
     if held is not None:  # lost a race to another request with this key
         response.headers["Idempotent-Replayed"] = "true"
-        return job_view(ctx, _replay(ctx, tenant, idempotency_key or "", digest, json.loads(held)))
+        return await run_in_threadpool(_replayed_view, ctx, tenant, idempotency_key or "", digest, json.loads(held))
     ctx.metrics.jobs_created.inc()
     return job_view(ctx, record, fresh=True)
 
