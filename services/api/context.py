@@ -6,11 +6,14 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import anyio.to_thread
-from dexfactory.jobs.admission import Admitter
+from dexfactory.jobs.admission import EPOCH, Admitter, staged_key
+from dexfactory.jobs.progress import ShardState, ended_key, parse_shard_states, shards_key
 from dexfactory.jobs.queue import JobQueue
+from dexfactory.jobs.record import TERMINAL_STATES, JobRecord, load_job
 from dexfactory.lru import LRUCache
 from dexfactory.rl.checkpoints import policy_record_key
 from dexfactory.settings import Settings
@@ -28,6 +31,16 @@ def _trained(record: dict[str, Any] | None) -> bool:
     return record is not None and record.get("status") == "succeeded"
 
 
+@dataclass(frozen=True)
+class JobLookup:
+    """What GET /jobs/{id} needs: the record, the live shard states, and whether Redis is complete (no
+    loss since its state was rebuilt), so that no shard state means no shard has started."""
+
+    record: JobRecord
+    states: dict[int, ShardState]
+    redis_complete: bool
+
+
 class ServiceContext:
     def __init__(self, settings: Settings, store: ObjectStore | None = None) -> None:
         self.settings = settings
@@ -39,6 +52,7 @@ class ServiceContext:
         self.metrics = ApiMetrics(self.queue)
         self._store = store
         self._lock = threading.Lock()
+        self._jobs = LRUCache[str, tuple[bytes, JobRecord]](4096)  # running jobs' records, by Redis epoch
         self._policy_records = LRUCache[str, tuple[float, dict[str, Any] | None]](256)
         self.admitter = Admitter(self.redis, lambda: self.store, self.queue, settings)
 
@@ -70,6 +84,28 @@ class ServiceContext:
         if cached is not None and (_trained(cached[1]) or time.monotonic() - cached[0] < POLICY_RECORD_TTL_S):
             return cached[1]
         return await anyio.to_thread.run_sync(self.policy_record, policy_id)
+
+    def job(self, job_id: str) -> JobLookup:
+        """A job's record (staged, cached or from the store) and its live shard states, in one Redis round
+        trip. Until a job ends its record does not change (ending it sets ``ended_key``), so the record of a
+        running job is cached per Redis epoch, and polling a job costs no object-store call. After a Redis
+        loss (no epoch until the reconciler has rebuilt it) the store is read every time."""
+        pipe = self.redis.pipeline(transaction=False)
+        pipe.get(staged_key(job_id))
+        pipe.exists(ended_key(job_id))
+        pipe.get(EPOCH)
+        pipe.hgetall(shards_key(job_id))
+        staged, ended, epoch, raw_states = pipe.execute()
+        states = parse_shard_states(raw_states)
+        if staged is not None:
+            return JobLookup(JobRecord.model_validate_json(staged), states, epoch is not None)
+        cached = self._jobs.get(job_id)
+        if cached is not None and not ended and epoch is not None and cached[0] == epoch:
+            return JobLookup(cached[1], states, True)
+        record = load_job(self.store, job_id)  # JobNotFoundError propagates
+        if epoch is not None and not ended and record.state not in TERMINAL_STATES:
+            self._jobs.put(job_id, (epoch, record))
+        return JobLookup(record, states, epoch is not None)
 
     async def close(self) -> None:
         self.admitter.stop()

@@ -13,6 +13,7 @@ from dexfactory.jobs.progress import (
     JobCancelledError,
     ShardReporter,
     ShardState,
+    mark_ended,
     mark_finalizing,
     progress_from_store,
     read_shard_states,
@@ -186,4 +187,5 @@ def _end(record: JobRecord, state: JobState, states: dict[int, ShardState], **ch
     if latest.state in TERMINAL_STATES:  # cancelled before finalize started: the cancel stands
         return {"job_id": record.job_id, "state": latest.state.value}
     save_job(ctx.store, latest.with_state(state, progress=summarize(latest, states), **changes))
+    mark_ended(ctx.redis, record.job_id, ctx.settings.progress_ttl_s)
     return {"job_id": record.job_id, "state": state.value, "at": now().isoformat()}

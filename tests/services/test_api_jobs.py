@@ -255,3 +255,25 @@ def test_policy_records_are_cached_until_trained(
     assert create(client, policy="pol-late")["spec"]["policy"] == "pol-late"
     s3_store.delete(key)  # trained: no longer read from the store
     assert create(client, policy="pol-late", dataset={"id": "again"})["spec"]["policy"] == "pol-late"
+
+
+def test_polling_a_job_reads_its_record_from_the_store_once_until_it_ends(
+    client: TestClient, s3_store: S3Store, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from dexfactory.jobs.progress import mark_ended
+    from dexfactory.jobs.record import JobRecord, JobState, save_job
+
+    ctx = client.app.state.context  # type: ignore[attr-defined]
+    job = create(client)
+    reads: list[str] = []
+    get_json = ctx.store.get_json
+    monkeypatch.setattr(ctx.store, "get_json", lambda key: reads.append(key) or get_json(key))
+    for _ in range(3):
+        assert client.get(f"/jobs/{job['job_id']}", headers=auth()).json()["state"] == "queued"
+    assert reads == [layout.job_record_key(job["job_id"])]
+    # The job ends (as the finalize step ends it): the next poll reads the final record.
+    record = JobRecord.model_validate(get_json(layout.job_record_key(job["job_id"])))
+    save_job(s3_store, record.with_state(JobState.failed, errors=["shards [0] did not finish"]))
+    mark_ended(redis_db, job["job_id"], 60)
+    ended = client.get(f"/jobs/{job['job_id']}", headers=auth()).json()
+    assert ended["state"] == "failed" and ended["errors"] == ["shards [0] did not finish"]

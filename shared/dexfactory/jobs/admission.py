@@ -37,7 +37,7 @@ from rq.exceptions import NoSuchJobError
 from rq.job import Job
 
 from dexfactory.datasets import layout
-from dexfactory.jobs.progress import progress_from_store, transition_lock
+from dexfactory.jobs.progress import mark_ended, progress_from_store, transition_lock, write_shard_states
 from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue, finalize_task_id
 from dexfactory.jobs.record import TERMINAL_STATES, JobNotFoundError, JobRecord, JobState, load_job, save_job
 from dexfactory.settings import Settings
@@ -48,7 +48,7 @@ log = logging.getLogger(__name__)
 STAGED = "dexfactory:admission:staged"  # job ids waiting for an admitter (LPUSH; taken from the right)
 ADMITTING = "dexfactory:admission:admitting"  # job id → Unix time an admitter took it
 ACTIVE = "dexfactory:jobs:active"  # admitted jobs not yet seen ended: the reconciler's worklist
-EPOCH = "dexfactory:epoch"  # exists once this Redis' state was rebuilt from the store
+EPOCH = "dexfactory:epoch"  # exists once this Redis' state was rebuilt from the store; its value names the rebuild
 RECONCILE_LOCK = "dexfactory:lock:reconcile"
 
 # KEYS: staged record, staged list, the tenant's staged set[, idempotency slot];
@@ -234,13 +234,16 @@ class Admitter:
         if not lock.acquire():
             return done
         try:
-            if not self.redis.exists(EPOCH):
+            lost = not self.redis.exists(EPOCH)
+            if lost:
                 done["rebuilt"] = self._rebuild()
             done["restaged"] = self._restage_abandoned()
             for job_id in sorted(m.decode() for m in self.redis.smembers(ACTIVE)):  # type: ignore[union-attr]
                 outcome = self._check(job_id)
                 if outcome:
                     done[outcome] += 1
+            if lost:  # from now on Redis' dataset index and shard states are complete again
+                self.redis.set(EPOCH, time.time())
         finally:
             with contextlib.suppress(Exception):
                 lock.release()
@@ -262,7 +265,6 @@ class Admitter:
             elif kind == "jobs":
                 pipe.sadd(ACTIVE, resource_id)  # ended ones are dropped by the first check
                 jobs += 1
-        pipe.set(EPOCH, time.time())
         pipe.execute()
         return jobs
 
@@ -301,8 +303,10 @@ class Admitter:
                         f"{tries} times (its worker was lost?); giving up"
                     )
                     save_job(self.store, record.with_state(JobState.failed, errors=[*record.errors, error]))
+                    mark_ended(self.redis, job_id, self.settings.progress_ttl_s)
                     self.redis.srem(ACTIVE, job_id)
                     return "failed"
-            done = frozenset(progress_from_store(self.store, record))
-            self.queue.submit(record, skip_shards=done)
+            done = progress_from_store(self.store, record)
+            write_shard_states(self.redis, job_id, done, self.settings.progress_ttl_s)
+            self.queue.submit(record, skip_shards=frozenset(done))
             return "resubmitted"

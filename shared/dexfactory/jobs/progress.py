@@ -48,12 +48,35 @@ def cancel_key(job_id: str) -> str:
 
 
 def read_shard_states(redis: Redis, job_id: str) -> dict[int, ShardState]:
-    raw: dict[bytes, bytes] = redis.hgetall(shards_key(job_id))  # type: ignore[assignment]
+    return parse_shard_states(redis.hgetall(shards_key(job_id)))  # type: ignore[arg-type]
+
+
+def parse_shard_states(raw: dict[bytes, bytes]) -> dict[int, ShardState]:
+    """The shard states of one job's hash (``HGETALL shards_key``)."""
     return {int(k): ShardState.model_validate_json(v) for k, v in raw.items()}
 
 
 def mark_cancelled(redis: Redis, job_id: str, ttl_s: int) -> None:
     redis.set(cancel_key(job_id), b"1", ex=ttl_s)
+
+
+def ended_key(job_id: str) -> str:
+    return f"dexfactory:job:{job_id}:ended"
+
+
+def mark_ended(redis: Redis, job_id: str, ttl_s: int) -> None:
+    """The job's record has just been written in a final state: an API process that cached the record of the
+    running job reads it again (``ServiceContext.job``)."""
+    redis.set(ended_key(job_id), b"1", ex=ttl_s)
+
+
+def write_shard_states(redis: Redis, job_id: str, states: dict[int, ShardState], ttl_s: int) -> None:
+    """Put shard states (rebuilt from the store after a Redis loss) back where live progress lives."""
+    if states:
+        pipe = redis.pipeline(transaction=False)
+        pipe.hset(shards_key(job_id), mapping={str(i): s.model_dump_json() for i, s in states.items()})
+        pipe.expire(shards_key(job_id), ttl_s)
+        pipe.execute()
 
 
 def finalizing_key(job_id: str) -> str:

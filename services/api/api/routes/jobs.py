@@ -12,6 +12,7 @@ from dexfactory.jobs.admission import dataset_exists, find_job, stage, staged_jo
 from dexfactory.jobs.progress import (
     is_finalizing,
     mark_cancelled,
+    mark_ended,
     progress_from_store,
     read_shard_states,
     shard_errors,
@@ -33,7 +34,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
-from services.api.context import ServiceContext
+from services.api.context import JobLookup, ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Job, JobList
 from services.api.pagination import page
 
@@ -51,16 +52,19 @@ def _invalid(field: str | tuple[str, ...], message: str, value: object, where: s
     return RequestValidationError([{"loc": loc, "msg": message, "type": "value_error", "input": value}])
 
 
-def job_view(ctx: ServiceContext, record: JobRecord, *, fresh: bool = False) -> Job:
+def job_view(ctx: ServiceContext, record: JobRecord, *, fresh: bool = False, lookup: JobLookup | None = None) -> Job:
     """The job as a client sees it: durable record plus live progress (``running`` is derived here).
-    ``fresh``: the job was created by this request, so there is no progress to look up yet."""
+    ``fresh``: the job was created by this request, so there is no progress to look up yet; ``lookup``:
+    the record came from ``ctx.job`` with the job's shard states."""
     state = record.state
     if state in TERMINAL_STATES and record.progress is not None:
         progress, errors = record.progress, record.errors
     elif fresh:
         progress, errors = summarize(record, {}), []
     else:
-        states = read_shard_states(ctx.redis, record.job_id) or progress_from_store(ctx.store, record)
+        states = lookup.states if lookup is not None else read_shard_states(ctx.redis, record.job_id)
+        if not states and not (lookup is not None and lookup.redis_complete):  # Redis lost: ask the store
+            states = progress_from_store(ctx.store, record)
         progress, errors = summarize(record, states), record.errors or shard_errors(states)
         if state == JobState.queued and states:
             state = JobState.running
@@ -78,14 +82,14 @@ def job_view(ctx: ServiceContext, record: JobRecord, *, fresh: bool = False) -> 
     )
 
 
-def _owned_job(ctx: ServiceContext, tenant: str, job_id: str) -> JobRecord:
+def _owned_job(ctx: ServiceContext, tenant: str, job_id: str) -> JobLookup:
     try:
-        record = find_job(ctx.redis, ctx.store, job_id)
+        lookup = ctx.job(job_id)
     except JobNotFoundError:
-        record = None
-    if record is None or record.tenant != tenant:  # another tenant's job does not exist for this one
+        lookup = None
+    if lookup is None or lookup.record.tenant != tenant:  # another tenant's job does not exist for this one
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no job {job_id!r}")
-    return record
+    return lookup
 
 
 async def _check_limits(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> None:
@@ -259,9 +263,10 @@ def list_jobs(
 
     def load(job_id: str) -> Job | None:
         try:
-            view = job_view(ctx, find_job(ctx.redis, ctx.store, job_id))
+            lookup = ctx.job(job_id)
         except JobNotFoundError:
             return None
+        view = job_view(ctx, lookup.record, lookup=lookup)
         return view if state is None or view.state == state else None
 
     staged = staged_job_ids(ctx.redis, tenant)
@@ -276,7 +281,8 @@ def list_jobs(
     responses={401: {"model": ErrorMessage}, 404: {"model": ErrorMessage}},
 )
 def get_job(job_id: JobIdPath, tenant: TenantDep, ctx: ContextDep) -> Job:
-    return job_view(ctx, _owned_job(ctx, tenant, job_id))
+    lookup = _owned_job(ctx, tenant, job_id)
+    return job_view(ctx, lookup.record, lookup=lookup)
 
 
 @router.post(
@@ -293,11 +299,11 @@ def cancel_job(job_id: JobIdPath, tenant: TenantDep, ctx: ContextDep) -> Job:
     """Remove the job's pending shards; running shards stop after their current rollout. Finished shards
     stay in the store, but no dataset is written. Once the finalize step has started writing the dataset the
     job can no longer be cancelled (409): it ends on its own."""
-    record = _owned_job(ctx, tenant, job_id)
+    record = _owned_job(ctx, tenant, job_id).record
     if record.state in TERMINAL_STATES:
         raise HTTPException(status.HTTP_409_CONFLICT, f"job {job_id} has already {record.state.value}")
     with transition_lock(ctx.redis, job_id):  # the finalize step takes it too before it starts writing
-        record = _owned_job(ctx, tenant, job_id)
+        record = find_job(ctx.redis, ctx.store, job_id)  # uncached: the record as it is now
         if record.state in TERMINAL_STATES:
             raise HTTPException(status.HTTP_409_CONFLICT, f"job {job_id} has already {record.state.value}")
         if is_finalizing(ctx.redis, job_id):
@@ -315,5 +321,6 @@ def cancel_job(job_id: JobIdPath, tenant: TenantDep, ctx: ContextDep) -> Job:
         else:
             ctx.queue.cancel(record)
             save_job(ctx.store, cancelled)
+        mark_ended(ctx.redis, job_id, ctx.settings.progress_ttl_s)
     ctx.metrics.jobs_cancelled.inc()
     return job_view(ctx, cancelled)
