@@ -6,8 +6,9 @@ Starts its own S3 endpoint (moto_server), the API (uvicorn), its admitter and si
 Redis DB, and measures, for the same shards (same spec and seed, so the same episodes):
 - the in-process rate: ``run_shard`` for every shard in this process (one core), no services;
 - the rate through the API with 1 sim worker and with 2 (POST to the job's ``succeeded``, finalize included);
-- POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue), and how fast
-  the API's admitter then makes those jobs durable and queues them (``admitted_per_s``).
+- POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue), beside the
+  same clients on GET /healthz (the floor: server stack and client, no work), and how fast the admitter
+  then makes those jobs durable and queues them (``admitted_per_s``).
 Prints a summary, then one JSON line: ``scaling_ratio`` = 2-worker / 1-worker rate (target ≥ 1.8 on 2
 cores), ``service_overhead_ratio`` = in-process / 1-worker rate (target ≤ 1.1), ``post_jobs_p50_ms``,
 ``post_jobs_p99_ms`` (target p99 < 25 ms).
@@ -16,16 +17,19 @@ cores), ``service_overhead_ratio`` = in-process / 1-worker rate (target ≤ 1.1)
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import statistics
 import sys
 import tempfile
-import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import aiohttp
 import httpx
+import uvloop
 from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.admission import ADMITTING, STAGED
@@ -99,30 +103,42 @@ def api_rate(client: httpx.Client, body: dict[str, Any]) -> tuple[float, dict[st
     return job["progress"]["accepted"] / elapsed, job
 
 
-def post_latencies(base_url: str, clients: int, posts: int, args: argparse.Namespace) -> list[float]:
-    """Seconds per POST /jobs, ``clients`` threads each with its own connection."""
-    latencies: list[float] = []
-    lock = threading.Lock()
-    per_client = posts // clients
+#: (client number, request number) → (method, path, JSON body bytes or None)
+Request = Callable[[int, int], tuple[str, str, bytes | None]]
 
-    def run(worker: int) -> None:
-        with httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {BENCH_KEY}"}, timeout=30) as c:
-            c.get("/healthz")  # connect first: the latency is the request's, not the TCP handshake's
-            mine = []
-            for i in range(per_client):
-                t = time.perf_counter()
-                response = c.post("/jobs", json={**job_body(args, f"lat-{worker}-{i}"), "num_trajectories": 1})
-                mine.append(time.perf_counter() - t)
-                assert response.status_code == 202, response.text
-            with lock:
-                latencies.extend(mine)
 
-    threads = [threading.Thread(target=run, args=(w,)) for w in range(clients)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    return latencies
+def latencies(base_url: str, clients: int, total: int, request: Request) -> list[float]:
+    """Seconds per request: ``clients`` concurrent connections, each sending ``total // clients`` requests one
+    after the other. The load comes from one aiohttp event loop, which takes a fraction of the CPU a thread
+    per client would, so on a 2-core machine the server is what is measured."""
+
+    async def measure() -> list[float]:
+        headers = {"Authorization": f"Bearer {BENCH_KEY}", "Content-Type": "application/json"}
+        connector = aiohttp.TCPConnector(limit=clients)
+        async with aiohttp.ClientSession(base_url, connector=connector, headers=headers) as session:
+
+            async def run(worker: int) -> list[float]:
+                async with session.get("/healthz") as warm:  # connect first: time requests, not handshakes
+                    await warm.read()
+                mine = []
+                for i in range(total // clients):
+                    method, path, body = request(worker, i)
+                    start = time.perf_counter()
+                    async with session.request(method, path, data=body) as response:
+                        text = await response.text()
+                    mine.append(time.perf_counter() - start)
+                    assert 200 <= response.status < 300, text
+                return mine
+
+            per_client = await asyncio.gather(*(run(w) for w in range(clients)))
+        return [t for samples in per_client for t in samples]
+
+    return uvloop.run(measure())
+
+
+def percentiles_ms(samples: list[float]) -> tuple[float, float]:
+    cuts = statistics.quantiles(samples, n=100, method="inclusive")
+    return cuts[49] * 1e3, cuts[98] * 1e3
 
 
 def main() -> None:
@@ -161,14 +177,25 @@ def main() -> None:
                                       "image_size": args.size}  # fmt: skip
             if not args.posts_only:
                 result.update(generation_rates(args, settings, env, group, redis, client))
+            # The floor: the same clients and server stack on an endpoint that does nothing.
             start = time.perf_counter()
-            latencies = post_latencies(base_url, args.clients, args.posts, args)
-            posts_per_s = len(latencies) / (time.perf_counter() - start)
+            floor = latencies(base_url, args.clients, args.posts, lambda w, i: ("GET", "/healthz", None))
+            floor_per_s = len(floor) / (time.perf_counter() - start)
+            floor_p50, floor_p99 = percentiles_ms(floor)
+            log(f"GET /healthz at {args.clients} clients: p50 {floor_p50:.1f} ms, p99 {floor_p99:.1f} ms, "
+                f"{floor_per_s:.0f}/s")  # fmt: skip
+
+            def post(worker: int, i: int) -> tuple[str, str, bytes]:
+                body = {**job_body(args, f"lat-{worker}-{i}"), "num_trajectories": 1}
+                return "POST", "/jobs", json.dumps(body).encode()
+
+            start = time.perf_counter()
+            posted = latencies(base_url, args.clients, args.posts, post)
+            posts_per_s = len(posted) / (time.perf_counter() - start)
             while redis.llen(STAGED) or redis.hlen(ADMITTING):
                 time.sleep(0.01)
-            admitted_per_s = len(latencies) / (time.perf_counter() - start)
-            cuts = statistics.quantiles(latencies, n=100, method="inclusive")
-            p50, p99 = cuts[49] * 1e3, cuts[98] * 1e3
+            admitted_per_s = len(posted) / (time.perf_counter() - start)
+            p50, p99 = percentiles_ms(posted)
             log(f"POST /jobs at {args.clients} clients: p50 {p50:.1f} ms, p99 {p99:.1f} ms, {posts_per_s:.0f}/s")
             log(f"admitted (stored and queued): {admitted_per_s:.0f} jobs/s")
             client.close()
@@ -177,6 +204,9 @@ def main() -> None:
             redis.flushdb()
     result.update({
         "post_jobs_clients": args.clients,
+        "healthz_p50_ms": round(floor_p50, 2),
+        "healthz_p99_ms": round(floor_p99, 2),
+        "healthz_per_s": round(floor_per_s, 1),
         "post_jobs_p50_ms": round(p50, 2),
         "post_jobs_p99_ms": round(p99, 2),
         "post_jobs_per_s": round(posts_per_s, 1),

@@ -29,6 +29,8 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
 
 import anyio.to_thread
 from redis import Redis
@@ -51,20 +53,34 @@ ACTIVE = "dexfactory:jobs:active"  # admitted jobs not yet seen ended: the recon
 EPOCH = "dexfactory:epoch"  # exists once this Redis' state was rebuilt from the store; its value names the rebuild
 RECONCILE_LOCK = "dexfactory:lock:reconcile"
 
-# KEYS: staged record, staged list, the tenant's staged set[, idempotency slot];
-# ARGV: record, job id, ttl[, claim, claim ttl].
-# Returns the claim already holding the key (nothing staged), or nil once staged.
+# One round trip for POST /jobs: the dataset check, the Idempotency-Key claim and the staging, atomically.
+# KEYS: staged record, staged list, the tenant's staged set, EPOCH, the tenant's dataset index[, key slot]
+# ARGV: record, job id, ttl, dataset id, check the dataset ('1' or '0')[, claim, claim ttl]
 _STAGE = """
-if #KEYS == 4 then
-  local held = redis.call('GET', KEYS[4])
-  if held then return held end
-  redis.call('SET', KEYS[4], ARGV[4], 'EX', ARGV[5])
+if ARGV[5] == '1' then
+  if redis.call('EXISTS', KEYS[4]) == 0 then return {'unknown'} end
+  if redis.call('SISMEMBER', KEYS[5], ARGV[4]) == 1 then return {'exists'} end
+end
+if #KEYS == 6 then
+  local held = redis.call('GET', KEYS[6])
+  if held then return {'claimed', held} end
+  redis.call('SET', KEYS[6], ARGV[6], 'EX', ARGV[7])
 end
 redis.call('SET', KEYS[1], ARGV[1], 'EX', ARGV[3])
 redis.call('LPUSH', KEYS[2], ARGV[2])
 redis.call('SADD', KEYS[3], ARGV[2])
-return false
+return {'staged'}
 """
+
+
+@dataclass(frozen=True)
+class Staging:
+    """What ``stage`` did. ``outcome``: ``staged``; ``exists`` (the dataset exists: nothing staged);
+    ``unknown`` (the dataset index is being rebuilt after a Redis loss: ask the store, then stage without
+    the check); ``claimed`` (the Idempotency-Key names another job, in ``claim``: nothing staged)."""
+
+    outcome: Literal["staged", "exists", "unknown", "claimed"]
+    claim: bytes | None = None
 
 
 def staged_key(job_id: str) -> str:
@@ -90,17 +106,35 @@ def datasets_key(tenant: str) -> str:
 
 
 async def stage(
-    redis: AsyncRedis, record: JobRecord, ttl_s: int, claim: tuple[str, str, int] | None = None
-) -> bytes | None:
-    """Stage a new job for admission, atomically with its Idempotency-Key claim ``(slot, claim, ttl_s)``: one
-    round trip. Returns the claim that already holds the key (and stages nothing), or None once staged."""
-    keys = [staged_key(record.job_id), STAGED, tenant_staged_key(record.tenant)]
-    args: list[str | int] = [record.model_dump_json(by_alias=True), record.job_id, ttl_s]
+    redis: AsyncRedis,
+    record: JobRecord,
+    ttl_s: int,
+    claim: tuple[str, str, int] | None = None,
+    *,
+    check_dataset: bool,
+) -> Staging:
+    """Stage a new job for admission in one atomic step, with its Idempotency-Key claim ``(slot, claim,
+    ttl_s)`` and, with ``check_dataset``, only if its dataset does not exist yet (the Redis index)."""
+    keys = [
+        staged_key(record.job_id), STAGED, tenant_staged_key(record.tenant), EPOCH,
+        datasets_key(record.tenant),
+    ]  # fmt: skip
+    args: list[str | int] = [
+        record.model_dump_json(by_alias=True), record.job_id, ttl_s, record.spec.dataset.id,
+        "1" if check_dataset else "0",
+    ]  # fmt: skip
     if claim is not None:
         keys.append(claim[0])
         args += [claim[1], claim[2]]
-    held: bytes | None = await redis.eval(_STAGE, len(keys), *keys, *args)
-    return held
+    reply = await redis.eval(_STAGE, len(keys), *keys, *args)
+    outcome = reply[0].decode()
+    return Staging(outcome, reply[1] if outcome == "claimed" else None)
+
+
+async def dataset_in_store(store: ObjectStore, tenant: str, dataset_id: str) -> bool:
+    """Whether the tenant's dataset exists, asked of the store (while the Redis index is rebuilt)."""
+    manifest = layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id)) + layout.MANIFEST_PATH
+    return bool(await anyio.to_thread.run_sync(store.exists, manifest))
 
 
 def find_job(redis: Redis, store: ObjectStore, job_id: str) -> JobRecord:
@@ -128,19 +162,6 @@ def _unstage(redis: Redis, record: JobRecord) -> None:
     pipe.delete(staged_key(record.job_id))
     pipe.srem(tenant_staged_key(record.tenant), record.job_id)
     pipe.execute()
-
-
-async def dataset_exists(redis: AsyncRedis, store: ObjectStore, tenant: str, dataset_id: str) -> bool:
-    """Whether the tenant has this dataset: from the Redis index, or from the store while the index is being
-    rebuilt after a Redis loss."""
-    async with redis.pipeline(transaction=False) as pipe:
-        pipe.exists(EPOCH)
-        pipe.sismember(datasets_key(tenant), dataset_id)
-        rebuilt, member = await pipe.execute()
-    if rebuilt:
-        return bool(member)
-    manifest = layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id)) + layout.MANIFEST_PATH
-    return bool(await anyio.to_thread.run_sync(store.exists, manifest))
 
 
 def index_dataset(redis: Redis, tenant: str, dataset_id: str) -> None:

@@ -8,11 +8,11 @@ to the id ``default`` when the store has none of that name.
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,27 +31,31 @@ SHIPPED_DEFAULT = Path(__file__).resolve().parents[3] / "checkpoints" / DEFAULT_
 
 def shipped_record() -> dict[str, Any] | None:
     """The shipped default's record (``checkpoints/default/policy.json``), or None when the repository has no
-    complete default. Parsed once per file version (every job's validation consults it); do not modify it."""
-    global _shipped_checked
+    complete default. Every job's validation consults it, so it is parsed once per file version, and the
+    files are looked at at most once a second. Do not modify the returned record."""
+    global _shipped
     now = time.monotonic()
-    if now - _shipped_checked[0] > 1.0:  # look at the files at most once a second
+    if now - _shipped.checked_at > 1.0:
         record, model = SHIPPED_DEFAULT / "policy.json", SHIPPED_DEFAULT / "model.zip"
         try:
             version = (record.stat().st_mtime_ns, record.stat().st_size, model.stat().st_size)
         except FileNotFoundError:
             version = None
-        _shipped_checked = (now, version)
-    version = _shipped_checked[1]
-    return None if version is None else _parse_record(SHIPPED_DEFAULT / "policy.json", version)
+        parsed = _shipped.record if version == _shipped.version else None
+        if version is not None and parsed is None:
+            parsed = json.loads(record.read_text())
+        _shipped = _Shipped(now, version, parsed)
+    return _shipped.record
 
 
-_shipped_checked: tuple[float, tuple[int, int, int] | None] = (-1e9, None)
+@dataclass(frozen=True)
+class _Shipped:
+    checked_at: float
+    version: tuple[int, int, int] | None
+    record: dict[str, Any] | None
 
 
-@functools.lru_cache(maxsize=2)
-def _parse_record(path: Path, version: tuple[int, int, int]) -> dict[str, Any]:
-    parsed: dict[str, Any] = json.loads(path.read_text())
-    return parsed
+_shipped = _Shipped(-1e9, None, None)
 
 
 def default_policy_id() -> str:

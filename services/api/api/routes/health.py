@@ -13,7 +13,7 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", operation_id="get_health", summary="Liveness")
-def healthz() -> Health:
+async def healthz() -> Health:
     return Health()
 
 

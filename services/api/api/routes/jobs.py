@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 from dexfactory.datasets.embedded import REJECTED_SUFFIX
 from dexfactory.datasets.spec import GenerationSpec
-from dexfactory.jobs.admission import dataset_exists, find_job, stage, staged_job_ids, unstage_cancelled
+from dexfactory.jobs.admission import dataset_in_store, find_job, stage, staged_job_ids, unstage_cancelled
 from dexfactory.jobs.progress import (
     is_finalizing,
     mark_cancelled,
@@ -110,10 +110,10 @@ async def _check_limits(ctx: ServiceContext, tenant: str, spec: GenerationSpec) 
         )
     if spec.policy != REFERENCE:
         _check_policy(tenant, spec.policy, spec, await ctx.policy_record_async(spec.policy))
-    await _check_dataset(ctx, tenant, spec)
+    _check_dataset_id(spec)
 
 
-async def _check_dataset(ctx: ServiceContext, tenant: str, spec: GenerationSpec) -> None:
+def _check_dataset_id(spec: GenerationSpec) -> None:
     dataset_id = spec.dataset.id
     if dataset_id.endswith(REJECTED_SUFFIX):
         raise _invalid(
@@ -130,11 +130,13 @@ async def _check_dataset(ctx: ServiceContext, tenant: str, spec: GenerationSpec)
             f"to '<id>{REJECTED_SUFFIX}', which must be a valid id too), got {len(dataset_id)}",
             dataset_id,
         )
-    if not spec.dataset.append and await dataset_exists(ctx.aredis, ctx.store, tenant, dataset_id):
-        raise HTTPException(
-            status.HTTP_409_CONFLICT,
-            f"dataset {dataset_id!r} already exists; set dataset.append=true to add to it, or pick another id",
-        )
+
+
+def _dataset_exists(dataset_id: str) -> HTTPException:
+    return HTTPException(
+        status.HTTP_409_CONFLICT,
+        f"dataset {dataset_id!r} already exists; set dataset.append=true to add to it, or pick another id",
+    )
 
 
 def _check_policy(tenant: str, policy_id: str, spec: GenerationSpec, record: dict[str, Any] | None) -> None:
@@ -243,10 +245,18 @@ async def create_job(
     claim = None
     if slot is not None:
         claim = (slot, json.dumps({"job_id": record.job_id, "request_hash": digest}), ctx.settings.idempotency_ttl_s)
-    held = await stage(ctx.aredis, record, ctx.settings.progress_ttl_s, claim)
-    if held is not None:  # lost a race to another request with this key
+    check = not spec.dataset.append
+    staging = await stage(ctx.aredis, record, ctx.settings.progress_ttl_s, claim, check_dataset=check)
+    if staging.outcome == "unknown":  # the dataset index is being rebuilt after a Redis loss
+        if await dataset_in_store(ctx.store, tenant, spec.dataset.id):
+            raise _dataset_exists(spec.dataset.id)
+        staging = await stage(ctx.aredis, record, ctx.settings.progress_ttl_s, claim, check_dataset=False)
+    if staging.outcome == "exists":
+        raise _dataset_exists(spec.dataset.id)
+    if staging.claim is not None:  # lost a race to another request with this key
         response.headers["Idempotent-Replayed"] = "true"
-        return await run_in_threadpool(_replayed_view, ctx, tenant, idempotency_key or "", digest, json.loads(held))
+        claimed = json.loads(staging.claim)
+        return await run_in_threadpool(_replayed_view, ctx, tenant, idempotency_key or "", digest, claimed)
     ctx.metrics.jobs_created.inc()
     return job_view(ctx, record, fresh=True)
 
