@@ -10,6 +10,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from dexfactory.distributions import Constant, Distribution, Uniform
 from dexfactory.sim.hand import HandVariant
 
+#: The scene's cameras (``dexfactory.sim.scene`` builds them).
+CAMERA_NAMES = ("left", "right", "overview", "closeup")
+
 
 class _Config(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -36,8 +39,6 @@ class RenderConfig(_Config):
 
     @model_validator(mode="after")
     def _known_cameras(self) -> RenderConfig:
-        from dexfactory.sim.scene import CAMERA_NAMES
-
         unknown = [c for c in self.cameras if c not in CAMERA_NAMES]
         if unknown:
             raise ValueError(f"unknown camera(s) {unknown}; available: {list(CAMERA_NAMES)}")

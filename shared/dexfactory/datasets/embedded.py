@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 from collections.abc import Callable
 from typing import Any
@@ -11,7 +9,7 @@ from typing import Any
 from dexfactory.datasets import layout
 from dexfactory.datasets.finalize import FinalizeError, finalize_job, load_manifest
 from dexfactory.datasets.shard import ShardProgress, run_shard
-from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.datasets.spec import GenerationSpec, spec_digest
 from dexfactory.rl.checkpoints import load_policy
 from dexfactory.sim.render import renderer_for
 from dexfactory.sim.simulation import GraspSimulation
@@ -21,8 +19,7 @@ from dexfactory.storage.base import ObjectStore
 
 def job_id_for(spec: GenerationSpec) -> str:
     """A job id determined by the spec: the same spec names the same job (and its finished shards)."""
-    digest = hashlib.sha256(json.dumps(spec.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
-    return f"job-{digest[:16]}"
+    return f"job-{spec_digest(spec)[:16]}"
 
 
 def run_job(

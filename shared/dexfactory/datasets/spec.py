@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 
@@ -122,3 +123,10 @@ class GenerationSpec(BaseModel):
         if not 0 <= index < self.num_shards:
             raise IndexError(f"shard {index} of a job with {self.num_shards} shards")
         return min(self.shard_size, self.num_trajectories - index * self.shard_size)
+
+
+def spec_digest(spec: GenerationSpec) -> str:
+    """SHA-256 (hex) of the validated spec, defaults filled in, so two bodies that mean the same job digest
+    the same: the Idempotency-Key check compares it, and an embedded job is named by a prefix of it.
+    Canonical because pydantic writes every field, in declaration order."""
+    return hashlib.sha256(spec.model_dump_json().encode()).hexdigest()

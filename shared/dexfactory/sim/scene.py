@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from dexfactory.config import CAMERA_NAMES
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.geometry.transforms import look_at, quat_from_matrix
 from dexfactory.lru import LRUCache
@@ -30,7 +31,6 @@ TABLE_HALF_SIZE_M = (0.45, 0.45, 0.02)
 STEREO_CENTRE_M = np.array([0.50, -0.42, 0.50])
 STEREO_TARGET_M = np.array([0.0, 0.0, 0.06])
 STEREO_BASELINE_M = 0.06
-CAMERA_NAMES = ("left", "right", "overview", "closeup")
 CAMERA_FOVY_DEG = 45.0
 NOMINAL_OBJECT_RGBA = (0.80, 0.32, 0.20, 1.0)
 NOMINAL_TABLE_RGBA = (0.62, 0.50, 0.38, 1.0)

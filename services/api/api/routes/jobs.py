@@ -7,7 +7,7 @@ import json
 from typing import Annotated, Any
 
 from dexfactory.datasets.embedded import REJECTED_SUFFIX
-from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.datasets.spec import GenerationSpec, spec_digest
 from dexfactory.jobs.admission import dataset_in_store, find_job, stage, staged_job_ids, unstage_cancelled
 from dexfactory.jobs.progress import (
     is_finalizing,
@@ -160,13 +160,6 @@ def _check_policy(tenant: str, policy_id: str, spec: GenerationSpec, record: dic
         raise _invalid("policy", f"policy {policy_id!r} cannot generate this job: {problem}", policy_id)
 
 
-def request_hash(spec: GenerationSpec) -> str:
-    """Of the validated spec, defaults filled in: two bodies that mean the same job hash the same (the full
-    SHA-256 hex digest, which the record keeps; ``dexfactory.datasets.embedded.job_id_for`` names a job by
-    a prefix of the same digest)."""
-    return hashlib.sha256(json.dumps(spec.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
-
-
 def _idempotency_slot(tenant: str, key: str) -> str:
     return f"dexfactory:idempotency:{tenant}:{hashlib.sha256(key.encode()).hexdigest()}"
 
@@ -222,7 +215,7 @@ async def create_job(
     job is staged in Redis and admitted (made durable and queued) in the background, within milliseconds;
     GET and cancel see it at once.
     """
-    digest = request_hash(spec)
+    digest = spec_digest(spec)
     slot = None
     if idempotency_key is not None:
         slot = _idempotency_slot(tenant, idempotency_key)
