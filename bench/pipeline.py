@@ -103,14 +103,17 @@ def api_rate(client: httpx.Client, body: dict[str, Any]) -> tuple[float, dict[st
     return job["progress"]["accepted"] / elapsed, job
 
 
-#: (client number, request number) → (method, path, JSON body bytes or None)
+#: Untimed requests each client sends first.
+WARMUP_REQUESTS = 3
+#: (client number, request number; negative while warming up) → (method, path, JSON body bytes or None)
 Request = Callable[[int, int], tuple[str, str, bytes | None]]
 
 
 def latencies(base_url: str, clients: int, total: int, request: Request) -> list[float]:
     """Seconds per request: ``clients`` concurrent connections, each sending ``total // clients`` requests one
-    after the other. The load comes from one aiohttp event loop, which takes a fraction of the CPU a thread
-    per client would, so on a 2-core machine the server is what is measured."""
+    after the other, after ``WARMUP_REQUESTS`` untimed ones (connections, the server's Redis pool and caches
+    warm: the steady state is measured). The load comes from one aiohttp event loop, which takes a fraction
+    of the CPU a thread per client would, so on a 2-core machine the server is what is measured."""
 
     async def measure() -> list[float]:
         headers = {"Authorization": f"Bearer {BENCH_KEY}", "Content-Type": "application/json"}
@@ -118,15 +121,14 @@ def latencies(base_url: str, clients: int, total: int, request: Request) -> list
         async with aiohttp.ClientSession(base_url, connector=connector, headers=headers) as session:
 
             async def run(worker: int) -> list[float]:
-                async with session.get("/healthz") as warm:  # connect first: time requests, not handshakes
-                    await warm.read()
                 mine = []
-                for i in range(total // clients):
+                for i in range(-WARMUP_REQUESTS, total // clients):
                     method, path, body = request(worker, i)
                     start = time.perf_counter()
                     async with session.request(method, path, data=body) as response:
                         text = await response.text()
-                    mine.append(time.perf_counter() - start)
+                    if i >= 0:
+                        mine.append(time.perf_counter() - start)
                     assert 200 <= response.status < 300, text
                 return mine
 
@@ -186,7 +188,7 @@ def main() -> None:
                 f"{floor_per_s:.0f}/s")  # fmt: skip
 
             def post(worker: int, i: int) -> tuple[str, str, bytes]:
-                body = {**job_body(args, f"lat-{worker}-{i}"), "num_trajectories": 1}
+                body = {**job_body(args, f"lat-{worker}-{i + WARMUP_REQUESTS}"), "num_trajectories": 1}
                 return "POST", "/jobs", json.dumps(body).encode()
 
             start = time.perf_counter()
