@@ -81,7 +81,8 @@ class _EvalAndCheckpoint(BaseCallback):
         if t - self.last_eval >= self.trainer.spec.eval_every_timesteps:
             self.last_eval = t
             self.trainer.evaluate_and_save(self.model, t, self._episode_terms)
-        return True
+        budget = self.trainer.spec.max_wall_s
+        return budget is None or time.perf_counter() - self.trainer.started < budget  # False stops PPO
 
 
 class ResidualTrainer:

@@ -143,6 +143,9 @@ def train_residual(
     store_dir: Annotated[Path, typer.Option("--store", help="object store folder")] = Path("data"),
     export: Annotated[Path | None, typer.Option(help="also copy the best checkpoint and its record here")] = None,
     hand: Annotated[str, typer.Option(callback=_check_hand, help="shadow_hand or shadow_lite")] = "shadow_hand",
+    max_minutes: Annotated[
+        float | None, typer.Option(min=0.1, help="stop after this many minutes of wall time (then evaluate)")
+    ] = None,
     hard_replay: Annotated[
         float, typer.Option(min=0.0, max=1.0, help="probability that a reset replays a recently failed shape")
     ] = 0.5,
@@ -161,6 +164,7 @@ def train_residual(
         eval_shapes=eval_shapes,
         scene=SceneConfig(hand=hand),
         replay=HardEpisodeReplay(prob=hard_replay),
+        max_wall_s=None if max_minutes is None else max_minutes * 60,
     )
     store = LocalStore(store_dir)
     bar = tqdm(total=timesteps, desc="training", unit="step")

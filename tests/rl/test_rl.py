@@ -147,3 +147,13 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
         queue.delete(delete_jobs=True)
     finally:
         get_settings.cache_clear()
+
+
+def test_training_stops_at_its_wall_time_budget(tmp_path: Path) -> None:
+    from services.rl_trainer.trainer import train
+
+    spec = TINY.model_copy(update={"total_timesteps": 100_000, "eval_every_timesteps": 100_000, "max_wall_s": 3.0})
+    record = train(spec, "budget", LocalStore(tmp_path))
+    assert record["status"] == "succeeded" and 0 < record["timesteps_done"] < 100_000
+    assert record["train_wall_s"] < 60  # the budget, PPO's last update and one evaluation
+    assert record["best"]["timesteps"] == record["timesteps_done"]  # the last evaluation after the stop

@@ -56,6 +56,9 @@ class TrainingSpec(BaseModel):
     bounds: ResidualBounds = ResidualBounds()
     ppo: PPOParams = PPOParams()
     total_timesteps: int = Field(200_000, ge=64, le=MAX_TIMESTEPS)
+    max_wall_s: float | None = Field(
+        None, gt=0.0, description="stop training after this many seconds (then a last evaluation), if sooner"
+    )
     n_envs: int = Field(2, ge=1, le=64)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     eval_every_timesteps: int = Field(20_000, ge=64)
