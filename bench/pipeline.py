@@ -109,11 +109,14 @@ WARMUP_REQUESTS = 3
 Request = Callable[[int, int], tuple[str, str, bytes | None]]
 
 
-def latencies(base_url: str, clients: int, total: int, request: Request) -> list[float]:
+def latencies(base_url: str, clients: int, total: int, request: Request) -> tuple[list[float], float]:
     """Seconds per request: ``clients`` concurrent connections, each sending ``total // clients`` requests one
     after the other, after ``WARMUP_REQUESTS`` untimed ones (connections, the server's Redis pool and caches
     warm: the steady state is measured). The load comes from one aiohttp event loop, which takes a fraction
-    of the CPU a thread per client would, so on a 2-core machine the server is what is measured."""
+    of the CPU a thread per client would, so on a 2-core machine the server is what is measured. Returns the
+    latencies and the rate (timed requests per second, from the first timed request to the last answer)."""
+
+    spans: list[tuple[float, float]] = []
 
     async def measure() -> list[float]:
         headers = {"Authorization": f"Bearer {BENCH_KEY}", "Content-Type": "application/json"}
@@ -121,21 +124,26 @@ def latencies(base_url: str, clients: int, total: int, request: Request) -> list
         async with aiohttp.ClientSession(base_url, connector=connector, headers=headers) as session:
 
             async def run(worker: int) -> list[float]:
-                mine = []
+                mine: list[float] = []
+                first = 0.0
                 for i in range(-WARMUP_REQUESTS, total // clients):
                     method, path, body = request(worker, i)
                     start = time.perf_counter()
+                    if i == 0:
+                        first = start
                     async with session.request(method, path, data=body) as response:
                         text = await response.text()
                     if i >= 0:
                         mine.append(time.perf_counter() - start)
                     assert 200 <= response.status < 300, text
+                spans.append((first, time.perf_counter()))
                 return mine
 
             per_client = await asyncio.gather(*(run(w) for w in range(clients)))
         return [t for samples in per_client for t in samples]
 
-    return uvloop.run(measure())
+    samples = uvloop.run(measure())
+    return samples, len(samples) / (max(e for _, e in spans) - min(s for s, _ in spans))
 
 
 def percentiles_ms(samples: list[float]) -> tuple[float, float]:
@@ -152,6 +160,7 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=32)
     parser.add_argument("--posts", type=int, default=640)
     parser.add_argument("--posts-only", action="store_true", help="measure POST /jobs only (no workers)")
+    parser.add_argument("--api-workers", type=int, default=1, help="API processes (uvicorn --workers)")
     args = parser.parse_args()
 
     redis = Redis.from_url(BENCH_DB)
@@ -170,7 +179,7 @@ def main() -> None:
             )
             env = {**settings_env(settings), **sim_env()}
             group.start("admitter", admitter_command(), env)
-            group.start("api", api_command(api_port), {**env, **API_BESIDE_ADMITTER})
+            group.start("api", api_command(api_port, args.api_workers), {**env, **API_BESIDE_ADMITTER})
             wait_until_listening(api_port)
             base_url = f"http://127.0.0.1:{api_port}"
             client = httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {BENCH_KEY}"}, timeout=30)
@@ -180,9 +189,7 @@ def main() -> None:
             if not args.posts_only:
                 result.update(generation_rates(args, settings, env, group, redis, client))
             # The floor: the same clients and server stack on an endpoint that does nothing.
-            start = time.perf_counter()
-            floor = latencies(base_url, args.clients, args.posts, lambda w, i: ("GET", "/healthz", None))
-            floor_per_s = len(floor) / (time.perf_counter() - start)
+            floor, floor_per_s = latencies(base_url, args.clients, args.posts, lambda w, i: ("GET", "/healthz", None))
             floor_p50, floor_p99 = percentiles_ms(floor)
             log(f"GET /healthz at {args.clients} clients: p50 {floor_p50:.1f} ms, p99 {floor_p99:.1f} ms, "
                 f"{floor_per_s:.0f}/s")  # fmt: skip
@@ -192,11 +199,10 @@ def main() -> None:
                 return "POST", "/jobs", json.dumps(body).encode()
 
             start = time.perf_counter()
-            posted = latencies(base_url, args.clients, args.posts, post)
-            posts_per_s = len(posted) / (time.perf_counter() - start)
+            posted, posts_per_s = latencies(base_url, args.clients, args.posts, post)
             while redis.llen(STAGED) or redis.hlen(ADMITTING):
                 time.sleep(0.01)
-            admitted_per_s = len(posted) / (time.perf_counter() - start)
+            admitted_per_s = (len(posted) + args.clients * WARMUP_REQUESTS) / (time.perf_counter() - start)
             p50, p99 = percentiles_ms(posted)
             log(f"POST /jobs at {args.clients} clients: p50 {p50:.1f} ms, p99 {p99:.1f} ms, {posts_per_s:.0f}/s")
             log(f"admitted (stored and queued): {admitted_per_s:.0f} jobs/s")

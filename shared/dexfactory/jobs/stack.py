@@ -75,9 +75,10 @@ def moto_command(port: int) -> list[str]:
     return [moto, "-H", "127.0.0.1", "-p", str(port)]
 
 
-def api_command(port: int) -> list[str]:
+def api_command(port: int, workers: int = 1) -> list[str]:
+    """uvicorn serving the API factory; ``workers`` > 1 runs that many API processes on the one port."""
     return [sys.executable, "-m", "uvicorn", "--factory", "services.api.main:create_app",
-            "--host", "127.0.0.1", "--port", str(port), "--no-access-log"]  # fmt: skip
+            "--host", "127.0.0.1", "--port", str(port), "--no-access-log", "--workers", str(workers)]  # fmt: skip
 
 
 def admitter_command() -> list[str]:

@@ -187,6 +187,7 @@ def _replayed_view(ctx: ServiceContext, tenant: str, key: str, digest: str, clai
     "",
     operation_id="create_job",
     status_code=status.HTTP_202_ACCEPTED,
+    response_model=Job,
     summary="Create a generation job",
     responses={
         **UNREADABLE_BODY,
@@ -198,7 +199,6 @@ async def create_job(
     spec: GenerationSpec,
     tenant: TenantDep,
     ctx: ContextDep,
-    response: Response,
     idempotency_key: Annotated[
         str | None,
         Header(
@@ -208,7 +208,7 @@ async def create_job(
             description="the same key and body return the same job; the same key with another body is a 422",
         ),
     ] = None,
-) -> Job:
+) -> Response:
     """Queue ``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ) into a dataset.
 
     The job is split into shards on the ``sim`` queue; a finalize step writes the dataset's manifest. The
@@ -221,9 +221,9 @@ async def create_job(
         slot = _idempotency_slot(tenant, idempotency_key)
         existing = await ctx.aredis.get(slot)
         if existing is not None:
-            response.headers["Idempotent-Replayed"] = "true"
             claimed = json.loads(existing)
-            return await run_in_threadpool(_replayed_view, ctx, tenant, idempotency_key, digest, claimed)
+            view = await run_in_threadpool(_replayed_view, ctx, tenant, idempotency_key, digest, claimed)
+            return _accepted(view, replayed=True)
     await _check_limits(ctx, tenant, spec)
     t = now()
     record = JobRecord(
@@ -247,11 +247,19 @@ async def create_job(
     if staging.outcome == "exists":
         raise _dataset_exists(spec.dataset.id)
     if staging.claim is not None:  # lost a race to another request with this key
-        response.headers["Idempotent-Replayed"] = "true"
         claimed = json.loads(staging.claim)
-        return await run_in_threadpool(_replayed_view, ctx, tenant, idempotency_key or "", digest, claimed)
+        view = await run_in_threadpool(_replayed_view, ctx, tenant, idempotency_key or "", digest, claimed)
+        return _accepted(view, replayed=True)
     ctx.metrics.jobs_created.inc()
-    return job_view(ctx, record, fresh=True)
+    return _accepted(job_view(ctx, record, fresh=True), replayed=False)
+
+
+def _accepted(job: Job, *, replayed: bool) -> Response:
+    """The 202, serialized here: the view is built from validated models, so FastAPI's validation of the
+    returned value against ``response_model`` (the spec's validators again) would only cost time."""
+    headers = {"Idempotent-Replayed": "true"} if replayed else None
+    body = job.model_dump_json(by_alias=True)
+    return Response(body, status.HTTP_202_ACCEPTED, headers=headers, media_type="application/json")
 
 
 @router.get("", operation_id="list_jobs", summary="List jobs", responses={401: {"model": ErrorMessage}})
