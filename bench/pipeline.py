@@ -7,8 +7,9 @@ Redis DB, and measures, for the same shards (same spec and seed, so the same epi
 - the in-process rate: ``run_shard`` for every shard in this process (one core), no services;
 - the rate through the API with 1 sim worker and with 2 (POST to the job's ``succeeded``, finalize included);
 - POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue), beside the
-  same clients on GET /healthz (the floor: server stack and client, no work), and how fast the admitter
-  then makes those jobs durable and queues them (``admitted_per_s``).
+  same clients on GET /healthz (the floor: server stack and client, no work); then again with admission
+  deferred (the API alone), and how fast the admitter then makes those jobs durable and queues them
+  (``admitted_per_s``).
 Prints a summary, then one JSON line: ``scaling_ratio`` = 2-worker / 1-worker rate (target ≥ 1.8 on 2
 cores), ``service_overhead_ratio`` = in-process / 1-worker rate (target ≤ 1.1), ``post_jobs_p50_ms``,
 ``post_jobs_p99_ms`` (target p99 < 25 ms).
@@ -178,7 +179,7 @@ def main() -> None:
                 api_keys={BENCH_KEY: "bench"},
             )
             env = {**settings_env(settings), **sim_env()}
-            group.start("admitter", admitter_command(), env)
+            admitter = group.start("admitter", admitter_command(), env)
             group.start("api", api_command(api_port, args.api_workers), {**env, **API_BESIDE_ADMITTER})
             wait_until_listening(api_port)
             base_url = f"http://127.0.0.1:{api_port}"
@@ -194,18 +195,32 @@ def main() -> None:
             log(f"GET /healthz at {args.clients} clients: p50 {floor_p50:.1f} ms, p99 {floor_p99:.1f} ms, "
                 f"{floor_per_s:.0f}/s")  # fmt: skip
 
-            def post(worker: int, i: int) -> tuple[str, str, bytes]:
-                body = {**job_body(args, f"lat-{worker}-{i + WARMUP_REQUESTS}"), "num_trajectories": 1}
+            def post(worker: int, i: int, tag: str = "lat") -> tuple[str, str, bytes]:
+                body = {**job_body(args, f"{tag}-{worker}-{i + WARMUP_REQUESTS}"), "num_trajectories": 1}
                 return "POST", "/jobs", json.dumps(body).encode()
 
-            start = time.perf_counter()
+            def drained() -> None:
+                while redis.llen(STAGED) or redis.hlen(ADMITTING):
+                    time.sleep(0.01)
+
             posted, posts_per_s = latencies(base_url, args.clients, args.posts, post)
-            while redis.llen(STAGED) or redis.hlen(ADMITTING):
-                time.sleep(0.01)
-            admitted_per_s = (len(posted) + args.clients * WARMUP_REQUESTS) / (time.perf_counter() - start)
+            drained()
             p50, p99 = percentiles_ms(posted)
             log(f"POST /jobs at {args.clients} clients: p50 {p50:.1f} ms, p99 {p99:.1f} ms, {posts_per_s:.0f}/s")
-            log(f"admitted (stored and queued): {admitted_per_s:.0f} jobs/s")
+            # Again with admission deferred: on this 2-core machine the admitter and the S3 endpoint it writes
+            # to (both elsewhere in a deployment) compete with the API; Redis absorbs the burst, and the
+            # admitter, started afterwards, drains it.
+            admitter.terminate()
+            admitter.wait(timeout=30)
+            alone, alone_per_s = latencies(base_url, args.clients, args.posts, lambda w, i: post(w, i, "alone"))
+            alone_p50, alone_p99 = percentiles_ms(alone)
+            log(f"... with admission deferred: p50 {alone_p50:.1f} ms, p99 {alone_p99:.1f} ms, {alone_per_s:.0f}/s")
+            staged = redis.llen(STAGED)
+            start = time.perf_counter()
+            group.start("admitter-2", admitter_command(), env)
+            drained()
+            admitted_per_s = staged / (time.perf_counter() - start)
+            log(f"admitted (stored and queued) afterwards: {admitted_per_s:.0f} jobs/s")
             client.close()
         finally:
             group.stop()
@@ -218,6 +233,9 @@ def main() -> None:
         "post_jobs_p50_ms": round(p50, 2),
         "post_jobs_p99_ms": round(p99, 2),
         "post_jobs_per_s": round(posts_per_s, 1),
+        "post_jobs_admission_deferred_p50_ms": round(alone_p50, 2),
+        "post_jobs_admission_deferred_p99_ms": round(alone_p99, 2),
+        "post_jobs_admission_deferred_per_s": round(alone_per_s, 1),
         "admitted_per_s": round(admitted_per_s, 1),
     })  # fmt: skip
     print(json.dumps(result))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -47,6 +48,10 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # Everything imported and built so far lives as long as the process: keep the cyclic collector's
+        # full passes off it, or they scan ~10^5 long-lived objects mid-request (latency tail).
+        gc.collect()
+        gc.freeze()
         if context.settings.admit_in_api:
             context.admitter.start()
         yield
