@@ -25,6 +25,8 @@ from services.api.metrics import ApiMetrics
 
 #: Seconds a policy record that is not (yet) trained, or missing, is answered from the cache.
 POLICY_RECORD_TTL_S = 5.0
+#: Seconds a running job's cached record is trusted at most (bounds staleness should an end go unmarked).
+JOB_RECORD_MAX_AGE_S = 30.0
 
 
 def _trained(record: dict[str, Any] | None) -> bool:
@@ -52,7 +54,7 @@ class ServiceContext:
         self.metrics = ApiMetrics(self.queue)
         self._store = store
         self._lock = threading.Lock()
-        self._jobs = LRUCache[str, tuple[bytes, JobRecord]](4096)  # running jobs' records, by Redis epoch
+        self._jobs = LRUCache[str, tuple[bytes, JobRecord, float]](4096)  # running jobs: (epoch, record, read at)
         self._policy_records = LRUCache[str, tuple[float, dict[str, Any] | None]](256)
         self.admitter = Admitter(self.redis, lambda: self.store, self.queue, settings)
 
@@ -88,7 +90,8 @@ class ServiceContext:
     def job(self, job_id: str) -> JobLookup:
         """A job's record (staged, cached or from the store) and its live shard states, in one Redis round
         trip. Until a job ends its record does not change (ending it sets ``ended_key``), so the record of a
-        running job is cached per Redis epoch, and polling a job costs no object-store call. After a Redis
+        running job is cached per Redis epoch (for ``JOB_RECORD_MAX_AGE_S`` at most), and polling a job costs
+        next to no object-store calls. After a Redis
         loss (no epoch until the reconciler has rebuilt it) the store is read every time."""
         pipe = self.redis.pipeline(transaction=False)
         pipe.get(staged_key(job_id))
@@ -100,11 +103,13 @@ class ServiceContext:
         if staged is not None:
             return JobLookup(JobRecord.model_validate_json(staged), states, epoch is not None)
         cached = self._jobs.get(job_id)
-        if cached is not None and not ended and epoch is not None and cached[0] == epoch:
+        now = time.monotonic()
+        fresh = cached is not None and now - cached[2] < JOB_RECORD_MAX_AGE_S
+        if cached is not None and fresh and not ended and epoch is not None and cached[0] == epoch:
             return JobLookup(cached[1], states, True)
         record = load_job(self.store, job_id)  # JobNotFoundError propagates
         if epoch is not None and not ended and record.state not in TERMINAL_STATES:
-            self._jobs.put(job_id, (epoch, record))
+            self._jobs.put(job_id, (epoch, record, now))
         return JobLookup(record, states, epoch is not None)
 
     async def close(self) -> None:

@@ -185,6 +185,7 @@ def _end(record: JobRecord, state: JobState, states: dict[int, ShardState], **ch
     ctx = worker_context()
     latest = load_job(ctx.store, record.job_id)
     if latest.state in TERMINAL_STATES:  # cancelled before finalize started: the cancel stands
+        mark_ended(ctx.redis, record.job_id, ctx.settings.progress_ttl_s)
         return {"job_id": record.job_id, "state": latest.state.value}
     save_job(ctx.store, latest.with_state(state, progress=summarize(latest, states), **changes))
     mark_ended(ctx.redis, record.job_id, ctx.settings.progress_ttl_s)

@@ -30,9 +30,10 @@ class LRUCache(Generic[K, V]):
 
     def put(self, key: K, value: V) -> V:
         with self._lock:
+            replaced = self._items.get(key)
             self._items[key] = value
             self._items.move_to_end(key)
-            evicted = []
+            evicted = [] if replaced is None or replaced is value else [replaced]
             while len(self._items) > self.size:
                 evicted.append(self._items.popitem(last=False)[1])
         if self.on_evict is not None:

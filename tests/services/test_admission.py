@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 from dexfactory.datasets import layout
-from dexfactory.jobs.admission import ACTIVE, ADMITTING, STAGED, Admitter, staged_key
+from dexfactory.jobs.admission import _TAKE, ACTIVE, ADMITTING, STAGED, Admitter, staged_key
 from dexfactory.jobs.queue import finalize_task_id, shard_task_id
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
@@ -42,7 +42,7 @@ def test_after_a_redis_loss_queued_jobs_are_queued_again_minus_their_finished_sh
 ) -> None:
     job_id = create(client, admitter)
     ended = create(client, admitter, dataset={"id": "other"})
-    client.post(f"/jobs/{ended}/cancel", headers=auth())
+    assert client.post(f"/jobs/{ended}/cancel", headers=auth()).json()["state"] == "cancelled"
     # Shard 1 had finished (its record is in the store) when Redis was lost.
     s3_store.put_json(layout.shard_record_key(job_id, 1), {"target": 4, "attempted": 5, "accepted": 4})
     redis_db.flushdb()
@@ -72,20 +72,22 @@ def test_a_job_whose_finalize_worker_was_lost_is_retried_then_failed(
         if attempt < admitter.settings.max_recoveries:
             assert done["resubmitted"] == 1
             assert Job.fetch(finalize_task_id(job_id), connection=redis_db).get_status() == JobStatus.QUEUED
+            assert admitter.reconcile()["resubmitted"] == 0  # a finalize that can still run is left alone
     assert done["failed"] == 1
+    assert client.get(f"/jobs/{job_id}", headers=auth()).json()["state"] == "failed"  # no stale cached record
     record = s3_store.get_json(layout.job_record_key(job_id))
     assert record["state"] == "failed" and "without finishing the job 3 times" in record["errors"][-1]
     assert not redis_db.sismember(ACTIVE, job_id)
 
 
-def test_a_staged_job_whose_admitter_died_is_admitted_by_another(
+def test_a_staged_job_whose_admitter_died_is_taken_up_again(
     client: TestClient, admitter: Admitter, s3_store: S3Store, redis_db: Redis
 ) -> None:
     response = client.post("/jobs", json=job_body(), headers=auth())
     job_id = response.json()["job_id"]
-    # An admitter took it off the list a while ago and died before writing anything.
-    assert redis_db.rpop(STAGED) == job_id.encode()
-    redis_db.hset(ADMITTING, job_id, 0.0)
+    # An admitter took it off the list (at Unix time 0: long ago) and died before writing anything.
+    assert redis_db.eval(_TAKE, 2, STAGED, ADMITTING, 0.0) == job_id.encode()
+    assert redis_db.llen(STAGED) == 0 and redis_db.hexists(ADMITTING, job_id)
     assert admitter.reconcile()["restaged"] == 1
     assert admitter.admit_next() == job_id
     assert not redis_db.exists(staged_key(job_id))

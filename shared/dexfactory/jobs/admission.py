@@ -73,6 +73,17 @@ return {'staged'}
 """
 
 
+# Take the oldest staged job and note when, in one step: a job is always on the list or noted as taken.
+# KEYS: staged list, ADMITTING; ARGV: now (Unix s).
+_TAKE = """
+local job_id = redis.call('RPOP', KEYS[1])
+if job_id then redis.call('HSET', KEYS[2], job_id, ARGV[1]) end
+return job_id
+"""
+#: Seconds an idle admitter waits before it looks at the staged list again.
+IDLE_POLL_S = 0.02
+
+
 @dataclass(frozen=True)
 class Staging:
     """What ``stage`` did. ``outcome``: ``staged``; ``exists`` (the dataset exists: nothing staged);
@@ -212,15 +223,15 @@ class Admitter:
     # -- admission --------------------------------------------------------------------------------------
     def admit_next(self, timeout_s: float = 0.0) -> str | None:
         """Take one staged job and admit it; None when none was staged within ``timeout_s``."""
-        if timeout_s > 0:
-            popped = self.redis.brpop([STAGED], timeout=timeout_s)
-            raw = popped[1] if popped else None
-        else:
-            raw = self.redis.rpop(STAGED)  # type: ignore[assignment]
+        deadline = time.monotonic() + timeout_s
+        while True:
+            raw = self.redis.eval(_TAKE, 2, STAGED, ADMITTING, time.time())
+            if raw is not None or time.monotonic() >= deadline or self._stop.is_set():
+                break
+            time.sleep(IDLE_POLL_S)
         if raw is None:
             return None
         job_id = raw.decode() if isinstance(raw, bytes) else str(raw)
-        self.redis.hset(ADMITTING, job_id, time.time())
         try:
             self.admit(job_id)
         except Exception:
@@ -260,7 +271,11 @@ class Admitter:
                 done["rebuilt"] = self._rebuild()
             done["restaged"] = self._restage_abandoned()
             for job_id in sorted(m.decode() for m in self.redis.smembers(ACTIVE)):  # type: ignore[union-attr]
-                outcome = self._check(job_id)
+                try:
+                    outcome = self._check(job_id)
+                except Exception:  # one job's trouble (a bad record, a store hiccup) must not stop the pass
+                    log.exception("reconciling job %s failed; next pass tries again", job_id)
+                    outcome = None
                 if outcome:
                     done[outcome] += 1
             if lost:  # from now on Redis' dataset index and shard states are complete again
@@ -301,18 +316,21 @@ class Admitter:
     def _check(self, job_id: str) -> str | None:
         """Resubmit or fail an active job whose queue entries were lost; drop an ended one."""
         with transition_lock(self.redis, job_id):
+            # The finalize status first: RQ records it after finalize has saved the record, so a record read
+            # afterwards is never older than the status says.
+            try:
+                status = Job.fetch(finalize_task_id(job_id), connection=self.redis).get_status(refresh=False)
+            except NoSuchJobError:
+                status = None  # Redis was lost, or the admitter died before queueing it
             try:
                 record = load_job(self.store, job_id)
             except JobNotFoundError:
                 self.redis.srem(ACTIVE, job_id)
                 return None
             if record.state in TERMINAL_STATES:
+                mark_ended(self.redis, job_id, self.settings.progress_ttl_s)  # in case its writer could not
                 self.redis.srem(ACTIVE, job_id)
                 return None
-            try:
-                status = Job.fetch(finalize_task_id(job_id), connection=self.redis).get_status(refresh=False)
-            except NoSuchJobError:
-                status = None  # Redis was lost, or the admitter died before queueing it
             if status is not None and status not in FINALIZE_ENDED:
                 return None
             if status is not None:  # the finalize step ended without ending the record
