@@ -190,7 +190,6 @@ class Admitter:
         self._store = store
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.admitted = 0
 
     @property
     def store(self) -> ObjectStore:
@@ -255,7 +254,6 @@ class Admitter:
             self.store.put_json(layout.tenant_marker_key(record.tenant, "jobs", job_id), {"job_id": job_id})
             self.queue.submit(record)
             _unstage(self.redis, record)
-        self.admitted += 1
         return True
 
     # -- reconciliation ---------------------------------------------------------------------------------
