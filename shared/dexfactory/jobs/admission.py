@@ -3,9 +3,9 @@ queues it; a reconciler re-queues what a lost Redis, a lost admitter or a lost w
 
 Why: every object-store call costs milliseconds (tens at S3's tail), and a POST that waited for three of them
 could not answer 32 concurrent clients within 25 ms. So POST stages the validated record in Redis, claiming
-its Idempotency-Key in the same atomic step, and returns 202. The admitter — a thread in every API process —
-writes the record and the tenant's index entry to the store, *then* enqueues the shards and the finalize job,
-so a queued shard still always finds its job in the store. GET, cancel and the listing see a staged job at
+its Idempotency-Key in the same atomic step, and returns 202. The admitter writes the record and the
+tenant's index entry to the store, *then* enqueues the shards and the finalize job, so a queued shard still
+always finds its job in the store. GET, cancel and the listing see a staged job at
 once; it is usually admitted milliseconds later.
 
 The admitter runs as its own process (``python -m services.api.admitter``, as ``make up`` and compose run it)
