@@ -92,7 +92,10 @@ def main() -> None:
         if record_path.is_file():
             record = json.loads(record_path.read_text())
             result["train_timesteps"] = record.get("checkpoint", {}).get("timesteps")
-            result["train_wall_s"] = record.get("train_wall_s")
+            # Wall time until this checkpoint was evaluated (a record exported mid-run has no total).
+            best = record.get("best") or {}
+            same = best.get("checkpoint", {}).get("key") == record.get("checkpoint", {}).get("key")
+            result["train_wall_s"] = best.get("wall_s") if same else record.get("train_wall_s")
             train_spec = TrainingSpec.model_validate(record["spec"])
     else:
         from dexfactory.storage import LocalStore
