@@ -66,33 +66,30 @@ class ServiceContext:
                     self._store = self.settings.open_store()
         return self._store
 
-    def policy_record(self, policy_id: str) -> dict[str, Any] | None:
+    async def policy_record(self, policy_id: str) -> dict[str, Any] | None:
         """A policy's record from the store, or None. Every job naming a policy checks it, so records are
-        cached: a trained one for good (it no longer changes), any other answer for ``POLICY_RECORD_TTL_S``."""
+        cached: a trained one for good (it no longer changes), any other answer for ``POLICY_RECORD_TTL_S``.
+        The store is only asked (on a worker thread) on a cache miss."""
         cached = self._policy_records.get(policy_id)
         if cached is not None and (_trained(cached[1]) or time.monotonic() - cached[0] < POLICY_RECORD_TTL_S):
             return cached[1]
-        try:
-            record = self.store.get_json(policy_record_key(policy_id))
-        except (ObjectNotFoundError, ValueError):
-            record = None
-        record = record if isinstance(record, dict) else None
+        record = await anyio.to_thread.run_sync(self._read_policy_record, policy_id)
         self._policy_records.put(policy_id, (time.monotonic(), record))
         return record
 
-    async def policy_record_async(self, policy_id: str) -> dict[str, Any] | None:
-        """``policy_record`` from an async route: the store is only asked (on a thread) on a cache miss."""
-        cached = self._policy_records.get(policy_id)
-        if cached is not None and (_trained(cached[1]) or time.monotonic() - cached[0] < POLICY_RECORD_TTL_S):
-            return cached[1]
-        return await anyio.to_thread.run_sync(self.policy_record, policy_id)
+    def _read_policy_record(self, policy_id: str) -> dict[str, Any] | None:
+        try:
+            record = self.store.get_json(policy_record_key(policy_id))
+        except (ObjectNotFoundError, ValueError):
+            return None
+        return record if isinstance(record, dict) else None
 
     def job(self, job_id: str) -> JobLookup:
         """A job's record (staged, cached or from the store) and its live shard states, in one Redis round
         trip. Until a job ends its record does not change (ending it sets ``ended_key``), so the record of a
         running job is cached per Redis epoch (for ``JOB_RECORD_MAX_AGE_S`` at most), and polling a job costs
-        next to no object-store calls. After a Redis
-        loss (no epoch until the reconciler has rebuilt it) the store is read every time."""
+        next to no object-store calls. After a Redis loss (no epoch until the reconciler has rebuilt it) the
+        store is read every time."""
         pipe = self.redis.pipeline(transaction=False)
         pipe.get(staged_key(job_id))
         pipe.exists(ended_key(job_id))
@@ -104,8 +101,7 @@ class ServiceContext:
             return JobLookup(JobRecord.model_validate_json(staged), states, epoch is not None)
         cached = self._jobs.get(job_id)
         now = time.monotonic()
-        fresh = cached is not None and now - cached[2] < JOB_RECORD_MAX_AGE_S
-        if cached is not None and fresh and not ended and epoch is not None and cached[0] == epoch:
+        if cached is not None and not ended and cached[0] == epoch and now - cached[2] < JOB_RECORD_MAX_AGE_S:
             return JobLookup(cached[1], states, True)
         record = load_job(self.store, job_id)  # JobNotFoundError propagates
         if epoch is not None and not ended and record.state not in TERMINAL_STATES:

@@ -15,6 +15,7 @@ from dexfactory.jobs.progress import (
     mark_ended,
     progress_from_store,
     read_shard_states,
+    save_ended,
     shard_errors,
     summarize,
     transition_lock,
@@ -26,7 +27,6 @@ from dexfactory.jobs.record import (
     JobState,
     new_resource_id,
     now,
-    save_job,
 )
 from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, policy_mismatch, shipped_record
 from fastapi import APIRouter, Header, HTTPException, Path, Query, Response, status
@@ -109,7 +109,7 @@ async def _check_limits(ctx: ServiceContext, tenant: str, spec: GenerationSpec) 
             spec.shard_size,
         )
     if spec.policy != REFERENCE:
-        _check_policy(tenant, spec.policy, spec, await ctx.policy_record_async(spec.policy))
+        _check_policy(tenant, spec.policy, spec, await ctx.policy_record(spec.policy))
     _check_dataset_id(spec)
 
 
@@ -327,11 +327,12 @@ def cancel_job(job_id: JobIdPath, tenant: TenantDep, ctx: ContextDep) -> Job:
         cancelled = record.with_state(
             JobState.cancelled, progress=summarize(record, states), errors=shard_errors(states)
         )
+        ttl_s = ctx.settings.progress_ttl_s
         if unstage_cancelled(ctx.redis, ctx.store, cancelled):  # never admitted: nothing on the queue
-            mark_cancelled(ctx.redis, job_id, ctx.settings.progress_ttl_s)
+            mark_cancelled(ctx.redis, job_id, ttl_s)
+            mark_ended(ctx.redis, job_id, ttl_s)
         else:
             ctx.queue.cancel(record)
-            save_job(ctx.store, cancelled)
-        mark_ended(ctx.redis, job_id, ctx.settings.progress_ttl_s)
+            save_ended(ctx.store, ctx.redis, cancelled, ttl_s)
     ctx.metrics.jobs_cancelled.inc()
     return job_view(ctx, cancelled)
