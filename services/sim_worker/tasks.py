@@ -17,6 +17,7 @@ from dexfactory.jobs.progress import (
     mark_finalizing,
     progress_from_store,
     read_shard_states,
+    save_ended,
     shard_errors,
     summarize,
     transition_lock,
@@ -28,7 +29,6 @@ from dexfactory.jobs.record import (
     JobState,
     load_job,
     now,
-    save_job,
 )
 from rq import get_current_job
 
@@ -187,6 +187,6 @@ def _end(record: JobRecord, state: JobState, states: dict[int, ShardState], **ch
     if latest.state in TERMINAL_STATES:  # cancelled before finalize started: the cancel stands
         mark_ended(ctx.redis, record.job_id, ctx.settings.progress_ttl_s)
         return {"job_id": record.job_id, "state": latest.state.value}
-    save_job(ctx.store, latest.with_state(state, progress=summarize(latest, states), **changes))
-    mark_ended(ctx.redis, record.job_id, ctx.settings.progress_ttl_s)
+    final = latest.with_state(state, progress=summarize(latest, states), **changes)
+    save_ended(ctx.store, ctx.redis, final, ctx.settings.progress_ttl_s)
     return {"job_id": record.job_id, "state": state.value, "at": now().isoformat()}

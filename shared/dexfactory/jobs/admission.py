@@ -39,7 +39,13 @@ from rq.exceptions import NoSuchJobError
 from rq.job import Job
 
 from dexfactory.datasets import layout
-from dexfactory.jobs.progress import mark_ended, progress_from_store, transition_lock, write_shard_states
+from dexfactory.jobs.progress import (
+    mark_ended,
+    progress_from_store,
+    save_ended,
+    transition_lock,
+    write_shard_states,
+)
 from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue, finalize_task_id
 from dexfactory.jobs.record import TERMINAL_STATES, JobNotFoundError, JobRecord, JobState, load_job, save_job
 from dexfactory.settings import Settings
@@ -339,8 +345,8 @@ class Admitter:
                         f"the finalize step ended {status.value} without finishing the job "
                         f"{tries} times (its worker was lost?); giving up"
                     )
-                    save_job(self.store, record.with_state(JobState.failed, errors=[*record.errors, error]))
-                    mark_ended(self.redis, job_id, self.settings.progress_ttl_s)
+                    failed = record.with_state(JobState.failed, errors=[*record.errors, error])
+                    save_ended(self.store, self.redis, failed, self.settings.progress_ttl_s)
                     self.redis.srem(ACTIVE, job_id)
                     return "failed"
             done = progress_from_store(self.store, record)

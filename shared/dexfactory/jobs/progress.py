@@ -18,7 +18,7 @@ from redis.lock import Lock
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.shard import ShardProgress
-from dexfactory.jobs.record import JobProgress, JobRecord
+from dexfactory.jobs.record import JobProgress, JobRecord, save_job
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 ShardStatus = Literal["running", "done", "failed", "cancelled"]
@@ -68,6 +68,12 @@ def mark_ended(redis: Redis, job_id: str, ttl_s: int) -> None:
     """The job's record has just been written in a final state: an API process that cached the record of the
     running job reads it again (``ServiceContext.job``)."""
     redis.set(ended_key(job_id), b"1", ex=ttl_s)
+
+
+def save_ended(store: ObjectStore, redis: Redis, record: JobRecord, ttl_s: int) -> None:
+    """Write a job's final record, then mark it ended: every writer of a final record goes through here."""
+    save_job(store, record)
+    mark_ended(redis, record.job_id, ttl_s)
 
 
 def write_shard_states(redis: Redis, job_id: str, states: dict[int, ShardState], ttl_s: int) -> None:
