@@ -23,7 +23,7 @@ from dexfactory.rl.checkpoints import SB3ResidualPolicy, checkpoint_key, policy_
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import eval_cases, evaluate, sim_config
 from dexfactory.rl.plots import learning_curve_png
-from dexfactory.rl.spec import TrainingSpec
+from dexfactory.rl.spec import PPOParams, TrainingSpec
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 from stable_baselines3 import PPO
@@ -177,7 +177,7 @@ class ResidualTrainer:
             model = PPO(
                 "MlpPolicy",
                 env,
-                learning_rate=p.learning_rate,
+                learning_rate=_learning_rate(p),
                 n_steps=p.n_steps,
                 batch_size=p.batch_size,
                 n_epochs=p.n_epochs,
@@ -216,6 +216,14 @@ class ResidualTrainer:
         for path in sorted(self.log_dir.rglob("events.out.tfevents.*")):
             rel = path.relative_to(self.log_dir).as_posix()
             self.store.put_file(f"policies/{self.policy_id}/tensorboard/{rel}", path)
+
+
+def _learning_rate(p: PPOParams) -> float | Callable[[float], float]:
+    """SB3 takes a constant or a function of the progress remaining (1 at the start, 0 at total_timesteps)."""
+    if p.lr_schedule == "linear":
+        lr = p.learning_rate
+        return lambda remaining: lr * remaining
+    return p.learning_rate
 
 
 def _summary(evaluation: dict[str, Any]) -> dict[str, Any]:

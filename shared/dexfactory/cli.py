@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import typer
 from tqdm import tqdm
@@ -149,10 +149,15 @@ def train_residual(
     hard_replay: Annotated[
         float, typer.Option(min=0.0, max=1.0, help="probability that a reset replays a recently failed shape")
     ] = 0.5,
+    lr_schedule: Annotated[Literal["constant", "linear"], typer.Option(help="PPO learning-rate schedule")] = "constant",
+    wrist_residual_cm: Annotated[
+        float, typer.Option(min=0.0, max=10.0, help="largest wrist displacement the residual may add, cm")
+    ] = 2.0,
 ) -> None:
     """Train a residual PPO policy locally (no services), with a progress bar; checkpoints go to the store."""
 
-    from dexfactory.rl.spec import HardEpisodeReplay, TrainingSpec
+    from dexfactory.rl.spec import HardEpisodeReplay, PPOParams, TrainingSpec
+    from dexfactory.skill.grasp_skill import ResidualBounds
     from dexfactory.storage import LocalStore
     from services.rl_trainer.trainer import train
 
@@ -164,6 +169,8 @@ def train_residual(
         eval_shapes=eval_shapes,
         scene=SceneConfig(hand=hand),
         replay=HardEpisodeReplay(prob=hard_replay),
+        ppo=PPOParams(lr_schedule=lr_schedule),
+        bounds=ResidualBounds(wrist_position_m=wrist_residual_cm / 100),
         max_wall_s=None if max_minutes is None else max_minutes * 60,
     )
     store = LocalStore(store_dir)

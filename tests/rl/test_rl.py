@@ -157,3 +157,17 @@ def test_training_stops_at_its_wall_time_budget(tmp_path: Path) -> None:
     assert record["status"] == "succeeded" and 0 < record["timesteps_done"] < 100_000
     assert record["train_wall_s"] < 60  # the budget, PPO's last update and one evaluation
     assert record["best"]["timesteps"] == record["timesteps_done"]  # the last evaluation after the stop
+
+
+def test_linear_learning_rate_decays_over_the_run(tmp_path: Path) -> None:
+    from stable_baselines3 import PPO
+
+    from services.rl_trainer.trainer import train
+
+    spec = TINY.model_copy(update={"ppo": TINY.ppo.model_copy(update={"lr_schedule": "linear"})})
+    store = LocalStore(tmp_path)
+    record = train(spec, "linear", store)
+    model = PPO.load(store.root / record["checkpoint"]["key"], device="cpu")
+    # Each update runs at lr × the fraction of steps remaining: after 64 of 128 steps, half the initial lr.
+    assert model.policy.optimizer.param_groups[0]["lr"] <= spec.ppo.learning_rate * 0.5
+    assert record["spec"]["ppo"]["lr_schedule"] == "linear"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.config import RandomizationConfig, SceneConfig, SkillTiming, SuccessConfig
@@ -14,11 +16,15 @@ MAX_TIMESTEPS = 50_000_000
 class PPOParams(BaseModel):
     """PPO hyperparameters (Schulman et al. 2017; stable-baselines3 names). Defaults follow NOTES.md's first
     measurement: [256, 256] MLP, 2048 steps per update (``n_steps`` is per environment: 1024 × 2 envs),
-    batch 256, lr 3e-4, and a small initial action noise (std e^-1.6 ≈ 0.2 of the bounds)."""
+    batch 256, lr 3e-4 (constant unless ``lr_schedule`` says otherwise), and a small initial action noise
+    (std e^-1.6 ≈ 0.2 of the bounds)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     learning_rate: float = Field(3e-4, gt=0.0, le=1.0)
+    lr_schedule: Literal["constant", "linear"] = Field(
+        "constant", description="linear: decay to 0 at total_timesteps, so the last checkpoints change little"
+    )
     n_steps: int = Field(1024, ge=16, le=65536)
     batch_size: int = Field(256, ge=8, le=65536)
     n_epochs: int = Field(10, ge=1, le=100)
