@@ -1,13 +1,24 @@
 """The admitter's reconciler: what a lost Redis, a lost admitter or a lost finalize worker leaves behind is
 queued again (real Redis and S3; the background thread is stopped so each pass runs when the test says)."""
 
+import json
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
 from dexfactory.datasets import layout
-from dexfactory.jobs.admission import _TAKE, ACTIVE, ADMITTING, STAGED, Admitter, staged_key
+from dexfactory.jobs.admission import (
+    _TAKE,
+    ACTIVE,
+    ADMITTING,
+    REJECTED,
+    STAGED,
+    Admitter,
+    staged_key,
+    tenant_staged_key,
+)
 from dexfactory.jobs.queue import finalize_task_id, shard_task_id
+from dexfactory.jobs.record import new_resource_id
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
@@ -98,3 +109,23 @@ def test_a_staged_job_whose_admitter_died_is_taken_up_again(
 def test_the_background_admitter_admits_what_post_staged(client: TestClient, redis_db: Redis) -> None:
     job = admitted(client, client.post("/jobs", json=job_body(), headers=auth()).json())
     assert len(queued_shards(redis_db)) == 2 and redis_db.sismember(ACTIVE, job["job_id"])
+
+
+def test_an_unreadable_staged_record_is_set_aside_not_retried(
+    client: TestClient, admitter: Admitter, redis_db: Redis
+) -> None:
+    # As an API of another code version might stage it: the admitter's JobRecord cannot read it.
+    odd = new_resource_id("job")
+    redis_db.set(staged_key(odd), json.dumps({"job_id": odd, "tenant": "alpha", "spec": 5}))
+    redis_db.sadd(tenant_staged_key("alpha"), odd)
+    redis_db.lpush(STAGED, odd)
+    response = client.post("/jobs", json=job_body(), headers=auth())
+    job_id = response.json()["job_id"]  # staged after it
+
+    assert admitter.admit_next() == odd  # taken, set aside without raising
+    assert admitter.admit_next() == job_id
+    assert not redis_db.exists(staged_key(odd)) and not redis_db.sismember(tenant_staged_key("alpha"), odd)
+    assert b"spec" in redis_db.hget(REJECTED, odd)  # type: ignore[operator]
+    assert redis_db.llen(STAGED) == 0 and not redis_db.hexists(ADMITTING, odd)
+    assert client.get(f"/jobs/{job_id}", headers=auth()).json()["state"] == "queued"
+    assert client.get(f"/jobs/{odd}", headers=auth()).status_code == 404

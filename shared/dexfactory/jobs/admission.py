@@ -25,6 +25,7 @@ What Redis holds only until admission (staged jobs) is lost with Redis: the wind
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import threading
 import time
@@ -33,6 +34,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import anyio.to_thread
+from pydantic import ValidationError
 from redis import Redis
 from redis.asyncio import Redis as AsyncRedis
 from rq.exceptions import NoSuchJobError
@@ -55,6 +57,7 @@ log = logging.getLogger(__name__)
 
 STAGED = "dexfactory:admission:staged"  # job ids waiting for an admitter (LPUSH; taken from the right)
 ADMITTING = "dexfactory:admission:admitting"  # job id → Unix time an admitter took it
+REJECTED = "dexfactory:admission:rejected"  # job id → a staged record no admitter can read, and why
 ACTIVE = "dexfactory:jobs:active"  # admitted jobs not yet seen ended: the reconciler's worklist
 EPOCH = "dexfactory:epoch"  # exists once this Redis' state was rebuilt from the store; its value names the rebuild
 RECONCILE_LOCK = "dexfactory:lock:reconcile"
@@ -254,13 +257,33 @@ class Admitter:
             raw = self.redis.get(staged_key(job_id))
             if raw is None:
                 return False
-            record = JobRecord.model_validate_json(raw)
+            try:
+                record = JobRecord.model_validate_json(raw)
+            except ValidationError as exc:
+                self._reject(job_id, raw, exc)
+                return False
             self.redis.sadd(ACTIVE, job_id)
             save_job(self.store, record)  # durable first: a queued shard always finds its job
             self.store.put_json(layout.tenant_marker_key(record.tenant, "jobs", job_id), {"job_id": job_id})
             self.queue.submit(record)
             _unstage(self.redis, record)
         return True
+
+    def _reject(self, job_id: str, raw: bytes, exc: ValidationError) -> None:
+        """Set aside a staged record this admitter cannot read (an API of another code version wrote it?):
+        retrying cannot help, and each failed try would cost every other staged job a second's wait. The
+        record stays in ``REJECTED`` for an operator."""
+        log.error("staged job %s has an unreadable record; set aside in %s: %s", job_id, REJECTED, exc)
+        try:
+            tenant = json.loads(raw).get("tenant")
+        except (ValueError, AttributeError):
+            tenant = None
+        pipe = self.redis.pipeline(transaction=True)
+        pipe.hset(REJECTED, job_id, json.dumps({"record": raw.decode(errors="replace"), "error": str(exc)}))
+        pipe.delete(staged_key(job_id))
+        if isinstance(tenant, str):
+            pipe.srem(tenant_staged_key(tenant), job_id)
+        pipe.execute()
 
     # -- reconciliation ---------------------------------------------------------------------------------
     def reconcile(self) -> dict[str, int]:
