@@ -269,7 +269,7 @@ class Admitter:
             _unstage(self.redis, record)
         return True
 
-    def _reject(self, job_id: str, raw: bytes, exc: ValidationError) -> None:
+    def _reject(self, job_id: str, raw: bytes | str, exc: ValidationError) -> None:
         """Set aside a staged record this admitter cannot read (an API of another code version wrote it?):
         retrying cannot help, and each failed try would cost every other staged job a second's wait. The
         record stays in ``REJECTED`` for an operator."""
@@ -279,7 +279,8 @@ class Admitter:
         except (ValueError, AttributeError):
             tenant = None
         pipe = self.redis.pipeline(transaction=True)
-        pipe.hset(REJECTED, job_id, json.dumps({"record": raw.decode(errors="replace"), "error": str(exc)}))
+        text = raw.decode(errors="replace") if isinstance(raw, bytes) else raw
+        pipe.hset(REJECTED, job_id, json.dumps({"record": text, "error": str(exc)}))
         pipe.delete(staged_key(job_id))
         if isinstance(tenant, str):
             pipe.srem(tenant_staged_key(tenant), job_id)
