@@ -6,10 +6,12 @@ Starts its own S3 endpoint (moto_server), the API (uvicorn), its admitter and si
 Redis DB, and measures, for the same shards (same spec and seed, so the same episodes):
 - the in-process rate: ``run_shard`` for every shard in this process (one core), no services;
 - the rate through the API with 1 sim worker and with 2 (POST to the job's ``succeeded``, finalize included);
-- POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue), beside the
-  same clients on GET /healthz (the floor: server stack and client, no work); then again with admission
-  deferred (the API alone), and how fast the admitter then makes those jobs durable and queues them
-  (``admitted_per_s``).
+- POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue), each sending
+  its next request as soon as the last is answered (the server saturated: latency ≈ clients / throughput),
+  beside the same clients on GET /healthz (the floor: server stack and client, no work); then the same
+  clients paced at ``--paced-rate`` requests per second in all (a busy but not saturated API); then flat out
+  again with admission deferred (the API alone), and how fast the admitter then makes those jobs durable and
+  queues them (``admitted_per_s``).
 Prints a summary, then one JSON line: ``scaling_ratio`` = 2-worker / 1-worker rate (target ≥ 1.8 on 2
 cores), ``service_overhead_ratio`` = in-process / 1-worker rate (target ≤ 1.1), ``post_jobs_p50_ms``,
 ``post_jobs_p99_ms`` (target p99 < 25 ms).
@@ -110,12 +112,18 @@ WARMUP_REQUESTS = 3
 Request = Callable[[int, int], tuple[str, str, bytes | None]]
 
 
-def latencies(base_url: str, clients: int, total: int, request: Request) -> tuple[list[float], float]:
+def latencies(
+    base_url: str, clients: int, total: int, request: Request, rate_per_s: float | None = None
+) -> tuple[list[float], float]:
     """Seconds per request: ``clients`` concurrent connections, each sending ``total // clients`` requests one
     after the other, after ``WARMUP_REQUESTS`` untimed ones (connections, the server's Redis pool and caches
     warm: the steady state is measured). The load comes from one aiohttp event loop, which takes a fraction
     of the CPU a thread per client would, so on a 2-core machine the server is what is measured. Returns the
-    latencies and the rate (timed requests per second, from the first timed request to the last answer)."""
+    latencies and the rate (timed requests per second, from the first timed request to the last answer).
+
+    With ``rate_per_s`` the clients are paced instead of flat out: each sends on a fixed schedule (together
+    ``rate_per_s``), and a latency counts from the scheduled time, so a request held up behind a slow one is
+    charged for its wait (no coordinated omission)."""
 
     spans: list[tuple[float, float]] = []
 
@@ -127,9 +135,16 @@ def latencies(base_url: str, clients: int, total: int, request: Request) -> tupl
             async def run(worker: int) -> list[float]:
                 mine: list[float] = []
                 first = 0.0
+                period = None if rate_per_s is None else clients / rate_per_s
+                # Paced clients start spread over one period, so the server sees a steady stream.
+                due = time.perf_counter() + (0.0 if period is None else period * worker / clients)
                 for i in range(-WARMUP_REQUESTS, total // clients):
                     method, path, body = request(worker, i)
-                    start = time.perf_counter()
+                    if period is not None:
+                        await asyncio.sleep(max(0.0, due - time.perf_counter()))
+                    start = time.perf_counter() if period is None else due
+                    if period is not None:
+                        due += period
                     if i == 0:
                         first = start
                     async with session.request(method, path, data=body) as response:
@@ -161,6 +176,9 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=32)
     parser.add_argument("--posts", type=int, default=640)
     parser.add_argument("--posts-only", action="store_true", help="measure POST /jobs only (no workers)")
+    parser.add_argument(
+        "--paced-rate", type=float, default=320.0, help="POSTs per second the paced clients offer, all together"
+    )
     parser.add_argument("--api-workers", type=int, default=1, help="API processes (uvicorn --workers)")
     args = parser.parse_args()
 
@@ -207,6 +225,13 @@ def main() -> None:
             drained()
             p50, p99 = percentiles_ms(posted)
             log(f"POST /jobs at {args.clients} clients: p50 {p50:.1f} ms, p99 {p99:.1f} ms, {posts_per_s:.0f}/s")
+            paced, paced_per_s = latencies(
+                base_url, args.clients, args.posts, lambda w, i: post(w, i, "paced"), rate_per_s=args.paced_rate
+            )
+            drained()
+            paced_p50, paced_p99 = percentiles_ms(paced)
+            log(f"... paced at {args.paced_rate:.0f}/s offered: p50 {paced_p50:.1f} ms, p99 {paced_p99:.1f} ms, "
+                f"{paced_per_s:.0f}/s")  # fmt: skip
             # Again with admission deferred: on this 2-core machine the admitter and the S3 endpoint it writes
             # to (both elsewhere in a deployment) compete with the API; Redis absorbs the burst, and the
             # admitter, started afterwards, drains it.
@@ -233,6 +258,9 @@ def main() -> None:
         "post_jobs_p50_ms": round(p50, 2),
         "post_jobs_p99_ms": round(p99, 2),
         "post_jobs_per_s": round(posts_per_s, 1),
+        "post_jobs_paced_offered_per_s": args.paced_rate,
+        "post_jobs_paced_p50_ms": round(paced_p50, 2),
+        "post_jobs_paced_p99_ms": round(paced_p99, 2),
         "post_jobs_admission_deferred_p50_ms": round(alone_p50, 2),
         "post_jobs_admission_deferred_p99_ms": round(alone_p99, 2),
         "post_jobs_admission_deferred_per_s": round(alone_per_s, 1),
