@@ -115,7 +115,7 @@ def main() -> None:
     cases = eval_cases(train_spec, n=args.eval_shapes, seed=BENCH_EVAL_SEED)
     print(f"evaluating on {len(cases)} held-out shapes (reference, then residual) ...", flush=True)
     reference = evaluate(None, cases, train_spec)
-    residual = evaluate(SB3ResidualPolicy(model, "bench"), cases, train_spec)
+    residual = evaluate(SB3ResidualPolicy(model, "bench", train_spec), cases, train_spec)
     lost = [r["success"] and not f["success"] for r, f in zip(reference["outcomes"], residual["outcomes"], strict=True)]
     fixed = [
         f["success"] and not r["success"] for r, f in zip(reference["outcomes"], residual["outcomes"], strict=True)

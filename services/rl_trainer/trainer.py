@@ -117,7 +117,7 @@ class ResidualTrainer:
     def evaluate_and_save(self, model: BaseAlgorithm, timesteps: int, terms: dict[str, list[float]]) -> dict[str, Any]:
         if self.reference is None:
             self.reference = evaluate(None, self.cases, self.spec, self.eval_sim)
-        residual = evaluate(SB3ResidualPolicy(model, self.policy_id), self.cases, self.spec, self.eval_sim)
+        residual = evaluate(SB3ResidualPolicy(model, self.policy_id, self.spec), self.cases, self.spec, self.eval_sim)
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "model.zip"
             model.save(path)

@@ -153,6 +153,7 @@ def train_residual(
     wrist_residual_cm: Annotated[
         float, typer.Option(min=0.0, max=10.0, help="largest wrist displacement the residual may add, cm")
     ] = 2.0,
+    observe_shape: Annotated[bool, typer.Option(help="the policy also observes the object's shape φ")] = False,
 ) -> None:
     """Train a residual PPO policy locally (no services), with a progress bar; checkpoints go to the store."""
 
@@ -171,6 +172,7 @@ def train_residual(
         replay=HardEpisodeReplay(prob=hard_replay),
         ppo=PPOParams(lr_schedule=lr_schedule),
         bounds=ResidualBounds(wrist_position_m=wrist_residual_cm / 100),
+        shape_in_observation=observe_shape,
         max_wall_s=None if max_minutes is None else max_minutes * 60,
     )
     store = LocalStore(store_dir)

@@ -32,6 +32,15 @@ def test_env_passes_gymnasium_and_sb3_checkers() -> None:
     sb3_check_env(GraspResidualEnv(), warn=False)
 
 
+def test_the_shape_is_observed_only_when_the_spec_asks() -> None:
+    plain, shaped = GraspResidualEnv(), GraspResidualEnv(TrainingSpec(shape_in_observation=True))
+    assert shaped.observation_space.shape[0] == plain.observation_space.shape[0] + 5  # type: ignore[index]
+    obs, info = shaped.reset(seed=3)
+    shape = info["shape"]
+    np.testing.assert_allclose(obs[-5:], [shape.a1, shape.a2, shape.a3, shape.eps1, shape.eps2], rtol=1e-6)
+    check_env(shaped, skip_render_check=True)
+
+
 def test_reward_terms() -> None:
     w = RewardWeights()
     targets = np.zeros((5, 3))
@@ -171,3 +180,22 @@ def test_linear_learning_rate_decays_over_the_run(tmp_path: Path) -> None:
     # Each update runs at lr × the fraction of steps remaining: after 64 of 128 steps, half the initial lr.
     assert model.policy.optimizer.param_groups[0]["lr"] <= spec.ppo.learning_rate * 0.5
     assert record["spec"]["ppo"]["lr_schedule"] == "linear"
+
+
+def test_a_policy_trained_on_the_shape_evaluates_and_generates(tmp_path: Path) -> None:
+    from services.rl_trainer.trainer import train
+
+    store = LocalStore(tmp_path)
+    record = train(TINY.model_copy(update={"shape_in_observation": True}), "shaped", store)
+    assert record["status"] == "succeeded" and record["spec"]["shape_in_observation"] is True
+    policy = load_policy(store, "shaped")
+    assert policy is not None and policy.observes_shape
+    spec = GenerationSpec(
+        num_trajectories=1,
+        shard_size=1,
+        policy="shaped",
+        render=RenderConfig(enabled=False),
+        dataset=DatasetTarget(id="shaped"),
+        max_attempts_per_trajectory=1,
+    )
+    assert run_shard(spec, "job-s", 0, store, policy=policy)["attempted"] == 1

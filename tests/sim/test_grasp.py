@@ -78,6 +78,28 @@ class _Constant:
         return self.value
 
 
+class _Recording(_Constant):
+    observes_shape = True  # as an SB3ResidualPolicy trained with shape_in_observation says
+
+    def __init__(self, value: np.ndarray) -> None:
+        super().__init__(value)
+        self.inputs: list[np.ndarray] = []
+
+    def residual(self, privileged_state: np.ndarray) -> np.ndarray:
+        self.inputs.append(privileged_state)
+        return self.value
+
+
+def test_a_policy_that_observes_the_shape_gets_it_after_the_state() -> None:
+    sim = GraspSimulation(SimConfig(randomization=RandomizationConfig.off()))
+    policy = _Recording(np.zeros(24))
+    ep = rollout(sim, BOX, TOP_DOWN, seed=0, grasp_skill=GraspSkill(policy))
+    assert len(policy.inputs) == ep.length
+    for t, seen in enumerate(policy.inputs):
+        np.testing.assert_array_equal(seen[:-5], ep.privileged[t])  # the recorded s_t keeps its layout
+        np.testing.assert_allclose(seen[-5:], [BOX.a1, BOX.a2, BOX.a3, BOX.eps1, BOX.eps2], rtol=1e-6)
+
+
 def test_residual_is_bounded_and_checked() -> None:
     bounds = ResidualBounds()
     q = finger_targets(HAND_INFO["shadow_hand"], DEFAULT_PLAN.preshape)

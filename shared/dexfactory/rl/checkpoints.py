@@ -89,6 +89,7 @@ class SB3ResidualPolicy:
 
     def __init__(self, model: Any, policy_id: str, training: TrainingSpec | None = None) -> None:
         self.model, self.policy_id, self.training = model, policy_id, training
+        self.observes_shape = training is not None and training.shape_in_observation
 
     def residual(self, privileged_state: NDArray[np.float32]) -> NDArray[np.float32]:
         action, _ = self.model.predict(privileged_state, deterministic=True)

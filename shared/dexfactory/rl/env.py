@@ -19,8 +19,8 @@ from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.rl.evaluation import sim_config
 from dexfactory.rl.reward import RewardWeights, r_dist, r_force, r_pick
 from dexfactory.rl.spec import TrainingSpec
-from dexfactory.sim.observation import privileged_state
-from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.sim.observation import policy_input, privileged_state
+from dexfactory.sim.simulation import ContactReading, GraspSimulation
 from dexfactory.sim.success_filter import success_filter
 from dexfactory.skill.grasp_skill import apply_residual
 from dexfactory.skill.params import SkillParams
@@ -38,7 +38,7 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.sim = GraspSimulation(config)
         # One reset to learn the sizes of this hand variant's observation and action.
         self.sim.reset(ShapeParams(0.03, 0.03, 0.06, 1.0, 1.0), SkillParams(), np.random.default_rng(0))
-        obs = privileged_state(self.sim, self.sim.contacts())
+        obs = self._observe(self.sim.contacts())
         n_action = self.training.bounds.action_size(len(self.sim.scene.index.finger_actuators))  # type: ignore[union-attr]
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=obs.shape, dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_action,), dtype=np.float32)
@@ -67,7 +67,7 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._lift, self._in_palm = [], []
         self._case = (shape, skill)
         info = {"shape": shape, "skill": skill, "episode_seed": episode_seed, "replayed": self._replayed}
-        return privileged_state(self.sim, self.sim.contacts()), info
+        return self._observe(self.sim.contacts()), info
 
     def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         sim = self.sim
@@ -98,7 +98,11 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             info["replayed"] = self._replayed
             self._remember(verdict.success)
             info["verdict"] = verdict
-        return privileged_state(sim, contacts), float(sum(terms.values())), terminated, False, info
+        return self._observe(contacts), float(sum(terms.values())), terminated, False, info
+
+    def _observe(self, contacts: ContactReading) -> NDArray[np.float32]:
+        assert self.sim.shape is not None
+        return policy_input(privileged_state(self.sim, contacts), self.sim.shape, self.training.shape_in_observation)
 
     @property
     def hard_cases(self) -> int:

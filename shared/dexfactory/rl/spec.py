@@ -71,3 +71,6 @@ class TrainingSpec(BaseModel):
     eval_shapes: int = Field(50, ge=1, le=10_000)
     eval_seed: int = Field(12345, ge=0)
     replay: HardEpisodeReplay = HardEpisodeReplay()
+    shape_in_observation: bool = Field(
+        False, description="the policy also observes the object's shape φ (privileged: the simulator knows it)"
+    )

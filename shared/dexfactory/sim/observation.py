@@ -9,6 +9,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
+from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.sim.hand import HAND_INFO, HandVariant, hand_spec
 from dexfactory.sim.simulation import ContactReading, GraspSimulation
 
@@ -43,6 +44,15 @@ def privileged_state(sim: GraspSimulation, contacts: ContactReading) -> NDArray[
         np.array([min(1.0, sim.t / len(sim.trajectory))]),
     ]  # fmt: skip
     return np.concatenate([np.ravel(p) for p in parts]).astype(np.float32)
+
+
+def policy_input(privileged: NDArray[np.float32], shape: ShapeParams, with_shape: bool) -> NDArray[np.float32]:
+    """What a residual policy reads: s_t, then, for a policy trained with ``shape_in_observation``, the
+    shape φ (semi-axes a1, a2, a3 in metres, exponents ε1, ε2). Appended, so s_t keeps its layout."""
+    if not with_shape:
+        return privileged
+    phi = np.array([shape.a1, shape.a2, shape.a3, shape.eps1, shape.eps2], dtype=np.float32)
+    return np.concatenate([privileged, phi])
 
 
 def privileged_state_size(n_fingers: int, n_hand_joints: int) -> int:

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.geometry.transforms import quat_from_matrix, rotvec_from_matrix
-from dexfactory.sim.observation import privileged_state, proprioception
+from dexfactory.sim.observation import policy_input, privileged_state, proprioception
 from dexfactory.sim.randomization import RandomizationDraw
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.simulation import GraspSimulation
@@ -83,7 +83,8 @@ def rollout(
         for cam in cameras:
             assert renderer is not None
             frames[cam][t] = renderer.render(sim.scene.model, sim.data, sim.scene.index.cameras[cam])
-        command, residual = grasp_skill.command(trajectory, t, priv if grasp_skill.policy else None)
+        policy_in = policy_input(priv, shape, grasp_skill.observes_shape) if grasp_skill.policy else None
+        command, residual = grasp_skill.command(trajectory, t, policy_in)
         actions.append(np.concatenate([
             command.p - p_meas, rotvec_from_matrix(command.R @ R_meas.T), sim.clip_finger_targets(command.q),
         ]).astype(np.float32))  # fmt: skip

@@ -67,6 +67,7 @@ class GraspSimulation:
         self.data: mujoco.MjData | None = None
         self.trajectory: ReferenceTrajectory | None = None
         self.draw: RandomizationDraw | None = None
+        self.shape: ShapeParams | None = None
         self.skill: SkillParams | None = None
         self.t = 0
         self.rest_height_m = 0.0
@@ -107,7 +108,7 @@ class GraspSimulation:
         centre = d.xpos[idx.object_body].copy()
         geometry = ObjectGeometry(centre=centre, rotation=R_obj, vertices=shape.mesh.vertices @ R_obj.T + centre)
         self.rest_height_m = float(centre[2])
-        self.skill = skill
+        self.shape, self.skill = shape, skill
         self.trajectory = plan_reference(skill, geometry, hand, self.config.timing, self.plan)
         x0 = self.trajectory.x0
         self._set_wrist(x0.R, x0.p, teleport=True)

@@ -59,6 +59,8 @@ class GraspSkill:
     def __init__(self, policy: ResidualPolicy | None = None, bounds: ResidualBounds | None = None) -> None:
         self.policy = policy
         self.bounds = bounds or ResidualBounds()
+        # A policy trained with the shape in its observation says so (``SB3ResidualPolicy.observes_shape``).
+        self.observes_shape = bool(getattr(policy, "observes_shape", False))
 
     def command(
         self, trajectory: ReferenceTrajectory, t: int, privileged_state: NDArray[np.float32] | None
