@@ -27,6 +27,17 @@ TINY = TrainingSpec(
 )
 
 
+def one_trajectory_job(policy: str, dataset: str, attempts: int) -> GenerationSpec:
+    return GenerationSpec(
+        num_trajectories=1,
+        shard_size=1,
+        policy=policy,
+        render=RenderConfig(enabled=False),
+        dataset=DatasetTarget(id=dataset),
+        max_attempts_per_trajectory=attempts,
+    )
+
+
 def test_env_passes_gymnasium_and_sb3_checkers() -> None:
     check_env(GraspResidualEnv(), skip_render_check=True)
     sb3_check_env(GraspResidualEnv(), warn=False)
@@ -136,14 +147,7 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
         # A sim worker generates with it: same shard code, the policy loaded from the store by id.
         policy = load_policy(store, "tiny")
         assert policy is not None
-        spec = GenerationSpec(
-            num_trajectories=1,
-            shard_size=1,
-            policy="tiny",
-            render=RenderConfig(enabled=False),
-            dataset=DatasetTarget(id="with-policy"),
-            max_attempts_per_trajectory=2,
-        )
+        spec = one_trajectory_job("tiny", "with-policy", attempts=2)
         shard = run_shard(spec, "job-p", 0, store, policy=policy)
         assert shard["episodes"] and all(e["policy"] == "tiny" for e in shard["episodes"])
         assert policy.training is not None and policy.training.bounds == TINY.bounds  # generation uses its bounds
@@ -190,12 +194,5 @@ def test_a_policy_trained_on_the_shape_evaluates_and_generates(tmp_path: Path) -
     assert record["status"] == "succeeded" and record["spec"]["shape_in_observation"] is True
     policy = load_policy(store, "shaped")
     assert policy is not None and policy.observes_shape
-    spec = GenerationSpec(
-        num_trajectories=1,
-        shard_size=1,
-        policy="shaped",
-        render=RenderConfig(enabled=False),
-        dataset=DatasetTarget(id="shaped"),
-        max_attempts_per_trajectory=1,
-    )
+    spec = one_trajectory_job("shaped", "shaped", attempts=1)
     assert run_shard(spec, "job-s", 0, store, policy=policy)["attempted"] == 1
