@@ -1,11 +1,13 @@
 """Residual RL benchmark: train (or load) a residual policy and compare it with the reference skill on the
 same held-out shapes and seeds.
 
-    python bench/rl.py [--timesteps 300000] [--n-envs 2] [--eval-shapes 200]
+    python bench/rl.py [--timesteps N] [--max-minutes M] [--seed S] [--eval-shapes 200]
     python bench/rl.py --eval-only [--checkpoint PATH] [--eval-shapes 200]
 
-``--eval-only`` evaluates the shipped default checkpoint (``checkpoints/default``) or the one named. Writes a
-learning-curve PNG (training) and prints, last, one JSON line.
+Training follows the shipped default's recipe (the spec in ``checkpoints/default/policy.json``: the same PPO
+settings, bounds, replay, budget and held-out set), with the options above overriding it. ``--eval-only``
+evaluates the shipped default checkpoint or the one named. ``train_wall_s`` is the wall time until the
+evaluated (best) checkpoint. Writes a learning-curve PNG (training) and prints, last, one JSON line.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 from dexfactory.rl.checkpoints import SHIPPED_DEFAULT, SB3ResidualPolicy
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import eval_cases, evaluate
-from dexfactory.rl.spec import HardEpisodeReplay, TrainingSpec
+from dexfactory.rl.spec import TrainingSpec
 
 #: Held-out evaluation uses a seed no training run uses.
 BENCH_EVAL_SEED = 2026
@@ -65,23 +67,22 @@ def main() -> None:
     parser.add_argument("--eval-only", action="store_true")
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED_DEFAULT / "model.zip")
     parser.add_argument("--eval-shapes", type=int, default=200)
-    parser.add_argument("--timesteps", type=int, default=300_000)
+    parser.add_argument("--timesteps", type=int, help="PPO steps (default: the recipe's)")
+    parser.add_argument("--max-minutes", type=float, help="wall-time budget (default: the recipe's)")
     parser.add_argument("--n-envs", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--hard-replay", type=float, default=0.5, help="probability a reset replays a failed shape")
     parser.add_argument("--out", type=Path, default=Path("out/bench-rl"))
     args = parser.parse_args()
     from stable_baselines3 import PPO
 
     result: dict[str, object] = {}
-    train_spec = TrainingSpec(
-        total_timesteps=args.timesteps,
-        n_envs=args.n_envs,
-        seed=args.seed,
-        eval_every_timesteps=max(64, args.timesteps // 10),
-        eval_shapes=50,
-        replay=HardEpisodeReplay(prob=args.hard_replay),
-    )
+    recipe = TrainingSpec.model_validate(json.loads((SHIPPED_DEFAULT / "policy.json").read_text())["spec"])
+    overrides: dict[str, object] = {"n_envs": args.n_envs, "seed": args.seed}
+    if args.timesteps is not None:
+        overrides["total_timesteps"] = args.timesteps
+    if args.max_minutes is not None:
+        overrides["max_wall_s"] = args.max_minutes * 60
+    train_spec = TrainingSpec.model_validate({**recipe.model_dump(), **overrides})
     if args.eval_only:
         if not args.checkpoint.is_file():
             raise SystemExit(
@@ -104,10 +105,10 @@ def main() -> None:
 
         args.out.mkdir(parents=True, exist_ok=True)
         store = LocalStore(Path(tempfile.mkdtemp(prefix="dexfactory-rl-")))
-        start = time.perf_counter()
         record = train(train_spec, "bench", store, log_dir=args.out / "tensorboard")
-        result["train_wall_s"] = time.perf_counter() - start
-        result["train_timesteps"] = record["timesteps_done"]
+        result["train_wall_s"] = record["best"]["wall_s"]
+        result["train_run_wall_s"] = record["train_wall_s"]
+        result["train_timesteps"] = record["best"]["timesteps"]
         (args.out / "learning_curve.png").write_bytes(store.get_bytes("policies/bench/learning_curve.png"))
         result["learning_curve_png"] = str(args.out / "learning_curve.png")
         model = PPO.load(store.root / record["checkpoint"]["key"], device="cpu")
