@@ -68,8 +68,12 @@ class WorkerContext:
     def warm_up(self) -> None:
         """Before the first task: load what a default job needs (torch, the default policy, its compiled
         scene and a renderer), so the first shard costs what every later one does."""
+        import torch
         from dexfactory.datasets.spec import GenerationSpec
 
+        # Workers scale out as processes, one per core: intra-op threads would only oversubscribe the cores
+        # (a batch-of-one MLP gains nothing from them, and idle OpenMP threads spin).
+        torch.set_num_threads(1)
         spec = GenerationSpec()
         self.policy(spec.policy)
         self.simulation(spec.sim_config)
