@@ -165,12 +165,12 @@ def find_job(redis: Redis, store: ObjectStore, job_id: str) -> JobRecord:
     return load_job(store, job_id)
 
 
-def unstage_cancelled(redis: Redis, store: ObjectStore, record: JobRecord) -> bool:
+def unstage_cancelled(redis: Redis, store: ObjectStore, record: JobRecord, ttl_s: int) -> bool:
     """Cancel a job that is still staged (call under its transition lock): its cancelled record goes to the
-    store and it will never be admitted. False when it was admitted meanwhile."""
+    store, marked ended, and it will never be admitted. False when it was admitted meanwhile."""
     if not redis.exists(staged_key(record.job_id)):
         return False
-    save_job(store, record)
+    save_ended(store, redis, record, ttl_s)
     store.put_json(layout.tenant_marker_key(record.tenant, "jobs", record.job_id), {"job_id": record.job_id})
     _unstage(redis, record)
     return True

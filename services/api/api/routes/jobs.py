@@ -12,7 +12,6 @@ from dexfactory.jobs.admission import dataset_in_store, find_job, stage, staged_
 from dexfactory.jobs.progress import (
     is_finalizing,
     mark_cancelled,
-    mark_ended,
     progress_from_store,
     read_shard_states,
     save_ended,
@@ -328,9 +327,8 @@ def cancel_job(job_id: JobIdPath, tenant: TenantDep, ctx: ContextDep) -> Job:
             JobState.cancelled, progress=summarize(record, states), errors=shard_errors(states)
         )
         ttl_s = ctx.settings.progress_ttl_s
-        if unstage_cancelled(ctx.redis, ctx.store, cancelled):  # never admitted: nothing on the queue
+        if unstage_cancelled(ctx.redis, ctx.store, cancelled, ttl_s):  # never admitted: nothing on the queue
             mark_cancelled(ctx.redis, job_id, ttl_s)
-            mark_ended(ctx.redis, job_id, ttl_s)
         else:
             ctx.queue.cancel(record)
             save_ended(ctx.store, ctx.redis, cancelled, ttl_s)
