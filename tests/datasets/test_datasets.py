@@ -253,3 +253,22 @@ def test_jobs_default_to_the_shipped_policy_only_when_it_beats_the_reference() -
         assert GenerationSpec(policy="default").policy == "default"
     else:
         assert default_policy_id() == "reference"
+
+
+def test_a_validated_spec_is_checked_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A spec's checks (they build its SimConfig) run when it is made from data, not again for each model
+    that holds it: POST /jobs wraps one spec in a job record and in the job's view."""
+    from dexfactory.jobs.record import JobRecord, now
+
+    s = spec()
+    calls: list[str] = []
+    monkeypatch.setattr(GenerationSpec, "_check_video", lambda self: calls.append("checked"))
+    t = now()
+    record = JobRecord(job_id="job-1", tenant="t", spec=s, request_hash="h", created_at=t, updated_at=t)
+    assert record.spec is s and calls == []
+    # From data (a stored record), the checks run, and still reject what they must.
+    JobRecord.model_validate_json(record.model_dump_json())
+    assert calls == ["checked"]
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="must be even"):
+        GenerationSpec(render=RenderConfig(width=63, height=64))

@@ -5,8 +5,17 @@ from __future__ import annotations
 import hashlib
 import math
 import re
+from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ModelWrapValidatorHandler,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from dexfactory.config import (
     RandomizationConfig,
@@ -71,18 +80,28 @@ class GenerationSpec(BaseModel):
             raise ValueError("policy must be 'reference' or a checkpoint id (letters, digits, '_', '-', '.')")
         return value
 
-    @model_validator(mode="after")
-    def _default_policy_fits(self) -> GenerationSpec:
+    @model_validator(mode="wrap")
+    @classmethod
+    def _checked(cls, data: Any, handler: ModelWrapValidatorHandler[GenerationSpec]) -> GenerationSpec:
+        # A spec that is already a GenerationSpec was checked when it was made. Pydantic runs a model's
+        # "after" validators again on every instance handed to a model that holds one (a job record, the
+        # API's view of a job), and these build a SimConfig: that cost showed in every POST /jobs.
+        if isinstance(data, cls):
+            return data
+        spec = handler(data)
+        spec._fit_default_policy()
+        spec._check_video()
+        return spec
+
+    def _fit_default_policy(self) -> None:
         # The shipped default serves the hand and timing it was trained for; a job that names no policy
         # and asks for another hand or timing gets the reference skill instead of an error.
         if "policy" not in self.model_fields_set and self.policy == DEFAULT_POLICY_ID:
             record = shipped_record()
             if record is None or policy_mismatch(record, self.scene.hand, self.timing):
                 object.__setattr__(self, "policy", REFERENCE)
-        return self
 
-    @model_validator(mode="after")
-    def _video_compatible(self) -> GenerationSpec:
+    def _check_video(self) -> None:
         if self.render.enabled and (self.render.width % 2 or self.render.height % 2):
             raise ValueError("render width and height must be even (H.264 video)")
         if abs(self.timing.control_hz - round(self.timing.control_hz)) > 1e-9:
@@ -102,7 +121,6 @@ class GenerationSpec(BaseModel):
                     f"a shard would hold up to {gb:.1f} GB of frames in memory (limit {MAX_SHARD_FRAMES_GB} GB): "
                     "lower shard_size, the image size or the number of cameras"
                 )
-        return self
 
     @property
     def sim_config(self) -> SimConfig:
