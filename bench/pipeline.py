@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import json
 import statistics
 import sys
@@ -158,6 +159,10 @@ def latencies(
             per_client = await asyncio.gather(*(run(w) for w in range(clients)))
         return [t for samples in per_client for t in samples]
 
+    # This process holds ~2·10^5 long-lived objects (the simulator's imports): one full pass of the cyclic
+    # collector over them takes ~0.1 s, and it stalled every client at once mid-measurement. Freeze them.
+    gc.collect()
+    gc.freeze()
     samples = uvloop.run(measure())
     return samples, len(samples) / (max(e for _, e in spans) - min(s for s, _ in spans))
 
