@@ -11,6 +11,7 @@ from typing import Any
 
 import anyio.to_thread
 from dexfactory.jobs.admission import EPOCH, Admitter, staged_key
+from dexfactory.jobs.batched_eval import BatchedEval
 from dexfactory.jobs.progress import ShardState, ended_key, parse_shard_states, shards_key
 from dexfactory.jobs.queue import JobQueue
 from dexfactory.jobs.record import TERMINAL_STATES, JobRecord, load_job
@@ -50,6 +51,7 @@ class ServiceContext:
         self.redis = Redis.from_url(settings.redis_url, socket_timeout=5, socket_connect_timeout=2)
         # For the async routes (POST /jobs): no thread hop per request.
         self.aredis = AsyncRedis.from_url(settings.redis_url, socket_timeout=5, socket_connect_timeout=2)
+        self.staging = BatchedEval(self.aredis)  # POST /jobs: concurrent requests share a round trip
         self.queue = JobQueue(self.redis, settings)
         self.metrics = ApiMetrics(self.queue)
         self._store = store

@@ -36,11 +36,11 @@ from typing import Literal
 import anyio.to_thread
 from pydantic import ValidationError
 from redis import Redis
-from redis.asyncio import Redis as AsyncRedis
 from rq.exceptions import NoSuchJobError
 from rq.job import Job
 
 from dexfactory.datasets import layout
+from dexfactory.jobs.batched_eval import BatchedEval
 from dexfactory.jobs.progress import (
     mark_ended,
     progress_from_store,
@@ -126,7 +126,7 @@ def datasets_key(tenant: str) -> str:
 
 
 async def stage(
-    redis: AsyncRedis,
+    redis: BatchedEval,
     record: JobRecord,
     ttl_s: int,
     claim: tuple[str, str, int] | None = None,
@@ -146,7 +146,7 @@ async def stage(
     if claim is not None:
         keys.append(claim[0])
         args += [claim[1], claim[2]]
-    reply = await redis.eval(_STAGE, len(keys), *keys, *args)
+    reply = await redis.eval(_STAGE, keys, args)
     outcome = reply[0].decode()
     return Staging(outcome, reply[1] if outcome == "claimed" else None)
 

@@ -238,11 +238,11 @@ async def create_job(
     if slot is not None:
         claim = (slot, json.dumps({"job_id": record.job_id, "request_hash": digest}), ctx.settings.idempotency_ttl_s)
     check = not spec.dataset.append
-    staging = await stage(ctx.aredis, record, ctx.settings.progress_ttl_s, claim, check_dataset=check)
+    staging = await stage(ctx.staging, record, ctx.settings.progress_ttl_s, claim, check_dataset=check)
     if staging.outcome == "unknown":  # the dataset index is being rebuilt after a Redis loss
         if await dataset_in_store(ctx.store, tenant, spec.dataset.id):
             raise _dataset_exists(spec.dataset.id)
-        staging = await stage(ctx.aredis, record, ctx.settings.progress_ttl_s, claim, check_dataset=False)
+        staging = await stage(ctx.staging, record, ctx.settings.progress_ttl_s, claim, check_dataset=False)
     if staging.outcome == "exists":
         raise _dataset_exists(spec.dataset.id)
     if staging.claim is not None:  # lost a race to another request with this key
