@@ -91,6 +91,26 @@ def test_a_job_whose_finalize_worker_was_lost_is_retried_then_failed(
     assert not redis_db.sismember(ACTIVE, job_id)
 
 
+def test_a_pass_over_healthy_queued_jobs_reads_no_records(
+    client: TestClient, admitter: Admitter, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Queued jobs whose finalize step can still run are healthy: a pass asks Redis only (it used to read
+    every active job's record from the store, and admission waited behind that)."""
+    queued = [create(client, admitter, num_trajectories=4, dataset={"id": f"d{i}"}) for i in range(3)]
+    ended = create(client, admitter, num_trajectories=4, dataset={"id": "ended"})
+    assert client.post(f"/jobs/{ended}/cancel", headers=auth()).json()["state"] == "cancelled"
+    reads: list[str] = []
+    store = admitter.store
+    monkeypatch.setattr(store, "get_bytes", lambda key: reads.append(key) or b"")
+    assert admitter.reconcile() == {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}
+    assert reads == []
+    assert redis_db.smembers(ACTIVE) == {j.encode() for j in queued}  # the cancelled one left, unread
+    monkeypatch.undo()
+    # A job whose queue entries are gone is still found and queued again.
+    Job.fetch(finalize_task_id(queued[0]), connection=redis_db).delete()
+    assert admitter.reconcile()["resubmitted"] == 1
+
+
 def test_a_staged_job_whose_admitter_died_is_taken_up_again(
     client: TestClient, admitter: Admitter, s3_store: S3Store, redis_db: Redis
 ) -> None:

@@ -42,6 +42,7 @@ from rq.job import Job
 from dexfactory.datasets import layout
 from dexfactory.jobs.batched_eval import BatchedEval
 from dexfactory.jobs.progress import (
+    ended_key,
     mark_ended,
     progress_from_store,
     save_ended,
@@ -50,6 +51,7 @@ from dexfactory.jobs.progress import (
 )
 from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue, finalize_task_id
 from dexfactory.jobs.record import TERMINAL_STATES, JobNotFoundError, JobRecord, JobState, load_job, save_job
+from dexfactory.model_json import model_json
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectStore
 
@@ -132,15 +134,17 @@ async def stage(
     claim: tuple[str, str, int] | None = None,
     *,
     check_dataset: bool,
+    spec_json: str,
 ) -> Staging:
     """Stage a new job for admission in one atomic step, with its Idempotency-Key claim ``(slot, claim,
-    ttl_s)`` and, with ``check_dataset``, only if its dataset does not exist yet (the Redis index)."""
+    ttl_s)`` and, with ``check_dataset``, only if its dataset does not exist yet (the Redis index).
+    ``spec_json``: the record's spec, serialized already (``record.spec.model_dump_json()``)."""
     keys = [
         staged_key(record.job_id), STAGED, tenant_staged_key(record.tenant), EPOCH,
         datasets_key(record.tenant),
     ]  # fmt: skip
-    args: list[str | int] = [
-        record.model_dump_json(by_alias=True), record.job_id, ttl_s, record.spec.dataset.id,
+    args: list[bytes | str | int] = [
+        model_json(record, spec=spec_json), record.job_id, ttl_s, record.spec.dataset.id,
         "1" if check_dataset else "0",
     ]  # fmt: skip
     if claim is not None:
@@ -298,7 +302,8 @@ class Admitter:
             if lost:
                 done["rebuilt"] = self._rebuild()
             done["restaged"] = self._restage_abandoned()
-            for job_id in sorted(m.decode() for m in self.redis.smembers(ACTIVE)):  # type: ignore[union-attr]
+            active = sorted(m.decode() for m in self.redis.smembers(ACTIVE))  # type: ignore[union-attr]
+            for job_id in self._needing_check(active):
                 try:
                     outcome = self._check(job_id)
                 except Exception:  # one job's trouble (a bad record, a store hiccup) must not stop the pass
@@ -340,6 +345,25 @@ class Admitter:
                 self.redis.lpush(STAGED, job_id)
                 restaged += 1
         return restaged
+
+    def _needing_check(self, job_ids: list[str]) -> list[str]:
+        """The active jobs this pass must check against the store, asked of Redis in two round trips.
+
+        Not those whose finalize job is still waiting or running: the common case, a healthy job, so a pass
+        over thousands of queued jobs reads no records (it read every one, and admission waited on the
+        pass). An ended job (its record is final) leaves the active set here."""
+        pipe = self.redis.pipeline(transaction=False)
+        for job_id in job_ids:
+            pipe.exists(ended_key(job_id))
+        ended = pipe.execute()
+        finalizers = Job.fetch_many([finalize_task_id(j) for j in job_ids], connection=self.redis)
+        needing = []
+        for job_id, is_ended, finalizer in zip(job_ids, ended, finalizers, strict=True):
+            if is_ended:
+                self.redis.srem(ACTIVE, job_id)
+            elif finalizer is None or finalizer.get_status(refresh=False) in FINALIZE_ENDED:
+                needing.append(job_id)
+        return needing
 
     def _check(self, job_id: str) -> str | None:
         """Resubmit or fail an active job whose queue entries were lost; drop an ended one."""
