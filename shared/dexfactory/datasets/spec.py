@@ -147,4 +147,9 @@ def spec_digest(spec: GenerationSpec) -> str:
     """SHA-256 (hex) of the validated spec, defaults filled in, so two bodies that mean the same job digest
     the same: the Idempotency-Key check compares it, and an embedded job is named by a prefix of it.
     Canonical because pydantic writes every field, in declaration order."""
-    return hashlib.sha256(spec.model_dump_json().encode()).hexdigest()
+    return spec_json_digest(spec.model_dump_json())
+
+
+def spec_json_digest(spec_json: str) -> str:
+    """``spec_digest`` of the spec whose ``model_dump_json()`` is ``spec_json``."""
+    return hashlib.sha256(spec_json.encode()).hexdigest()

@@ -21,10 +21,10 @@ MAX_BATCH = 64
 class BatchedEval:
     def __init__(self, redis: AsyncRedis, max_batch: int = MAX_BATCH) -> None:
         self.redis, self.max_batch = redis, max_batch
-        self._waiting: list[tuple[tuple[str | int, ...], asyncio.Future[Any]]] = []
+        self._waiting: list[tuple[tuple[bytes | str | int, ...], asyncio.Future[Any]]] = []
         self._sender: asyncio.Task[None] | None = None
 
-    async def eval(self, script: str, keys: list[str], args: list[str | int]) -> Any:
+    async def eval(self, script: str, keys: list[str], args: list[bytes | str | int]) -> Any:
         """``EVAL script len(keys) *keys *args``: the reply, or the error (a ``RedisError``) it raised."""
         future: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
         self._waiting.append(((script, len(keys), *keys, *args), future))
@@ -33,7 +33,7 @@ class BatchedEval:
         return await future
 
     async def _send(self) -> None:
-        batch: list[tuple[tuple[str | int, ...], asyncio.Future[Any]]] = []
+        batch: list[tuple[tuple[bytes | str | int, ...], asyncio.Future[Any]]] = []
         try:
             while self._waiting:
                 batch, self._waiting = self._waiting[: self.max_batch], self._waiting[self.max_batch :]

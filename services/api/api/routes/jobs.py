@@ -7,7 +7,7 @@ import json
 from typing import Annotated, Any
 
 from dexfactory.datasets.embedded import REJECTED_SUFFIX
-from dexfactory.datasets.spec import GenerationSpec, spec_digest
+from dexfactory.datasets.spec import GenerationSpec, spec_json_digest
 from dexfactory.jobs.admission import dataset_in_store, find_job, stage, staged_job_ids, unstage_cancelled
 from dexfactory.jobs.progress import (
     is_finalizing,
@@ -27,6 +27,7 @@ from dexfactory.jobs.record import (
     new_resource_id,
     now,
 )
+from dexfactory.model_json import model_json
 from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, policy_mismatch, shipped_record
 from fastapi import APIRouter, Header, HTTPException, Path, Query, Response, status
 from fastapi.concurrency import run_in_threadpool
@@ -214,7 +215,8 @@ async def create_job(
     job is staged in Redis and admitted (made durable and queued) in the background, within milliseconds;
     GET and cancel see it at once.
     """
-    digest = spec_digest(spec)
+    spec_json = spec.model_dump_json()  # serialized once: for the digest, the staged record and the 202
+    digest = spec_json_digest(spec_json)
     slot = None
     if idempotency_key is not None:
         slot = _idempotency_slot(tenant, idempotency_key)
@@ -238,11 +240,15 @@ async def create_job(
     if slot is not None:
         claim = (slot, json.dumps({"job_id": record.job_id, "request_hash": digest}), ctx.settings.idempotency_ttl_s)
     check = not spec.dataset.append
-    staging = await stage(ctx.staging, record, ctx.settings.progress_ttl_s, claim, check_dataset=check)
+    staging = await stage(
+        ctx.staging, record, ctx.settings.progress_ttl_s, claim, check_dataset=check, spec_json=spec_json
+    )
     if staging.outcome == "unknown":  # the dataset index is being rebuilt after a Redis loss
         if await dataset_in_store(ctx.store, tenant, spec.dataset.id):
             raise _dataset_exists(spec.dataset.id)
-        staging = await stage(ctx.staging, record, ctx.settings.progress_ttl_s, claim, check_dataset=False)
+        staging = await stage(
+            ctx.staging, record, ctx.settings.progress_ttl_s, claim, check_dataset=False, spec_json=spec_json
+        )
     if staging.outcome == "exists":
         raise _dataset_exists(spec.dataset.id)
     if staging.claim is not None:  # lost a race to another request with this key
@@ -250,14 +256,15 @@ async def create_job(
         view = await run_in_threadpool(_replayed_view, ctx, tenant, idempotency_key or "", digest, claimed)
         return _accepted(view, replayed=True)
     ctx.metrics.jobs_created.inc()
-    return _accepted(job_view(ctx, record, fresh=True), replayed=False)
+    return _accepted(job_view(ctx, record, fresh=True), replayed=False, spec_json=spec_json)
 
 
-def _accepted(job: Job, *, replayed: bool) -> Response:
+def _accepted(job: Job, *, replayed: bool, spec_json: str | None = None) -> Response:
     """The 202, serialized here: the view is built from validated models, so FastAPI's validation of the
-    returned value against ``response_model`` (the spec's validators again) would only cost time."""
+    returned value against ``response_model`` (the spec's validators again) would only cost time.
+    ``spec_json``: the job's spec, serialized already."""
     headers = {"Idempotent-Replayed": "true"} if replayed else None
-    body = job.model_dump_json(by_alias=True)
+    body = job.model_dump_json(by_alias=True) if spec_json is None else model_json(job, spec=spec_json)
     return Response(body, status.HTTP_202_ACCEPTED, headers=headers, media_type="application/json")
 
 
