@@ -8,12 +8,9 @@ from __future__ import annotations
 import hmac
 from typing import Annotated
 
-from dexfactory.jobs.queue import JobQueue
 from dexfactory.settings import Settings
-from dexfactory.storage.base import ObjectStore
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from redis import Redis
 
 from services.api.context import ServiceContext
 
@@ -28,32 +25,12 @@ async def get_context(request: Request) -> ServiceContext:
 ContextDep = Annotated[ServiceContext, Depends(get_context)]
 
 
-async def get_settings(ctx: ContextDep) -> Settings:
-    return ctx.settings
-
-
-async def get_store(ctx: ContextDep) -> ObjectStore:
-    return ctx.store
-
-
-async def get_redis(ctx: ContextDep) -> Redis:
-    return ctx.redis
-
-
-async def get_queue(ctx: ContextDep) -> JobQueue:
-    return ctx.queue
-
-
-SettingsDep = Annotated[Settings, Depends(get_settings)]
-StoreDep = Annotated[ObjectStore, Depends(get_store)]
-RedisDep = Annotated[Redis, Depends(get_redis)]
-QueueDep = Annotated[JobQueue, Depends(get_queue)]
-
-
 async def get_tenant(
-    settings: SettingsDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+    request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 ) -> str:
-    """The tenant owning the Bearer API key; 401 without a valid one."""
+    """The tenant owning the Bearer API key; 401 without a valid one. (The settings come from the request
+    rather than a dependency of their own: every request solves this one, and each level costs.)"""
+    settings: Settings = request.app.state.context.settings
     if credentials is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
