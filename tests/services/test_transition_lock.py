@@ -1,0 +1,31 @@
+"""The transition lock of a job (real Redis): held as long as its holder runs, free once it is done."""
+
+import time
+
+import dexfactory.jobs.progress as progress
+import pytest
+from dexfactory.jobs.progress import transition_lock
+from redis import Redis
+from redis.exceptions import LockError
+
+KEY = "dexfactory:lock:job:job-1"
+
+
+def test_a_holder_longer_than_the_lock_ttl_keeps_it(redis_db: Redis, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(progress, "TRANSITION_LOCK_S", 0.6)
+    with transition_lock(redis_db, "job-1"):
+        time.sleep(1.5)  # a store stall of 2.5 lock lifetimes
+        assert redis_db.exists(KEY)
+        assert not redis_db.lock(KEY, timeout=1).acquire(blocking=False)  # nobody else gets it meanwhile
+    assert not redis_db.exists(KEY)  # released at once, not left to expire
+
+
+def test_a_lock_that_stays_taken_is_an_error(redis_db: Redis, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(progress, "TRANSITION_LOCK_S", 0.3)
+    other = redis_db.lock(KEY, timeout=30)
+    assert other.acquire()
+    with pytest.raises(LockError, match="job-1"), transition_lock(redis_db, "job-1"):
+        pass
+    other.release()
+    with transition_lock(redis_db, "job-1"):
+        assert redis_db.exists(KEY)
