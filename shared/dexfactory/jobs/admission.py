@@ -155,10 +155,11 @@ async def stage(
     return Staging(outcome, reply[1] if outcome == "claimed" else None)
 
 
-async def dataset_in_store(store: ObjectStore, tenant: str, dataset_id: str) -> bool:
-    """Whether the tenant's dataset exists, asked of the store (while the Redis index is rebuilt)."""
+async def dataset_in_store(open_store: Callable[[], ObjectStore], tenant: str, dataset_id: str) -> bool:
+    """Whether the tenant's dataset exists, asked of the store (while the Redis index is rebuilt). All on a
+    worker thread, ``open_store`` included: the first use of a store opens it, which talks to the store."""
     manifest = layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id)) + layout.MANIFEST_PATH
-    return bool(await anyio.to_thread.run_sync(store.exists, manifest))
+    return bool(await anyio.to_thread.run_sync(lambda: open_store().exists(manifest)))
 
 
 def find_job(redis: Redis, store: ObjectStore, job_id: str) -> JobRecord:

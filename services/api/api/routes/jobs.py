@@ -244,7 +244,7 @@ async def create_job(
         ctx.staging, record, ctx.settings.progress_ttl_s, claim, check_dataset=check, spec_json=spec_json
     )
     if staging.outcome == "unknown":  # the dataset index is being rebuilt after a Redis loss
-        if await dataset_in_store(ctx.store, tenant, spec.dataset.id):
+        if await dataset_in_store(lambda: ctx.store, tenant, spec.dataset.id):
             raise _dataset_exists(spec.dataset.id)
         staging = await stage(
             ctx.staging, record, ctx.settings.progress_ttl_s, claim, check_dataset=False, spec_json=spec_json
