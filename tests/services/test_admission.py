@@ -2,6 +2,7 @@
 queued again (real Redis and S3; the background thread is stopped so each pass runs when the test says)."""
 
 import json
+import threading
 from collections.abc import Iterator
 from typing import Any
 
@@ -99,6 +100,7 @@ def test_a_pass_over_healthy_queued_jobs_reads_no_records(
     queued = [create(client, admitter, num_trajectories=4, dataset={"id": f"d{i}"}) for i in range(3)]
     ended = create(client, admitter, num_trajectories=4, dataset={"id": "ended"})
     assert client.post(f"/jobs/{ended}/cancel", headers=auth()).json()["state"] == "cancelled"
+    admitter.reconcile()  # the first pass of a fresh Redis rebuilds its index (and sets EPOCH)
     reads: list[str] = []
     store = admitter.store
     monkeypatch.setattr(store, "get_bytes", lambda key: reads.append(key) or b"")
@@ -109,6 +111,29 @@ def test_a_pass_over_healthy_queued_jobs_reads_no_records(
     # A job whose queue entries are gone is still found and queued again.
     Job.fetch(finalize_task_id(queued[0]), connection=redis_db).delete()
     assert admitter.reconcile()["resubmitted"] == 1
+
+
+def test_admission_goes_on_while_a_reconcile_pass_runs(
+    client: TestClient, admitter: Admitter, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A pass can take minutes (after a Redis loss it re-queues every active job from the store): new
+    jobs are admitted meanwhile."""
+    entered, release = threading.Event(), threading.Event()
+
+    def long_pass() -> dict[str, int]:
+        entered.set()
+        release.wait(30)
+        return {}
+
+    monkeypatch.setattr(admitter, "reconcile", long_pass)
+    admitter.start()
+    try:
+        assert entered.wait(10)
+        admitted(client, client.post("/jobs", json=job_body(), headers=auth()).json())
+        assert not release.is_set()  # the pass is still running
+    finally:
+        release.set()
+        admitter.stop()
 
 
 def test_a_staged_job_whose_admitter_died_is_taken_up_again(

@@ -194,7 +194,9 @@ def index_dataset(redis: Redis, tenant: str, dataset_id: str) -> None:
 
 
 class Admitter:
-    """Admits staged jobs and reconciles, on a background thread (``start`` / ``stop``)."""
+    """Admits staged jobs, and reconciles, on background threads (``start`` / ``stop``) or in the calling
+    thread (``run``). Reconciliation has a thread of its own: after a Redis loss a pass re-queues every
+    active job from the store (minutes with thousands), and new jobs keep being admitted meanwhile."""
 
     def __init__(
         self, redis: Redis, store: ObjectStore | Callable[[], ObjectStore], queue: JobQueue, settings: Settings
@@ -209,7 +211,7 @@ class Admitter:
     def store(self) -> ObjectStore:
         return self._store() if callable(self._store) else self._store
 
-    # -- the thread -------------------------------------------------------------------------------------
+    # -- the threads ------------------------------------------------------------------------------------
     def start(self) -> None:
         self._stop.clear()
         self._thread = threading.Thread(target=self.run, name="dexfactory-admitter", daemon=True)
@@ -221,16 +223,27 @@ class Admitter:
             self._thread.join(timeout=10)
 
     def run(self) -> None:
-        """Admit and reconcile until ``stop`` (the thread's body, or a process's main loop)."""
-        next_reconcile = 0.0
+        """Admit until ``stop``, with a reconciler thread beside (the thread's body, or a process's main loop)."""
+        reconciler = threading.Thread(target=self._reconcile_until_stopped, name="dexfactory-reconciler", daemon=True)
+        reconciler.start()
+        try:
+            self._keep_trying(lambda: self.admit_next(timeout_s=0.5), "admission")
+        finally:
+            reconciler.join(timeout=10)
+
+    def _reconcile_until_stopped(self) -> None:
+        def one_pass() -> None:
+            self.reconcile()
+            self._stop.wait(self.settings.reconcile_interval_s)
+
+        self._keep_trying(one_pass, "reconciliation")
+
+    def _keep_trying(self, step: Callable[[], object], what: str) -> None:
         while not self._stop.is_set():
             try:
-                if time.monotonic() >= next_reconcile:
-                    next_reconcile = time.monotonic() + self.settings.reconcile_interval_s
-                    self.reconcile()
-                self.admit_next(timeout_s=0.5)
+                step()
             except Exception:  # Redis or the store down: keep trying, the staged jobs wait in Redis
-                log.exception("admission failed; retrying")
+                log.exception("%s failed; retrying", what)
                 self._stop.wait(1.0)
 
     # -- admission --------------------------------------------------------------------------------------
