@@ -8,7 +8,8 @@ Redis DB, and measures, for the same shards (same spec and seed, so the same epi
 - the rate through the API with 1 sim worker and with 2 (POST to the job's ``succeeded``, finalize included);
 - POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue), each sending
   its next request as soon as the last is answered (the server saturated: latency ≈ clients / throughput),
-  beside the same clients on GET /healthz (the floor: server stack and client, no work); then the same
+  beside the same clients on GET /healthz (the floor: server stack and client, no work), in ``--rounds``
+  rounds (the medians are reported: one round's p99 swings by ×2 on a shared machine); then the same
   clients paced at ``--paced-rate`` requests per second in all (a busy but not saturated API); then flat out
   again with admission deferred (the API alone), and how fast the admitter then makes those jobs durable and
   queues them (``admitted_per_s``).
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import gc
 import json
 import statistics
@@ -181,6 +183,7 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=32)
     parser.add_argument("--posts", type=int, default=640)
     parser.add_argument("--posts-only", action="store_true", help="measure POST /jobs only (no workers)")
+    parser.add_argument("--rounds", type=int, default=3, help="flat-out rounds (healthz, POST); medians reported")
     parser.add_argument(
         "--paced-rate", type=float, default=320.0, help="POSTs per second the paced clients offer, all together"
     )
@@ -212,24 +215,36 @@ def main() -> None:
                                       "image_size": args.size}  # fmt: skip
             if not args.posts_only:
                 result.update(generation_rates(args, settings, env, group, redis, client))
+
             # The floor: the same clients and server stack on an endpoint that does nothing.
-            floor, floor_per_s = latencies(base_url, args.clients, args.posts, lambda w, i: ("GET", "/healthz", None))
-            floor_p50, floor_p99 = percentiles_ms(floor)
-            log(f"GET /healthz at {args.clients} clients: p50 {floor_p50:.1f} ms, p99 {floor_p99:.1f} ms, "
-                f"{floor_per_s:.0f}/s")  # fmt: skip
+            def drained() -> None:
+                while redis.llen(STAGED) or redis.hlen(ADMITTING):
+                    time.sleep(0.01)
 
             def post(worker: int, i: int, tag: str = "lat") -> tuple[str, str, bytes]:
                 body = {**job_body(args, f"{tag}-{worker}-{i + WARMUP_REQUESTS}"), "num_trajectories": 1}
                 return "POST", "/jobs", json.dumps(body).encode()
 
-            def drained() -> None:
-                while redis.llen(STAGED) or redis.hlen(ADMITTING):
-                    time.sleep(0.01)
-
-            posted, posts_per_s = latencies(base_url, args.clients, args.posts, post)
-            drained()
-            p50, p99 = percentiles_ms(posted)
-            log(f"POST /jobs at {args.clients} clients: p50 {p50:.1f} ms, p99 {p99:.1f} ms, {posts_per_s:.0f}/s")
+            # The floor and the headline, in rounds: on a shared machine one round's p99 swings by ×2.
+            healthz, posts = [], []
+            for r in range(args.rounds):
+                floor, floor_per_s = latencies(
+                    base_url, args.clients, args.posts, lambda w, i: ("GET", "/healthz", None)
+                )
+                healthz.append((*percentiles_ms(floor), floor_per_s))
+                posted, posts_per_s = latencies(
+                    base_url, args.clients, args.posts, functools.partial(post, tag=f"lat{r}")
+                )
+                drained()
+                posts.append((*percentiles_ms(posted), posts_per_s))
+                log(f"round {r + 1}: GET /healthz p50 {healthz[-1][0]:.1f} ms, p99 {healthz[-1][1]:.1f} ms, "
+                    f"{floor_per_s:.0f}/s; POST /jobs p50 {posts[-1][0]:.1f} ms, p99 {posts[-1][1]:.1f} ms, "
+                    f"{posts_per_s:.0f}/s")  # fmt: skip
+            floor_p50, floor_p99, floor_per_s = (statistics.median(v) for v in zip(*healthz, strict=True))
+            p50, p99, posts_per_s = (statistics.median(v) for v in zip(*posts, strict=True))
+            log(f"POST /jobs at {args.clients} clients, median of {args.rounds} rounds: p50 {p50:.1f} ms, "
+                f"p99 {p99:.1f} ms, {posts_per_s:.0f}/s (GET /healthz p50 {floor_p50:.1f} ms, "
+                f"p99 {floor_p99:.1f} ms)")  # fmt: skip
             paced, paced_per_s = latencies(
                 base_url, args.clients, args.posts, lambda w, i: post(w, i, "paced"), rate_per_s=args.paced_rate
             )
@@ -263,6 +278,8 @@ def main() -> None:
         "post_jobs_p50_ms": round(p50, 2),
         "post_jobs_p99_ms": round(p99, 2),
         "post_jobs_per_s": round(posts_per_s, 1),
+        "post_jobs_rounds": args.rounds,
+        "post_jobs_p99_ms_by_round": [round(p[1], 2) for p in posts],
         "post_jobs_paced_offered_per_s": args.paced_rate,
         "post_jobs_paced_p50_ms": round(paced_p50, 2),
         "post_jobs_paced_p99_ms": round(paced_p99, 2),
