@@ -12,6 +12,7 @@ from dexfactory.jobs.admission import (
     _TAKE,
     ACTIVE,
     ADMITTING,
+    EPOCH,
     REJECTED,
     STAGED,
     Admitter,
@@ -72,6 +73,30 @@ def test_after_a_redis_loss_queued_jobs_are_queued_again_minus_their_finished_sh
     assert admitter.reconcile()["resubmitted"] == 0  # nothing more to do
 
 
+def test_a_redis_gone_back_in_time_is_rebuilt_like_a_lost_one(
+    client: TestClient, admitter: Admitter, redis_db: Redis
+) -> None:
+    """Redis restored from an older snapshot keeps its epoch, but lacks what came after: here the second
+    job's admission. The admission count tells, and the pass queues that job again."""
+    first = create(client, admitter)
+    admitter.reconcile()  # the store now knows 1 admission
+    snapshot = {k: redis_db.dump(k) for k in redis_db.keys("*")}
+    second = create(client, admitter, dataset={"id": "after-the-snapshot"})
+    admitter.reconcile()  # ... and now 2
+    redis_db.flushdb()
+    for key, value in snapshot.items():
+        if value is not None:
+            redis_db.restore(key, 0, value)
+    assert redis_db.exists(EPOCH) and not redis_db.sismember(ACTIVE, second)
+    assert queued_shards(redis_db) == [shard_task_id(first, i) for i in range(3)]
+
+    done = admitter.reconcile()
+    assert done["rebuilt"] == 2 and done["resubmitted"] == 1
+    assert set(queued_shards(redis_db)) == {shard_task_id(j, i) for j in (first, second) for i in range(3)}
+    assert redis_db.exists(EPOCH)
+    assert admitter.reconcile() == {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}  # seen once
+
+
 def test_a_job_whose_finalize_worker_was_lost_is_retried_then_failed(
     client: TestClient, admitter: Admitter, s3_store: S3Store, redis_db: Redis
 ) -> None:
@@ -103,9 +128,10 @@ def test_a_pass_over_healthy_queued_jobs_reads_no_records(
     admitter.reconcile()  # the first pass of a fresh Redis rebuilds its index (and sets EPOCH)
     reads: list[str] = []
     store = admitter.store
-    monkeypatch.setattr(store, "get_bytes", lambda key: reads.append(key) or b"")
+    read = store.get_bytes
+    monkeypatch.setattr(store, "get_bytes", lambda key: reads.append(key) or read(key))
     assert admitter.reconcile() == {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}
-    assert reads == []
+    assert reads == [layout.ADMISSIONS_KEY]  # the pass's one read, whatever the number of jobs
     assert redis_db.smembers(ACTIVE) == {j.encode() for j in queued}  # the cancelled one left, unread
     monkeypatch.undo()
     # A job whose queue entries are gone is still found and queued again.

@@ -73,3 +73,7 @@ def tenant_prefix(tenant: str, kind: str) -> str:
 
 def tenant_marker_key(tenant: str, kind: str, resource_id: str) -> str:
     return tenant_prefix(tenant, kind) + resource_id
+
+
+#: How many jobs the services had admitted when the reconciler last looked (``dexfactory.jobs.admission``).
+ADMISSIONS_KEY = "system/admissions.json"

@@ -53,7 +53,7 @@ from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue, finalize_task_id
 from dexfactory.jobs.record import TERMINAL_STATES, JobNotFoundError, JobRecord, JobState, load_job, save_job
 from dexfactory.model_json import model_json
 from dexfactory.settings import Settings
-from dexfactory.storage.base import ObjectStore
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +62,7 @@ ADMITTING = "dexfactory:admission:admitting"  # job id → Unix time an admitter
 REJECTED = "dexfactory:admission:rejected"  # job id → a staged record no admitter can read, and why
 ACTIVE = "dexfactory:jobs:active"  # admitted jobs not yet seen ended: the reconciler's worklist
 EPOCH = "dexfactory:epoch"  # exists once this Redis' state was rebuilt from the store; its value names the rebuild
+ADMISSIONS = "dexfactory:admission:count"  # jobs admitted, ever: a Redis gone back in time shows fewer
 RECONCILE_LOCK = "dexfactory:lock:reconcile"
 
 # One round trip for POST /jobs: the dataset check, the Idempotency-Key claim and the staging, atomically.
@@ -285,6 +286,7 @@ class Admitter:
             self.store.put_json(layout.tenant_marker_key(record.tenant, "jobs", job_id), {"job_id": job_id})
             self.queue.submit(record)
             _unstage(self.redis, record)
+            self.redis.incr(ADMISSIONS)
         return True
 
     def _reject(self, job_id: str, raw: bytes | str, exc: ValidationError) -> None:
@@ -312,7 +314,10 @@ class Admitter:
         if not lock.acquire():
             return done
         try:
-            lost = not self.redis.exists(EPOCH)
+            went_back = self._went_back()
+            if went_back:  # until rebuilt, POST /jobs asks the store whether a dataset exists
+                self.redis.delete(EPOCH)
+            lost = went_back or not self.redis.exists(EPOCH)
             if lost:
                 done["rebuilt"] = self._rebuild()
             done["restaged"] = self._restage_abandoned()
@@ -327,12 +332,30 @@ class Admitter:
                     done[outcome] += 1
             if lost:  # from now on Redis' dataset index and shard states are complete again
                 self.redis.set(EPOCH, time.time())
+            self.store.put_json(layout.ADMISSIONS_KEY, {"count": int(self.redis.get(ADMISSIONS) or 0)})
         finally:
             with contextlib.suppress(Exception):
                 lock.release()
         if any(done.values()):
             log.warning("reconciled: %s", done)
         return done
+
+    def _went_back(self) -> bool:
+        """Whether Redis holds fewer admissions than the store saw at the last pass: it went back in time
+        (restored from an older snapshot, or an AOF that lost its last writes) while keeping its epoch, and
+        may lack jobs admitted since. Its count is then raised to the store's, so the next pass does not
+        see the same regression again; jobs admitted after the last pass and lost with Redis stay unseen."""
+        try:
+            seen = int(self.store.get_json(layout.ADMISSIONS_KEY)["count"])
+        except ObjectNotFoundError:
+            return False
+        count = int(self.redis.get(ADMISSIONS) or 0)
+        if count >= seen:
+            return False
+        if self.redis.exists(EPOCH):
+            log.warning("Redis holds %d admissions, the store saw %d: Redis went back in time; rebuilding", count, seen)
+        self.redis.incrby(ADMISSIONS, seen - count)  # relative: admissions meanwhile still count
+        return True
 
     def _rebuild(self) -> int:
         """After a Redis loss: the dataset index and the active jobs, from the store's tenant markers."""
