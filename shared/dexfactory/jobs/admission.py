@@ -11,10 +11,10 @@ once; it is usually admitted milliseconds later.
 The admitter runs as its own process (``python -m services.api.admitter``, as ``make up`` and compose run it)
 or as a thread of each API process (``admit_in_api``, the default, so a lone API serves on its own).
 Several admitters share the staged list safely. The reconciler runs every ``reconcile_interval_s`` in one
-admitter at a time:
-- Redis lost (the ``EPOCH`` key is gone): it rebuilds the set of active jobs and the dataset index from the
-  store's tenant markers, and every job the store still shows as queued is submitted again, minus the shards
-  the store says are done.
+admitter at a time, on a thread beside admission:
+- Redis lost (the ``EPOCH`` key is gone), or gone back in time (fewer ``ADMISSIONS`` than the store saw at
+  the last pass): it rebuilds the set of active jobs and the dataset index from the store's tenant markers,
+  and every job the store still shows as queued is submitted again, minus the shards the store says are done.
 - An admitter that died mid-admission: its staged jobs go back on the staged list.
 - A finalize step that ended without ending its job (its worker was killed on the last try): the job is
   submitted again, at most ``max_recoveries`` times, then failed with that reason.
