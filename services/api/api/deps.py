@@ -10,11 +10,9 @@ from typing import Annotated
 
 from dexfactory.settings import Settings
 from fastapi import Depends, HTTPException, Request, status
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security import HTTPBearer
 
 from services.api.context import ServiceContext
-
-bearer = HTTPBearer(auto_error=False, description="an API key; each key belongs to one tenant")
 
 
 async def get_context(request: Request) -> ServiceContext:
@@ -25,30 +23,37 @@ async def get_context(request: Request) -> ServiceContext:
 ContextDep = Annotated[ServiceContext, Depends(get_context)]
 
 
-async def get_tenant(
-    request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
-) -> str:
-    """The tenant owning the Bearer API key; 401 without a valid one. (The settings come from the request
-    rather than a dependency of their own: every request solves this one, and each level costs.)"""
-    settings: Settings = request.app.state.context.settings
-    if credentials is None:
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            "missing API key: send 'Authorization: Bearer <key>'",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
-    presented = credentials.credentials.encode()
-    tenant = None
-    for key, owner in settings.api_keys.items():  # compare every key in constant time: no timing oracle
-        if hmac.compare_digest(key.encode(), presented):
-            tenant = owner
-    if tenant is None:
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            "invalid API key",
-            headers={"WWW-Authenticate": 'Bearer error="invalid_token"'},
-        )
-    return tenant
+class ApiKeyAuth(HTTPBearer):
+    """Bearer API keys, each belonging to one tenant. As a dependency it is the caller's tenant; 401 without
+    a valid key. (One dependency where a tenant dependency over the bearer scheme made two: FastAPI solves
+    each level per request. OpenAPI shows the scheme as ``HTTPBearer``, as before.)"""
+
+    async def __call__(self, request: Request) -> str:  # type: ignore[override]
+        credentials = await super().__call__(request)
+        if credentials is None:
+            raise HTTPException(
+                status.HTTP_401_UNAUTHORIZED,
+                "missing API key: send 'Authorization: Bearer <key>'",
+                headers={"WWW-Authenticate": "Bearer"},
+            )
+        settings: Settings = request.app.state.context.settings
+        presented = credentials.credentials.encode()
+        tenant = None
+        for key, owner in settings.api_keys.items():  # compare every key in constant time: no timing oracle
+            if hmac.compare_digest(key.encode(), presented):
+                tenant = owner
+        if tenant is None:
+            raise HTTPException(
+                status.HTTP_401_UNAUTHORIZED,
+                "invalid API key",
+                headers={"WWW-Authenticate": 'Bearer error="invalid_token"'},
+            )
+        return tenant
 
 
-TenantDep = Annotated[str, Depends(get_tenant)]
+api_key_auth = ApiKeyAuth(
+    auto_error=False, scheme_name="HTTPBearer", description="an API key; each key belongs to one tenant"
+)
+
+
+TenantDep = Annotated[str, Depends(api_key_auth)]
