@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from dexfactory.rl.checkpoints import SHIPPED_DEFAULT, SB3ResidualPolicy
+from dexfactory.rl.checkpoints import SHIPPED_DEFAULT, SB3ResidualPolicy, shipped_record
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import eval_cases, evaluate
 from dexfactory.rl.spec import TrainingSpec
@@ -76,7 +76,10 @@ def main() -> None:
     from stable_baselines3 import PPO
 
     result: dict[str, object] = {}
-    recipe = TrainingSpec.model_validate(json.loads((SHIPPED_DEFAULT / "policy.json").read_text())["spec"])
+    shipped = shipped_record()
+    if shipped is None:
+        raise SystemExit(f"no complete shipped default in {SHIPPED_DEFAULT}: its recipe is what this bench trains by")
+    recipe = TrainingSpec.model_validate(shipped["spec"])
     overrides: dict[str, object] = {"n_envs": args.n_envs, "seed": args.seed}
     if args.timesteps is not None:
         overrides["total_timesteps"] = args.timesteps
