@@ -384,7 +384,7 @@ class Admitter:
         return restaged
 
     def _needing_check(self, job_ids: list[str]) -> list[str]:
-        """The active jobs this pass must check against the store, asked of Redis in two round trips.
+        """The active jobs this pass must check against the store, asked of Redis in a few round trips.
 
         Not those whose finalize job is still waiting or running: the common case, a healthy job, so a pass
         over thousands of queued jobs reads no records (it read every one, and admission waited on the
@@ -394,12 +394,14 @@ class Admitter:
             pipe.exists(ended_key(job_id))
         ended = pipe.execute()
         finalizers = Job.fetch_many([finalize_task_id(j) for j in job_ids], connection=self.redis)
-        needing = []
+        needing, gone = [], []
         for job_id, is_ended, finalizer in zip(job_ids, ended, finalizers, strict=True):
             if is_ended:
-                self.redis.srem(ACTIVE, job_id)
+                gone.append(job_id)
             elif finalizer is None or finalizer.get_status(refresh=False) in FINALIZE_ENDED:
                 needing.append(job_id)
+        if gone:
+            self.redis.srem(ACTIVE, *gone)
         return needing
 
     def _check(self, job_id: str) -> str | None:
