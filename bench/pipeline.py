@@ -25,6 +25,7 @@ import asyncio
 import functools
 import gc
 import json
+import shutil
 import statistics
 import sys
 import tempfile
@@ -41,6 +42,7 @@ from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.admission import ADMITTING, STAGED
 from dexfactory.jobs.stack import (
     API_BESIDE_ADMITTER,
+    STATE_DIR,
     ProcessGroup,
     admitter_command,
     api_command,
@@ -97,12 +99,23 @@ def wait_for_workers(redis: Redis, count: int, timeout_s: float = 120.0) -> None
         time.sleep(0.2)
 
 
+def answer(response: httpx.Response, expected: int) -> dict[str, Any]:
+    """The JSON body of an API answer, or an error that says what the API answered instead."""
+    if response.status_code != expected:
+        raise RuntimeError(
+            f"{response.request.method} {response.request.url.path} answered {response.status_code}, not "
+            f"{expected}: {response.text[:2000]}"
+        )
+    body: dict[str, Any] = response.json()
+    return body
+
+
 def api_rate(client: httpx.Client, body: dict[str, Any]) -> tuple[float, dict[str, Any]]:
     start = time.perf_counter()
-    job = client.post("/jobs", json=body).json()
+    job = answer(client.post("/jobs", json=body), 202)
     while job["state"] not in {"succeeded", "failed", "cancelled"}:
         time.sleep(0.1)
-        job = client.get(f"/jobs/{job['job_id']}").json()
+        job = answer(client.get(f"/jobs/{job['job_id']}"), 200)
     elapsed = time.perf_counter() - start
     if job["state"] != "succeeded":
         raise RuntimeError(f"bench job {job['job_id']} {job['state']}: {job['errors']}")
@@ -267,6 +280,13 @@ def main() -> None:
             admitted_per_s = staged / (time.perf_counter() - start)
             log(f"admitted (stored and queued) afterwards: {admitted_per_s:.0f} jobs/s")
             client.close()
+        except BaseException:
+            group.stop()  # first, so that their last words are in the logs too
+            # The processes' logs say why (they go with the temporary folder otherwise).
+            kept = STATE_DIR / "bench-logs" / time.strftime("pipeline-%Y%m%dT%H%M%S")
+            shutil.copytree(group.logs, kept, dirs_exist_ok=True)
+            log(f"bench failed; the API's, admitter's and workers' logs are in {kept}")
+            raise
         finally:
             group.stop()
             redis.flushdb()
