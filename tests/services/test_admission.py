@@ -127,11 +127,14 @@ def test_a_pass_over_healthy_queued_jobs_reads_no_records(
     assert client.post(f"/jobs/{ended}/cancel", headers=auth()).json()["state"] == "cancelled"
     admitter.reconcile()  # the first pass of a fresh Redis rebuilds its index (and sets EPOCH)
     reads: list[str] = []
+    writes: list[str] = []
     store = admitter.store
-    read = store.get_bytes
+    read, write = store.get_bytes, store.put_bytes
     monkeypatch.setattr(store, "get_bytes", lambda key: reads.append(key) or read(key))
+    monkeypatch.setattr(store, "put_bytes", lambda key, *a, **k: writes.append(key) or write(key, *a, **k))
     assert admitter.reconcile() == {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}
     assert reads == [layout.ADMISSIONS_KEY]  # the pass's one read, whatever the number of jobs
+    assert writes == []  # and no write: no admission since the last pass
     assert redis_db.smembers(ACTIVE) == {j.encode() for j in queued}  # the cancelled one left, unread
     monkeypatch.undo()
     # A job whose queue entries are gone is still found and queued again.

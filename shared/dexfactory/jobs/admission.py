@@ -314,7 +314,8 @@ class Admitter:
         if not lock.acquire():
             return done
         try:
-            went_back = self._went_back()
+            seen = self._admissions_seen()
+            went_back = seen is not None and self._went_back(seen)
             if went_back:  # until rebuilt, POST /jobs asks the store whether a dataset exists
                 self.redis.delete(EPOCH)
             lost = went_back or not self.redis.exists(EPOCH)
@@ -332,7 +333,9 @@ class Admitter:
                     done[outcome] += 1
             if lost:  # from now on Redis' dataset index and shard states are complete again
                 self.redis.set(EPOCH, time.time())
-            self.store.put_json(layout.ADMISSIONS_KEY, {"count": int(self.redis.get(ADMISSIONS) or 0)})
+            count = int(self.redis.get(ADMISSIONS) or 0)
+            if count != seen:  # an idle factory's passes write nothing
+                self.store.put_json(layout.ADMISSIONS_KEY, {"count": count})
         finally:
             with contextlib.suppress(Exception):
                 lock.release()
@@ -340,15 +343,18 @@ class Admitter:
             log.warning("reconciled: %s", done)
         return done
 
-    def _went_back(self) -> bool:
-        """Whether Redis holds fewer admissions than the store saw at the last pass: it went back in time
-        (restored from an older snapshot, or an AOF that lost its last writes) while keeping its epoch, and
-        may lack jobs admitted since. Its count is then raised to the store's, so the next pass does not
-        see the same regression again; jobs admitted after the last pass and lost with Redis stay unseen."""
+    def _admissions_seen(self) -> int | None:
+        """The admission count the last pass that saw a change wrote to the store (None before any)."""
         try:
-            seen = int(self.store.get_json(layout.ADMISSIONS_KEY)["count"])
+            return int(self.store.get_json(layout.ADMISSIONS_KEY)["count"])
         except ObjectNotFoundError:
-            return False
+            return None
+
+    def _went_back(self, seen: int) -> bool:
+        """Whether Redis holds fewer admissions than the store ``seen``: it went back in time (restored from
+        an older snapshot, or an AOF that lost its last writes) while keeping its epoch, and may lack jobs
+        admitted since. Its count is then raised to the store's, so the next pass does not see the same
+        regression again; jobs admitted after the last pass and lost with Redis stay unseen."""
         count = int(self.redis.get(ADMISSIONS) or 0)
         if count >= seen:
             return False
