@@ -9,6 +9,7 @@ from dexfactory.datasets.embedded import rejected_dataset_id
 from dexfactory.datasets.finalize import FinalizeError, finalize_job
 from dexfactory.datasets.shard import run_shard
 from dexfactory.jobs.admission import index_dataset
+from dexfactory.jobs.locks import transition_lock
 from dexfactory.jobs.progress import (
     JobCancelledError,
     ShardReporter,
@@ -20,7 +21,6 @@ from dexfactory.jobs.progress import (
     save_ended,
     shard_errors,
     summarize,
-    transition_lock,
 )
 from dexfactory.jobs.record import (
     TERMINAL_STATES,

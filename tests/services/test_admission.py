@@ -3,9 +3,11 @@ queued again (real Redis and S3; the background thread is stopped so each pass r
 
 import json
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
+import dexfactory.jobs.admission as admission
 import pytest
 from dexfactory.datasets import layout
 from dexfactory.jobs.admission import (
@@ -163,6 +165,34 @@ def test_admission_goes_on_while_a_reconcile_pass_runs(
     finally:
         release.set()
         admitter.stop()
+
+
+def test_a_reconcile_pass_longer_than_its_lock_keeps_other_passes_out(
+    admitter: Admitter, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The reconcile lock is renewed for as long as a pass runs (a pass after a Redis loss can take
+    minutes), so a second admitter's pass waits for the next interval instead of doing the same work."""
+    monkeypatch.setattr(admission, "RECONCILE_LOCK_S", 0.6)
+    passes: list[float] = []
+    restage = admitter._restage_abandoned
+
+    def slow_restage() -> int:
+        passes.append(time.monotonic())
+        if len(passes) == 1:
+            time.sleep(1.5)  # 2.5 lock lifetimes
+        return restage()
+
+    monkeypatch.setattr(admitter, "_restage_abandoned", slow_restage)
+    first = threading.Thread(target=admitter.reconcile)
+    first.start()
+    while not passes:
+        time.sleep(0.01)
+    time.sleep(1.0)  # the lock would have lapsed by now without renewal
+    assert admitter.reconcile() == {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}
+    assert len(passes) == 1  # the second pass did not start
+    first.join()
+    admitter.reconcile()
+    assert len(passes) == 2  # the lock was released with the first pass
 
 
 def test_a_staged_job_whose_admitter_died_is_taken_up_again(

@@ -156,7 +156,8 @@ def test_cancel_and_finalize_are_ordered_by_the_transition_lock(
     dataset is being written); a finalize that comes after a cancel writes nothing."""
     import threading
 
-    from dexfactory.jobs.progress import mark_finalizing, transition_lock
+    from dexfactory.jobs.locks import transition_lock
+    from dexfactory.jobs.progress import mark_finalizing
 
     from services.sim_worker.tasks import finalize_task
 

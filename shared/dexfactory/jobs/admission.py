@@ -24,7 +24,6 @@ What Redis holds only until admission (staged jobs) is lost with Redis: the wind
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import threading
@@ -41,12 +40,12 @@ from rq.job import Job
 
 from dexfactory.datasets import layout
 from dexfactory.jobs.batched_eval import BatchedEval
+from dexfactory.jobs.locks import renewed_lock, transition_lock
 from dexfactory.jobs.progress import (
     ended_key,
     mark_ended,
     progress_from_store,
     save_ended,
-    transition_lock,
     write_shard_states,
 )
 from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue, finalize_task_id
@@ -64,6 +63,9 @@ ACTIVE = "dexfactory:jobs:active"  # admitted jobs not yet seen ended: the recon
 EPOCH = "dexfactory:epoch"  # exists once this Redis' state was rebuilt from the store; its value names the rebuild
 ADMISSIONS = "dexfactory:admission:count"  # jobs admitted, ever: a Redis gone back in time shows fewer
 RECONCILE_LOCK = "dexfactory:lock:reconcile"
+#: Seconds the reconcile lock lives without renewal: a pass renews it however long it takes; a dead one frees
+#: it within this.
+RECONCILE_LOCK_S = 60
 
 # One round trip for POST /jobs: the dataset check, the Idempotency-Key claim and the staging, atomically.
 # KEYS: staged record, staged list, the tenant's staged set, EPOCH, the tenant's dataset index[, key slot]
@@ -310,10 +312,9 @@ class Admitter:
     def reconcile(self) -> dict[str, int]:
         """One pass (skipped while another process holds the reconcile lock). Returns what it did."""
         done = {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}
-        lock = self.redis.lock(RECONCILE_LOCK, timeout=300, blocking=False)
-        if not lock.acquire():
-            return done
-        try:
+        with renewed_lock(self.redis, RECONCILE_LOCK, RECONCILE_LOCK_S, wait_s=0) as held:
+            if not held:  # another admitter's pass is running
+                return done
             seen = self._admissions_seen()
             went_back = seen is not None and self._went_back(seen)
             if went_back:  # until rebuilt, POST /jobs asks the store whether a dataset exists
@@ -336,9 +337,6 @@ class Admitter:
             count = int(self.redis.get(ADMISSIONS) or 0)
             if count != seen:  # an idle factory's passes write nothing
                 self.store.put_json(layout.ADMISSIONS_KEY, {"count": count})
-        finally:
-            with contextlib.suppress(Exception):
-                lock.release()
         if any(done.values()):
             log.warning("reconciled: %s", done)
         return done

@@ -9,17 +9,12 @@ their record.
 from __future__ import annotations
 
 import logging
-import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from datetime import UTC, datetime
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 from redis import Redis
-from redis.exceptions import LockError, RedisError
-from redis.lock import Lock
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.shard import ShardProgress
@@ -94,46 +89,6 @@ def write_shard_states(redis: Redis, job_id: str, states: dict[int, ShardState],
 
 def finalizing_key(job_id: str) -> str:
     return f"dexfactory:job:{job_id}:finalizing"
-
-
-#: Seconds a job's transition lock is held at most (a cancel, or the finalize step claiming the job).
-TRANSITION_LOCK_S = 30
-
-
-@contextmanager
-def transition_lock(redis: Redis, job_id: str) -> Iterator[None]:
-    """The lock the writers of a queued job's record take before deciding: its admission, a cancel (API),
-    the start of the finalize step (worker) and the reconciler. Whoever gets it first wins; the others see
-    its mark and back off.
-
-    The holder renews it every third of ``TRANSITION_LOCK_S`` for as long as it holds it, so a store stall
-    longer than that cannot let the lock lapse mid-decision; a holder that dies frees it within
-    ``TRANSITION_LOCK_S``. Raises ``LockError`` when it is not free within ``TRANSITION_LOCK_S``."""
-    lock = redis.lock(
-        f"dexfactory:lock:job:{job_id}",
-        timeout=TRANSITION_LOCK_S,
-        blocking_timeout=TRANSITION_LOCK_S,
-        thread_local=False,  # renewed from another thread than the holder's
-    )
-    if not lock.acquire():
-        raise LockError(f"job {job_id}: its transition lock was not free within {TRANSITION_LOCK_S} s")
-    stop = threading.Event()
-    renewer = threading.Thread(target=_renew, args=(lock, stop, job_id), name=f"lock-{job_id}", daemon=True)
-    renewer.start()
-    try:
-        yield
-    finally:
-        stop.set()
-        renewer.join()
-        lock.release()
-
-
-def _renew(lock: Lock, stop: threading.Event, job_id: str) -> None:
-    while not stop.wait(TRANSITION_LOCK_S / 3):
-        try:
-            lock.reacquire()
-        except RedisError:  # Redis unreachable: the holder's own calls fail too; the next renewal may work
-            log.warning("could not renew the transition lock of job %s", job_id, exc_info=True)
 
 
 def mark_finalizing(redis: Redis, job_id: str, ttl_s: int) -> None:

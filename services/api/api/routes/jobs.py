@@ -9,6 +9,7 @@ from typing import Annotated, Any
 from dexfactory.datasets.embedded import REJECTED_SUFFIX
 from dexfactory.datasets.spec import GenerationSpec, spec_json_digest
 from dexfactory.jobs.admission import dataset_in_store, find_job, stage, staged_job_ids, unstage_cancelled
+from dexfactory.jobs.locks import transition_lock
 from dexfactory.jobs.progress import (
     is_finalizing,
     mark_cancelled,
@@ -17,7 +18,6 @@ from dexfactory.jobs.progress import (
     save_ended,
     shard_errors,
     summarize,
-    transition_lock,
 )
 from dexfactory.jobs.record import (
     TERMINAL_STATES,

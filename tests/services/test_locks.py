@@ -1,10 +1,10 @@
-"""The transition lock of a job (real Redis): held as long as its holder runs, free once it is done."""
+"""Renewed Redis locks (real Redis): held as long as their holder runs, free once it is done."""
 
 import time
 
-import dexfactory.jobs.progress as progress
+import dexfactory.jobs.locks as locks
 import pytest
-from dexfactory.jobs.progress import transition_lock
+from dexfactory.jobs.locks import renewed_lock, transition_lock
 from redis import Redis
 from redis.exceptions import LockError
 
@@ -12,7 +12,7 @@ KEY = "dexfactory:lock:job:job-1"
 
 
 def test_a_holder_longer_than_the_lock_ttl_keeps_it(redis_db: Redis, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(progress, "TRANSITION_LOCK_S", 0.6)
+    monkeypatch.setattr(locks, "TRANSITION_LOCK_S", 0.6)
     with transition_lock(redis_db, "job-1"):
         time.sleep(1.5)  # a store stall of 2.5 lock lifetimes
         assert redis_db.exists(KEY)
@@ -21,7 +21,7 @@ def test_a_holder_longer_than_the_lock_ttl_keeps_it(redis_db: Redis, monkeypatch
 
 
 def test_a_lock_that_stays_taken_is_an_error(redis_db: Redis, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(progress, "TRANSITION_LOCK_S", 0.3)
+    monkeypatch.setattr(locks, "TRANSITION_LOCK_S", 0.3)
     other = redis_db.lock(KEY, timeout=30)
     assert other.acquire()
     with pytest.raises(LockError, match="job-1"), transition_lock(redis_db, "job-1"):
@@ -29,3 +29,15 @@ def test_a_lock_that_stays_taken_is_an_error(redis_db: Redis, monkeypatch: pytes
     other.release()
     with transition_lock(redis_db, "job-1"):
         assert redis_db.exists(KEY)
+
+
+def test_a_taken_lock_is_not_waited_for_without_wait(redis_db: Redis) -> None:
+    with renewed_lock(redis_db, "dexfactory:lock:test", 30, wait_s=0) as held:
+        assert held
+        start = time.monotonic()
+        with renewed_lock(redis_db, "dexfactory:lock:test", 30, wait_s=0) as again:
+            assert not again
+        assert time.monotonic() - start < 0.5
+    with renewed_lock(redis_db, "dexfactory:lock:test", 30, wait_s=0) as after:
+        assert after  # released on exit
+    assert not redis_db.exists("dexfactory:lock:test")
