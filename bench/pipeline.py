@@ -1,6 +1,6 @@
 """Pipeline benchmark: accepted episodes per second through the services, and POST /jobs latency.
 
-    python bench/pipeline.py [--trajectories 32] [--shard-size 4] [--size 64] [--clients 32] [--posts 640]
+    python bench/pipeline.py [--trajectories 64] [--shard-size 4] [--size 64] [--clients 32] [--posts 640]
 
 Starts its own S3 endpoint (moto_server), the API (uvicorn), its admitter and sim workers as processes on a dedicated
 Redis DB, and measures, for the same shards (same spec and seed, so the same episodes):
@@ -80,10 +80,10 @@ def job_body(args: argparse.Namespace, dataset_id: str, seed: int | None = None)
 
 def in_process_rate(spec: GenerationSpec, store: ObjectStore) -> float:
     """Accepted episodes per second of ``run_shard`` over every shard, one process, reused sim and renderer
-    (as a worker keeps them)."""
-    start = time.perf_counter()
+    built before the clock starts (as a worker builds them before it listens)."""
     sim = GraspSimulation(spec.sim_config)
     renderer = FrameRenderer(spec.render.width, spec.render.height)
+    start = time.perf_counter()
     accepted = 0
     for index in range(spec.num_shards):
         accepted += run_shard(spec, "bench-in-process", index, store, sim=sim, renderer=renderer)["accepted"]
@@ -189,7 +189,9 @@ def percentiles_ms(samples: list[float]) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--trajectories", type=int, default=32)
+    # 64 in shards of 4: 16 shards, so that the 2-worker run's end, when one worker waits for the other's
+    # last shard, is a small part of it (with 8 shards it was up to a tenth, and the ratio measured that).
+    parser.add_argument("--trajectories", type=int, default=64)
     parser.add_argument("--shard-size", type=int, default=4)
     parser.add_argument("--size", type=int, default=64, help="camera image size, pixels")
     parser.add_argument("--seed", type=int, default=0)
