@@ -35,6 +35,20 @@ def test_round_trip_list_copy_delete(store: ObjectStore, tmp_path: Path) -> None
     assert store.delete_prefix("a/") == 2 and list(store.list("a/")) == []
 
 
+def test_listing_after_a_key_skips_what_sorts_before_it(store: ObjectStore) -> None:
+    for key in ("jobs/job-01/job.json", "jobs/job-02/job.json", "jobs/job-02/shards/0/shard.json",
+                "jobs/job-03/job.json", "other/x.json"):  # fmt: skip
+        store.put_json(key, {})
+    assert list(store.list("jobs/", start_after="jobs/job-02")) == [
+        "jobs/job-02/job.json", "jobs/job-02/shards/0/shard.json", "jobs/job-03/job.json",
+    ]  # fmt: skip
+    assert list(store.list("jobs/", start_after="jobs/job-02/job.json")) == [
+        "jobs/job-02/shards/0/shard.json", "jobs/job-03/job.json",
+    ]  # fmt: skip
+    assert list(store.list("jobs/", start_after="jobs/job-1")) == []
+    assert list(store.list("", start_after="jobs/job-03/job.json")) == ["other/x.json"]
+
+
 def test_missing_and_invalid_keys(store: ObjectStore) -> None:
     with pytest.raises(ObjectNotFoundError, match="no object 'nope/x'"):
         store.get_bytes("nope/x")

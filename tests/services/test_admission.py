@@ -13,6 +13,7 @@ from dexfactory.datasets import layout
 from dexfactory.jobs.admission import (
     _TAKE,
     ACTIVE,
+    ADMISSIONS,
     ADMITTING,
     EPOCH,
     REJECTED,
@@ -99,6 +100,27 @@ def test_a_redis_gone_back_in_time_is_rebuilt_like_a_lost_one(
     assert admitter.reconcile() == {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}  # seen once
 
 
+def test_a_redis_that_lost_its_last_writes_is_rebuilt_too(
+    client: TestClient, admitter: Admitter, redis_db: Redis
+) -> None:
+    """Redis lost its last writes (an AOF's last second) after the last checkpoint: its admission count
+    does not show it, but the store holds a recent job Redis knows nothing of, and the pass queues it again."""
+    first = create(client, admitter)
+    admitter.reconcile()  # the store now knows 1 admission
+    snapshot = {k: redis_db.dump(k) for k in redis_db.keys("*")}
+    second = create(client, admitter, dataset={"id": "after-the-checkpoint"})  # no pass before the loss
+    redis_db.flushdb()
+    for key, value in snapshot.items():
+        if value is not None:
+            redis_db.restore(key, 0, value)
+    assert int(redis_db.get(ADMISSIONS) or 0) == 1 and not redis_db.sismember(ACTIVE, second)
+
+    done = admitter.reconcile()
+    assert done["rebuilt"] == 2 and done["resubmitted"] == 1
+    assert set(queued_shards(redis_db)) == {shard_task_id(j, i) for j in (first, second) for i in range(3)}
+    assert admitter.reconcile() == {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}  # seen once
+
+
 def test_a_job_whose_finalize_worker_was_lost_is_retried_then_failed(
     client: TestClient, admitter: Admitter, s3_store: S3Store, redis_db: Redis
 ) -> None:
@@ -127,6 +149,9 @@ def test_a_pass_over_healthy_queued_jobs_reads_no_records(
     queued = [create(client, admitter, num_trajectories=4, dataset={"id": f"d{i}"}) for i in range(3)]
     ended = create(client, admitter, num_trajectories=4, dataset={"id": "ended"})
     assert client.post(f"/jobs/{ended}/cancel", headers=auth()).json()["state"] == "cancelled"
+    # Cancelled before admission: its record is in the store, and Redis knows it ended (no rebuild).
+    staged = client.post("/jobs", json=job_body(dataset={"id": "staged"}), headers=auth()).json()["job_id"]
+    assert client.post(f"/jobs/{staged}/cancel", headers=auth()).json()["state"] == "cancelled"
     admitter.reconcile()  # the first pass of a fresh Redis rebuilds its index (and sets EPOCH)
     reads: list[str] = []
     writes: list[str] = []

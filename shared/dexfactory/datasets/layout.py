@@ -28,12 +28,16 @@ def dataset_prefix(dataset_id: str) -> str:
     return f"datasets/{dataset_id}/"
 
 
+JOBS = "jobs/"
+JOB_RECORD = "job.json"
+
+
 def job_prefix(job_id: str) -> str:
-    return f"jobs/{job_id}/"
+    return f"{JOBS}{job_id}/"
 
 
 def job_record_key(job_id: str) -> str:
-    return f"jobs/{job_id}/job.json"
+    return job_prefix(job_id) + JOB_RECORD
 
 
 def shard_prefix(job_id: str, shard_index: int) -> str:

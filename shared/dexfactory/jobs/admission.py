@@ -13,7 +13,8 @@ or as a thread of each API process (``admit_in_api``, the default, so a lone API
 Several admitters share the staged list safely. The reconciler runs every ``reconcile_interval_s`` in one
 admitter at a time, on a thread beside admission:
 - Redis lost (the ``EPOCH`` key is gone), or gone back in time (fewer ``ADMISSIONS`` than the store saw at
-  the last pass): it rebuilds the set of active jobs and the dataset index from the store's tenant markers,
+  the last pass, or a job POSTed in the last ``RECENT_JOBS_S`` that the store holds and Redis does not
+  know): it rebuilds the set of active jobs and the dataset index from the store's tenant markers,
   and every job the store still shows as queued is submitted again, minus the shards the store says are done.
 - An admitter that died mid-admission: its staged jobs go back on the staged list.
 - A finalize step that ended without ending its job (its worker was killed on the last try): the job is
@@ -49,7 +50,15 @@ from dexfactory.jobs.progress import (
     write_shard_states,
 )
 from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue, finalize_task_id
-from dexfactory.jobs.record import TERMINAL_STATES, JobNotFoundError, JobRecord, JobState, load_job, save_job
+from dexfactory.jobs.record import (
+    TERMINAL_STATES,
+    JobNotFoundError,
+    JobRecord,
+    JobState,
+    load_job,
+    resource_id_floor,
+    save_job,
+)
 from dexfactory.model_json import model_json
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
@@ -66,6 +75,8 @@ RECONCILE_LOCK = "dexfactory:lock:reconcile"
 #: Seconds the reconcile lock lives without renewal: a pass renews it however long it takes; a dead one frees
 #: it within this.
 RECONCILE_LOCK_S = 60
+#: Seconds back (by job id, i.e. POST time) a reconcile pass looks for jobs the store holds and Redis forgot.
+RECENT_JOBS_S = 600
 
 # One round trip for POST /jobs: the dataset check, the Idempotency-Key claim and the staging, atomically.
 # KEYS: staged record, staged list, the tenant's staged set, EPOCH, the tenant's dataset index[, key slot]
@@ -317,6 +328,8 @@ class Admitter:
                 return done
             seen = self._admissions_seen()
             went_back = seen is not None and self._went_back(seen)
+            if not went_back and self.redis.exists(EPOCH):
+                went_back = self._forgot_recent_jobs()
             if went_back:  # until rebuilt, POST /jobs asks the store whether a dataset exists
                 self.redis.delete(EPOCH)
             lost = went_back or not self.redis.exists(EPOCH)
@@ -360,6 +373,33 @@ class Admitter:
             log.warning("Redis holds %d admissions, the store saw %d: Redis went back in time; rebuilding", count, seen)
         self.redis.incrby(ADMISSIONS, seen - count)  # relative: admissions meanwhile still count
         return True
+
+    def _forgot_recent_jobs(self) -> bool:
+        """Whether the store holds a job POSTed in the last ``RECENT_JOBS_S`` that Redis knows nothing of
+        (neither active nor ended): Redis lost its last writes (an AOF's last second, a snapshot taken after
+        the last admission checkpoint), which the admission count cannot show. One listing of the store."""
+        since = f"{layout.JOBS}{resource_id_floor('job', time.time() - RECENT_JOBS_S)}"
+        suffix = "/" + layout.JOB_RECORD
+        stored = sorted(k.split("/")[1] for k in self.store.list(layout.JOBS, start_after=since) if k.endswith(suffix))
+        for job_id in self._unknown(stored):
+            with transition_lock(self.redis, job_id):  # a staged job's cancel writes its record first, under it
+                if self._unknown([job_id]):
+                    log.warning(
+                        "Redis knows nothing of job %s, which the store holds: it lost writes; rebuilding", job_id
+                    )
+                    return True
+        return False
+
+    def _unknown(self, job_ids: list[str]) -> list[str]:
+        """Those of ``job_ids`` that are neither active nor ended in Redis."""
+        pipe = self.redis.pipeline(transaction=False)
+        for job_id in job_ids:
+            pipe.sismember(ACTIVE, job_id)
+            pipe.exists(ended_key(job_id))
+        flags = pipe.execute()
+        return [
+            j for j, active, ended in zip(job_ids, flags[::2], flags[1::2], strict=True) if not active and not ended
+        ]
 
     def _rebuild(self) -> int:
         """After a Redis loss: the dataset index and the active jobs, from the store's tenant markers."""

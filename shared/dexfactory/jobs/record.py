@@ -96,7 +96,12 @@ def now() -> datetime:
 
 def new_resource_id(kind: str) -> str:
     """``<kind>-<ms since epoch, hex>-<random>``: unique, and sorting by id sorts by creation time."""
-    return f"{kind}-{int(time.time() * 1000):012x}-{secrets.token_hex(4)}"
+    return f"{resource_id_floor(kind, time.time())}-{secrets.token_hex(4)}"
+
+
+def resource_id_floor(kind: str, unix_s: float) -> str:
+    """What every id of ``kind`` created at or after ``unix_s`` sorts after."""
+    return f"{kind}-{int(unix_s * 1000):012x}"
 
 
 def save_job(store: ObjectStore, record: JobRecord) -> None:

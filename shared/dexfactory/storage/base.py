@@ -62,8 +62,9 @@ class ObjectStore(ABC):
     def size(self, key: str) -> int: ...
 
     @abstractmethod
-    def list(self, prefix: str = "") -> Iterator[str]:
-        """Keys under a prefix ("datasets/demo/"), recursively, sorted."""
+    def list(self, prefix: str = "", start_after: str = "") -> Iterator[str]:
+        """Keys under a prefix ("datasets/demo/"), recursively, sorted; with ``start_after``, only the keys
+        that sort after it (the store skips the others rather than sending them)."""
 
     @abstractmethod
     def delete(self, key: str) -> None: ...

@@ -77,16 +77,20 @@ class LocalStore(ObjectStore):
         except FileNotFoundError:
             raise ObjectNotFoundError(f"no object {key!r} in {self.uri}") from None
 
-    def list(self, prefix: str = "") -> Iterator[str]:
+    def list(self, prefix: str = "", start_after: str = "") -> Iterator[str]:
         keys = []
-        # Walk only the folder the prefix names (its directory part), not the whole store.
+        # Walk only the folder the prefix names (its directory part), not the whole store, and below it only
+        # the folders that can hold keys after ``start_after``.
         start = self.root / prefix.rpartition("/")[0] if "/" in prefix else self.root
-        for dirpath, _, files in os.walk(start):
+        for dirpath, dirnames, files in os.walk(start):
+            here = Path(dirpath).relative_to(self.root).as_posix()
+            folder = "" if here == "." else here + "/"
+            dirnames[:] = [d for d in dirnames if _may_hold_keys_after(folder + d + "/", start_after)]
             for name in files:
                 if name.startswith(_TMP_PREFIX):
                     continue
-                key = (Path(dirpath) / name).relative_to(self.root).as_posix()
-                if key.startswith(prefix):
+                key = folder + name
+                if key.startswith(prefix) and key > start_after:
                     keys.append(key)
         yield from sorted(keys)
 
@@ -100,3 +104,8 @@ class LocalStore(ObjectStore):
         if check_exists and not self.exists(key):
             raise ObjectNotFoundError(f"no object {key!r} in {self.uri}")
         return self.path(key).as_uri()
+
+
+def _may_hold_keys_after(folder: str, start_after: str) -> bool:
+    """Whether some key under ``folder`` (which ends in "/") sorts after ``start_after``."""
+    return folder > start_after or start_after.startswith(folder)

@@ -134,9 +134,14 @@ class S3Store(ObjectStore):
         stat = self._call(self._client.stat_object, self.settings.bucket, self._name(key), key=key)
         return int(stat.size)
 
-    def list(self, prefix: str = "") -> Iterator[str]:
+    def list(self, prefix: str = "", start_after: str = "") -> Iterator[str]:
         full = (f"{self.prefix}/" if self.prefix else "") + prefix
-        objects = self._call(lambda: list(self._client.list_objects(self.settings.bucket, prefix=full, recursive=True)))
+        after = self._name(start_after) if start_after else None
+        objects = self._call(
+            lambda: list(
+                self._client.list_objects(self.settings.bucket, prefix=full, recursive=True, start_after=after)
+            )
+        )
         strip = len(self.prefix) + 1 if self.prefix else 0
         yield from sorted(o.object_name[strip:] for o in objects)
 
