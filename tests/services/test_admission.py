@@ -100,13 +100,14 @@ def test_a_redis_gone_back_in_time_is_rebuilt_like_a_lost_one(
     assert admitter.reconcile() == {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}  # seen once
 
 
-def test_a_redis_that_lost_its_last_writes_is_rebuilt_too(
-    client: TestClient, admitter: Admitter, redis_db: Redis
+def test_a_restarted_redis_that_lost_its_last_writes_is_rebuilt_too(
+    client: TestClient, admitter: Admitter, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Redis lost its last writes (an AOF's last second) after the last checkpoint: its admission count
-    does not show it, but the store holds a recent job Redis knows nothing of, and the pass queues it again."""
+    """Redis restarted and lost its last writes (an AOF's last second) after the last checkpoint: its
+    admission count does not show it, but the store holds a recent job Redis knows nothing of, and the pass
+    queues it again."""
     first = create(client, admitter)
-    admitter.reconcile()  # the store now knows 1 admission
+    admitter.reconcile()  # the store now knows 1 admission, counted in this Redis
     snapshot = {k: redis_db.dump(k) for k in redis_db.keys("*")}
     second = create(client, admitter, dataset={"id": "after-the-checkpoint"})  # no pass before the loss
     redis_db.flushdb()
@@ -114,6 +115,13 @@ def test_a_redis_that_lost_its_last_writes_is_rebuilt_too(
         if value is not None:
             redis_db.restore(key, 0, value)
     assert int(redis_db.get(ADMISSIONS) or 0) == 1 and not redis_db.sismember(ACTIVE, second)
+    assert admitter.reconcile()["rebuilt"] == 0  # the same Redis process: it cannot have lost writes
+    info = redis_db.info
+
+    def restarted(section: str) -> dict[str, Any]:  # a restart gives Redis a new run id
+        return {**info(section), "run_id": "0" * 40}
+
+    monkeypatch.setattr(admitter.redis, "info", restarted)
 
     done = admitter.reconcile()
     assert done["rebuilt"] == 2 and done["resubmitted"] == 1

@@ -13,8 +13,8 @@ or as a thread of each API process (``admit_in_api``, the default, so a lone API
 Several admitters share the staged list safely. The reconciler runs every ``reconcile_interval_s`` in one
 admitter at a time, on a thread beside admission:
 - Redis lost (the ``EPOCH`` key is gone), or gone back in time (fewer ``ADMISSIONS`` than the store saw at
-  the last pass, or a job POSTed in the last ``RECENT_JOBS_S`` that the store holds and Redis does not
-  know): it rebuilds the set of active jobs and the dataset index from the store's tenant markers,
+  the last pass, or, after a restart, a job POSTed in the last ``RECENT_JOBS_S`` that the store holds and
+  Redis does not know): it rebuilds the set of active jobs and the dataset index from the store's tenant markers,
   and every job the store still shows as queued is submitted again, minus the shards the store says are done.
 - An admitter that died mid-admission: its staged jobs go back on the staged list.
 - A finalize step that ended without ending its job (its worker was killed on the last try): the job is
@@ -31,7 +31,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import anyio.to_thread
 from pydantic import ValidationError
@@ -75,8 +75,9 @@ RECONCILE_LOCK = "dexfactory:lock:reconcile"
 #: Seconds the reconcile lock lives without renewal: a pass renews it however long it takes; a dead one frees
 #: it within this.
 RECONCILE_LOCK_S = 60
-#: Seconds back (by job id, i.e. POST time) a reconcile pass looks for jobs the store holds and Redis forgot.
-RECENT_JOBS_S = 600
+#: Seconds back (by job id, i.e. POST time) the first pass after a Redis restart looks for jobs the store
+#: holds and Redis forgot.
+RECENT_JOBS_S = 3600
 
 # One round trip for POST /jobs: the dataset check, the Idempotency-Key claim and the staging, atomically.
 # KEYS: staged record, staged list, the tenant's staged set, EPOCH, the tenant's dataset index[, key slot]
@@ -326,10 +327,13 @@ class Admitter:
         with renewed_lock(self.redis, RECONCILE_LOCK, RECONCILE_LOCK_S, wait_s=0) as held:
             if not held:  # another admitter's pass is running
                 return done
-            seen = self._admissions_seen()
+            checkpoint = self._checkpoint()
+            seen = None if checkpoint is None else int(checkpoint["count"])
+            redis_run = str(self.redis.info("server")["run_id"])  # changes when Redis restarts or fails over
             went_back = seen is not None and self._went_back(seen)
-            if not went_back and self.redis.exists(EPOCH):
-                went_back = self._forgot_recent_jobs()
+            restarted = checkpoint is not None and checkpoint.get("redis_run_id") not in {None, redis_run}
+            if not went_back and restarted and self.redis.exists(EPOCH):
+                went_back = self._forgot_recent_jobs()  # only then can it have lost its last writes
             if went_back:  # until rebuilt, POST /jobs asks the store whether a dataset exists
                 self.redis.delete(EPOCH)
             lost = went_back or not self.redis.exists(EPOCH)
@@ -347,19 +351,21 @@ class Admitter:
                     done[outcome] += 1
             if lost:  # from now on Redis' dataset index and shard states are complete again
                 self.redis.set(EPOCH, time.time())
-            count = int(self.redis.get(ADMISSIONS) or 0)
-            if count != seen:  # an idle factory's passes write nothing
-                self.store.put_json(layout.ADMISSIONS_KEY, {"count": count})
+            now_seen = {"count": int(self.redis.get(ADMISSIONS) or 0), "redis_run_id": redis_run}
+            if now_seen != checkpoint:  # an idle factory's passes write nothing
+                self.store.put_json(layout.ADMISSIONS_KEY, now_seen)
         if any(done.values()):
             log.warning("reconciled: %s", done)
         return done
 
-    def _admissions_seen(self) -> int | None:
-        """The admission count the last pass that saw a change wrote to the store (None before any)."""
+    def _checkpoint(self) -> dict[str, Any] | None:
+        """What the last pass that saw a change wrote to the store (None before any): the admission count
+        and the run id of the Redis it counted in."""
         try:
-            return int(self.store.get_json(layout.ADMISSIONS_KEY)["count"])
+            checkpoint: dict[str, Any] = self.store.get_json(layout.ADMISSIONS_KEY)
         except ObjectNotFoundError:
             return None
+        return checkpoint
 
     def _went_back(self, seen: int) -> bool:
         """Whether Redis holds fewer admissions than the store ``seen``: it went back in time (restored from
@@ -376,8 +382,9 @@ class Admitter:
 
     def _forgot_recent_jobs(self) -> bool:
         """Whether the store holds a job POSTed in the last ``RECENT_JOBS_S`` that Redis knows nothing of
-        (neither active nor ended): Redis lost its last writes (an AOF's last second, a snapshot taken after
-        the last admission checkpoint), which the admission count cannot show. One listing of the store."""
+        (neither active nor ended): a restarted Redis lost its last writes (an AOF's last second, a snapshot
+        taken after the last admission checkpoint), which the admission count cannot show. One listing of
+        the store, after a restart only."""
         since = f"{layout.JOBS}{resource_id_floor('job', time.time() - RECENT_JOBS_S)}"
         suffix = "/" + layout.JOB_RECORD
         stored = sorted(k.split("/")[1] for k in self.store.list(layout.JOBS, start_after=since) if k.endswith(suffix))
