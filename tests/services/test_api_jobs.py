@@ -270,7 +270,8 @@ def test_polling_a_job_reads_its_record_from_the_store_once_until_it_ends(
     monkeypatch.setattr(ctx.store, "get_json", lambda key: reads.append(key) or get_json(key))
     for _ in range(3):
         assert client.get(f"/jobs/{job['job_id']}", headers=auth()).json()["state"] == "queued"
-    assert reads == [layout.job_record_key(job["job_id"])]
+    # (Only the job's own record counts: the app's reconciler may read its checkpoint meanwhile.)
+    assert [key for key in reads if key.startswith(layout.JOBS)] == [layout.job_record_key(job["job_id"])]
     # The job ends (as the finalize step ends it): the next poll reads the final record.
     record = JobRecord.model_validate(get_json(layout.job_record_key(job["job_id"])))
     save_job(s3_store, record.with_state(JobState.failed, errors=["shards [0] did not finish"]))
