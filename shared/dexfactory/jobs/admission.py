@@ -371,7 +371,8 @@ class Admitter:
         """Whether Redis holds fewer admissions than the store ``seen``: it went back in time (restored from
         an older snapshot, or an AOF that lost its last writes) while keeping its epoch, and may lack jobs
         admitted since. Its count is then raised to the store's, so the next pass does not see the same
-        regression again; jobs admitted after the last pass and lost with Redis stay unseen."""
+        regression again. Jobs admitted after the last pass and lost with Redis do not show in the count (the
+        first pass after a restart looks for them: ``_forgot_recent_jobs``)."""
         count = int(self.redis.get(ADMISSIONS) or 0)
         if count >= seen:
             return False
