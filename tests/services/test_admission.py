@@ -27,6 +27,7 @@ from dexfactory.jobs.record import new_resource_id
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
+from redis.exceptions import ResponseError
 from rq import Queue
 from rq.job import Job, JobStatus
 
@@ -127,6 +128,22 @@ def test_a_restarted_redis_that_lost_its_last_writes_is_rebuilt_too(
     assert done["rebuilt"] == 2 and done["resubmitted"] == 1
     assert set(queued_shards(redis_db)) == {shard_task_id(j, i) for j in (first, second) for i in range(3)}
     assert admitter.reconcile() == {"rebuilt": 0, "restaged": 0, "resubmitted": 0, "failed": 0}  # seen once
+
+
+def test_a_redis_without_info_is_still_reconciled(
+    client: TestClient, admitter: Admitter, s3_store: S3Store, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A server that does not answer INFO (renamed away, say): passes go on, without the restart check."""
+    job_id = create(client, admitter)
+
+    def no_info(section: str) -> dict[str, Any]:
+        raise ResponseError("unknown command 'INFO'")
+
+    monkeypatch.setattr(admitter.redis, "info", no_info)
+    admitter.reconcile()
+    assert s3_store.get_json(layout.ADMISSIONS_KEY) == {"count": 1, "redis_run_id": None}
+    Job.fetch(finalize_task_id(job_id), connection=admitter.redis).delete()
+    assert admitter.reconcile()["resubmitted"] == 1
 
 
 def test_a_job_whose_finalize_worker_was_lost_is_retried_then_failed(

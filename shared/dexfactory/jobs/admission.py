@@ -36,6 +36,7 @@ from typing import Any, Literal
 import anyio.to_thread
 from pydantic import ValidationError
 from redis import Redis
+from redis.exceptions import ResponseError
 from rq.exceptions import NoSuchJobError
 from rq.job import Job
 
@@ -329,9 +330,10 @@ class Admitter:
                 return done
             checkpoint = self._checkpoint()
             seen = None if checkpoint is None else int(checkpoint["count"])
-            redis_run = str(self.redis.info("server")["run_id"])  # changes when Redis restarts or fails over
+            redis_run = self._redis_run_id()
             went_back = seen is not None and self._went_back(seen)
-            restarted = checkpoint is not None and checkpoint.get("redis_run_id") not in {None, redis_run}
+            seen_run = None if checkpoint is None else checkpoint.get("redis_run_id")
+            restarted = None not in (redis_run, seen_run) and redis_run != seen_run
             if not went_back and restarted and self.redis.exists(EPOCH):
                 went_back = self._forgot_recent_jobs()  # only then can it have lost its last writes
             if went_back:  # until rebuilt, POST /jobs asks the store whether a dataset exists
@@ -357,6 +359,14 @@ class Admitter:
         if any(done.values()):
             log.warning("reconciled: %s", done)
         return done
+
+    def _redis_run_id(self) -> str | None:
+        """The Redis server's run id, which changes when it restarts or fails over (None where a server
+        does not answer INFO: restarts then go unseen by this check)."""
+        try:
+            return str(self.redis.info("server")["run_id"])
+        except (ResponseError, KeyError):
+            return None
 
     def _checkpoint(self) -> dict[str, Any] | None:
         """What the last pass that saw a change wrote to the store (None before any): the admission count
