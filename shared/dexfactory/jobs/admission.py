@@ -331,14 +331,15 @@ class Admitter:
             checkpoint = self._checkpoint()
             seen = None if checkpoint is None else int(checkpoint["count"])
             redis_run = self._redis_run_id()
+            rebuilt_before = bool(self.redis.exists(EPOCH))
             went_back = seen is not None and self._went_back(seen)
             seen_run = None if checkpoint is None else checkpoint.get("redis_run_id")
             restarted = None not in (redis_run, seen_run) and redis_run != seen_run
-            if not went_back and restarted and self.redis.exists(EPOCH):
+            if not went_back and restarted and rebuilt_before:
                 went_back = self._forgot_recent_jobs()  # only then can it have lost its last writes
             if went_back:  # until rebuilt, POST /jobs asks the store whether a dataset exists
                 self.redis.delete(EPOCH)
-            lost = went_back or not self.redis.exists(EPOCH)
+            lost = went_back or not rebuilt_before
             if lost:
                 done["rebuilt"] = self._rebuild()
             done["restaged"] = self._restage_abandoned()

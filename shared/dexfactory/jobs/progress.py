@@ -8,7 +8,6 @@ their record.
 
 from __future__ import annotations
 
-import logging
 import time
 from datetime import UTC, datetime
 from typing import Any, Literal
@@ -20,8 +19,6 @@ from dexfactory.datasets import layout
 from dexfactory.datasets.shard import ShardProgress
 from dexfactory.jobs.record import JobProgress, JobRecord, save_job
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
-
-log = logging.getLogger(__name__)
 
 ShardStatus = Literal["running", "done", "failed", "cancelled"]
 
