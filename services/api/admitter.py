@@ -17,13 +17,33 @@ from dexfactory.jobs.queue import JobQueue
 from dexfactory.settings import get_settings
 from redis import Redis
 
-#: Scheduling niceness of an admitter process: admission is background work, so on a shared host the API's
-#: requests come first and a burst of POSTs waits in Redis while the admitter catches up.
+#: Niceness of an admitter process where the idle scheduling class is not available.
 NICENESS = 10
 
 
+def lower_priority() -> str:
+    """Run this process, each of its threads and those it starts later, as background work: on a shared host the API's
+    requests come first and a burst of POSTs waits in Redis while the admitter catches up. Returns what it
+    set, for the log.
+
+    Linux's ``SCHED_IDLE`` class, where it can: a normal process that wakes takes the CPU from it at once,
+    which nice 10 did not buy. Measured with bench/pipeline's stack on 2 shared cores, rounds of 640 POSTs
+    at 32 clients alternating in one run: p99 30.0 ms (median of 5 rounds) against 41.5 at nice 10; nice 19
+    was no better than nice 10. It still gets the CPU a busy host leaves: with four processes spinning on
+    the 2 cores a job was admitted in 32 ms median, 86 ms at most (nice 10: 25 and 35). An unprivileged
+    process may always lower its own class, so this needs no capability.
+    """
+    try:
+        for thread_id in os.listdir("/proc/self/task"):  # the class is per thread: imports may have started some
+            os.sched_setscheduler(int(thread_id), os.SCHED_IDLE, os.sched_param(0))
+        return "SCHED_IDLE"
+    except (AttributeError, OSError):  # not Linux
+        os.nice(NICENESS)
+        return f"nice {NICENESS}"
+
+
 def main() -> None:
-    os.nice(NICENESS)
+    priority = lower_priority()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     settings = get_settings()
     redis = Redis.from_url(settings.redis_url, socket_timeout=5, socket_connect_timeout=2)
@@ -34,7 +54,7 @@ def main() -> None:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    logging.getLogger(__name__).info("admitting jobs staged in %s", settings.redis_url)
+    logging.getLogger(__name__).info("admitting jobs staged in %s (CPU priority: %s)", settings.redis_url, priority)
     admitter.run()
 
 

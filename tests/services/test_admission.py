@@ -2,6 +2,9 @@
 queued again (real Redis and S3; the background thread is stopped so each pass runs when the test says)."""
 
 import json
+import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -283,3 +286,22 @@ def test_an_unreadable_staged_record_is_set_aside_not_retried(
     assert redis_db.llen(STAGED) == 0 and not redis_db.hexists(ADMITTING, odd)
     assert client.get(f"/jobs/{job_id}", headers=auth()).json()["state"] == "queued"
     assert client.get(f"/jobs/{odd}", headers=auth()).status_code == 404
+
+
+def test_an_admitter_process_runs_in_the_idle_scheduling_class() -> None:
+    # In a child process: the class cannot be raised again without privileges, and pytest must keep its own.
+    # Every thread counts: one started before (as imports do) and one after.
+    probe = (
+        "import os, threading\n"
+        "from services.api.admitter import lower_priority\n"
+        "before = threading.Event(); threading.Thread(target=before.wait, daemon=True).start()\n"
+        "print(lower_priority())\n"
+        "after = threading.Event(); threading.Thread(target=after.wait, daemon=True).start()\n"
+        "tasks = os.listdir('/proc/self/task')\n"
+        "stats = [open(f'/proc/self/task/{t}/stat').read() for t in tasks]\n"
+        "print(len(tasks), sorted({s.rsplit(')', 1)[1].split()[38] for s in stats}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert out[0] == "SCHED_IDLE"
+    count, policies = out[1].split(" ", 1)
+    assert int(count) >= 3 and policies == f"['{os.SCHED_IDLE}']"  # /proc's policy field, for every thread
