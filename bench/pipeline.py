@@ -8,11 +8,11 @@ Redis DB, and measures, for the same shards (same spec and seed, so the same epi
 - the rate through the API with 1 sim worker and with 2 (POST to the job's ``succeeded``, finalize included);
 - POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue), each sending
   its next request as soon as the last is answered (the server saturated: latency ≈ clients / throughput),
-  beside the same clients on GET /healthz (the floor: server stack and client, no work), in ``--rounds``
-  rounds (the medians are reported: one round's p99 swings by ×2 on a shared machine); then the same
-  clients paced at ``--paced-rate`` requests per second in all (a busy but not saturated API); then flat out
-  again with admission deferred (the API alone), and how fast the admitter then makes those jobs durable and
-  queues them (``admitted_per_s``).
+  beside the same clients on GET /healthz (the floor: server stack and client, no work) and flat out again
+  with admission deferred (the admitter paused: the API alone), then how fast the admitter makes those jobs
+  durable and queues them (``admitted_per_s``); all in ``--rounds`` interleaved rounds (the medians are
+  reported: one round's p99 swings by ×2 on a shared machine); then the same clients paced at
+  ``--paced-rate`` requests per second in all (a busy but not saturated API).
 Prints a summary, then one JSON line: ``scaling_ratio`` = 2-worker / 1-worker rate (target ≥ 1.8 on 2
 cores), ``service_overhead_ratio`` = in-process / 1-worker rate (target ≤ 1.1), ``post_jobs_p50_ms``,
 ``post_jobs_p99_ms`` (target p99 < 25 ms).
@@ -26,6 +26,7 @@ import functools
 import gc
 import json
 import shutil
+import signal
 import statistics
 import sys
 import tempfile
@@ -240,8 +241,22 @@ def main() -> None:
                 body = {**job_body(args, f"{tag}-{worker}-{i + WARMUP_REQUESTS}"), "num_trajectories": 1}
                 return "POST", "/jobs", json.dumps(body).encode()
 
-            # The floor and the headline, in rounds: on a shared machine one round's p99 swings by ×2.
-            healthz, posts = [], []
+            def deferred(tag: str) -> tuple[list[float], float, float]:
+                """Flat out with the admitter paused (SIGSTOP): the API alone, as where the admitter and the
+                S3 endpoint it writes to run elsewhere (on these 2 cores they compete with the API; Redis
+                absorbs the burst). Then how fast the admitter, resumed, stores and queues that backlog."""
+                admitter.send_signal(signal.SIGSTOP)
+                try:
+                    samples, per_s = latencies(base_url, args.clients, args.posts, functools.partial(post, tag=tag))
+                finally:
+                    admitter.send_signal(signal.SIGCONT)
+                backlog, start = redis.llen(STAGED) + redis.hlen(ADMITTING), time.perf_counter()
+                drained()
+                return samples, per_s, backlog / (time.perf_counter() - start)
+
+            # The floor, the headline and the API alone, interleaved in rounds: on a shared machine one
+            # round's p99 swings by ×2, and the machine's speed drifts from minute to minute.
+            healthz, posts, alone, admitted = [], [], [], []
             for r in range(args.rounds):
                 floor, floor_per_s = latencies(
                     base_url, args.clients, args.posts, lambda w, i: ("GET", "/healthz", None)
@@ -252,14 +267,21 @@ def main() -> None:
                 )
                 drained()
                 posts.append((*percentiles_ms(posted), posts_per_s))
+                by_itself, alone_per_s, admitted_per_s = deferred(f"alone{r}")
+                alone.append((*percentiles_ms(by_itself), alone_per_s))
+                admitted.append(admitted_per_s)
                 log(f"round {r + 1}: GET /healthz p50 {healthz[-1][0]:.1f} ms, p99 {healthz[-1][1]:.1f} ms, "
                     f"{floor_per_s:.0f}/s; POST /jobs p50 {posts[-1][0]:.1f} ms, p99 {posts[-1][1]:.1f} ms, "
-                    f"{posts_per_s:.0f}/s")  # fmt: skip
+                    f"{posts_per_s:.0f}/s; admission deferred p50 {alone[-1][0]:.1f} ms, p99 {alone[-1][1]:.1f} ms, "
+                    f"{alone_per_s:.0f}/s, then admitted at {admitted_per_s:.0f} jobs/s")  # fmt: skip
             floor_p50, floor_p99, floor_per_s = (statistics.median(v) for v in zip(*healthz, strict=True))
             p50, p99, posts_per_s = (statistics.median(v) for v in zip(*posts, strict=True))
+            alone_p50, alone_p99, alone_per_s = (statistics.median(v) for v in zip(*alone, strict=True))
+            admitted_per_s = statistics.median(admitted)
             log(f"POST /jobs at {args.clients} clients, median of {args.rounds} rounds: p50 {p50:.1f} ms, "
                 f"p99 {p99:.1f} ms, {posts_per_s:.0f}/s (GET /healthz p50 {floor_p50:.1f} ms, "
-                f"p99 {floor_p99:.1f} ms)")  # fmt: skip
+                f"p99 {floor_p99:.1f} ms; admission deferred p50 {alone_p50:.1f} ms, p99 {alone_p99:.1f} ms, "
+                f"{alone_per_s:.0f}/s; admitted afterwards at {admitted_per_s:.0f} jobs/s)")  # fmt: skip
             paced, paced_per_s = latencies(
                 base_url, args.clients, args.posts, lambda w, i: post(w, i, "paced"), rate_per_s=args.paced_rate
             )
@@ -267,20 +289,6 @@ def main() -> None:
             paced_p50, paced_p99 = percentiles_ms(paced)
             log(f"... paced at {args.paced_rate:.0f}/s offered: p50 {paced_p50:.1f} ms, p99 {paced_p99:.1f} ms, "
                 f"{paced_per_s:.0f}/s")  # fmt: skip
-            # Again with admission deferred: on this 2-core machine the admitter and the S3 endpoint it writes
-            # to (both elsewhere in a deployment) compete with the API; Redis absorbs the burst, and the
-            # admitter, started afterwards, drains it.
-            admitter.terminate()
-            admitter.wait(timeout=30)
-            alone, alone_per_s = latencies(base_url, args.clients, args.posts, lambda w, i: post(w, i, "alone"))
-            alone_p50, alone_p99 = percentiles_ms(alone)
-            log(f"... with admission deferred: p50 {alone_p50:.1f} ms, p99 {alone_p99:.1f} ms, {alone_per_s:.0f}/s")
-            staged = redis.llen(STAGED)
-            start = time.perf_counter()
-            group.start("admitter-2", admitter_command(), env)
-            drained()
-            admitted_per_s = staged / (time.perf_counter() - start)
-            log(f"admitted (stored and queued) afterwards: {admitted_per_s:.0f} jobs/s")
             client.close()
         except BaseException:
             group.stop()  # first, so that their last words are in the logs too
@@ -308,6 +316,7 @@ def main() -> None:
         "post_jobs_admission_deferred_p50_ms": round(alone_p50, 2),
         "post_jobs_admission_deferred_p99_ms": round(alone_p99, 2),
         "post_jobs_admission_deferred_per_s": round(alone_per_s, 1),
+        "post_jobs_admission_deferred_p99_ms_by_round": [round(p[1], 2) for p in alone],
         "admitted_per_s": round(admitted_per_s, 1),
     })  # fmt: skip
     print(json.dumps(result))
