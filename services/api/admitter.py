@@ -22,9 +22,9 @@ NICENESS = 10
 
 
 def lower_priority() -> str:
-    """Run this process, each of its threads and those it starts later, as background work: on a shared host the API's
-    requests come first and a burst of POSTs waits in Redis while the admitter catches up. Returns what it
-    set, for the log.
+    """Run this process (each of its threads, and those it starts later) as background work: on a shared
+    host the API's requests come first and a burst of POSTs waits in Redis while the admitter catches up.
+    Returns what it set, for the log.
 
     Linux's ``SCHED_IDLE`` class, where it can: a normal process that wakes takes the CPU from it at once,
     which nice 10 did not buy. Measured with bench/pipeline's stack on 2 shared cores, rounds of 640 POSTs
