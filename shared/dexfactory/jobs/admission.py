@@ -332,7 +332,7 @@ class Admitter:
             seen = None if checkpoint is None else int(checkpoint["count"])
             redis_run = self._redis_run_id()
             rebuilt_before = bool(self.redis.exists(EPOCH))
-            went_back = seen is not None and self._went_back(seen)
+            went_back = seen is not None and self._went_back(seen, rebuilt_before)
             seen_run = None if checkpoint is None else checkpoint.get("redis_run_id")
             restarted = None not in (redis_run, seen_run) and redis_run != seen_run
             if not went_back and restarted and rebuilt_before:
@@ -378,16 +378,17 @@ class Admitter:
             return None
         return checkpoint
 
-    def _went_back(self, seen: int) -> bool:
+    def _went_back(self, seen: int, rebuilt_before: bool) -> bool:
         """Whether Redis holds fewer admissions than the store ``seen``: it went back in time (restored from
         an older snapshot, or an AOF that lost its last writes) while keeping its epoch, and may lack jobs
         admitted since. Its count is then raised to the store's, so the next pass does not see the same
         regression again. Jobs admitted after the last pass and lost with Redis do not show in the count (the
-        first pass after a restart looks for them: ``_forgot_recent_jobs``)."""
+        first pass after a restart looks for them: ``_forgot_recent_jobs``). ``rebuilt_before``: whether the
+        pass found the epoch key (a Redis that lost it is rebuilt anyway: no warning)."""
         count = int(self.redis.get(ADMISSIONS) or 0)
         if count >= seen:
             return False
-        if self.redis.exists(EPOCH):
+        if rebuilt_before:
             log.warning("Redis holds %d admissions, the store saw %d: Redis went back in time; rebuilding", count, seen)
         self.redis.incrby(ADMISSIONS, seen - count)  # relative: admissions meanwhile still count
         return True
@@ -399,7 +400,7 @@ class Admitter:
         the store, after a restart only."""
         since = f"{layout.JOBS}{resource_id_floor('job', time.time() - RECENT_JOBS_S)}"
         suffix = "/" + layout.JOB_RECORD
-        stored = sorted(k.split("/")[1] for k in self.store.list(layout.JOBS, start_after=since) if k.endswith(suffix))
+        stored = [k.split("/")[1] for k in self.store.list(layout.JOBS, start_after=since) if k.endswith(suffix)]
         for job_id in self._unknown(stored):
             with transition_lock(self.redis, job_id):  # a staged job's cancel writes its record first, under it
                 if self._unknown([job_id]):
