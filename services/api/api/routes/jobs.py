@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
+from collections.abc import Callable, Coroutine
 from typing import Annotated, Any
 
 from dexfactory.datasets.embedded import REJECTED_SUFFIX
@@ -29,11 +31,13 @@ from dexfactory.jobs.record import (
 )
 from dexfactory.model_json import model_json
 from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, policy_mismatch, shipped_record
-from fastapi import APIRouter, Header, HTTPException, Path, Query, Response, status
+from fastapi import APIRouter, Header, HTTPException, Path, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
+from fastapi.routing import APIRoute
+from pydantic import ValidationError
 
-from services.api.api.deps import ContextDep, TenantDep
+from services.api.api.deps import ContextDep, TenantDep, api_key_auth
 from services.api.context import JobLookup, ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Job, JobList
 from services.api.pagination import page
@@ -44,6 +48,7 @@ JOB_ID = r"^job-[0-9a-f]{12}-[0-9a-f]{8}$"
 JobIdPath = Annotated[str, Path(pattern=JOB_ID, description="a job id, as POST /jobs returned it")]
 #: Longest dataset id (``DATASET_ID``); a ``keep_rejected`` job's id must leave room for ``REJECTED_SUFFIX``.
 MAX_DATASET_ID_LENGTH = 63
+IDEMPOTENCY_KEY_MIN_LENGTH, IDEMPOTENCY_KEY_MAX_LENGTH = 1, 255
 
 
 def _invalid(field: str | tuple[str, ...], message: str, value: object, where: str = "body") -> RequestValidationError:
@@ -183,18 +188,46 @@ def _replayed_view(ctx: ServiceContext, tenant: str, key: str, digest: str, clai
         ) from None
 
 
-@router.post(
-    "",
-    operation_id="create_job",
-    status_code=status.HTTP_202_ACCEPTED,
-    response_model=Job,
-    summary="Create a generation job",
-    responses={
-        **UNREADABLE_BODY,
-        401: {"model": ErrorMessage},
-        409: {"model": ErrorMessage, "description": "the dataset exists (and append is false)"},
-    },
-)
+class CreateJobRoute(APIRoute):
+    """POST /jobs's route. A request in the usual form (``Content-Type: application/json``, a JSON body
+    that validates as a spec, a well-formed Idempotency-Key if any) goes to ``create_job`` directly, in the
+    order FastAPI's own handler would take the same steps (body parsed, then the API key, then the body
+    and header validated); any other request, and every request while dependency overrides are set, takes
+    FastAPI's handler, so each error reads exactly as FastAPI writes it.
+
+    Why: the route is the one clients call flat out, and FastAPI's per-request dependency solving was a
+    fifth of its work (callgrind, in-process: 1.83 M instructions per POST, 1.48 M without). ``create_job``'s
+    parameters and their declarations stay the API's contract and its OpenAPI schema."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        standard = super().get_route_handler()
+        params = set(inspect.signature(self.endpoint).parameters)
+        if params != {"spec", "tenant", "ctx", "idempotency_key"}:  # a new parameter needs FastAPI's solving
+            raise RuntimeError(f"CreateJobRoute passes spec, tenant, ctx and idempotency_key, not {sorted(params)}")
+
+        async def handler(request: Request) -> Response:
+            if request.app.dependency_overrides or request.headers.get("content-type") != "application/json":
+                return await standard(request)
+            try:
+                body = json.loads(await request.body())
+            except Exception:  # unreadable: FastAPI's 400, or its 422 naming where the JSON breaks
+                return await standard(request)
+            tenant = await api_key_auth(request)  # its 401 is the one FastAPI's solving would raise
+            key = request.headers.get("idempotency-key")
+            if key is not None and not IDEMPOTENCY_KEY_MIN_LENGTH <= len(key) <= IDEMPOTENCY_KEY_MAX_LENGTH:
+                return await standard(request)
+            try:
+                spec = GenerationSpec.model_validate(body)  # as FastAPI validates a body: from the parsed JSON
+            except ValidationError:
+                return await standard(request)
+            response: Response = await self.endpoint(
+                spec=spec, tenant=tenant, ctx=request.app.state.context, idempotency_key=key
+            )
+            return response
+
+        return handler
+
+
 async def create_job(
     spec: GenerationSpec,
     tenant: TenantDep,
@@ -203,8 +236,8 @@ async def create_job(
         str | None,
         Header(
             alias="Idempotency-Key",
-            min_length=1,
-            max_length=255,
+            min_length=IDEMPOTENCY_KEY_MIN_LENGTH,
+            max_length=IDEMPOTENCY_KEY_MAX_LENGTH,
             description="the same key and body return the same job; the same key with another body is a 422",
         ),
     ] = None,
@@ -257,6 +290,23 @@ async def create_job(
         return _accepted(view, replayed=True)
     ctx.metrics.jobs_created.inc()
     return _accepted(job_view(ctx, record, fresh=True), replayed=False, spec_json=spec_json)
+
+
+router.add_api_route(
+    "",
+    create_job,
+    methods=["POST"],
+    route_class_override=CreateJobRoute,
+    operation_id="create_job",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=Job,
+    summary="Create a generation job",
+    responses={
+        **UNREADABLE_BODY,
+        401: {"model": ErrorMessage},
+        409: {"model": ErrorMessage, "description": "the dataset exists (and append is false)"},
+    },
+)
 
 
 def _accepted(job: Job, *, replayed: bool, spec_json: str | None = None) -> Response:
