@@ -35,7 +35,10 @@ def lower_priority() -> str:
     """
     try:
         for thread_id in os.listdir("/proc/self/task"):  # the class is per thread: imports may have started some
-            os.sched_setscheduler(int(thread_id), os.SCHED_IDLE, os.sched_param(0))
+            try:
+                os.sched_setscheduler(int(thread_id), os.SCHED_IDLE, os.sched_param(0))
+            except ProcessLookupError:  # the thread ended since the listing: nothing to lower
+                continue
         return "SCHED_IDLE"
     except (AttributeError, OSError):  # not Linux
         os.nice(NICENESS)

@@ -37,7 +37,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.routing import APIRoute
 from pydantic import ValidationError
 
-from services.api.api.deps import ContextDep, TenantDep, api_key_auth
+from services.api.api.deps import ContextDep, TenantDep, api_key_auth, get_context
 from services.api.context import JobLookup, ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Job, JobList
 from services.api.pagination import page
@@ -48,6 +48,7 @@ JOB_ID = r"^job-[0-9a-f]{12}-[0-9a-f]{8}$"
 JobIdPath = Annotated[str, Path(pattern=JOB_ID, description="a job id, as POST /jobs returned it")]
 #: Longest dataset id (``DATASET_ID``); a ``keep_rejected`` job's id must leave room for ``REJECTED_SUFFIX``.
 MAX_DATASET_ID_LENGTH = 63
+IDEMPOTENCY_KEY_HEADER = "Idempotency-Key"
 IDEMPOTENCY_KEY_MIN_LENGTH, IDEMPOTENCY_KEY_MAX_LENGTH = 1, 255
 
 
@@ -173,7 +174,7 @@ def _replayed_view(ctx: ServiceContext, tenant: str, key: str, digest: str, clai
     """The job an Idempotency-Key already names (blocking: reads the store)."""
     if claimed["request_hash"] != digest:
         raise _invalid(
-            "Idempotency-Key",
+            IDEMPOTENCY_KEY_HEADER,
             f"Idempotency-Key {key!r} was already used with a different request body (job {claimed['job_id']}); "
             "use a new key for a new job",
             key,
@@ -213,7 +214,7 @@ class CreateJobRoute(APIRoute):
             except Exception:  # unreadable: FastAPI's 400, or its 422 naming where the JSON breaks
                 return await standard(request)
             tenant = await api_key_auth(request)  # its 401 is the one FastAPI's solving would raise
-            key = request.headers.get("idempotency-key")
+            key = request.headers.get(IDEMPOTENCY_KEY_HEADER)
             if key is not None and not IDEMPOTENCY_KEY_MIN_LENGTH <= len(key) <= IDEMPOTENCY_KEY_MAX_LENGTH:
                 return await standard(request)
             try:
@@ -221,7 +222,7 @@ class CreateJobRoute(APIRoute):
             except ValidationError:
                 return await standard(request)
             response: Response = await self.endpoint(
-                spec=spec, tenant=tenant, ctx=request.app.state.context, idempotency_key=key
+                spec=spec, tenant=tenant, ctx=await get_context(request), idempotency_key=key
             )
             return response
 
@@ -235,7 +236,7 @@ async def create_job(
     idempotency_key: Annotated[
         str | None,
         Header(
-            alias="Idempotency-Key",
+            alias=IDEMPOTENCY_KEY_HEADER,
             min_length=IDEMPOTENCY_KEY_MIN_LENGTH,
             max_length=IDEMPOTENCY_KEY_MAX_LENGTH,
             description="the same key and body return the same job; the same key with another body is a 422",
