@@ -8,11 +8,15 @@ Redis DB, and measures, for the same shards (same spec and seed, so the same epi
 - the rate through the API with 1 sim worker and with 2 (POST to the job's ``succeeded``, finalize included);
 - POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue), each sending
   its next request as soon as the last is answered (the server saturated: latency ≈ clients / throughput),
-  beside the same clients on GET /healthz (the floor: server stack and client, no work) and flat out again
-  with admission deferred (the admitter paused: the API alone), then how fast the admitter makes those jobs
-  durable and queues them (``admitted_per_s``); all in ``--rounds`` interleaved rounds (the medians are
-  reported: one round's p99 swings by ×2 on a shared machine); then the same clients paced at
-  ``--paced-rate`` requests per second in all (a busy but not saturated API).
+  with the admitter as the product runs it (it yields to a burst of POSTs for up to ``admission_defer_s``,
+  and each round's burst is shorter than that); beside, the same clients on GET /healthz (the floor:
+  server stack and client, no work), flat out with an eager admitter instead (``admission_defer_s`` 0:
+  admitting while the burst arrives, the baseline), and flat out with no admitter running (the API alone),
+  then how fast the admitter makes that backlog durable and queues it (``admitted_per_s``); all in
+  ``--rounds`` interleaved rounds (the medians are reported: one round's p99 swings by ×2 on a shared
+  machine); then the same clients paced at ``--paced-rate`` requests per second in all (a busy but not
+  saturated API; with the defaults 2 s, twice ``admission_defer_s``: in the second second the admitter no
+  longer waits).
 Prints a summary, then one JSON line: ``scaling_ratio`` = 2-worker / 1-worker rate (target ≥ 1.8 on 2
 cores), ``service_overhead_ratio`` = in-process / 1-worker rate (target ≤ 1.1), ``post_jobs_p50_ms``,
 ``post_jobs_p99_ms`` (target p99 < 25 ms).
@@ -28,6 +32,7 @@ import json
 import shutil
 import signal
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -222,6 +227,9 @@ def main() -> None:
             )
             env = {**settings_env(settings), **sim_env()}
             admitter = group.start("admitter", admitter_command(), env)
+            # The baseline's admitter, paused but for its rounds: it admits while a burst arrives.
+            eager = group.start("eager-admitter", admitter_command(), {**env, "DEXFACTORY_ADMISSION_DEFER_S": "0"})
+            eager.send_signal(signal.SIGSTOP)
             group.start("api", api_command(api_port, args.api_workers), {**env, **API_BESIDE_ADMITTER})
             wait_until_listening(api_port)
             base_url = f"http://127.0.0.1:{api_port}"
@@ -241,22 +249,27 @@ def main() -> None:
                 body = {**job_body(args, f"{tag}-{worker}-{i + WARMUP_REQUESTS}"), "num_trajectories": 1}
                 return "POST", "/jobs", json.dumps(body).encode()
 
-            def deferred(tag: str) -> tuple[list[float], float, float]:
-                """Flat out with the admitter paused (SIGSTOP): the API alone, as where the admitter and the
-                S3 endpoint it writes to run elsewhere (on these 2 cores they compete with the API; Redis
-                absorbs the burst). Then how fast the admitter, resumed, stores and queues that backlog."""
+            def flat_out(tag: str, instead: subprocess.Popen[bytes] | None) -> tuple[list[float], float, float]:
+                """Flat out with the admitter paused (SIGSTOP) and ``instead`` running in its place (None:
+                no admitter, the API alone, as where the admitter and the S3 endpoint it writes to run
+                elsewhere; Redis absorbs the burst). Then how fast the admitters store and queue the
+                backlog left (jobs/s)."""
                 admitter.send_signal(signal.SIGSTOP)
+                if instead is not None:
+                    instead.send_signal(signal.SIGCONT)
                 try:
                     samples, per_s = latencies(base_url, args.clients, args.posts, functools.partial(post, tag=tag))
                 finally:
                     admitter.send_signal(signal.SIGCONT)
                 backlog, start = redis.llen(STAGED) + redis.hlen(ADMITTING), time.perf_counter()
                 drained()
+                if instead is not None:
+                    instead.send_signal(signal.SIGSTOP)  # idle now: it holds no job
                 return samples, per_s, backlog / (time.perf_counter() - start)
 
-            # The floor, the headline and the API alone, interleaved in rounds: on a shared machine one
-            # round's p99 swings by ×2, and the machine's speed drifts from minute to minute.
-            healthz, posts, alone, admitted = [], [], [], []
+            # The floor, the headline, the baseline and the API alone, interleaved in rounds: on a shared
+            # machine one round's p99 swings by ×2, and the machine's speed drifts from minute to minute.
+            healthz, posts, baseline, alone, admitted = [], [], [], [], []
             for r in range(args.rounds):
                 floor, floor_per_s = latencies(
                     base_url, args.clients, args.posts, lambda w, i: ("GET", "/healthz", None)
@@ -267,20 +280,25 @@ def main() -> None:
                 )
                 drained()
                 posts.append((*percentiles_ms(posted), posts_per_s))
-                by_itself, alone_per_s, admitted_per_s = deferred(f"alone{r}")
+                eagerly, eager_per_s, _ = flat_out(f"eager{r}", eager)
+                baseline.append((*percentiles_ms(eagerly), eager_per_s))
+                by_itself, alone_per_s, admitted_per_s = flat_out(f"alone{r}", None)
                 alone.append((*percentiles_ms(by_itself), alone_per_s))
                 admitted.append(admitted_per_s)
                 log(f"round {r + 1}: GET /healthz p50 {healthz[-1][0]:.1f} ms, p99 {healthz[-1][1]:.1f} ms, "
                     f"{floor_per_s:.0f}/s; POST /jobs p50 {posts[-1][0]:.1f} ms, p99 {posts[-1][1]:.1f} ms, "
-                    f"{posts_per_s:.0f}/s; admission deferred p50 {alone[-1][0]:.1f} ms, p99 {alone[-1][1]:.1f} ms, "
+                    f"{posts_per_s:.0f}/s; eager admitter p50 {baseline[-1][0]:.1f} ms, p99 {baseline[-1][1]:.1f} ms, "
+                    f"{eager_per_s:.0f}/s; API alone p50 {alone[-1][0]:.1f} ms, p99 {alone[-1][1]:.1f} ms, "
                     f"{alone_per_s:.0f}/s, then admitted at {admitted_per_s:.0f} jobs/s")  # fmt: skip
             floor_p50, floor_p99, floor_per_s = (statistics.median(v) for v in zip(*healthz, strict=True))
             p50, p99, posts_per_s = (statistics.median(v) for v in zip(*posts, strict=True))
+            eager_p50, eager_p99, eager_per_s = (statistics.median(v) for v in zip(*baseline, strict=True))
             alone_p50, alone_p99, alone_per_s = (statistics.median(v) for v in zip(*alone, strict=True))
             admitted_per_s = statistics.median(admitted)
             log(f"POST /jobs at {args.clients} clients, median of {args.rounds} rounds: p50 {p50:.1f} ms, "
                 f"p99 {p99:.1f} ms, {posts_per_s:.0f}/s (GET /healthz p50 {floor_p50:.1f} ms, "
-                f"p99 {floor_p99:.1f} ms; admission deferred p50 {alone_p50:.1f} ms, p99 {alone_p99:.1f} ms, "
+                f"p99 {floor_p99:.1f} ms; eager admitter p50 {eager_p50:.1f} ms, p99 {eager_p99:.1f} ms, "
+                f"{eager_per_s:.0f}/s; API alone p50 {alone_p50:.1f} ms, p99 {alone_p99:.1f} ms, "
                 f"{alone_per_s:.0f}/s; admitted afterwards at {admitted_per_s:.0f} jobs/s)")  # fmt: skip
             paced, paced_per_s = latencies(
                 base_url, args.clients, args.posts, lambda w, i: post(w, i, "paced"), rate_per_s=args.paced_rate
@@ -313,10 +331,14 @@ def main() -> None:
         "post_jobs_paced_offered_per_s": args.paced_rate,
         "post_jobs_paced_p50_ms": round(paced_p50, 2),
         "post_jobs_paced_p99_ms": round(paced_p99, 2),
-        "post_jobs_admission_deferred_p50_ms": round(alone_p50, 2),
-        "post_jobs_admission_deferred_p99_ms": round(alone_p99, 2),
-        "post_jobs_admission_deferred_per_s": round(alone_per_s, 1),
-        "post_jobs_admission_deferred_p99_ms_by_round": [round(p[1], 2) for p in alone],
+        "post_jobs_eager_admitter_p50_ms": round(eager_p50, 2),
+        "post_jobs_eager_admitter_p99_ms": round(eager_p99, 2),
+        "post_jobs_eager_admitter_per_s": round(eager_per_s, 1),
+        "post_jobs_eager_admitter_p99_ms_by_round": [round(p[1], 2) for p in baseline],
+        "post_jobs_api_alone_p50_ms": round(alone_p50, 2),
+        "post_jobs_api_alone_p99_ms": round(alone_p99, 2),
+        "post_jobs_api_alone_per_s": round(alone_per_s, 1),
+        "post_jobs_api_alone_p99_ms_by_round": [round(p[1], 2) for p in alone],
         "admitted_per_s": round(admitted_per_s, 1),
     })  # fmt: skip
     print(json.dumps(result))

@@ -56,6 +56,11 @@ class Settings(BaseSettings):
     reconcile_interval_s: float = Field(
         15.0, gt=0.0, description="seconds between the API's checks for jobs a lost Redis or worker left behind"
     )
+    admission_defer_s: float = Field(
+        1.0,
+        ge=0.0,
+        description="seconds at most that admission waits while a burst of POST /jobs arrives (0: never)",
+    )
     admission_stale_s: int = Field(60, ge=1, description="an admission unfinished this long is taken up again")
     max_recoveries: int = Field(2, ge=0, le=20, description="resubmissions of a job whose finalize step was lost")
 

@@ -25,8 +25,9 @@ from dexfactory.jobs.admission import (
     staged_key,
     tenant_staged_key,
 )
-from dexfactory.jobs.queue import finalize_task_id, shard_task_id
+from dexfactory.jobs.queue import JobQueue, finalize_task_id, shard_task_id
 from dexfactory.jobs.record import new_resource_id
+from dexfactory.settings import Settings
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
@@ -248,13 +249,65 @@ def test_a_reconcile_pass_longer_than_its_lock_keeps_other_passes_out(
     assert len(passes) == 2  # the lock was released with the first pass
 
 
+def post(client: TestClient, dataset_id: str) -> str:
+    response = client.post("/jobs", json=job_body(dataset={"id": dataset_id}), headers=auth())
+    assert response.status_code == 202, response.text
+    job_id: str = response.json()["job_id"]
+    return job_id
+
+
+def test_admission_waits_while_posts_keep_arriving_and_admits_once_they_pause(
+    client: TestClient, admitter: Admitter, redis_db: Redis
+) -> None:
+    assert admitter.admit_next(yield_to_bursts=True) is None  # a first look: nothing staged
+    first = post(client, "burst-1")
+    assert admitter.admit_next(yield_to_bursts=True) is None  # the list grew since the last look
+    second = post(client, "burst-2")
+    assert admitter.admit_next(yield_to_bursts=True) is None
+    assert redis_db.lrange(STAGED, 0, -1) == [second.encode(), first.encode()]
+    # No POST since the last look: the burst is over, and the backlog goes in order.
+    assert admitter.admit_next(yield_to_bursts=True) == first
+    assert admitter.admit_next(yield_to_bursts=True) == second
+    assert not redis_db.exists(staged_key(first)) and not redis_db.exists(staged_key(second))
+    # A direct call takes what is there at once.
+    third = post(client, "burst-3")
+    assert admitter.admit_next() == third
+
+
+def test_a_burst_longer_than_admission_defer_s_is_admitted_while_it_lasts(
+    client: TestClient, admitter: Admitter, redis_db: Redis, settings: Settings
+) -> None:
+    patient = Admitter(
+        redis_db, admitter.store, JobQueue(redis_db, settings), settings.model_copy(update={"admission_defer_s": 0.2})
+    )
+    assert patient.admit_next(yield_to_bursts=True) is None
+    first = post(client, "long-1")
+    assert patient.admit_next(yield_to_bursts=True) is None  # the burst starts: deferred
+    time.sleep(0.25)
+    second = post(client, "long-2")
+    assert patient.admit_next(yield_to_bursts=True) == first  # still growing, but deferred long enough
+    third = post(client, "long-3")
+    assert patient.admit_next(yield_to_bursts=True) == second  # and it keeps admitting while POSTs arrive
+    assert patient.admit_next(yield_to_bursts=True) == third  # a pause ends the burst
+    fourth = post(client, "long-4")
+    assert patient.admit_next(yield_to_bursts=True) is None  # a new burst is deferred again
+    assert patient.admit_next(yield_to_bursts=True) == fourth
+
+    eager = Admitter(
+        redis_db, admitter.store, JobQueue(redis_db, settings), settings.model_copy(update={"admission_defer_s": 0})
+    )
+    assert eager.admit_next(yield_to_bursts=True) is None
+    fifth = post(client, "long-5")
+    assert eager.admit_next(yield_to_bursts=True) == fifth  # 0: admission never waits
+
+
 def test_a_staged_job_whose_admitter_died_is_taken_up_again(
     client: TestClient, admitter: Admitter, s3_store: S3Store, redis_db: Redis
 ) -> None:
     response = client.post("/jobs", json=job_body(), headers=auth())
     job_id = response.json()["job_id"]
     # An admitter took it off the list (at Unix time 0: long ago) and died before writing anything.
-    assert redis_db.eval(_TAKE, 2, STAGED, ADMITTING, 0.0) == job_id.encode()
+    assert redis_db.eval(_TAKE, 2, STAGED, ADMITTING, 0.0, -1) == [job_id.encode(), 0]
     assert redis_db.llen(STAGED) == 0 and redis_db.hexists(ADMITTING, job_id)
     assert admitter.reconcile()["restaged"] == 1
     assert admitter.admit_next() == job_id

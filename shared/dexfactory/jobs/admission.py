@@ -6,7 +6,9 @@ could not answer 32 concurrent clients within 25 ms. So POST stages the validate
 its Idempotency-Key in the same atomic step, and returns 202. The admitter writes the record and the
 tenant's index entry to the store, *then* enqueues the shards and the finalize job, so a queued shard still
 always finds its job in the store. GET, cancel and the listing see a staged job at
-once; it is usually admitted milliseconds later.
+once; it is usually admitted milliseconds later. While a burst of POSTs arrives, admission waits (up to
+``admission_defer_s``) and the burst waits in Redis: on a shared host, admitting would take the CPU the API
+needs to answer it (``Admitter.admit_next``).
 
 The admitter runs as its own process (``python -m services.api.admitter``, as ``make up`` and compose run it)
 or as a thread of each API process (``admit_in_api``, the default, so a lone API serves on its own).
@@ -101,11 +103,16 @@ return {'staged'}
 
 
 # Take the oldest staged job and note when, in one step: a job is always on the list or noted as taken.
-# KEYS: staged list, ADMITTING; ARGV: now (Unix s).
+# Nothing while the list is longer than the caller last saw it (POSTs are arriving: Admitter.admit_next).
+# KEYS: staged list, ADMITTING; ARGV: now (Unix s), the length seen last (-1: take in any case).
+# Returns the job id (or false) and how many stay staged.
 _TAKE = """
+local staged = redis.call('LLEN', KEYS[1])
+if tonumber(ARGV[2]) >= 0 and staged > tonumber(ARGV[2]) then return {false, staged} end
 local job_id = redis.call('RPOP', KEYS[1])
-if job_id then redis.call('HSET', KEYS[2], job_id, ARGV[1]) end
-return job_id
+if not job_id then return {false, 0} end
+redis.call('HSET', KEYS[2], job_id, ARGV[1])
+return {job_id, staged - 1}
 """
 #: Seconds an idle admitter waits before it looks at the staged list again.
 IDLE_POLL_S = 0.02
@@ -222,6 +229,8 @@ class Admitter:
         self._store = store
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._last_staged: int | None = None  # the staged list's length after this admitter's last look
+        self._burst_since: float | None = None  # monotonic s: since when each look has found the list grown
 
     @property
     def store(self) -> ObjectStore:
@@ -243,7 +252,7 @@ class Admitter:
         reconciler = threading.Thread(target=self._reconcile_until_stopped, name="dexfactory-reconciler", daemon=True)
         reconciler.start()
         try:
-            self._keep_trying(lambda: self.admit_next(timeout_s=0.5), "admission")
+            self._keep_trying(lambda: self.admit_next(timeout_s=0.5, yield_to_bursts=True), "admission")
         finally:
             reconciler.join(timeout=10)
 
@@ -263,11 +272,17 @@ class Admitter:
                 self._stop.wait(1.0)
 
     # -- admission --------------------------------------------------------------------------------------
-    def admit_next(self, timeout_s: float = 0.0) -> str | None:
-        """Take one staged job and admit it; None when none was staged within ``timeout_s``."""
+    def admit_next(self, timeout_s: float = 0.0, *, yield_to_bursts: bool = False) -> str | None:
+        """Take one staged job and admit it; None when none was taken within ``timeout_s``.
+
+        ``yield_to_bursts`` (the admission thread's way): take none while POSTs keep arriving, until they
+        pause for one look (``IDLE_POLL_S``) or the burst has lasted ``admission_defer_s``; then admit
+        without waiting until the list stops growing. Why: while the API answers a burst, admission
+        competes with it for the CPU and the store (about 10 ms of CPU a job on 2 cores, with moto), and
+        cannot keep up anyway (~100 jobs/s against thousands of POSTs/s); the burst waits in Redis."""
         deadline = time.monotonic() + timeout_s
         while True:
-            raw = self.redis.eval(_TAKE, 2, STAGED, ADMITTING, time.time())
+            raw = self._take(yield_to_bursts)
             if raw is not None or time.monotonic() >= deadline or self._stop.is_set():
                 break
             time.sleep(IDLE_POLL_S)
@@ -283,6 +298,19 @@ class Admitter:
         finally:
             self.redis.hdel(ADMITTING, job_id)
         return job_id
+
+    def _take(self, yield_to_bursts: bool) -> bytes | None:
+        """The oldest staged job; with ``yield_to_bursts``, none while a burst of POSTs is arriving (the list
+        grew since this admitter's last look), for up to ``admission_defer_s`` from the burst's start."""
+        now, last, defer_s = time.monotonic(), self._last_staged, self.settings.admission_defer_s
+        in_window = self._burst_since is None or now - self._burst_since < defer_s
+        seen = last if yield_to_bursts and last is not None and defer_s > 0 and in_window else -1  # -1: take
+        raw, staged = self.redis.eval(_TAKE, 2, STAGED, ADMITTING, time.time(), seen)
+        if yield_to_bursts:
+            grew = last is not None and int(staged) + (raw is not None) > last
+            self._burst_since = (now if self._burst_since is None else self._burst_since) if grew else None
+            self._last_staged = int(staged)
+        return raw  # type: ignore[no-any-return]
 
     def admit(self, job_id: str) -> bool:
         """Make one staged job durable, then queue it. Idempotent: an admitted or cancelled job is skipped,
