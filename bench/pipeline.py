@@ -4,7 +4,9 @@
 
 Starts its own S3 endpoint (moto_server), the API (uvicorn), its admitter and sim workers as processes on a dedicated
 Redis DB, and measures, for the same shards (same spec and seed, so the same episodes):
-- the in-process rate: ``run_shard`` for every shard in this process (one core), no services;
+- the in-process rate: ``run_shard`` for every shard in one process (one core), no services, twice, in a
+  fresh process each time (as cold as a new worker), before and after the 1-worker run (their mean
+  cancels the machine's drift over the minutes between: one run's rate swung by 15%);
 - the rate through the API with 1 sim worker and with 2 (POST to the job's ``succeeded``, finalize included);
 - POST /jobs latency at ``--clients`` concurrent clients (no worker running: jobs only queue), each sending
   its next request as soon as the last is answered (the server saturated: latency ≈ clients / throughput),
@@ -18,7 +20,7 @@ Redis DB, and measures, for the same shards (same spec and seed, so the same epi
   saturated API; with the defaults 2 s, twice ``admission_defer_s``: in the second second the admitter no
   longer waits).
 Prints a summary, then one JSON line: ``scaling_ratio`` = 2-worker / 1-worker rate (target ≥ 1.8 on 2
-cores), ``service_overhead_ratio`` = in-process / 1-worker rate (target ≤ 1.1), ``post_jobs_p50_ms``,
+cores), ``service_overhead_ratio`` = mean in-process / 1-worker rate (target ≤ 1.1), ``post_jobs_p50_ms``,
 ``post_jobs_p99_ms`` (target p99 < 25 ms).
 """
 
@@ -29,6 +31,7 @@ import asyncio
 import functools
 import gc
 import json
+import multiprocessing
 import shutil
 import signal
 import statistics
@@ -37,6 +40,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -84,7 +88,7 @@ def job_body(args: argparse.Namespace, dataset_id: str, seed: int | None = None)
     }
 
 
-def in_process_rate(spec: GenerationSpec, store: ObjectStore) -> float:
+def in_process_rate(spec: GenerationSpec, store: ObjectStore, job_id: str) -> float:
     """Accepted episodes per second of ``run_shard`` over every shard, one process, reused sim and renderer
     built before the clock starts (as a worker builds them before it listens)."""
     sim = GraspSimulation(spec.sim_config)
@@ -92,8 +96,19 @@ def in_process_rate(spec: GenerationSpec, store: ObjectStore) -> float:
     start = time.perf_counter()
     accepted = 0
     for index in range(spec.num_shards):
-        accepted += run_shard(spec, "bench-in-process", index, store, sim=sim, renderer=renderer)["accepted"]
+        accepted += run_shard(spec, job_id, index, store, sim=sim, renderer=renderer)["accepted"]
     return accepted / (time.perf_counter() - start)
+
+
+def cold_in_process_rate(spec: GenerationSpec, settings: Settings, job_id: str) -> float:
+    """``in_process_rate`` in a freshly spawned process: nothing imported, built or cached yet, as in a new
+    worker (a second run in the same process was 13% faster)."""
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(_in_process_rate, spec, settings, job_id).result()
+
+
+def _in_process_rate(spec: GenerationSpec, settings: Settings, job_id: str) -> float:
+    return in_process_rate(spec, settings.open_store(), job_id)
 
 
 def wait_for_workers(redis: Redis, count: int, timeout_s: float = 120.0) -> None:
@@ -351,14 +366,17 @@ def generation_rates(
     group: ProcessGroup,
     redis: Redis,
     client: httpx.Client,
-) -> dict[str, float]:
+) -> dict[str, float | list[float]]:
     """In-process, 1-worker and 2-worker accepted episodes per second for the same job."""
     spec = GenerationSpec.model_validate(job_body(args, "in-process"))
     log(f"{spec.num_trajectories} trajectories in {spec.num_shards} shards, {args.size}x{args.size} images")
-    in_process = in_process_rate(spec, settings.open_store())
-    log(f"in-process: {in_process:.2f} accepted/s")
+    in_process = [cold_in_process_rate(spec, settings, "bench-in-process-before")]
+    log(f"in-process: {in_process[0]:.2f} accepted/s")
     rates: dict[int, float] = {}
     for n in (1, 2):
+        if n == 2:
+            in_process.append(cold_in_process_rate(spec, settings, "bench-in-process-after"))
+            log(f"in-process again: {in_process[1]:.2f} accepted/s")
         names = [f"sim-{n}-{i}" for i in range(n)]
         procs = [group.start(name, worker_command("sim"), env) for name in names]
         wait_for_workers(redis, n)
@@ -371,11 +389,12 @@ def generation_rates(
         while Worker.all(connection=redis):  # a stopped worker deregisters itself
             time.sleep(0.1)
     return {
-        "in_process_accepted_per_s": round(in_process, 3),
+        "in_process_accepted_per_s": round(statistics.mean(in_process), 3),
+        "in_process_accepted_per_s_before_after": [round(r, 3) for r in in_process],
         "api_1_worker_accepted_per_s": round(rates[1], 3),
         "api_2_workers_accepted_per_s": round(rates[2], 3),
         "scaling_ratio": round(rates[2] / rates[1], 3),
-        "service_overhead_ratio": round(in_process / rates[1], 3),
+        "service_overhead_ratio": round(statistics.mean(in_process) / rates[1], 3),
     }
 
 
