@@ -274,6 +274,28 @@ def test_admission_waits_while_posts_keep_arriving_and_admits_once_they_pause(
     assert admitter.admit_next() == third
 
 
+def test_admission_keeps_waiting_across_calls_while_the_burst_goes_on(admitter: Admitter, redis_db: Redis) -> None:
+    # POSTs every millisecond (ids alone stand for them). A call that ends empty-handed at its deadline is
+    # followed by the next at once: that look still counts growth over a whole poll interval, so it too
+    # finds the list grown, and takes nothing.
+    assert admitter.admit_next(yield_to_bursts=True) is None  # a look at the empty list first
+    arriving = threading.Event()
+
+    def post_every_ms() -> None:
+        while not arriving.is_set():
+            redis_db.lpush(STAGED, new_resource_id("job"))
+            time.sleep(0.001)
+
+    poster = threading.Thread(target=post_every_ms)
+    poster.start()
+    try:
+        taken = [admitter.admit_next(timeout_s=0, yield_to_bursts=True) for _ in range(10)]
+    finally:
+        arriving.set()
+        poster.join()
+    assert taken == [None] * 10
+
+
 def test_a_burst_longer_than_admission_defer_s_is_admitted_while_it_lasts(
     client: TestClient, admitter: Admitter, redis_db: Redis, settings: Settings
 ) -> None:
@@ -288,17 +310,21 @@ def test_a_burst_longer_than_admission_defer_s_is_admitted_while_it_lasts(
     assert patient.admit_next(yield_to_bursts=True) == first  # still growing, but deferred long enough
     third = post(client, "long-3")
     assert patient.admit_next(yield_to_bursts=True) == second  # and it keeps admitting while POSTs arrive
-    assert patient.admit_next(yield_to_bursts=True) == third  # a pause ends the burst
-    fourth = post(client, "long-4")
-    assert patient.admit_next(yield_to_bursts=True) is None  # a new burst is deferred again
+    assert patient.admit_next(yield_to_bursts=True) == third
+    fourth = post(client, "long-4")  # no POST during one admission was a moment, not the burst's end
     assert patient.admit_next(yield_to_bursts=True) == fourth
+    time.sleep(admission.IDLE_POLL_S)
+    assert patient.admit_next(yield_to_bursts=True) is None  # none for a poll interval: that is its end
+    fifth = post(client, "long-5")
+    assert patient.admit_next(yield_to_bursts=True) is None  # a new burst is deferred again
+    assert patient.admit_next(yield_to_bursts=True) == fifth
 
     eager = Admitter(
         redis_db, admitter.store, JobQueue(redis_db, settings), settings.model_copy(update={"admission_defer_s": 0})
     )
     assert eager.admit_next(yield_to_bursts=True) is None
-    fifth = post(client, "long-5")
-    assert eager.admit_next(yield_to_bursts=True) == fifth  # 0: admission never waits
+    sixth = post(client, "long-6")
+    assert eager.admit_next(yield_to_bursts=True) == sixth  # 0: admission never waits
 
 
 def test_a_staged_job_whose_admitter_died_is_taken_up_again(

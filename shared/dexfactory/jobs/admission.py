@@ -231,6 +231,8 @@ class Admitter:
         self._thread: threading.Thread | None = None
         self._last_staged: int | None = None  # the staged list's length after this admitter's last look
         self._burst_since: float | None = None  # monotonic s: since when each look has found the list grown
+        self._grew_at = 0.0  # monotonic s: when a look last found the list grown
+        self._empty_handed_at = 0.0  # monotonic s: when this admitter's last look took nothing
 
     @property
     def store(self) -> ObjectStore:
@@ -302,14 +304,21 @@ class Admitter:
     def _take(self, yield_to_bursts: bool) -> bytes | None:
         """The oldest staged job; with ``yield_to_bursts``, none while a burst of POSTs is arriving (the list
         grew since this admitter's last look), for up to ``admission_defer_s`` from the burst's start."""
+        if yield_to_bursts:  # looks IDLE_POLL_S apart, or "no POST since" would mean "none in a microsecond"
+            time.sleep(max(0.0, self._empty_handed_at + IDLE_POLL_S - time.monotonic()))
         now, last, defer_s = time.monotonic(), self._last_staged, self.settings.admission_defer_s
         in_window = self._burst_since is None or now - self._burst_since < defer_s
         seen = last if yield_to_bursts and last is not None and defer_s > 0 and in_window else -1  # -1: take
         raw, staged = self.redis.eval(_TAKE, 2, STAGED, ADMITTING, time.time(), seen)
         if yield_to_bursts:
-            grew = last is not None and int(staged) + (raw is not None) > last
-            self._burst_since = (now if self._burst_since is None else self._burst_since) if grew else None
+            if last is not None and int(staged) + (raw is not None) > last:
+                self._burst_since = now if self._burst_since is None else self._burst_since
+                self._grew_at = now
+            elif now - self._grew_at >= IDLE_POLL_S:  # not one POST for a poll interval: the burst is over
+                self._burst_since = None
             self._last_staged = int(staged)
+            if raw is None:
+                self._empty_handed_at = now
         return raw  # type: ignore[no-any-return]
 
     def admit(self, job_id: str) -> bool:
