@@ -18,7 +18,8 @@ Redis DB, and measures, for the same shards (same spec and seed, so the same epi
   ``--rounds`` interleaved rounds (the medians are reported: one round's p99 swings by ×2 on a shared
   machine); then the same clients paced at ``--paced-rate`` requests per second in all (a busy but not
   saturated API; with the defaults 2 s, twice ``admission_defer_s``: in the second second the admitter no
-  longer waits).
+  longer waits); last, ``--sustained-posts`` flat out, a burst longer than admission waits, timed only
+  after ``admission_defer_s`` (admission running beside: what a burst past that costs).
 Prints a summary, then one JSON line: ``scaling_ratio`` = 2-worker / 1-worker rate (target ≥ 1.8 on 2
 cores), ``service_overhead_ratio`` = mean in-process / 1-worker rate (target ≤ 1.1), ``post_jobs_p50_ms``,
 ``post_jobs_p99_ms`` (target p99 < 25 ms).
@@ -49,7 +50,7 @@ import httpx
 import uvloop
 from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.spec import GenerationSpec
-from dexfactory.jobs.admission import ADMITTING, STAGED
+from dexfactory.jobs.admission import ADMISSIONS, ADMITTING, STAGED
 from dexfactory.jobs.stack import (
     API_BESIDE_ADMITTER,
     STATE_DIR,
@@ -150,7 +151,12 @@ Request = Callable[[int, int], tuple[str, str, bytes | None]]
 
 
 def latencies(
-    base_url: str, clients: int, total: int, request: Request, rate_per_s: float | None = None
+    base_url: str,
+    clients: int,
+    total: int,
+    request: Request,
+    rate_per_s: float | None = None,
+    skip_first_s: float = 0.0,
 ) -> tuple[list[float], float]:
     """Seconds per request: ``clients`` concurrent connections, each sending ``total // clients`` requests one
     after the other, after ``WARMUP_REQUESTS`` untimed ones (connections, the server's Redis pool and caches
@@ -160,9 +166,13 @@ def latencies(
 
     With ``rate_per_s`` the clients are paced instead of flat out: each sends on a fixed schedule (together
     ``rate_per_s``), and a latency counts from the scheduled time, so a request held up behind a slow one is
-    charged for its wait (no coordinated omission)."""
+    charged for its wait (no coordinated omission).
+
+    ``skip_first_s``: leave out the latencies of requests sent within that many seconds of the first timed
+    one (they still count in the rate)."""
 
     spans: list[tuple[float, float]] = []
+    timed_from: list[float] = []  # when the first client sent its first timed request
 
     async def measure() -> list[float]:
         headers = {"Authorization": f"Bearer {BENCH_KEY}", "Content-Type": "application/json"}
@@ -184,9 +194,10 @@ def latencies(
                         due += period
                     if i == 0:
                         first = start
+                        timed_from.append(start)
                     async with session.request(method, path, data=body) as response:
                         text = await response.text()
-                    if i >= 0:
+                    if i >= 0 and start - timed_from[0] >= skip_first_s:
                         mine.append(time.perf_counter() - start)
                     assert 200 <= response.status < 300, text
                 spans.append((first, time.perf_counter()))
@@ -200,7 +211,7 @@ def latencies(
     gc.collect()
     gc.freeze()
     samples = uvloop.run(measure())
-    return samples, len(samples) / (max(e for _, e in spans) - min(s for s, _ in spans))
+    return samples, clients * (total // clients) / (max(e for _, e in spans) - min(s for s, _ in spans))
 
 
 def percentiles_ms(samples: list[float]) -> tuple[float, float]:
@@ -222,6 +233,12 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="flat-out rounds (healthz, POST); medians reported")
     parser.add_argument(
         "--paced-rate", type=float, default=320.0, help="POSTs per second the paced clients offer, all together"
+    )
+    parser.add_argument(
+        "--sustained-posts",
+        type=int,
+        default=6400,
+        help="POSTs flat out at the end, for longer than admission waits (only those after it are timed)",
     )
     parser.add_argument("--api-workers", type=int, default=1, help="API processes (uvicorn --workers)")
     args = parser.parse_args()
@@ -322,6 +339,20 @@ def main() -> None:
             paced_p50, paced_p99 = percentiles_ms(paced)
             log(f"... paced at {args.paced_rate:.0f}/s offered: p50 {paced_p50:.1f} ms, p99 {paced_p99:.1f} ms, "
                 f"{paced_per_s:.0f}/s")  # fmt: skip
+            # Last, as its backlog is left undrained: flat out for longer than admission waits, timed after.
+            defer_s = settings.admission_defer_s
+            admitted_before, sustained_start = int(redis.get(ADMISSIONS) or 0), time.perf_counter()
+            sustained, sustained_per_s = latencies(
+                base_url, args.clients, args.sustained_posts, lambda w, i: post(w, i, "sustained"),
+                skip_first_s=defer_s,
+            )  # fmt: skip
+            sustained_admitted_per_s = (int(redis.get(ADMISSIONS) or 0) - admitted_before) / (
+                time.perf_counter() - sustained_start
+            )
+            sustained_p50, sustained_p99 = percentiles_ms(sustained)
+            log(f"... flat out for {args.sustained_posts} POSTs, timed after the first {defer_s:g} s: p50 "
+                f"{sustained_p50:.1f} ms, p99 {sustained_p99:.1f} ms, {sustained_per_s:.0f}/s "
+                f"({len(sustained)} timed), admitting {sustained_admitted_per_s:.0f} jobs/s meanwhile")  # fmt: skip
             client.close()
         except BaseException:
             group.stop()  # first, so that their last words are in the logs too
@@ -346,6 +377,12 @@ def main() -> None:
         "post_jobs_paced_offered_per_s": args.paced_rate,
         "post_jobs_paced_p50_ms": round(paced_p50, 2),
         "post_jobs_paced_p99_ms": round(paced_p99, 2),
+        "post_jobs_sustained_posts": args.sustained_posts,
+        "post_jobs_sustained_timed_after_s": defer_s,
+        "post_jobs_sustained_p50_ms": round(sustained_p50, 2),
+        "post_jobs_sustained_p99_ms": round(sustained_p99, 2),
+        "post_jobs_sustained_per_s": round(sustained_per_s, 1),
+        "post_jobs_sustained_admitted_per_s": round(sustained_admitted_per_s, 1),
         "post_jobs_eager_admitter_p50_ms": round(eager_p50, 2),
         "post_jobs_eager_admitter_p99_ms": round(eager_p99, 2),
         "post_jobs_eager_admitter_per_s": round(eager_per_s, 1),
