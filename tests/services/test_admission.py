@@ -19,9 +19,11 @@ from dexfactory.jobs.admission import (
     ADMISSIONS,
     ADMITTING,
     EPOCH,
+    IDLE_POLL_S,
     REJECTED,
     STAGED,
     Admitter,
+    BurstWatch,
     staged_key,
     tenant_staged_key,
 )
@@ -249,6 +251,25 @@ def test_a_reconcile_pass_longer_than_its_lock_keeps_other_passes_out(
     assert len(passes) == 2  # the lock was released with the first pass
 
 
+def test_burst_watch_defers_up_to_defer_s_and_ends_a_burst_after_a_poll_interval_without_posts() -> None:
+    watch = BurstWatch(defer_s=1.0)
+    assert watch.take_up_to(0.0) == -1  # no look yet: nothing to compare with
+    watch.saw(0.0, length=0, took=False)
+    assert watch.wait_s(0.005) == pytest.approx(IDLE_POLL_S - 0.005)  # looks a poll interval apart
+    assert watch.take_up_to(0.02) == 0  # take only if nothing came since
+    watch.saw(0.02, length=3, took=False)  # three came: a burst, from now
+    assert watch.burst_since == 0.02 and watch.take_up_to(1.01) == 3
+    watch.saw(1.01, length=900, took=False)
+    assert watch.take_up_to(1.03) == -1  # a second since the burst began: admit while it lasts
+    watch.saw(1.03, length=950, took=True)
+    watch.saw(1.04, length=949, took=True)  # none came during one admission: a moment, not the end
+    assert watch.take_up_to(1.05) == -1
+    watch.saw(1.05, length=948, took=True)
+    watch.saw(1.06, length=947, took=True)  # none since 1.03: over a poll interval, the burst is over
+    assert watch.burst_since is None and watch.take_up_to(1.07) == 946
+    assert BurstWatch(defer_s=0.0, last_length=5).take_up_to(0.0) == -1  # 0: never wait
+
+
 def post(client: TestClient, dataset_id: str) -> str:
     response = client.post("/jobs", json=job_body(dataset={"id": dataset_id}), headers=auth())
     assert response.status_code == 202, response.text
@@ -313,7 +334,7 @@ def test_a_burst_longer_than_admission_defer_s_is_admitted_while_it_lasts(
     assert patient.admit_next(yield_to_bursts=True) == third
     fourth = post(client, "long-4")  # no POST during one admission was a moment, not the burst's end
     assert patient.admit_next(yield_to_bursts=True) == fourth
-    time.sleep(admission.IDLE_POLL_S)
+    time.sleep(IDLE_POLL_S)
     assert patient.admit_next(yield_to_bursts=True) is None  # none for a poll interval: that is its end
     fifth = post(client, "long-5")
     assert patient.admit_next(yield_to_bursts=True) is None  # a new burst is deferred again
@@ -333,7 +354,7 @@ def test_a_staged_job_whose_admitter_died_is_taken_up_again(
     response = client.post("/jobs", json=job_body(), headers=auth())
     job_id = response.json()["job_id"]
     # An admitter took it off the list (at Unix time 0: long ago) and died before writing anything.
-    assert redis_db.eval(_TAKE, 2, STAGED, ADMITTING, 0.0, -1) == [job_id.encode(), 0]
+    assert redis_db.eval(_TAKE, 2, STAGED, ADMITTING, 0.0, -1) == [job_id.encode(), 1]
     assert redis_db.llen(STAGED) == 0 and redis_db.hexists(ADMITTING, job_id)
     assert admitter.reconcile()["restaged"] == 1
     assert admitter.admit_next() == job_id

@@ -103,19 +103,54 @@ return {'staged'}
 
 
 # Take the oldest staged job and note when, in one step: a job is always on the list or noted as taken.
-# Nothing while the list is longer than the caller last saw it (POSTs are arriving: Admitter.admit_next).
-# KEYS: staged list, ADMITTING; ARGV: now (Unix s), the length seen last (-1: take in any case).
-# Returns the job id (or false) and how many stay staged.
+# Nothing while the list is longer than ARGV[2] (POSTs are arriving: BurstWatch).
+# KEYS: staged list, ADMITTING; ARGV: now (Unix s), a length (-1: take in any case).
+# Returns the job id (or false) and the list's length before.
 _TAKE = """
 local staged = redis.call('LLEN', KEYS[1])
-if tonumber(ARGV[2]) >= 0 and staged > tonumber(ARGV[2]) then return {false, staged} end
+if staged == 0 or (tonumber(ARGV[2]) >= 0 and staged > tonumber(ARGV[2])) then return {false, staged} end
 local job_id = redis.call('RPOP', KEYS[1])
-if not job_id then return {false, 0} end
 redis.call('HSET', KEYS[2], job_id, ARGV[1])
-return {job_id, staged - 1}
+return {job_id, staged}
 """
 #: Seconds an idle admitter waits before it looks at the staged list again.
 IDLE_POLL_S = 0.02
+
+
+@dataclass
+class BurstWatch:
+    """Whether a burst of POSTs is arriving, told from the staged list's length at an admitter's successive
+    looks, and whether admission should still wait for it to end: up to ``defer_s`` from its start, after
+    which the admitter takes jobs while it lasts. A burst ends with a poll interval in which no POST came.
+    Times in monotonic seconds."""
+
+    defer_s: float
+    last_length: int | None = None  # the list's length after the last look
+    burst_since: float | None = None  # since when looks have found the list grown
+    grew_at: float = 0.0  # when a look last found it grown
+    empty_handed_at: float = 0.0  # when a look last took nothing
+
+    def wait_s(self, now: float) -> float:
+        """How long to wait before the next look. A look after an empty-handed one comes a poll interval
+        later, or "no POST since the last look" could mean "none in a microsecond" (a call that ended at
+        its deadline is followed by the next at once)."""
+        return max(0.0, self.empty_handed_at + IDLE_POLL_S - now)
+
+    def take_up_to(self, now: float) -> int:
+        """The length above which a look takes nothing (-1: take in any case)."""
+        waiting = self.burst_since is None or now - self.burst_since < self.defer_s
+        return self.last_length if self.last_length is not None and self.defer_s > 0 and waiting else -1
+
+    def saw(self, now: float, length: int, took: bool) -> None:
+        """Note a look: the list's ``length`` before it, and whether it took a job."""
+        if self.last_length is not None and length > self.last_length:
+            self.burst_since = now if self.burst_since is None else self.burst_since
+            self.grew_at = now
+        elif now - self.grew_at >= IDLE_POLL_S:  # one admission without a POST is a moment, not the end
+            self.burst_since = None
+        self.last_length = length - took
+        if not took:
+            self.empty_handed_at = now
 
 
 @dataclass(frozen=True)
@@ -229,10 +264,7 @@ class Admitter:
         self._store = store
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._last_staged: int | None = None  # the staged list's length after this admitter's last look
-        self._burst_since: float | None = None  # monotonic s: since when each look has found the list grown
-        self._grew_at = 0.0  # monotonic s: when a look last found the list grown
-        self._empty_handed_at = 0.0  # monotonic s: when this admitter's last look took nothing
+        self._bursts = BurstWatch(settings.admission_defer_s)
 
     @property
     def store(self) -> ObjectStore:
@@ -302,23 +334,14 @@ class Admitter:
         return job_id
 
     def _take(self, yield_to_bursts: bool) -> bytes | None:
-        """The oldest staged job; with ``yield_to_bursts``, none while a burst of POSTs is arriving (the list
-        grew since this admitter's last look), for up to ``admission_defer_s`` from the burst's start."""
-        if yield_to_bursts:  # looks IDLE_POLL_S apart, or "no POST since" would mean "none in a microsecond"
-            time.sleep(max(0.0, self._empty_handed_at + IDLE_POLL_S - time.monotonic()))
-        now, last, defer_s = time.monotonic(), self._last_staged, self.settings.admission_defer_s
-        in_window = self._burst_since is None or now - self._burst_since < defer_s
-        seen = last if yield_to_bursts and last is not None and defer_s > 0 and in_window else -1  # -1: take
-        raw, staged = self.redis.eval(_TAKE, 2, STAGED, ADMITTING, time.time(), seen)
-        if yield_to_bursts:
-            if last is not None and int(staged) + (raw is not None) > last:
-                self._burst_since = now if self._burst_since is None else self._burst_since
-                self._grew_at = now
-            elif now - self._grew_at >= IDLE_POLL_S:  # not one POST for a poll interval: the burst is over
-                self._burst_since = None
-            self._last_staged = int(staged)
-            if raw is None:
-                self._empty_handed_at = now
+        """The oldest staged job; with ``yield_to_bursts``, none while ``BurstWatch`` says to wait."""
+        if not yield_to_bursts:
+            raw, _ = self.redis.eval(_TAKE, 2, STAGED, ADMITTING, time.time(), -1)
+            return raw  # type: ignore[no-any-return]
+        time.sleep(self._bursts.wait_s(time.monotonic()))
+        now = time.monotonic()
+        raw, length = self.redis.eval(_TAKE, 2, STAGED, ADMITTING, time.time(), self._bursts.take_up_to(now))
+        self._bursts.saw(now, int(length), took=raw is not None)
         return raw  # type: ignore[no-any-return]
 
     def admit(self, job_id: str) -> bool:
