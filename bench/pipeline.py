@@ -50,7 +50,7 @@ import httpx
 import uvloop
 from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.spec import GenerationSpec
-from dexfactory.jobs.admission import ADMISSIONS, ADMITTING, STAGED
+from dexfactory.jobs.admission import ADMISSIONS, ADMITTING, EPOCH, STAGED
 from dexfactory.jobs.stack import (
     API_BESIDE_ADMITTER,
     STATE_DIR,
@@ -112,6 +112,18 @@ def _in_process_rate(spec: GenerationSpec, settings: Settings, job_id: str) -> f
     return in_process_rate(spec, settings.open_store(), job_id)
 
 
+#: What an admitter process logs once it admits (services.api.admitter).
+ADMITTER_READY = "admitting jobs staged in"
+
+
+def wait_for_log(path: Path, text: str, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not (path.exists() and text in path.read_text(errors="replace")):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{path.name} did not log {text!r} in {timeout_s} s")
+        time.sleep(0.1)
+
+
 def wait_for_workers(redis: Redis, count: int, timeout_s: float = 120.0) -> None:
     """Worker start-up (imports, EGL) is not part of a job's time: wait until they listen."""
     deadline = time.monotonic() + timeout_s
@@ -157,6 +169,7 @@ def latencies(
     request: Request,
     rate_per_s: float | None = None,
     skip_first_s: float = 0.0,
+    when_timed: Callable[[], None] | None = None,
 ) -> tuple[list[float], float]:
     """Seconds per request: ``clients`` concurrent connections, each sending ``total // clients`` requests one
     after the other, after ``WARMUP_REQUESTS`` untimed ones (connections, the server's Redis pool and caches
@@ -169,10 +182,11 @@ def latencies(
     charged for its wait (no coordinated omission).
 
     ``skip_first_s``: leave out the latencies of requests sent within that many seconds of the first timed
-    one (they still count in the rate)."""
+    one (they still count in the rate); ``when_timed`` is called as the first request after them is sent."""
 
     spans: list[tuple[float, float]] = []
     timed_from: list[float] = []  # when the first client sent its first timed request
+    timing_from: list[float] = []  # when the first request after skip_first_s was sent
 
     async def measure() -> list[float]:
         headers = {"Authorization": f"Bearer {BENCH_KEY}", "Content-Type": "application/json"}
@@ -198,6 +212,10 @@ def latencies(
                     async with session.request(method, path, data=body) as response:
                         text = await response.text()
                     if i >= 0 and start - timed_from[0] >= skip_first_s:
+                        if not timing_from:
+                            timing_from.append(start)
+                            if when_timed is not None:
+                                when_timed()
                         mine.append(time.perf_counter() - start)
                     assert 200 <= response.status < 300, text
                 spans.append((first, time.perf_counter()))
@@ -259,8 +277,18 @@ def main() -> None:
             )
             env = {**settings_env(settings), **sim_env()}
             admitter = group.start("admitter", admitter_command(), env)
-            # The baseline's admitter, paused but for its rounds: it admits while a burst arrives.
+            # The baseline's admitter, paused but for its rounds: it admits while a burst arrives. Paused once
+            # it admits and the first reconcile pass is done (EPOCH set): its start-up (imports, at normal
+            # priority) is then not in a round, and it cannot be paused holding the first pass's lock (until
+            # that pass ends, every POST asks the store whether its dataset exists).
             eager = group.start("eager-admitter", admitter_command(), {**env, "DEXFACTORY_ADMISSION_DEFER_S": "0"})
+            for name in ("admitter", "eager-admitter"):
+                wait_for_log(group.logs / f"{name}.log", ADMITTER_READY)
+            deadline = time.monotonic() + 60
+            while not redis.exists(EPOCH):
+                if time.monotonic() > deadline:
+                    raise TimeoutError("no admitter finished its first reconcile pass in 60 s")
+                time.sleep(0.05)
             eager.send_signal(signal.SIGSTOP)
             group.start("api", api_command(api_port, args.api_workers), {**env, **API_BESIDE_ADMITTER})
             wait_until_listening(api_port)
@@ -341,13 +369,18 @@ def main() -> None:
                 f"{paced_per_s:.0f}/s")  # fmt: skip
             # Last, as its backlog is left undrained: flat out for longer than admission waits, timed after.
             defer_s = settings.admission_defer_s
-            admitted_before, sustained_start = int(redis.get(ADMISSIONS) or 0), time.perf_counter()
+            timed_at: list[tuple[int, float]] = []  # (admissions so far, when) as timing starts
+
+            def note_admissions() -> None:
+                timed_at.append((int(redis.get(ADMISSIONS) or 0), time.perf_counter()))
+
             sustained, sustained_per_s = latencies(
                 base_url, args.clients, args.sustained_posts, lambda w, i: post(w, i, "sustained"),
-                skip_first_s=defer_s,
+                skip_first_s=defer_s, when_timed=note_admissions,
             )  # fmt: skip
+            ((admitted_before, timed_start),) = timed_at
             sustained_admitted_per_s = (int(redis.get(ADMISSIONS) or 0) - admitted_before) / (
-                time.perf_counter() - sustained_start
+                time.perf_counter() - timed_start
             )
             sustained_p50, sustained_p99 = percentiles_ms(sustained)
             log(f"... flat out for {args.sustained_posts} POSTs, timed after the first {defer_s:g} s: p50 "

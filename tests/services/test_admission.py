@@ -251,22 +251,24 @@ def test_a_reconcile_pass_longer_than_its_lock_keeps_other_passes_out(
     assert len(passes) == 2  # the lock was released with the first pass
 
 
-def test_burst_watch_defers_up_to_defer_s_and_ends_a_burst_after_a_poll_interval_without_posts() -> None:
+def test_burst_watch_defers_up_to_defer_s_from_a_bursts_start_until_the_list_is_empty() -> None:
     watch = BurstWatch(defer_s=1.0)
     assert watch.take_up_to(0.0) == -1  # no look yet: nothing to compare with
     watch.saw(0.0, length=0, took=False)
     assert watch.wait_s(0.005) == pytest.approx(IDLE_POLL_S - 0.005)  # looks a poll interval apart
     assert watch.take_up_to(0.02) == 0  # take only if nothing came since
     watch.saw(0.02, length=3, took=False)  # three came: a burst, from now
-    assert watch.burst_since == 0.02 and watch.take_up_to(1.01) == 3
-    watch.saw(1.01, length=900, took=False)
-    assert watch.take_up_to(1.03) == -1  # a second since the burst began: admit while it lasts
-    watch.saw(1.03, length=950, took=True)
-    watch.saw(1.04, length=949, took=True)  # none came during one admission: a moment, not the end
-    assert watch.take_up_to(1.05) == -1
-    watch.saw(1.05, length=948, took=True)
-    watch.saw(1.06, length=947, took=True)  # none since 1.03: over a poll interval, the burst is over
-    assert watch.burst_since is None and watch.take_up_to(1.07) == 946
+    assert watch.burst_since == 0.02 and watch.take_up_to(0.5) == 3
+    watch.saw(0.5, length=3, took=True)  # none came since: one taken, and the burst goes on
+    assert watch.burst_since == 0.02 and watch.take_up_to(0.52) == 2
+    watch.saw(0.52, length=900, took=False)
+    assert watch.take_up_to(1.02) == -1  # a second since the burst began: take at every look
+    watch.saw(1.02, length=950, took=True)
+    watch.saw(1.03, length=949, took=True)
+    assert watch.take_up_to(1.04) == -1
+    watch.saw(1.04, length=1, took=True)
+    watch.saw(1.05, length=0, took=False)  # the list is empty: the burst is over
+    assert watch.burst_since is None and watch.take_up_to(1.07) == 0
     assert BurstWatch(defer_s=0.0, last_length=5).take_up_to(0.0) == -1  # 0: never wait
 
 
@@ -295,26 +297,13 @@ def test_admission_waits_while_posts_keep_arriving_and_admits_once_they_pause(
     assert admitter.admit_next() == third
 
 
-def test_admission_keeps_waiting_across_calls_while_the_burst_goes_on(admitter: Admitter, redis_db: Redis) -> None:
-    # POSTs every millisecond (ids alone stand for them). A call that ends empty-handed at its deadline is
-    # followed by the next at once: that look still counts growth over a whole poll interval, so it too
-    # finds the list grown, and takes nothing.
-    assert admitter.admit_next(yield_to_bursts=True) is None  # a look at the empty list first
-    arriving = threading.Event()
-
-    def post_every_ms() -> None:
-        while not arriving.is_set():
-            redis_db.lpush(STAGED, new_resource_id("job"))
-            time.sleep(0.001)
-
-    poster = threading.Thread(target=post_every_ms)
-    poster.start()
-    try:
-        taken = [admitter.admit_next(timeout_s=0, yield_to_bursts=True) for _ in range(10)]
-    finally:
-        arriving.set()
-        poster.join()
-    assert taken == [None] * 10
+def test_a_look_after_an_empty_handed_one_comes_a_poll_interval_later(admitter: Admitter) -> None:
+    # Else a call that ended at its deadline, followed by the next at once, would find the list "not grown"
+    # over a microsecond and take a job in the middle of a burst.
+    start = time.monotonic()
+    assert admitter.admit_next(timeout_s=0, yield_to_bursts=True) is None
+    assert admitter.admit_next(timeout_s=0, yield_to_bursts=True) is None
+    assert time.monotonic() - start >= IDLE_POLL_S
 
 
 def test_a_burst_longer_than_admission_defer_s_is_admitted_while_it_lasts(
@@ -332,20 +321,17 @@ def test_a_burst_longer_than_admission_defer_s_is_admitted_while_it_lasts(
     third = post(client, "long-3")
     assert patient.admit_next(yield_to_bursts=True) == second  # and it keeps admitting while POSTs arrive
     assert patient.admit_next(yield_to_bursts=True) == third
-    fourth = post(client, "long-4")  # no POST during one admission was a moment, not the burst's end
-    assert patient.admit_next(yield_to_bursts=True) == fourth
-    time.sleep(IDLE_POLL_S)
-    assert patient.admit_next(yield_to_bursts=True) is None  # none for a poll interval: that is its end
-    fifth = post(client, "long-5")
+    assert patient.admit_next(yield_to_bursts=True) is None  # the list is empty: that is the burst's end
+    fourth = post(client, "long-4")
     assert patient.admit_next(yield_to_bursts=True) is None  # a new burst is deferred again
-    assert patient.admit_next(yield_to_bursts=True) == fifth
+    assert patient.admit_next(yield_to_bursts=True) == fourth
 
     eager = Admitter(
         redis_db, admitter.store, JobQueue(redis_db, settings), settings.model_copy(update={"admission_defer_s": 0})
     )
     assert eager.admit_next(yield_to_bursts=True) is None
-    sixth = post(client, "long-6")
-    assert eager.admit_next(yield_to_bursts=True) == sixth  # 0: admission never waits
+    fifth = post(client, "long-5")
+    assert eager.admit_next(yield_to_bursts=True) == fifth  # 0: admission never waits
 
 
 def test_a_staged_job_whose_admitter_died_is_taken_up_again(

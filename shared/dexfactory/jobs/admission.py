@@ -119,21 +119,23 @@ IDLE_POLL_S = 0.02
 
 @dataclass
 class BurstWatch:
-    """Whether a burst of POSTs is arriving, told from the staged list's length at an admitter's successive
-    looks, and whether admission should still wait for it to end: up to ``defer_s`` from its start, after
-    which the admitter takes jobs while it lasts. A burst ends with a poll interval in which no POST came.
-    Times in monotonic seconds."""
+    """Whether admission should wait, told from the staged list's length at an admitter's successive looks.
+
+    A burst starts when a look finds the list grown (POSTs are arriving) and lasts until a look finds the
+    list empty. For its first ``defer_s`` a look takes a job only if the list has not grown since the last
+    look (POSTs paused); after that every look takes one. So waiting adds at most ``defer_s`` to any job's
+    time on the list, however the POSTs come. Growth is counted net of other admitters' takes: beside
+    them an admitter yields less. Times in monotonic seconds."""
 
     defer_s: float
     last_length: int | None = None  # the list's length after the last look
-    burst_since: float | None = None  # since when looks have found the list grown
-    grew_at: float = 0.0  # when a look last found it grown
+    burst_since: float | None = None  # when the current burst started (None: none)
     empty_handed_at: float = 0.0  # when a look last took nothing
 
     def wait_s(self, now: float) -> float:
         """How long to wait before the next look. A look after an empty-handed one comes a poll interval
-        later, or "no POST since the last look" could mean "none in a microsecond" (a call that ended at
-        its deadline is followed by the next at once)."""
+        later, or "not grown since the last look" could mean "no POST in a microsecond" (a call that ended
+        at its deadline is followed by the next at once)."""
         return max(0.0, self.empty_handed_at + IDLE_POLL_S - now)
 
     def take_up_to(self, now: float) -> int:
@@ -143,11 +145,10 @@ class BurstWatch:
 
     def saw(self, now: float, length: int, took: bool) -> None:
         """Note a look: the list's ``length`` before it, and whether it took a job."""
-        if self.last_length is not None and length > self.last_length:
-            self.burst_since = now if self.burst_since is None else self.burst_since
-            self.grew_at = now
-        elif now - self.grew_at >= IDLE_POLL_S:  # one admission without a POST is a moment, not the end
+        if length == 0:
             self.burst_since = None
+        elif self.burst_since is None and self.last_length is not None and length > self.last_length:
+            self.burst_since = now
         self.last_length = length - took
         if not took:
             self.empty_handed_at = now
@@ -309,10 +310,11 @@ class Admitter:
     def admit_next(self, timeout_s: float = 0.0, *, yield_to_bursts: bool = False) -> str | None:
         """Take one staged job and admit it; None when none was taken within ``timeout_s``.
 
-        ``yield_to_bursts`` (the admission thread's way): take none while POSTs keep arriving, until they
-        pause for one look (``IDLE_POLL_S``) or the burst has lasted ``admission_defer_s``; then admit
-        without waiting until the list stops growing. Why: while the API answers a burst, admission
-        competes with it for the CPU and the store (about 10 ms of CPU a job on 2 cores, with moto), and
+        ``yield_to_bursts`` (the admission thread's way): while POSTs keep arriving, take none until they
+        pause for a look (``IDLE_POLL_S``), for up to ``admission_defer_s`` from the burst's start; then take
+        one at every look until the list is empty (``BurstWatch``); the call may then return up to
+        ``IDLE_POLL_S`` after ``timeout_s``. Why: while the API answers a burst, admission competes with it
+        for the CPU (about 10 ms a job on 2 cores with moto, half of it in moto at normal priority), and it
         cannot keep up anyway (~100 jobs/s against thousands of POSTs/s); the burst waits in Redis."""
         deadline = time.monotonic() + timeout_s
         while True:

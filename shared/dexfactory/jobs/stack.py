@@ -123,6 +123,7 @@ class ProcessGroup:
         live = {p: e for p, e in entries.items() if _alive(e)}
         for entry in live.values():
             os.kill(entry["pid"], signal.SIGTERM)
+            os.kill(entry["pid"], signal.SIGCONT)  # a paused (SIGSTOP) process takes SIGTERM only once resumed
         deadline = time.monotonic() + timeout_s
         while any(_alive(e) for e in live.values()) and time.monotonic() < deadline:
             time.sleep(0.1)
