@@ -312,7 +312,7 @@ class Admitter:
 
         ``yield_to_bursts`` (the admission thread's way): while POSTs keep arriving, take none until they
         pause for a look (``IDLE_POLL_S``), for up to ``admission_defer_s`` from the burst's start; then take
-        one at every look until the list is empty (``BurstWatch``); the call may then return up to
+        one at every look until the list is empty (``BurstWatch``). With it a call may return up to
         ``IDLE_POLL_S`` after ``timeout_s``. Why: while the API answers a burst, admission competes with it
         for the CPU (about 10 ms a job on 2 cores with moto, half of it in moto at normal priority), and it
         cannot keep up anyway (~100 jobs/s against thousands of POSTs/s); the burst waits in Redis."""
