@@ -116,21 +116,28 @@ def _in_process_rate(spec: GenerationSpec, settings: Settings, job_id: str) -> f
 ADMITTER_READY = "admitting jobs staged in"
 
 
-def wait_for_log(path: Path, text: str, timeout_s: float = 60.0) -> None:
+def wait_until(condition: Callable[[], bool], what: str, timeout_s: float, poll_s: float = 0.1) -> None:
+    """Poll ``condition`` until it holds; TimeoutError naming ``what`` did not happen within ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
-    while not (path.exists() and text in path.read_text(errors="replace")):
+    while not condition():
         if time.monotonic() > deadline:
-            raise TimeoutError(f"{path.name} did not log {text!r} in {timeout_s} s")
-        time.sleep(0.1)
+            raise TimeoutError(f"{what} in {timeout_s} s")
+        time.sleep(poll_s)
+
+
+def wait_for_log(path: Path, text: str, timeout_s: float = 60.0) -> None:
+    wait_until(
+        lambda: path.exists() and text in path.read_text(errors="replace"),
+        f"{path.name} did not log {text!r}",
+        timeout_s,
+    )
 
 
 def wait_for_workers(redis: Redis, count: int, timeout_s: float = 120.0) -> None:
     """Worker start-up (imports, EGL) is not part of a job's time: wait until they listen."""
-    deadline = time.monotonic() + timeout_s
-    while len(Worker.all(connection=redis)) < count:
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"{count} worker(s) did not register in {timeout_s} s")
-        time.sleep(0.2)
+    wait_until(
+        lambda: len(Worker.all(connection=redis)) >= count, f"{count} worker(s) did not register", timeout_s, 0.2
+    )
 
 
 def answer(response: httpx.Response, expected: int) -> dict[str, Any]:
@@ -186,7 +193,7 @@ def latencies(
 
     spans: list[tuple[float, float]] = []
     timed_from: list[float] = []  # when the first client sent its first timed request
-    timing_from: list[float] = []  # when the first request after skip_first_s was sent
+    timing = False  # whether a request after skip_first_s has been sent
 
     async def measure() -> list[float]:
         headers = {"Authorization": f"Bearer {BENCH_KEY}", "Content-Type": "application/json"}
@@ -194,6 +201,7 @@ def latencies(
         async with aiohttp.ClientSession(base_url, connector=connector, headers=headers) as session:
 
             async def run(worker: int) -> list[float]:
+                nonlocal timing
                 mine: list[float] = []
                 first = 0.0
                 period = None if rate_per_s is None else clients / rate_per_s
@@ -212,8 +220,8 @@ def latencies(
                     async with session.request(method, path, data=body) as response:
                         text = await response.text()
                     if i >= 0 and start - timed_from[0] >= skip_first_s:
-                        if not timing_from:
-                            timing_from.append(start)
+                        if not timing:
+                            timing = True
                             if when_timed is not None:
                                 when_timed()
                         mine.append(time.perf_counter() - start)
@@ -284,11 +292,7 @@ def main() -> None:
             eager = group.start("eager-admitter", admitter_command(), {**env, "DEXFACTORY_ADMISSION_DEFER_S": "0"})
             for name in ("admitter", "eager-admitter"):
                 wait_for_log(group.logs / f"{name}.log", ADMITTER_READY)
-            deadline = time.monotonic() + 60
-            while not redis.exists(EPOCH):
-                if time.monotonic() > deadline:
-                    raise TimeoutError("no admitter finished its first reconcile pass in 60 s")
-                time.sleep(0.05)
+            wait_until(lambda: bool(redis.exists(EPOCH)), "no admitter finished its first reconcile pass", 60, 0.05)
             eager.send_signal(signal.SIGSTOP)
             group.start("api", api_command(api_port, args.api_workers), {**env, **API_BESIDE_ADMITTER})
             wait_until_listening(api_port)
