@@ -45,10 +45,10 @@ clean:
 WORKERS ?= 2
 
 up: $(STAMP)
-	$(PY) -m dexfactory.jobs.stack up --workers $(WORKERS)
+	$(PY) -m services.local_stack up --workers $(WORKERS)
 
 down:
-	$(PY) -m dexfactory.jobs.stack down
+	$(PY) -m services.local_stack down
 
 openapi: $(STAMP)
 	$(PY) -m services.api.export_openapi

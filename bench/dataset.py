@@ -24,8 +24,9 @@ from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets import open as open_dataset
 from dexfactory.datasets.finalize import finalize_job
 from dexfactory.datasets.shard import ShardEpisodes, generate_shard, write_shard
-from dexfactory.jobs.stack import free_port, moto_command, wait_until_listening
 from dexfactory.storage import LocalStore, ObjectStore, S3Settings, S3Store
+
+from services.local_stack import free_port, moto_command, wait_until_listening
 
 
 def _moto() -> tuple[subprocess.Popen[bytes], str]:

@@ -51,11 +51,16 @@ import uvloop
 from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.admission import ADMISSIONS, ADMITTING, EPOCH, STAGED
-from dexfactory.jobs.stack import (
-    API_BESIDE_ADMITTER,
+from dexfactory.settings import Settings
+from dexfactory.sim.render import FrameRenderer
+from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.storage import ObjectStore
+from redis import Redis
+from rq import Worker
+
+from services.local_stack import (
     STATE_DIR,
     ProcessGroup,
-    admitter_command,
     api_command,
     free_port,
     moto_command,
@@ -64,12 +69,6 @@ from dexfactory.jobs.stack import (
     wait_until_listening,
     worker_command,
 )
-from dexfactory.settings import Settings
-from dexfactory.sim.render import FrameRenderer
-from dexfactory.sim.simulation import GraspSimulation
-from dexfactory.storage import ObjectStore
-from redis import Redis
-from rq import Worker
 
 BENCH_KEY = "bench-key"
 BENCH_DB = "redis://127.0.0.1:6379/14"
@@ -112,8 +111,14 @@ def _in_process_rate(spec: GenerationSpec, settings: Settings, job_id: str) -> f
     return in_process_rate(spec, settings.open_store(), job_id)
 
 
+#: The API's environment beside an admitter process: it leaves admission to that process.
+API_BESIDE_ADMITTER = {"DEXFACTORY_ADMIT_IN_API": "false"}
 #: What an admitter process logs once it admits (services.api.admitter).
 ADMITTER_READY = "admitting jobs staged in"
+
+
+def admitter_command() -> list[str]:
+    return [sys.executable, "-m", "services.api.admitter"]
 
 
 def wait_until(condition: Callable[[], bool], what: str, timeout_s: float, poll_s: float = 0.1) -> None:

@@ -13,7 +13,7 @@ if "MENAGERIE_ROOT" not in os.environ and _MENAGERIE.is_dir():
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-from dexfactory.jobs.stack import free_port, moto_command, wait_until_listening  # noqa: E402 - after the env
+from services.local_stack import free_port, moto_command, wait_until_listening  # noqa: E402 - after the env
 
 __all__ = ["free_port", "wait_until_listening"]
 

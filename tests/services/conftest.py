@@ -5,11 +5,12 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from dexfactory.jobs.stack import settings_env
 from dexfactory.settings import Settings, get_settings
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
+
+from services.local_stack import settings_env
 
 REDIS_URL = "redis://127.0.0.1:6379/13"
 KEYS = {"alpha": "key-alpha-0123456789", "beta": "key-beta-0123456789"}

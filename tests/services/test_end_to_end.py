@@ -1,4 +1,4 @@
-"""The whole factory as processes: the API under uvicorn, its admitter and two sim workers, real Redis and S3.
+"""The whole factory as processes: the API under uvicorn and two sim workers, real Redis and S3.
 A job of 16 trajectories goes in over HTTP; a dataset of 16 accepted episodes comes out, downloadable at its
 URLs."""
 
@@ -11,20 +11,11 @@ from typing import Any
 import httpx
 import pytest
 from dexfactory.datasets import open as open_dataset
-from dexfactory.jobs.stack import (
-    API_BESIDE_ADMITTER,
-    ProcessGroup,
-    admitter_command,
-    api_command,
-    settings_env,
-    sim_env,
-    wait_until_listening,
-    worker_command,
-)
 from dexfactory.settings import Settings
 from dexfactory_sdk import Client
 from redis import Redis
 
+from services.local_stack import ProcessGroup, api_command, settings_env, sim_env, wait_until_listening, worker_command
 from tests.conftest import free_port
 from tests.services.conftest import KEYS, auth, job_body
 
@@ -33,14 +24,13 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture
 def factory(settings: Settings, tmp_path: Path) -> Iterator[httpx.Client]:
-    """API, its admitter and two sim workers, as compose runs them; everything started is stopped (and checked
-    stopped) afterwards."""
+    """The API and two sim workers as processes; everything started is stopped (and checked stopped)
+    afterwards."""
     group = ProcessGroup(tmp_path / "state")
     env = {**settings_env(settings), **sim_env()}
     port = free_port()
     try:
-        group.start("admitter", admitter_command(), env)
-        group.start("api", api_command(port), {**env, **API_BESIDE_ADMITTER})
+        group.start("api", api_command(port), env)
         for i in range(2):
             group.start(f"sim-worker-{i}", worker_command("sim"), env)
         wait_until_listening(port)

@@ -1,15 +1,18 @@
 """The whole factory as local processes (``make up WORKERS=n`` / ``make down``): the compose topology for
-people without docker, and for tests and benchmarks.
+people without docker, and for tests and benchmarks. A development tool, not part of the core library.
 
 Redis (the one on 127.0.0.1:6379 when it answers, else a ``redis-server`` started here), the S3 endpoint
-(``moto_server`` on loopback, in memory: its objects go with ``make down``), the API on 127.0.0.1:8000 and its
-admitter, n sim workers and an rl worker. Every process started is recorded in ``.dexfactory/pids/<name>.json`` (pid and
-command line); ``down`` stops exactly those, and only while the pid still runs that command line.
+(``moto_server`` on loopback, in memory: its objects go with ``make down``), the API on 127.0.0.1:8000, n sim
+workers and an rl worker. Each service starts as the leader of its own session and process group, recorded in
+``.dexfactory/pids/<name>.json`` (pid, start time, command line); ``down`` stops exactly those groups, the
+processes a service started included (PPO's environment subprocesses ignore SIGTERM), and only while the
+recorded pid is still the process that was started.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import secrets
@@ -19,12 +22,13 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlparse
 
 from dexfactory.settings import Settings
 
-REPO_ROOT = Path(__file__).resolve().parents[3]
+REPO_ROOT = Path(__file__).resolve().parents[1]
 STATE_DIR = REPO_ROOT / ".dexfactory"
 DEV_TENANT = "dev"
 
@@ -81,16 +85,27 @@ def api_command(port: int, workers: int = 1) -> list[str]:
             "--host", "127.0.0.1", "--port", str(port), "--no-access-log", "--workers", str(workers)]  # fmt: skip
 
 
-def admitter_command() -> list[str]:
-    return [sys.executable, "-m", "services.api.admitter"]
-
-
-#: The API's environment beside an admitter process: it leaves admission to that process.
-API_BESIDE_ADMITTER = {"DEXFACTORY_ADMIT_IN_API": "false"}
-
-
 def worker_command(queue: str = "sim") -> list[str]:
     return [sys.executable, "-m", "services.sim_worker", "--queue", queue]
+
+
+def rl_worker_command() -> list[str]:
+    return [sys.executable, "-m", "services.rl_trainer"]
+
+
+@dataclass(frozen=True)
+class Stopped:
+    """One service ``stop`` ended: its name and pid, every process of its group seen meanwhile (the pid and
+    what it started), and those still there after the SIGTERM grace period, which took SIGKILL."""
+
+    name: str
+    pid: int
+    pids: tuple[int, ...]
+    killed: tuple[int, ...]
+
+    def __str__(self) -> str:
+        children = [p for p in self.pids if p != self.pid]
+        return f"{self.name} (pid {self.pid}" + (f", its processes {_pid_list(children)})" if children else ")")
 
 
 class ProcessGroup:
@@ -114,29 +129,85 @@ class ProcessGroup:
         return proc
 
     def running(self) -> list[str]:
-        return sorted(p.stem for p in self.pids.glob("*.json") if _alive(json.loads(p.read_text())))
+        """Names of the recorded services whose process group still has a live process."""
+        groups = _process_groups()
+        return sorted(path.stem for path, entry in self._entries().items() if _members(entry, groups))
 
-    def stop(self, timeout_s: float = 15.0) -> list[str]:
-        """SIGTERM every recorded process (workers finish their rollout), SIGKILL what is left after
-        ``timeout_s``. Returns the names stopped."""
-        entries = {p: json.loads(p.read_text()) for p in sorted(self.pids.glob("*.json"))}
-        live = {p: e for p, e in entries.items() if _alive(e)}
-        for entry in live.values():
-            os.kill(entry["pid"], signal.SIGTERM)
-            os.kill(entry["pid"], signal.SIGCONT)  # a paused (SIGSTOP) process takes SIGTERM only once resumed
-        deadline = time.monotonic() + timeout_s
-        while any(_alive(e) for e in live.values()) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        for entry in live.values():
-            if _alive(entry):
-                os.kill(entry["pid"], signal.SIGKILL)
+    def stop(self, timeout_s: float = 15.0) -> list[Stopped]:
+        """SIGTERM every recorded service's process group (workers finish their rollout), SIGKILL the groups
+        that still have processes after ``timeout_s``, and forget the pid files. Returns what was stopped."""
+        entries = self._entries()
+        groups = _process_groups()
+        seen = {path: _members(entry, groups) for path, entry in entries.items()}
+        seen = {path: pids for path, pids in seen.items() if pids}
+        for path in seen:
+            _signal_group(entries[path], signal.SIGTERM)
+            _signal_group(entries[path], signal.SIGCONT)  # a paused (SIGSTOP) process takes SIGTERM once resumed
+        left = self._wait_gone(entries, seen, timeout_s)
+        for path in left:
+            _signal_group(entries[path], signal.SIGKILL)
+        self._wait_gone(entries, seen, timeout_s=5.0)
         for path in entries:
             path.unlink()
-        return [p.stem for p in live]
+        return [
+            Stopped(path.stem, int(str(entries[path]["pid"])), tuple(sorted(pids)), tuple(sorted(left.get(path, ()))))
+            for path, pids in seen.items()
+        ]
+
+    def _entries(self) -> dict[Path, dict[str, object]]:
+        return {p: json.loads(p.read_text()) for p in sorted(self.pids.glob("*.json"))}
+
+    @staticmethod
+    def _wait_gone(
+        entries: dict[Path, dict[str, object]], seen: dict[Path, set[int]], timeout_s: float
+    ) -> dict[Path, set[int]]:
+        """Poll until the groups in ``seen`` are empty or ``timeout_s`` passes, adding to ``seen`` what each
+        group started meanwhile; returns the live processes of the groups not yet empty."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            groups = _process_groups()
+            left = {path: _members(entries[path], groups) for path in seen}
+            left = {path: pids for path, pids in left.items() if pids}
+            for path, pids in left.items():
+                seen[path] |= pids
+            if not left or time.monotonic() >= deadline:
+                return left
+            time.sleep(0.1)
+
+
+def _pid_list(pids: list[int] | tuple[int, ...]) -> str:
+    return ", ".join(map(str, pids))
+
+
+def _process_groups() -> dict[int, set[int]]:
+    """Live (not zombie) processes by process group id, from /proc."""
+    groups: dict[int, set[int]] = {}
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit() and (fields := _stat(int(proc.name))) is not None and fields[0] != "Z":
+            groups.setdefault(int(fields[2]), set()).add(int(proc.name))
+    return groups
+
+
+def _members(entry: dict[str, object], groups: dict[int, set[int]]) -> set[int]:
+    """Live processes of the group a recorded service leads (its pid is the group id), itself included.
+
+    Empty when the pid now names another process (a different start time): the kernel hands out a pid again
+    only once no process and no group uses it, so the service's group was empty by then. While the leader is
+    gone but processes it started remain, the group keeps its id, and they are still the service's."""
+    pid = int(str(entry["pid"]))
+    fields = _stat(pid)
+    if fields is not None and fields[19] != entry["started"]:
+        return set()
+    return groups.get(pid, set())
+
+
+def _signal_group(entry: dict[str, object], sig: signal.Signals) -> None:
+    with contextlib.suppress(ProcessLookupError):  # the group emptied meanwhile
+        os.killpg(int(str(entry["pid"])), sig)
 
 
 def _stat(pid: int) -> list[str] | None:
-    """/proc/<pid>/stat fields after the command name (state is [0], start time [19])."""
+    """/proc/<pid>/stat fields after the command name (state is [0], process group [2], start time [19])."""
     try:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
@@ -146,12 +217,6 @@ def _stat(pid: int) -> list[str] | None:
 def _start_time(pid: int) -> str | None:
     fields = _stat(pid)
     return fields[19] if fields else None
-
-
-def _alive(entry: dict[str, object]) -> bool:
-    """The recorded process still runs: same pid and same start time, and not a zombie."""
-    fields = _stat(int(str(entry["pid"])))
-    return fields is not None and fields[0] != "Z" and fields[19] == entry["started"]
 
 
 def _redis_up(url: str) -> bool:
@@ -203,11 +268,10 @@ def up(workers: int, api_port: int, s3_port: int, redis_url: str, state_dir: Pat
         api_keys={key: DEV_TENANT},
     )
     env = {**settings_env(settings), **sim_env()}
-    group.start("admitter", admitter_command(), env)
-    group.start("api", api_command(api_port), {**env, **API_BESIDE_ADMITTER})
+    group.start("api", api_command(api_port), env)
     for i in range(workers):
         group.start(f"sim-worker-{i}", worker_command("sim"), env)
-    group.start("rl-worker", worker_command("rl"), env)
+    group.start("rl-worker", rl_worker_command(), env)
     wait_until_listening(api_port)
     print(f"dexfactory is up: API http://127.0.0.1:{api_port} (docs at /docs), {workers} sim worker(s), 1 rl worker")
     print(f"development API key (tenant {DEV_TENANT!r}, also in {state_dir / 'dev-api-key'}):")
@@ -216,9 +280,16 @@ def up(workers: int, api_port: int, s3_port: int, redis_url: str, state_dir: Pat
     print(f"logs in {group.logs}; stop with `make down`")
 
 
-def down(state_dir: Path = STATE_DIR) -> None:
-    stopped = ProcessGroup(state_dir).stop()
-    print(f"stopped {', '.join(stopped)}" if stopped else "nothing was running")
+def down(state_dir: Path = STATE_DIR, timeout_s: float = 15.0) -> None:
+    """Stop what ``up`` started; print each service with its processes, and which of them needed SIGKILL."""
+    stopped = ProcessGroup(state_dir).stop(timeout_s)
+    if not stopped:
+        print("nothing was running")
+        return
+    print(f"stopped {', '.join(map(str, stopped))}")
+    for service in stopped:
+        if service.killed:
+            print(f"  {service.name}: SIGKILL after {timeout_s:g} s for pid(s) {_pid_list(service.killed)}")
 
 
 def main(argv: list[str] | None = None) -> None:
