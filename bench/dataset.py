@@ -9,6 +9,9 @@ decoded from MP4) with just the arrays from Parquet, in the same run. Last line:
 
 from __future__ import annotations
 
+import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything imports mujoco
+
+# isort: split
 import argparse
 import json
 import shutil

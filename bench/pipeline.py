@@ -27,6 +27,9 @@ cores), ``service_overhead_ratio`` = mean in-process / 1-worker rate (target ≤
 
 from __future__ import annotations
 
+import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything imports mujoco
+
+# isort: split
 import argparse
 import asyncio
 import functools

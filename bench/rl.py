@@ -12,6 +12,9 @@ evaluated (best) checkpoint. Writes a learning-curve PNG (training) and prints, 
 
 from __future__ import annotations
 
+import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything imports mujoco
+
+# isort: split
 import argparse
 import collections
 import json

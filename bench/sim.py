@@ -9,6 +9,9 @@ peer (Gymnasium-Robotics HandManipulateBlock), which needs mujoco 3.3.7 and runs
 
 from __future__ import annotations
 
+import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything imports mujoco
+
+# isort: split
 import argparse
 import json
 import statistics

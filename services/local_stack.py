@@ -46,8 +46,9 @@ def settings_env(settings: Settings) -> dict[str, str]:
 
 
 def sim_env() -> dict[str, str]:
-    """What simulating children need: headless rendering and the offline robot models."""
-    env = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    """What simulating children need: the robot models from a local copy, where one exists (the loader
+    downloads them otherwise). Their entry points choose headless rendering themselves."""
+    env: dict[str, str] = {}
     menagerie = os.environ.get("MENAGERIE_ROOT") or str(REPO_ROOT.parent / "shared" / "menagerie")
     if Path(menagerie).is_dir():
         env["MENAGERIE_ROOT"] = menagerie

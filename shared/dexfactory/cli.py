@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything imports mujoco
+
+# isort: split
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Literal
