@@ -3,8 +3,11 @@ SHELL := /bin/bash
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# The robot models from the team's local copy where there is one (offline machines; a folder docker created
+# for its mount is empty); elsewhere the Menagerie loader downloads them.
+ifneq ($(wildcard $(abspath ../shared/menagerie)/*),)
 export MENAGERIE_ROOT ?= $(abspath ../shared/menagerie)
-export MUJOCO_GL ?= egl
+endif
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
 .PHONY: demo test lint pictures bench-sim clean

@@ -10,4 +10,7 @@ COPY sdk sdk
 COPY checkpoints checkpoints
 RUN pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
     && pip install --no-cache-dir -e .
-ENV MUJOCO_GL=egl MENAGERIE_ROOT=/menagerie
+ENV MUJOCO_GL=egl
+# The robot models from the copy compose mounts at /menagerie when it holds them (docker creates an empty folder
+# for a missing one); otherwise the Menagerie loader downloads them.
+ENTRYPOINT ["sh", "-c", "if [ -n \"$(ls -A /menagerie 2>/dev/null)\" ]; then export MENAGERIE_ROOT=/menagerie; fi; exec \"$@\"", "sh"]
