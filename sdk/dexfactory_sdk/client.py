@@ -19,6 +19,17 @@ JSON = dict[str, Any]
 TERMINAL = {"succeeded", "failed", "cancelled"}
 
 
+def _umask() -> int:
+    """The process's umask, read once at import: ``os.umask`` reads it only by setting it (0077 in between)."""
+    umask = os.umask(0o077)
+    os.umask(umask)
+    return umask
+
+
+#: The mode of downloaded files: what ``open`` would give a new file (the temporary files are 0600).
+FILE_MODE = 0o666 & ~_umask()
+
+
 class Client:
     """:param base_url: the API, e.g. ``http://127.0.0.1:8000``.
     :param api_key: a Bearer API key (``make up`` writes a development key to ``.dexfactory/dev-api-key``).
@@ -115,6 +126,7 @@ class Client:
             fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
             part = Path(name)
             try:
+                os.fchmod(fd, FILE_MODE)
                 with (
                     os.fdopen(fd, "wb") as out,
                     httpx.stream("GET", file["url"], timeout=self._http.timeout) as response,

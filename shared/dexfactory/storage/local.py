@@ -1,5 +1,6 @@
 """Local-folder backend: keys are files under a root folder. Writes go to a temporary file in the same
-folder, are fsynced and renamed into place, so a crash never leaves a partial object under its key."""
+folder, are fsynced and renamed into place, so a crash never leaves a partial object under its key. Files
+get the mode a newly created file gets (0666 less the umask), so teammates on a shared disk can read them."""
 
 from __future__ import annotations
 
@@ -13,6 +14,19 @@ from pathlib import Path
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, check_key
 
 _TMP_PREFIX = ".tmp-"
+
+
+def _umask() -> int:
+    """The process's umask. ``os.umask`` reads it only by setting it, so this sets it back at once (0077 in
+    between: a file another thread creates meanwhile is private rather than world-writable); called once, at
+    import, rather than around each write."""
+    umask = os.umask(0o077)
+    os.umask(umask)
+    return umask
+
+
+#: The mode of the files this backend writes: what ``open`` would give a new file (temporary files are 0600).
+FILE_MODE = 0o666 & ~_umask()
 
 
 class LocalStore(ObjectStore):
@@ -29,6 +43,7 @@ class LocalStore(ObjectStore):
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, dir=target.parent)
         try:
+            os.fchmod(fd, FILE_MODE)
             with os.fdopen(fd, "wb") as f:
                 write(f)  # type: ignore[operator]
                 f.flush()
@@ -61,11 +76,14 @@ class LocalStore(ObjectStore):
             raise ObjectNotFoundError(f"no object {key!r} in {self.uri}") from None
 
     def get_file(self, key: str, path: Path) -> Path:
+        """Copy the object to ``path`` with ``FILE_MODE``, also where ``path`` was already there (a temporary
+        file, say), as S3's download leaves it."""
         source = self.path(key)
         if not source.is_file():
             raise ObjectNotFoundError(f"no object {key!r} in {self.uri}")
         path.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(source, path)
+        path.chmod(FILE_MODE)
         return path
 
     def exists(self, key: str) -> bool:
