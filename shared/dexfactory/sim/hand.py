@@ -12,65 +12,34 @@ The hand's own wrist joints (WRJ1, WRJ2) are held at zero; the floating wrist in
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
 
 import mujoco
-import numpy as np
 
-HandVariant = Literal["shadow_hand", "shadow_lite"]
-HAND_VARIANTS: tuple[HandVariant, ...] = ("shadow_hand", "shadow_lite")
+from dexfactory.skill.hand_info import (
+    GRASP_SITE_IN_MODEL_M,
+    HAND_INFO,
+    HAND_VARIANTS,
+    LITTLE_FINGER_ACTUATORS,
+    WRIST_IN_MODEL_M,
+    HandInfo,
+    HandVariant,
+)
 
-#: Grasp site position in the hand model's root frame with all joints at zero, metres. The scene attaches
-#: the hand so that this frame's axes are the wrist frame: x = finger direction, z = palm normal (out of
-#: the palm), y = z × x (toward the little finger; the thumb is at −y).
-WRIST_IN_MODEL_M = np.array([0.213, 0.0, 0.01])
-GRASP_SITE_IN_MODEL_M = np.array([0.337, 0.0, 0.045])
-
-
-@dataclass(frozen=True)
-class HandInfo:
-    """Names in a hand variant that the skill, observations and rewards refer to."""
-
-    variant: HandVariant
-    fingertips: tuple[str, ...]  # distal bodies, thumb last
-    finger_actuators: tuple[str, ...]  # every actuator except the two wrist ones, model order
-    wrist_actuators: tuple[str, ...]
-    #: One torque per finger, as the seed recorded (FF3/MF3/RF3/TH2, plus LF3 on the full hand).
-    torque_joints: tuple[str, ...]
-
-    @property
-    def n_fingers(self) -> int:
-        return len(self.fingertips)
-
-
-_FULL_FINGER_ACTUATORS = (
-    "rh_A_THJ5", "rh_A_THJ4", "rh_A_THJ3", "rh_A_THJ2", "rh_A_THJ1",
-    "rh_A_FFJ4", "rh_A_FFJ3", "rh_A_FFJ0",
-    "rh_A_MFJ4", "rh_A_MFJ3", "rh_A_MFJ0",
-    "rh_A_RFJ4", "rh_A_RFJ3", "rh_A_RFJ0",
-    "rh_A_LFJ5", "rh_A_LFJ4", "rh_A_LFJ3", "rh_A_LFJ0",
-)  # fmt: skip
-_LITTLE_FINGER_ACTUATORS = ("rh_A_LFJ5", "rh_A_LFJ4", "rh_A_LFJ3", "rh_A_LFJ0")
-
-HAND_INFO: dict[HandVariant, HandInfo] = {
-    "shadow_hand": HandInfo(
-        variant="shadow_hand",
-        fingertips=("rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_lfdistal", "rh_thdistal"),
-        finger_actuators=_FULL_FINGER_ACTUATORS,
-        wrist_actuators=("rh_A_WRJ2", "rh_A_WRJ1"),
-        torque_joints=("rh_FFJ3", "rh_MFJ3", "rh_RFJ3", "rh_LFJ3", "rh_THJ2"),
-    ),
-    "shadow_lite": HandInfo(
-        variant="shadow_lite",
-        fingertips=("rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_thdistal"),
-        finger_actuators=tuple(a for a in _FULL_FINGER_ACTUATORS if a not in _LITTLE_FINGER_ACTUATORS),
-        wrist_actuators=("rh_A_WRJ2", "rh_A_WRJ1"),
-        torque_joints=("rh_FFJ3", "rh_MFJ3", "rh_RFJ3", "rh_THJ2"),
-    ),
-}
+#: The hand's names and frames live with the skill that plans with them; this module re-exports them.
+__all__ = [
+    "GRASP_SITE_IN_MODEL_M",
+    "HAND_INFO",
+    "HAND_VARIANTS",
+    "WRIST_IN_MODEL_M",
+    "HandInfo",
+    "HandLoadError",
+    "HandVariant",
+    "hand_spec",
+    "use_visual_lod",
+    "visual_lod_mesh",
+]
 
 
 class HandLoadError(RuntimeError):
@@ -96,7 +65,7 @@ def hand_spec(variant: HandVariant) -> mujoco.MjSpec:
 
 
 def _remove_little_finger(spec: mujoco.MjSpec) -> None:
-    for name in _LITTLE_FINGER_ACTUATORS:
+    for name in LITTLE_FINGER_ACTUATORS:
         spec.delete(spec.actuator(name))
     spec.delete(spec.tendon("rh_LFJ0"))
     spec.delete(spec.body("rh_lfmetacarpal"))

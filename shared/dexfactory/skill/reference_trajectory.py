@@ -6,7 +6,7 @@ interpolates from the pre-grasp pose x0 — set by the skill parameters z — to
 from the object's geometry — over the approach phase (R by slerp, p and q linearly), then closes the
 fingers, lifts, and holds.
 
-The grasp pose follows what worked for this hand on superquadrics (see ``NOTES.md`` of the team): the
+The grasp pose follows what worked for this hand on superquadrics in the team's trials: the
 palm's normal along the approach, the object's long horizontal axis across the palm (so fingers and thumb
 close over its short side), the object offset toward the wrist and toward the thumb, the palm pressed
 slightly into the object's top, and the thumb pre-rotated under the palm before contact.
@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from dexfactory.config import SkillTiming
 from dexfactory.geometry.transforms import slerp_matrix
-from dexfactory.sim.hand import GRASP_SITE_IN_MODEL_M, WRIST_IN_MODEL_M, HandInfo
+from dexfactory.skill.hand_info import GRASP_SITE_IN_MODEL_M, WRIST_IN_MODEL_M, HandInfo
 from dexfactory.skill.params import SkillParams
 
 FloatArray = NDArray[np.float64]
