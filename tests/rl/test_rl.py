@@ -10,8 +10,11 @@ from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets.shard import run_shard
 from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy, policy_record_key
 from dexfactory.rl.env import GraspResidualEnv
-from dexfactory.rl.reward import RewardWeights, r_dist, r_force, r_pick
-from dexfactory.rl.spec import PPOParams, TrainingSpec
+from dexfactory.rl.evaluation import sim_config
+from dexfactory.rl.reward import r_dist, r_force, r_pick, r_success
+from dexfactory.rl.spec import PPOParams, RewardWeights, TrainingSpec
+from dexfactory.sim.rollout import rollout
+from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.storage import LocalStore
 from gymnasium.utils.env_checker import check_env
 from redis import Redis
@@ -62,6 +65,31 @@ def test_reward_terms() -> None:
     forces[:2, 2] = 2.0  # two fingertips pressing 2 N
     forces[2, 2] = 500.0  # one crushing: outside the stable band
     assert r_force(forces, w) == pytest.approx(w.force * 2 / 5)
+    assert r_success(True, w) == w.success and r_success(False, w) == 0.0
+
+
+def test_reward_weights_default_to_the_spec_and_validate() -> None:
+    assert TrainingSpec().reward == RewardWeights()
+    assert RewardWeights().model_dump() == {
+        "dist": 2.0, "force": 0.2, "force_band_n": (0.2, 20.0), "pick": 1.0, "pick_height_m": 0.03, "success": 5.0,
+    }  # fmt: skip
+    with pytest.raises(ValueError, match="force_band_n"):
+        RewardWeights(force_band_n=(5.0, 1.0))
+    spec = TrainingSpec(reward=RewardWeights(pick=0.5))
+    assert TrainingSpec.model_validate(spec.model_dump(mode="json")).reward.pick == 0.5
+
+
+def test_the_env_pays_the_weights_of_its_training_spec() -> None:
+    """Only the success bonus weighted: the episode's return is that bonus exactly when the filter accepts."""
+    only_success = RewardWeights(dist=0.0, force=0.0, pick=0.0, success=7.0)
+    env = GraspResidualEnv(TrainingSpec(reward=only_success))
+    env.reset(seed=1)
+    rewards, done, info = [], False, {}
+    while not done:
+        _, reward, done, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        rewards.append(reward)
+    assert rewards[:-1] == [0.0] * (len(rewards) - 1)
+    assert rewards[-1] == (7.0 if info["is_success"] else 0.0)
 
 
 def test_reward_follows_the_episode() -> None:
@@ -78,6 +106,33 @@ def test_reward_follows_the_episode() -> None:
     for t, lift in zip(terms[:-1], lifts[:-1], strict=True):
         assert (t["r_pick"] > 0) == (lift >= RewardWeights().pick_height_m)
     assert info["is_success"] == (terms[-1]["r_pick"] >= RewardWeights().success)
+
+
+@pytest.mark.parametrize(
+    ("shape", "skill", "episode_seed"),
+    [
+        ((0.03, 0.03, 0.06, 0.2, 0.2), (90.0, 0.0), 0),
+        ((0.0317, 0.0345, 0.0504, 1.039, 1.382), (71.13, -7.47), 1049283240),  # the reference skill fails it
+    ],
+)
+def test_env_and_rollout_share_the_task_measurement(
+    shape: tuple[float, ...], skill: tuple[float, float], episode_seed: int
+) -> None:
+    """A zero residual in the env is the reference rollout: same lift per step, same verdict."""
+    from dexfactory.geometry.superquadric import ShapeParams
+    from dexfactory.skill.params import SkillParams
+
+    phi, z = ShapeParams(*shape), SkillParams(*skill)
+    env = GraspResidualEnv()
+    env.reset(seed=0, options={"shape": phi, "skill": z, "episode_seed": episode_seed})
+    lifts, done, info = [], False, {}
+    while not done:
+        _, _, done, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        lifts.append(info["lift_m"])
+    episode = rollout(GraspSimulation(sim_config(env.training)), phi, z, episode_seed)
+    assert info["is_success"] == episode.success
+    assert info["verdict"] == episode.verdict
+    np.testing.assert_allclose(lifts, episode.lift_m, atol=1e-9)
 
 
 def test_same_seed_same_rollout() -> None:

@@ -2,13 +2,14 @@ import numpy as np
 import pytest
 from dexfactory.config import RandomizationConfig, RenderConfig, SimConfig
 from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.sim.grasp_task import GraspObservation, GraspTask
 from dexfactory.sim.hand import HAND_INFO
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.rollout import rollout
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.grasp_skill import GraspSkill, ResidualBounds, apply_residual
 from dexfactory.skill.params import SkillParams
-from dexfactory.skill.reference_trajectory import DEFAULT_PLAN, HandPose, ReferenceTrajectory, finger_targets
+from dexfactory.skill.reference_trajectory import DEFAULT_PLAN, HandPose, finger_targets
 
 BOX = ShapeParams(0.03, 0.03, 0.06, 0.2, 0.2)  # a 6 x 6 x 12 cm box with rounded edges
 TOP_DOWN = SkillParams(elevation_deg=90.0, azimuth_deg=0.0)
@@ -23,22 +24,21 @@ def test_reference_skill_lifts_a_standard_box() -> None:
     assert ep.contacts[-1].sum() >= 3  # held by several fingertips at the end
 
 
-class _ReleaseAfterLift(GraspSkill):
-    """The reference skill, but the fingers open again once the object is up."""
-
-    def command(self, trajectory: ReferenceTrajectory, t: int, privileged_state: object) -> tuple[HandPose, np.ndarray]:
-        pose, residual = super().command(trajectory, t, None)
-        if trajectory.phase(t) == "hold":
-            pose = HandPose(R=pose.R, p=pose.p, q=trajectory.x0.q)
-        return pose, residual
-
-
 def test_released_object_is_rejected_by_the_success_filter() -> None:
-    sim = GraspSimulation(SimConfig(randomization=RandomizationConfig.off()))
-    ep = rollout(sim, BOX, TOP_DOWN, seed=0, grasp_skill=_ReleaseAfterLift())
-    assert ep.lift_m.max() > 0.05  # it was lifted ...
-    assert not ep.success  # ... but not held
-    assert ep.verdict.reason in {"dropped after lifting"} or ep.verdict.reason.startswith("held only")
+    task = GraspTask(GraspSimulation(SimConfig(randomization=RandomizationConfig.off())))
+    task.reset(BOX, TOP_DOWN, seed=0)
+
+    def release_after_lift(observation: GraspObservation) -> HandPose:
+        """The reference skill, but the fingers open again once the object is up."""
+        pose = task.command()
+        if task.trajectory.phase(task.t) == "hold":
+            pose = HandPose(R=pose.R, p=pose.p, q=task.trajectory.x0.q)
+        return pose
+
+    verdict = task.run(release_after_lift)
+    assert task.lift_m.max() > 0.05  # it was lifted ...
+    assert not verdict.success  # ... but not held
+    assert verdict.reason in {"dropped after lifting"} or verdict.reason.startswith("held only")
 
 
 def test_identical_seeds_give_identical_arrays() -> None:
@@ -108,7 +108,7 @@ def test_residual_is_bounded_and_checked() -> None:
     np.testing.assert_allclose(moved.p, [0.02, 0.02, 0.02])
     np.testing.assert_allclose(moved.q - q, 0.3)
     sim = GraspSimulation(SimConfig(randomization=RandomizationConfig.off()))
-    with pytest.raises(ValueError, match="returned 3 values, the skill needs 24"):
+    with pytest.raises(ValueError, match="the residual has 3 values, the skill needs 24"):
         rollout(sim, BOX, TOP_DOWN, seed=0, grasp_skill=GraspSkill(_Constant(np.zeros(3))))
     ep = rollout(sim, BOX, TOP_DOWN, seed=0, grasp_skill=GraspSkill(_Constant(np.full(24, 0.5))))
     np.testing.assert_allclose(ep.residual, 0.5)

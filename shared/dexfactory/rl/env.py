@@ -1,10 +1,11 @@
-"""A Gymnasium environment over the grasp skill: the agent outputs the residual Δ on top of ξ_t.
+"""A Gymnasium environment over the grasp task: the agent outputs the residual Δ on top of ξ_t.
 
 Each reset samples z ~ p(z) and φ ~ p(φ), or replays a recently failed pair (``TrainingSpec.replay``), builds
 the scene (compiled models are cached: a reset is milliseconds) and plans the reference trajectory. The
 observation is the privileged state; the action is the normalised residual in [−1, 1]^k, scaled by the bounds
 into wrist position (m), wrist rotation (rad) and finger target (rad) displacements. An episode is the
-reference skill's length (43 steps at 10 Hz).
+reference skill's length (43 steps at 10 Hz). The reward is ``dexfactory.rl.reward`` of the task's
+measurement after each step, weighted by ``TrainingSpec.reward``.
 """
 
 from __future__ import annotations
@@ -17,12 +18,11 @@ from numpy.typing import NDArray
 
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.rl.evaluation import sim_config
-from dexfactory.rl.reward import RewardWeights, r_dist, r_force, r_pick
+from dexfactory.rl.reward import reward_terms
 from dexfactory.rl.spec import TrainingSpec
-from dexfactory.sim.observation import policy_input, privileged_state
-from dexfactory.sim.simulation import ContactReading, GraspSimulation
-from dexfactory.sim.success_filter import success_filter
-from dexfactory.skill.grasp_skill import apply_residual
+from dexfactory.sim.grasp_task import GraspTask
+from dexfactory.sim.observation import policy_input
+from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.params import SkillParams
 
 
@@ -31,19 +31,15 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     metadata = {"render_modes": []}  # noqa: RUF012 - gymnasium's class attribute
 
-    def __init__(self, spec: TrainingSpec | None = None, weights: RewardWeights | None = None) -> None:
+    def __init__(self, spec: TrainingSpec | None = None) -> None:
         self.training = spec or TrainingSpec()
-        self.weights = weights or RewardWeights()
-        config = sim_config(self.training)
-        self.sim = GraspSimulation(config)
+        self.task = GraspTask(GraspSimulation(sim_config(self.training)), self.training.bounds)
         # One reset to learn the sizes of this hand variant's observation and action.
-        self.sim.reset(ShapeParams(0.03, 0.03, 0.06, 1.0, 1.0), SkillParams(), np.random.default_rng(0))
-        obs = self._observe(self.sim.contacts())
-        n_action = self.training.bounds.action_size(len(self.sim.scene.index.finger_actuators))  # type: ignore[union-attr]
+        self.task.reset(ShapeParams(0.03, 0.03, 0.06, 1.0, 1.0), SkillParams(), 0)
+        obs = self._observe()
+        n_action = self.training.bounds.action_size(self.task.trajectory.xg.q.shape[0])
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=obs.shape, dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_action,), dtype=np.float32)
-        self._lift: list[float] = []
-        self._in_palm: list[NDArray[np.float64]] = []
         self._hard: list[tuple[ShapeParams, SkillParams]] = []  # failed cases to replay, oldest first
         self._case: tuple[ShapeParams, SkillParams] | None = None
         self._replayed = False
@@ -63,46 +59,29 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             shape = options.get("shape") or self.training.object_distribution.sample(rng, 1)[0]
             skill = options.get("skill") or self.training.skill_distribution.sample(rng, 1)[0]
         episode_seed = int(options.get("episode_seed", rng.integers(0, 2**31 - 1)))
-        self.sim.reset(shape, skill, np.random.default_rng(episode_seed))
-        self._lift, self._in_palm = [], []
+        self.task.reset(shape, skill, episode_seed)
         self._case = (shape, skill)
         info = {"shape": shape, "skill": skill, "episode_seed": episode_seed, "replayed": self._replayed}
-        return self._observe(self.sim.contacts()), info
+        return self._observe(), info
 
     def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
-        sim = self.sim
-        assert sim.trajectory is not None
-        command = apply_residual(sim.trajectory(sim.t), np.asarray(action, dtype=np.float64), self.training.bounds)
-        sim.step(command)
-        contacts = sim.contacts()
-        lift = sim.object_lift_m
-        R_h, p_h = sim.wrist_pose
-        self._lift.append(lift)
-        self._in_palm.append(R_h.T @ (sim.object_pose[1] - p_h))
-        terms = {
-            "r_dist": r_dist(sim.fingertip_positions(), sim.contact_points_world(), self.weights),
-            "r_force": r_force(contacts.force, self.weights),
-            "r_pick": r_pick(lift, self.weights),
-        }
-        terminated = sim.done
-        info: dict[str, Any] = {"reward_terms": terms, "lift_m": lift}
-        if terminated:
-            verdict = success_filter(
-                np.asarray(self._lift),
-                np.asarray(self._in_palm),
-                self.training.timing.control_hz,
-                self.training.success,
-            )
-            terms["r_pick"] += self.weights.success * verdict.success
+        task = self.task
+        measurement = task.step(task.command(np.asarray(action, dtype=np.float64)))
+        terminated = task.done
+        verdict = task.verdict() if terminated else None
+        terms = reward_terms(measurement, None if verdict is None else verdict.success, self.training.reward)
+        info: dict[str, Any] = {"reward_terms": terms, "lift_m": measurement.lift_m}
+        if verdict is not None:
             info["is_success"] = verdict.success
             info["replayed"] = self._replayed
             self._remember(verdict.success)
             info["verdict"] = verdict
-        return self._observe(contacts), float(sum(terms.values())), terminated, False, info
+        return self._observe(), float(sum(terms.values())), terminated, False, info
 
-    def _observe(self, contacts: ContactReading) -> NDArray[np.float32]:
-        assert self.sim.shape is not None
-        return policy_input(privileged_state(self.sim, contacts), self.sim.shape, self.training.shape_in_observation)
+    def _observe(self) -> NDArray[np.float32]:
+        sim = self.task.sim
+        assert sim.shape is not None
+        return policy_input(self.task.observe().privileged, sim.shape, self.training.shape_in_observation)
 
     @property
     def hard_cases(self) -> int:

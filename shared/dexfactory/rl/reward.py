@@ -1,33 +1,18 @@
 """The residual policy's reward r = r_dist + r_force + r_pick (DESIGN.md), each term separately testable.
 
-Distances in metres, forces in newtons, heights in metres above the object's resting height.
+Distances in metres, forces in newtons, heights in metres above the object's resting height. The weights
+are ``TrainingSpec.reward``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import NDArray
 
+from dexfactory.rl.spec import RewardWeights
+from dexfactory.sim.grasp_task import GraspMeasurement
+
 FloatArray = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class RewardWeights:
-    """:param dist: weight of the mean fingertip-to-contact-point distance (per metre).
-    :param force: reward for each fingertip whose contact force is in the stable band, averaged.
-    :param force_band_n: the stable band of fingertip force magnitudes.
-    :param pick: per-step bonus while the object is above ``pick_height_m``.
-    :param success: bonus on the last step when the success filter accepts the episode.
-    """
-
-    dist: float = 2.0
-    force: float = 0.2
-    force_band_n: tuple[float, float] = (0.2, 20.0)
-    pick: float = 1.0
-    pick_height_m: float = 0.03
-    success: float = 5.0
 
 
 def r_dist(fingertips: FloatArray, contact_points: FloatArray, w: RewardWeights) -> float:
@@ -45,3 +30,25 @@ def r_force(forces: FloatArray, w: RewardWeights) -> float:
 def r_pick(lift_m: float, w: RewardWeights) -> float:
     """w while the object is above the pick height, else 0."""
     return w.pick if lift_m >= w.pick_height_m else 0.0
+
+
+def r_success(success: bool, w: RewardWeights) -> float:
+    """The bonus when the success filter accepts the episode (paid on its last step), else 0."""
+    return w.success * success
+
+
+def reward_terms(m: GraspMeasurement, success: bool | None, w: RewardWeights) -> dict[str, float]:
+    """The reward's terms after one control step; r is their sum.
+
+    :param m: the task's measurement after the step.
+    :param success: the success filter's verdict on the last step of an episode, None before it. Its bonus
+        is part of r_pick: the pick reward for an object that stays up.
+    """
+    pick = r_pick(m.lift_m, w)
+    if success is not None:
+        pick += r_success(success, w)
+    return {
+        "r_dist": r_dist(m.fingertips_m, m.contact_points_m, w),
+        "r_force": r_force(m.contact_force_n, w),
+        "r_pick": pick,
+    }

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dexfactory.config import RandomizationConfig, SceneConfig, SkillTiming, SuccessConfig
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
@@ -14,8 +14,8 @@ MAX_TIMESTEPS = 50_000_000
 
 
 class PPOParams(BaseModel):
-    """PPO hyperparameters (Schulman et al. 2017; stable-baselines3 names). Defaults follow NOTES.md's first
-    measurement: [256, 256] MLP, 2048 steps per update (``n_steps`` is per environment: 1024 × 2 envs),
+    """PPO hyperparameters (Schulman et al. 2017; stable-baselines3 names). Defaults are the team's first
+    measured recipe: [256, 256] MLP, 2048 steps per update (``n_steps`` is per environment: 1024 × 2 envs),
     batch 256, lr 3e-4 (constant unless ``lr_schedule`` says otherwise), and a small initial action noise
     (std e^-1.6 ≈ 0.2 of the bounds)."""
 
@@ -48,6 +48,34 @@ class HardEpisodeReplay(BaseModel):
     buffer_size: int = Field(256, ge=1, le=100_000)
 
 
+class RewardWeights(BaseModel):
+    """Weights of the reward r = r_dist + r_force + r_pick (``dexfactory.rl.reward``).
+
+    :param dist: weight of the mean fingertip-to-contact-point distance (per metre).
+    :param force: reward for each fingertip whose contact force is in the stable band, averaged.
+    :param force_band_n: the stable band of fingertip force magnitudes, newtons (low, high).
+    :param pick: per-step bonus while the object is above ``pick_height_m``.
+    :param pick_height_m: object height above its resting height that earns ``pick``, metres.
+    :param success: bonus on the last step when the success filter accepts the episode.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    dist: float = Field(2.0, ge=0.0, le=100.0)
+    force: float = Field(0.2, ge=0.0, le=100.0)
+    force_band_n: tuple[float, float] = (0.2, 20.0)
+    pick: float = Field(1.0, ge=0.0, le=100.0)
+    pick_height_m: float = Field(0.03, ge=0.0, le=1.0)
+    success: float = Field(5.0, ge=0.0, le=1000.0)
+
+    @model_validator(mode="after")
+    def _ordered_band(self) -> RewardWeights:
+        low, high = self.force_band_n
+        if not 0.0 <= low <= high <= 1000.0:
+            raise ValueError(f"force_band_n must be 0 <= low <= high <= 1000 newtons, got {self.force_band_n}")
+        return self
+
+
 class TrainingSpec(BaseModel):
     """Train a residual policy π_θ with PPO on privileged state over the reference grasp skill."""
 
@@ -71,6 +99,7 @@ class TrainingSpec(BaseModel):
     eval_shapes: int = Field(50, ge=1, le=10_000)
     eval_seed: int = Field(12345, ge=0)
     replay: HardEpisodeReplay = HardEpisodeReplay()
+    reward: RewardWeights = RewardWeights()
     shape_in_observation: bool = Field(
         False, description="the policy also observes the object's shape φ (privileged: the simulator knows it)"
     )

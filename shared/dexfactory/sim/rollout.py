@@ -1,4 +1,4 @@
-"""Rollout: run the grasp skill for one episode and record what a dataset needs.
+"""Rollout: the grasp task driven by the grasp skill for one episode, recording what a dataset needs.
 
 Per control step t the recorder stores the observation before acting — camera frames, proprioception,
 binarized fingertip contacts, the privileged state — then the observable action â_t: the wrist
@@ -14,14 +14,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dexfactory.geometry.superquadric import ShapeParams
-from dexfactory.geometry.transforms import quat_from_matrix, rotvec_from_matrix
-from dexfactory.sim.observation import policy_input, privileged_state, proprioception
+from dexfactory.geometry.transforms import quat_from_matrix
+from dexfactory.sim.grasp_task import GraspObservation, GraspTask
+from dexfactory.sim.observation import policy_input
 from dexfactory.sim.randomization import RandomizationDraw
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.simulation import GraspSimulation
-from dexfactory.sim.success_filter import SuccessVerdict, success_filter
+from dexfactory.sim.success_filter import SuccessVerdict
 from dexfactory.skill.grasp_skill import GraspSkill
 from dexfactory.skill.params import SkillParams
+from dexfactory.skill.reference_trajectory import HandPose
 
 
 @dataclass
@@ -60,55 +62,46 @@ def rollout(
     grasp_skill: GraspSkill | None = None,
     renderer: FrameRenderer | None = None,
 ) -> Episode:
-    """Run one episode. The seed fixes the randomization draw, so the same inputs give the same arrays.
+    """Run one episode of the grasp task under the grasp skill (ξ_t plus its residual policy, if any).
 
-    Frames are rendered only when ``renderer`` is given and ``sim.config.render.enabled``.
+    The seed fixes the randomization draw, so the same inputs give the same arrays. Frames are rendered
+    only when ``renderer`` is given and ``sim.config.render.enabled``.
     """
     grasp_skill = grasp_skill or GraspSkill()
-    trajectory = sim.reset(shape, skill, np.random.default_rng(seed))
-    assert sim.scene is not None and sim.data is not None and sim.draw is not None
+    task = GraspTask(sim, grasp_skill.bounds, renderer)
+    task.reset(shape, skill, seed)
+    assert sim.draw is not None
     R0, p0 = sim.object_pose
     object_start_pose = np.concatenate([p0, quat_from_matrix(R0)])
-    cameras = sim.config.render.cameras if (renderer is not None and sim.config.render.enabled) else ()
-    T = len(trajectory)
-    frames = {c: np.zeros((T, renderer.height, renderer.width, 3), np.uint8) for c in cameras} if renderer else {}
-    states, contacts, actions, privs, residuals, lifts, in_palm = [], [], [], [], [], [], []
-    for t in range(T):
-        reading = sim.contacts()
-        priv = privileged_state(sim, reading)
-        R_meas, p_meas = sim.wrist_pose
-        states.append(proprioception(sim))
-        contacts.append(reading.touching.astype(np.float32))
-        privs.append(priv)
-        for cam in cameras:
-            assert renderer is not None
-            frames[cam][t] = renderer.render(sim.scene.model, sim.data, sim.scene.index.cameras[cam])
-        policy_in = policy_input(priv, shape, grasp_skill.observes_shape) if grasp_skill.policy else None
-        command, residual = grasp_skill.command(trajectory, t, policy_in)
-        actions.append(np.concatenate([
-            command.p - p_meas, rotvec_from_matrix(command.R @ R_meas.T), sim.clip_finger_targets(command.q),
-        ]).astype(np.float32))  # fmt: skip
-        residuals.append(residual.astype(np.float32))
-        sim.step(command)
-        R_h, p_h = sim.wrist_pose
-        lifts.append(sim.object_lift_m)
-        in_palm.append(R_h.T @ (sim.object_pose[1] - p_h))
-    lift_arr, palm_arr = np.asarray(lifts), np.asarray(in_palm)
-    hz = sim.config.timing.control_hz
-    verdict = success_filter(lift_arr, palm_arr, hz, sim.config.success)
+    observations: list[GraspObservation] = []
+    actions: list[NDArray[np.float32]] = []
+    residuals: list[NDArray[np.float32]] = []
+
+    def control(observation: GraspObservation) -> HandPose:
+        with_shape = grasp_skill.observes_shape
+        policy_in = policy_input(observation.privileged, shape, with_shape) if grasp_skill.policy else None
+        residual = grasp_skill.residual(policy_in)
+        command = task.command(residual)
+        observations.append(observation)
+        actions.append(task.observable_action(command, observation))
+        n_action = grasp_skill.bounds.action_size(command.q.shape[0])
+        residuals.append((np.zeros(n_action) if residual is None else residual).astype(np.float32))
+        return command
+
+    verdict = task.run(control)
     return Episode(
         shape=shape,
         skill=skill,
         seed=seed,
         draw=sim.draw,
         verdict=verdict,
-        state=np.stack(states),
-        contacts=np.stack(contacts),
+        state=np.stack([o.proprioception for o in observations]),
+        contacts=np.stack([o.contacts for o in observations]),
         action=np.stack(actions),
-        privileged=np.stack(privs),
+        privileged=np.stack([o.privileged for o in observations]),
         residual=np.stack(residuals),
-        lift_m=lift_arr,
-        object_in_palm_m=palm_arr,
+        lift_m=task.lift_m,
+        object_in_palm_m=task.object_in_palm_m,
         object_start_pose=object_start_pose,
-        frames=frames,
+        frames={cam: np.stack([o.frames[cam] for o in observations]) for cam in task.cameras},
     )

@@ -1,8 +1,8 @@
 """One grasp episode's physics: reset to a shape, skill parameters and seed; step at the control rate.
 
-``GraspSimulation`` is the piece every consumer shares: the rollout recorder (datasets), the Gymnasium
-environment (residual RL) and the benchmarks. It owns no policy: ``step`` takes the commanded hand pose
-(ξ_t plus whatever residual the caller added).
+``GraspSimulation`` is the physics under ``GraspTask`` (``dexfactory.sim.grasp_task``), which the rollout
+recorder (datasets), the Gymnasium environment (residual RL) and closed-loop evaluation drive. It owns no
+policy: ``step`` takes the commanded hand pose (ξ_t plus whatever residual the caller added).
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.geometry.transforms import matrix_from_rotvec
-from dexfactory.skill.reference_trajectory import HandPose, ReferenceTrajectory
+from dexfactory.skill.reference_trajectory import HandPose
 
 FloatArray = NDArray[np.float64]
 
@@ -54,7 +54,7 @@ def apply_residual(reference: HandPose, action: FloatArray, bounds: ResidualBoun
 
 
 class GraspSkill:
-    """f_grasp: the reference trajectory plus an optional residual policy."""
+    """f_grasp: the reference trajectory plus an optional residual policy (``GraspTask.command`` adds them)."""
 
     def __init__(self, policy: ResidualPolicy | None = None, bounds: ResidualBounds | None = None) -> None:
         self.policy = policy
@@ -62,16 +62,9 @@ class GraspSkill:
         # A policy trained with the shape in its observation says so (``SB3ResidualPolicy.observes_shape``).
         self.observes_shape = bool(getattr(policy, "observes_shape", False))
 
-    def command(
-        self, trajectory: ReferenceTrajectory, t: int, privileged_state: NDArray[np.float32] | None
-    ) -> tuple[HandPose, FloatArray]:
-        """The hand pose to command at step t and the normalised residual used (zeros without a policy)."""
-        reference = trajectory(t)
-        n = self.bounds.action_size(reference.q.shape[0])
-        if self.policy is None or privileged_state is None:
-            return reference, np.zeros(n)
-        action = np.asarray(self.policy.residual(privileged_state), dtype=np.float64).reshape(-1)
-        if action.shape != (n,):
-            raise ValueError(f"residual policy returned {action.shape[0]} values, the skill needs {n}")
-        action = np.clip(action, -1.0, 1.0)  # what is applied, so what is recorded
-        return apply_residual(reference, action, self.bounds), action
+    def residual(self, policy_input: NDArray[np.float32] | None) -> FloatArray | None:
+        """π_θ(s_t) as applied, clipped to [−1, 1]^k; None without a policy (the reference skill alone)."""
+        if self.policy is None or policy_input is None:
+            return None
+        action = np.asarray(self.policy.residual(policy_input), dtype=np.float64).reshape(-1)
+        return np.clip(action, -1.0, 1.0)

@@ -1,0 +1,83 @@
+"""The grasp task's hooks: a reference episode judged by the success filter, commands, the observable action."""
+
+import numpy as np
+import pytest
+from dexfactory.config import RandomizationConfig, RenderConfig, SimConfig
+from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.sim.grasp_task import GraspObservation, GraspTask
+from dexfactory.sim.rollout import rollout
+from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.sim.success_filter import success_filter
+from dexfactory.skill.grasp_skill import ResidualBounds, apply_residual
+from dexfactory.skill.params import SkillParams
+from dexfactory.skill.reference_trajectory import HandPose
+
+BOX = ShapeParams(0.03, 0.03, 0.06, 0.2, 0.2)
+TOP_DOWN = SkillParams(elevation_deg=90.0, azimuth_deg=0.0)
+# A flat, wide shape the reference skill does not lift (from the shipped checkpoint's evaluation).
+HARD = ShapeParams(0.0317, 0.0345, 0.0504, 1.039, 1.382)
+HARD_SKILL = SkillParams(elevation_deg=71.13, azimuth_deg=-7.47)
+HARD_SEED = 1049283240
+
+NO_RENDER = SimConfig(randomization=RandomizationConfig.off(), render=RenderConfig(enabled=False))
+
+
+@pytest.mark.parametrize(
+    ("shape", "skill", "seed", "lifted"), [(BOX, TOP_DOWN, 0, True), (HARD, HARD_SKILL, HARD_SEED, False)]
+)
+def test_hooks_run_a_reference_episode_the_success_filter_judges(
+    shape: ShapeParams, skill: SkillParams, seed: int, lifted: bool
+) -> None:
+    task = GraspTask(GraspSimulation(NO_RENDER))
+    trajectory = task.reset(shape, skill, seed)
+    n_fingers = len(task.observe().contacts)
+    while not task.done:
+        observation = task.observe()
+        assert observation.frames == {}  # no renderer, no frames
+        measurement = task.step(task.command())
+        assert measurement.fingertips_m.shape == measurement.contact_force_n.shape == (n_fingers, 3)
+    verdict = task.verdict()
+    assert task.t == len(trajectory) == len(task.lift_m) == len(task.object_in_palm_m)
+    assert verdict.success is lifted, verdict
+    config = task.sim.config
+    assert verdict == success_filter(task.lift_m, task.object_in_palm_m, config.timing.control_hz, config.success)
+    # The rollout recorder drives the same task: same measurements, same verdict.
+    episode = rollout(GraspSimulation(NO_RENDER), shape, skill, seed)
+    assert episode.verdict == verdict
+    np.testing.assert_array_equal(episode.lift_m, task.lift_m)
+    np.testing.assert_array_equal(episode.object_in_palm_m, task.object_in_palm_m)
+
+
+def test_command_is_the_reference_displaced_by_the_residual() -> None:
+    bounds = ResidualBounds(wrist_position_m=0.01)
+    task = GraspTask(GraspSimulation(NO_RENDER), bounds)
+    trajectory = task.reset(BOX, TOP_DOWN, 0)
+    assert task.command() is trajectory(0)
+    residual = np.linspace(-1.0, 1.0, 6 + len(trajectory(0).q))
+    moved = task.command(residual)
+    expected = apply_residual(trajectory(0), residual, bounds)
+    np.testing.assert_array_equal(moved.p, expected.p)
+    np.testing.assert_array_equal(moved.R, expected.R)
+    assert not np.allclose(moved.p, trajectory(0).p)
+    task.step(moved)
+    assert task.command() is trajectory(1)  # the next control step's reference
+
+
+def test_a_controller_of_observable_actions_replays_a_recorded_episode() -> None:
+    """What a vision (BC) policy would do: command â_t (wrist displacement + finger targets) each step."""
+    recorded = rollout(GraspSimulation(NO_RENDER), BOX, TOP_DOWN, seed=0)
+    assert recorded.success
+    task = GraspTask(GraspSimulation(NO_RENDER))
+    task.reset(BOX, TOP_DOWN, 0)
+
+    def replay(observation: GraspObservation) -> HandPose:
+        action = recorded.action[task.t]
+        pose = task.observable_command(action, observation)
+        # The observable action of that pose is the action itself (float32 round trip).
+        np.testing.assert_allclose(task.observable_action(pose, observation), action, atol=1e-6)
+        return pose
+
+    verdict = task.run(replay)
+    assert verdict.success, verdict
+    assert task.t == recorded.length
+    np.testing.assert_allclose(task.lift_m, recorded.lift_m, atol=2e-3)
