@@ -23,9 +23,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from dexfactory.rl.checkpoints import SHIPPED_DEFAULT, SB3ResidualPolicy, shipped_record
+from dexfactory.rl.checkpoints import SB3ResidualPolicy
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import eval_cases, evaluate
+from dexfactory.rl.policy_record import SHIPPED_DEFAULT, shipped_record
 from dexfactory.rl.spec import TrainingSpec
 
 #: Held-out evaluation uses a seed no training run uses.
@@ -82,7 +83,7 @@ def main() -> None:
     shipped = shipped_record()
     if shipped is None:
         raise SystemExit(f"no complete shipped default in {SHIPPED_DEFAULT}: its recipe is what this bench trains by")
-    recipe = TrainingSpec.model_validate(shipped["spec"])
+    recipe = shipped.spec
     overrides: dict[str, object] = {"n_envs": args.n_envs, "seed": args.seed}
     if args.timesteps is not None:
         overrides["total_timesteps"] = args.timesteps
@@ -112,12 +113,14 @@ def main() -> None:
         args.out.mkdir(parents=True, exist_ok=True)
         store = LocalStore(Path(tempfile.mkdtemp(prefix="dexfactory-rl-")))
         record = train(train_spec, "bench", store, log_dir=args.out / "tensorboard")
-        result["train_wall_s"] = record["best"]["wall_s"]
-        result["train_run_wall_s"] = record["train_wall_s"]
-        result["train_timesteps"] = record["best"]["timesteps"]
+        best = record.best or {}
+        result["train_wall_s"] = best["wall_s"]
+        result["train_run_wall_s"] = record.train_wall_s
+        result["train_timesteps"] = best["timesteps"]
         (args.out / "learning_curve.png").write_bytes(store.get_bytes("policies/bench/learning_curve.png"))
         result["learning_curve_png"] = str(args.out / "learning_curve.png")
-        model = PPO.load(store.root / record["checkpoint"]["key"], device="cpu")
+        assert record.checkpoint is not None
+        model = PPO.load(store.root / record.checkpoint.key, device="cpu")
 
     cases = eval_cases(train_spec, n=args.eval_shapes, seed=BENCH_EVAL_SEED)
     print(f"evaluating on {len(cases)} held-out shapes (reference, then residual) ...", flush=True)

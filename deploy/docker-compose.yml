@@ -52,18 +52,11 @@ services:
   api:
     <<: *factory-image
     command: ["uvicorn", "--factory", "services.api.main:create_app", "--host", "0.0.0.0", "--port", "8000"]
-    environment:
-      <<: *factory-env
-      DEXFACTORY_ADMIT_IN_API: "false"  # the admitter service below makes POSTed jobs durable and queues them
     ports: ["8000:8000"]
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://localhost:8000/readyz')"]
       interval: 10s
       retries: 5
-
-  admitter:
-    <<: *factory-image
-    command: ["python", "-m", "services.api.admitter"]
 
   sim-worker:
     <<: *factory-image
@@ -75,7 +68,7 @@ services:
 
   rl-worker:
     <<: *factory-image
-    command: ["python", "-m", "services.sim_worker", "--queue", "rl"]
+    command: ["python", "-m", "services.rl_trainer"]
     volumes: ["../../shared/menagerie:/menagerie:ro"]
     stop_grace_period: 60s
 

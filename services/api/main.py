@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import gc
 import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
 from dexfactory import __version__
+from dexfactory.jobs.lifecycle import FactoryBusyError, JobConflictError, JobRejectedError
+from dexfactory.jobs.record import JobNotFoundError
 from dexfactory.settings import Settings, get_settings
 from dexfactory.storage.base import ObjectStore, StorageError
 from fastapi import FastAPI, Request, status
@@ -48,14 +49,8 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        # Everything imported and built so far lives as long as the process: keep the cyclic collector's
-        # full passes off it, or they scan ~10^5 long-lived objects mid-request (latency tail).
-        gc.collect()
-        gc.freeze()
-        if context.settings.admit_in_api:
-            context.admitter.start()
         yield
-        await context.close()
+        context.close()
 
     app = FastAPI(
         title="dexfactory",
@@ -76,6 +71,26 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
         # no such numbers, and the default handler would fail with a 500 trying to write them.
         errors = _finite(jsonable_encoder(exc.errors()))
         return JSONResponse({"detail": errors}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+    @app.exception_handler(JobRejectedError)
+    async def job_rejected(request: Request, exc: JobRejectedError) -> JSONResponse:
+        # Shaped like pydantic's errors: what only the server can check (limits, ownership, reuse) reads as
+        # any other invalid value does.
+        detail = [{"loc": list(exc.loc), "msg": str(exc), "type": "value_error", "input": _finite(exc.value)}]
+        return JSONResponse({"detail": detail}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+    @app.exception_handler(JobConflictError)
+    async def job_conflict(request: Request, exc: JobConflictError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
+
+    @app.exception_handler(FactoryBusyError)
+    async def factory_busy(request: Request, exc: FactoryBusyError) -> JSONResponse:
+        headers = {"Retry-After": str(exc.retry_after_s)}
+        return JSONResponse({"detail": str(exc)}, status.HTTP_429_TOO_MANY_REQUESTS, headers=headers)
+
+    @app.exception_handler(JobNotFoundError)
+    async def job_not_found(request: Request, exc: JobNotFoundError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status.HTTP_404_NOT_FOUND)
 
     @app.exception_handler(StorageError)
     async def storage_unavailable(request: Request, exc: StorageError) -> JSONResponse:

@@ -19,13 +19,14 @@ from typing import Any
 
 import numpy as np
 from dexfactory.datasets.finalize import code_version
-from dexfactory.rl.checkpoints import SB3ResidualPolicy, checkpoint_key, policy_record_key
+from dexfactory.rl.checkpoints import SB3ResidualPolicy, checkpoint_key
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import eval_cases, evaluate, sim_config
 from dexfactory.rl.plots import learning_curve_png
+from dexfactory.rl.policy_record import PolicyRecord, update_policy_record
 from dexfactory.rl.spec import PPOParams, TrainingSpec
 from dexfactory.sim.simulation import GraspSimulation
-from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+from dexfactory.storage.base import ObjectStore
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
@@ -33,22 +34,6 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 ProgressFn = Callable[[int, int, dict[str, Any]], None]  # (timesteps done, total, latest evaluation)
-
-
-class PolicyRecord:
-    """Read-modify-write access to ``policies/<id>/policy.json``."""
-
-    def __init__(self, store: ObjectStore, policy_id: str) -> None:
-        self.store, self.key = store, policy_record_key(policy_id)
-
-    def update(self, **fields: Any) -> dict[str, Any]:
-        try:
-            record: dict[str, Any] = self.store.get_json(self.key)
-        except ObjectNotFoundError:
-            record = {}
-        record.update(fields, updated_at=datetime.now(UTC).isoformat())
-        self.store.put_json(self.key, record)
-        return record
 
 
 class _EvalAndCheckpoint(BaseCallback):
@@ -97,7 +82,6 @@ class ResidualTrainer:
         log_dir: Path | None = None,
     ) -> None:
         self.spec, self.policy_id, self.store, self.progress = spec, policy_id, store, progress
-        self.record = PolicyRecord(store, policy_id)
         self.log_dir = log_dir
         self.cases = eval_cases(spec)
         self.eval_sim = GraspSimulation(sim_config(spec))
@@ -139,7 +123,7 @@ class ResidualTrainer:
         with tempfile.TemporaryDirectory() as tmp:
             png = learning_curve_png(self.curve, Path(tmp) / "curve.png", title=self.policy_id)
             self.store.put_bytes(f"policies/{self.policy_id}/learning_curve.png", png.read_bytes(), "image/png")
-        self.record.update(
+        self._record(
             timesteps_done=timesteps,
             learning_curve=self.curve,
             evaluations=[_summary(e) for e in self.evaluations],
@@ -147,17 +131,20 @@ class ResidualTrainer:
         )
         return point
 
-    def train(self) -> dict[str, Any]:
+    def _record(self, **fields: Any) -> PolicyRecord:
+        return update_policy_record(self.store, self.policy_id, **fields)
+
+    def train(self) -> PolicyRecord:
         import torch
 
         torch.set_num_threads(1)  # the envs own the cores; a small MLP update gains nothing from more threads
         spec = self.spec
-        self.record.update(
+        self._record(
             policy_id=self.policy_id,
             status="running",
             spec=spec.model_dump(mode="json"),
             code_version=code_version(),
-            started_at=datetime.now(UTC).isoformat(),
+            started_at=datetime.now(UTC),
             error=None,
         )
         vec_cls = SubprocVecEnv if spec.n_envs > 1 else DummyVecEnv
@@ -197,17 +184,17 @@ class ResidualTrainer:
                 self.evaluate_and_save(model, model.num_timesteps, callback._episode_terms)
             self.report(model.num_timesteps, force=True)
         except BaseException as exc:
-            self.record.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+            self._record(status="failed", error=f"{type(exc).__name__}: {exc}")
             raise
         finally:
             env.close()
         assert self.best is not None
         self._upload_logs()
-        return self.record.update(
+        return self._record(
             status="succeeded",
             checkpoint=self.best["checkpoint"],
             train_wall_s=time.perf_counter() - self.started,
-            finished_at=datetime.now(UTC).isoformat(),
+            finished_at=datetime.now(UTC),
         )
 
     def _upload_logs(self) -> None:
@@ -246,6 +233,6 @@ def train(
     store: ObjectStore,
     progress: ProgressFn | None = None,
     log_dir: Path | None = None,
-) -> dict[str, Any]:
+) -> PolicyRecord:
     """Train a residual policy and return its final record."""
     return ResidualTrainer(spec, policy_id, store, progress, log_dir).train()

@@ -1,8 +1,8 @@
 """The ``rl`` queue's job: train a residual policy named by the API (``POST /policies``).
 
 The API enqueues ``services.rl_trainer.worker.train_policy`` by its dotted path, so it never imports torch.
-Its worker is the sim worker's entry point on the ``rl`` queue, ``python -m services.sim_worker --queue rl``
-(what ``make up`` and deploy/docker-compose.yml run): it renews the job's heartbeat while training runs.
+Its worker is ``python -m services.rl_trainer`` (what ``make up`` and deploy/docker-compose.yml run): it
+renews the job's heartbeat while training runs.
 """
 
 from __future__ import annotations
@@ -11,10 +11,11 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from dexfactory.rl.policy_record import update_policy_record
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.settings import get_settings
 
-from services.rl_trainer.trainer import PolicyRecord, train
+from services.rl_trainer.trainer import train
 
 
 def train_policy(policy_id: str, spec: dict[str, Any]) -> dict[str, Any]:
@@ -25,7 +26,7 @@ def train_policy(policy_id: str, spec: dict[str, Any]) -> dict[str, Any]:
     try:
         training = TrainingSpec.model_validate(spec)
     except ValueError as exc:
-        PolicyRecord(store, policy_id).update(status="failed", error=f"invalid training spec: {exc}")
+        update_policy_record(store, policy_id, status="failed", error=f"invalid training spec: {exc}")
         raise
     job = get_current_job()
 
@@ -36,4 +37,4 @@ def train_policy(policy_id: str, spec: dict[str, Any]) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory(prefix="dexfactory-tb-") as logs:
         record = train(training, policy_id, store, progress=progress, log_dir=Path(logs))
-    return {k: record.get(k) for k in ("policy_id", "status", "checkpoint", "best", "train_wall_s")}
+    return record.model_dump(mode="json", include={"policy_id", "status", "checkpoint", "best", "train_wall_s"})

@@ -6,8 +6,11 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
+from dexfactory.jobs.lifecycle import Jobs
+from dexfactory.jobs.queue import JobQueue
 from dexfactory.lru import LRUCache
-from dexfactory.rl.checkpoints import REFERENCE, fetch_checkpoint, load_policy
+from dexfactory.rl.checkpoints import fetch_checkpoint, load_policy
+from dexfactory.rl.policy_record import REFERENCE, default_policy_for
 from dexfactory.settings import Settings, get_settings
 from dexfactory.storage.base import ObjectStore
 from redis import Redis
@@ -31,6 +34,7 @@ class WorkerContext:
         self.settings = settings
         self.store: ObjectStore = settings.open_store()
         self.redis = Redis.from_url(settings.redis_url)
+        self.jobs = Jobs(self.redis, self.store, JobQueue(self.redis, settings), settings)
         self._sims = LRUCache[str, "GraspSimulation"](CACHE_SIZE)
         self._renderers = LRUCache[tuple[int, int, bool], "FrameRenderer"](CACHE_SIZE, on_evict=_close_renderer)
         self._policies = LRUCache[str, "ResidualPolicy"](CACHE_SIZE)
@@ -57,7 +61,7 @@ class WorkerContext:
         if policy_id == REFERENCE:
             return None
         path, record = fetch_checkpoint(self.store, policy_id)
-        digest = str((record.get("checkpoint") or {}).get("sha256") or path)
+        digest = record.checkpoint.sha256 if record.checkpoint is not None else str(path)
         cached = self._policies.get(digest)
         if cached is not None:
             return cached
@@ -75,7 +79,7 @@ class WorkerContext:
         # (a batch-of-one MLP gains nothing from them, and idle OpenMP threads spin).
         torch.set_num_threads(1)
         spec = GenerationSpec()
-        self.policy(spec.policy)
+        self.policy(default_policy_for(spec.scene.hand, spec.timing))
         self.simulation(spec.sim_config)
         self.renderer(spec.render)
 

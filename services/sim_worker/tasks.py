@@ -5,31 +5,11 @@ from __future__ import annotations
 from typing import Any
 
 from dexfactory.datasets import layout
-from dexfactory.datasets.embedded import rejected_dataset_id
 from dexfactory.datasets.finalize import FinalizeError, finalize_job
 from dexfactory.datasets.shard import run_shard
-from dexfactory.jobs.admission import index_dataset
-from dexfactory.jobs.locks import transition_lock
-from dexfactory.jobs.progress import (
-    JobCancelledError,
-    ShardReporter,
-    ShardState,
-    mark_ended,
-    mark_finalizing,
-    progress_from_store,
-    read_shard_states,
-    save_ended,
-    shard_errors,
-    summarize,
-)
-from dexfactory.jobs.record import (
-    TERMINAL_STATES,
-    JobRecord,
-    JobResult,
-    JobState,
-    load_job,
-    now,
-)
+from dexfactory.jobs.lifecycle import rejected_dataset_id
+from dexfactory.jobs.progress import JobCancelledError, ShardReporter
+from dexfactory.jobs.record import TERMINAL_STATES, JobRecord, JobResult, load_job
 from rq import get_current_job
 
 from services.sim_worker.context import worker_context
@@ -45,11 +25,7 @@ def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
     spec = record.spec
     try:
         reporter = ShardReporter(
-            ctx.redis,
-            job_id,
-            shard_index,
-            spec.shard_target(shard_index),
-            ctx.settings.progress_ttl_s,
+            ctx.redis, job_id, shard_index, spec.shard_target(shard_index), ctx.settings.progress_ttl_s
         )
     except JobCancelledError:
         return {"shard_index": shard_index, "skipped": "job cancelled"}
@@ -71,6 +47,7 @@ def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
         reporter.failed(exc)
         raise
     reporter.finished(shard)
+    ctx.jobs.queue.shard_done(record, shard_index)
     return {"shard_index": shard_index, "accepted": shard["accepted"], "attempted": shard["attempted"]}
 
 
@@ -84,39 +61,26 @@ def finalize_task(job_id: str) -> dict[str, Any]:
     record = load_job(ctx.store, job_id)
     if record.state in TERMINAL_STATES:
         return {"job_id": job_id, "state": record.state.value}
-    states: dict[int, ShardState] = {}
     try:
-        states = read_shard_states(ctx.redis, job_id) or progress_from_store(ctx.store, record)
         missing = [i for i in range(record.spec.num_shards) if not ctx.store.exists(layout.shard_record_key(job_id, i))]
         if missing:
-            errors = shard_errors(states) or [f"shards {missing} did not finish"]
-            return _end(record, JobState.failed, states, errors=errors)
+            errors = ctx.jobs.status(record).errors or [f"shards {missing} did not finish"]
+            return _summary(ctx.jobs.fail(record, errors))
         # One finalize at a time per dataset: two jobs appending to the same dataset must not interleave.
-        lock = ctx.redis.lock(
+        with ctx.redis.lock(
             f"dexfactory:lock:dataset:{record.store_dataset_id}", timeout=ctx.settings.finalize_timeout_s
-        )
-        with lock:
-            if not _claim(record):  # cancelled before finalize could start: the cancel stands
-                return {"job_id": job_id, "state": JobState.cancelled.value}
-            return _merge(record, states)
+        ):
+            if not ctx.jobs.claim_finalize(record):  # cancelled before finalize could start: the cancel stands
+                return _summary(load_job(ctx.store, job_id))
+            return _summary(_merge(record))
     except Exception as exc:
         current = get_current_job()
         if current is None or not current.retries_left:
-            _end(record, JobState.failed, states, errors=[f"finalize failed: {type(exc).__name__}: {exc}"[:2000]])
+            ctx.jobs.fail(record, [f"finalize failed: {type(exc).__name__}: {exc}"[:2000]])
         raise
 
 
-def _claim(record: JobRecord) -> bool:
-    """Mark the job as finalizing, unless it was cancelled first (the transition lock orders the two)."""
-    ctx = worker_context()
-    with transition_lock(ctx.redis, record.job_id):
-        if load_job(ctx.store, record.job_id).state == JobState.cancelled:
-            return False
-        mark_finalizing(ctx.redis, record.job_id, ctx.settings.finalize_timeout_s)
-        return True
-
-
-def _merge(record: JobRecord, states: dict[int, ShardState]) -> dict[str, Any]:
+def _merge(record: JobRecord) -> JobRecord:
     """Write the rejected dataset (with ``keep_rejected``) and then the dataset, and end the record.
 
     Rejected first: they are kept even when no episode was accepted (the accepted finalize then fails the
@@ -128,17 +92,17 @@ def _merge(record: JobRecord, states: dict[int, ShardState]) -> dict[str, Any]:
         manifest = finalize_job(record.spec, record.job_id, ctx.store, dataset_id=record.store_dataset_id)
     except FinalizeError as exc:
         kept = f"; the rejected episodes are in dataset {rejected_id!r}" if rejected_id else ""
-        return _end(record, JobState.failed, states, errors=[f"{exc}{kept}"])
-    _write_dataset_marker(record, record.spec.dataset.id, manifest)
+        return ctx.jobs.fail(record, [f"{exc}{kept}"])
+    _write_dataset_marker(record, record.spec.target.id, manifest)
     job = next(j for j in manifest["jobs"] if j["job_id"] == record.job_id)
     result = JobResult(
-        dataset_id=record.spec.dataset.id,
+        dataset_id=record.spec.target.id,
         rejected_dataset_id=rejected_id,
         dataset_episodes=manifest["info"]["total_episodes"],
         accepted=job["accepted"],
         attempted=job["attempted"],
     )
-    return _end(record, JobState.succeeded, states, result=result)
+    return ctx.jobs.succeed(record, result)
 
 
 def _finalize_rejected(record: JobRecord) -> str | None:
@@ -150,7 +114,7 @@ def _finalize_rejected(record: JobRecord) -> str | None:
     shards = [ctx.store.get_json(layout.shard_record_key(record.job_id, i)) for i in range(record.spec.num_shards)]
     if not any(not e["accepted"] for s in shards for e in s["episodes"]):
         return None
-    dataset_id = rejected_dataset_id(record.spec.dataset.id)
+    dataset_id = rejected_dataset_id(record.spec.target.id)
     manifest = finalize_job(
         record.spec,
         record.job_id,
@@ -163,11 +127,8 @@ def _finalize_rejected(record: JobRecord) -> str | None:
 
 
 def _write_dataset_marker(record: JobRecord, dataset_id: str, manifest: dict[str, Any]) -> None:
-    """The tenant's index entry for a dataset: what GET /datasets lists without reading manifests (and the
-    Redis index POST /jobs checks new dataset ids against)."""
-    ctx = worker_context()
-    index_dataset(ctx.redis, record.tenant, dataset_id)
-    ctx.store.put_json(
+    """The tenant's index entry for a dataset: what GET /datasets lists without reading manifests."""
+    worker_context().store.put_json(
         layout.tenant_marker_key(record.tenant, "datasets", dataset_id),
         {
             "dataset_id": dataset_id,
@@ -181,12 +142,5 @@ def _write_dataset_marker(record: JobRecord, dataset_id: str, manifest: dict[str
     )
 
 
-def _end(record: JobRecord, state: JobState, states: dict[int, ShardState], **changes: Any) -> dict[str, Any]:
-    ctx = worker_context()
-    latest = load_job(ctx.store, record.job_id)
-    if latest.state in TERMINAL_STATES:  # cancelled before finalize started: the cancel stands
-        mark_ended(ctx.redis, record.job_id, ctx.settings.progress_ttl_s)
-        return {"job_id": record.job_id, "state": latest.state.value}
-    final = latest.with_state(state, progress=summarize(latest, states), **changes)
-    save_ended(ctx.store, ctx.redis, final, ctx.settings.progress_ttl_s)
-    return {"job_id": record.job_id, "state": state.value, "at": now().isoformat()}
+def _summary(record: JobRecord) -> dict[str, Any]:
+    return {"job_id": record.job_id, "state": record.state.value}

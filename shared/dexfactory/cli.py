@@ -5,7 +5,6 @@ from __future__ import annotations
 import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything imports mujoco
 
 # isort: split
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Literal
 
@@ -74,9 +73,11 @@ def demo(
 ) -> None:
     """The main job on the embedded default: generate a dataset of successful grasps from the seed's
     distributions into a local folder, then print a summary and write pictures."""
-    from dexfactory.datasets import DatasetTarget, GenerationSpec, job_id_for, layout, run_job
+    from dexfactory.datasets import DatasetTarget, GenerationSpec, layout
     from dexfactory.datasets import open as open_dataset
     from dexfactory.datasets.finalize import FinalizeError
+    from dexfactory.jobs.embedded import run_job
+    from dexfactory.jobs.lifecycle import resolved
     from dexfactory.pictures import episode_contact_sheet, save, success_plot
     from dexfactory.storage import LocalStore
 
@@ -90,9 +91,8 @@ def demo(
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     store = LocalStore(out)
-    policy_note = (
-        "reference skill (zero residual)" if spec.policy == "reference" else f"residual policy {spec.policy!r}"
-    )
+    policy = resolved(spec, "job-demo").policy
+    policy_note = "reference skill (zero residual)" if policy == "reference" else f"residual policy {policy!r}"
     typer.echo(f"generating {count} accepted grasps with the {hand}, {policy_note}, into {store.root}")
     bar = tqdm(total=count, desc="accepted", unit="traj")
     done_before: dict[int, tuple[int, int]] = {}
@@ -105,17 +105,15 @@ def demo(
         bar.set_postfix(attempts=attempted, yield_=f"{accepted / max(1, attempted):.0%}", refresh=False)
         bar.refresh()
 
-    start = time.perf_counter()
     try:
-        manifest = run_job(spec, store, on_progress=on_progress)
+        run = run_job(spec, store, on_progress=on_progress)
     except FinalizeError as exc:
         bar.close()
         typer.echo(f"error: {exc} (or choose another --dataset)", err=True)
         raise typer.Exit(2) from exc
-    bar.n = manifest["counts"]["accepted"]
+    bar.n = run.manifest["counts"]["accepted"]
     bar.close()
-    wall = time.perf_counter() - start
-    job = next(j for j in manifest["jobs"] if j["job_id"] == job_id_for(spec))
+    job = next(j for j in run.manifest["jobs"] if j["job_id"] == run.record.job_id)
     root = store.root / "datasets" / dataset_id
     ds = open_dataset(root)
     attempts = [
@@ -124,10 +122,15 @@ def demo(
     pictures_dir = store.root / "pictures" / dataset_id
     sheet = save(episode_contact_sheet(ds), pictures_dir / "episodes_first_last.png")
     plot = success_plot(attempts, pictures_dir / "success_vs_shape.png")
-    typer.echo(
-        f"attempts {job['attempted']}, accepted {job['accepted']}, yield {job['yield']:.0%}, "
-        f"{wall:.1f} s ({job['accepted'] / max(wall, 1e-9) * 60:.0f} accepted/min)"
-    )
+    typer.echo(f"attempts {job['attempted']}, accepted {job['accepted']}, yield {job['yield']:.0%}")
+    if run.shards_reused == spec.num_shards:
+        typer.echo(f"nothing generated: job {job['job_id']} in {store.root} had finished this spec already")
+    else:
+        rate = run.accepted_now / max(run.wall_s, 1e-9) * 60
+        reused = (
+            f"; {run.shards_reused} of {spec.num_shards} shards reused from an earlier run" if run.shards_reused else ""
+        )
+        typer.echo(f"generated {run.accepted_now} accepted in {run.wall_s:.1f} s ({rate:.0f} accepted/min){reused}")
     if job["accepted"] < count:
         typer.echo(f"warning: attempt budget exhausted, {job['accepted']} of {count} accepted", err=True)
     typer.echo(f"dataset  {root}  ({ds.num_episodes} episodes, {ds.info['total_frames']} frames, LeRobot v3.0)")
@@ -193,10 +196,10 @@ def train_residual(
 
     record = train(spec, policy_id, store, progress=progress, log_dir=store.root / "tensorboard")
     bar.close()
-    best = record["best"]
+    best = record.best or {}
     typer.echo(
         f"best checkpoint at {best['timesteps']} steps: residual {best['residual_success']:.0%} vs reference "
-        f"{best['reference_success']:.0%} on {eval_shapes} held-out shapes ({record['train_wall_s'] / 60:.1f} min)"
+        f"{best['reference_success']:.0%} on {eval_shapes} held-out shapes ({(record.train_wall_s or 0) / 60:.1f} min)"
     )
     typer.echo(f"record   {store.root / 'policies' / policy_id / 'policy.json'}")
     typer.echo(f"curve    {store.root / 'policies' / policy_id / 'learning_curve.png'}")
@@ -214,27 +217,26 @@ def export_policy(
 ) -> None:
     """Copy a policy's best checkpoint so far (by held-out success) and its record out of the store, e.g. to
     ship it as checkpoints/default. Works on a finished run and on one still training or stopped."""
-    import json
-
-    from dexfactory.rl.checkpoints import policy_record_key
+    from dexfactory.rl.policy_record import PolicyRecord, policy_record_key
     from dexfactory.storage import LocalStore
     from dexfactory.storage.base import ObjectNotFoundError
 
     store = LocalStore(store_dir)
     try:
-        record = store.get_json(policy_record_key(policy_id))
+        record = PolicyRecord.model_validate(store.get_json(policy_record_key(policy_id)))
     except ObjectNotFoundError:
         raise typer.BadParameter(f"no policy {policy_id!r} in {store.root}") from None
-    best = record.get("best")
+    best = record.best
     if not best:
         raise typer.BadParameter(f"policy {policy_id!r} has no evaluated checkpoint yet")
     out.mkdir(parents=True, exist_ok=True)
     store.get_file(best["checkpoint"]["key"], out / "model.zip")
     store.get_file(f"policies/{policy_id}/learning_curve.png", out / "learning_curve.png")
-    if record.get("status") != "succeeded":
-        record["note"] = f"exported while {record.get('status')}: best of {record.get('timesteps_done')} timesteps"
-    record["checkpoint"] = best["checkpoint"]
-    (out / "policy.json").write_text(json.dumps(record, indent=2))
+    note = None
+    if record.status != "succeeded":
+        note = f"exported while {record.status}: best of {record.timesteps_done} timesteps"
+    exported = PolicyRecord.model_validate({**record.model_dump(), "checkpoint": best["checkpoint"], "note": note})
+    (out / "policy.json").write_text(exported.model_dump_json(indent=2))
     typer.echo(
         f"exported {policy_id} at {best['timesteps']} steps (residual {best['residual_success']:.0%}, "
         f"reference {best['reference_success']:.0%}) to {out}"

@@ -16,7 +16,6 @@ from urllib.parse import urlparse
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from dexfactory.datasets.spec import MAX_TRAJECTORIES
 from dexfactory.storage.base import ObjectStore
 from dexfactory.storage.s3 import S3Settings
 from dexfactory.storage.uri import open_store
@@ -39,7 +38,7 @@ class Settings(BaseSettings):
     s3_public_endpoint: str | None = Field(None, description="host:port presigned URLs are signed for")
     redis_url: str = "redis://127.0.0.1:6379/0"
     api_keys: dict[str, str] = Field(default_factory=dict, description="Bearer token → tenant")
-    max_trajectories: int = Field(MAX_TRAJECTORIES, ge=1, le=MAX_TRAJECTORIES)
+    max_trajectories: int = Field(100_000, ge=1, description="per job (a spec allows at most 100,000)")
     max_shards_per_job: int = Field(2_000, ge=1, description="bounds the queue entries one POST /jobs makes")
     shard_retries: int = Field(2, ge=0, le=20, description="RQ retries of a failed shard")
     shard_timeout_s: int = Field(3_600, ge=10)
@@ -48,20 +47,14 @@ class Settings(BaseSettings):
     presign_expiry_s: int = Field(3_600, ge=60, le=7 * 24 * 3_600)
     idempotency_ttl_s: int = Field(24 * 3_600, ge=60, description="how long an Idempotency-Key names its job")
     progress_ttl_s: int = Field(7 * 24 * 3_600, ge=60, description="how long Redis keeps a job's live progress")
-    admit_in_api: bool = Field(
-        True,
-        description="run the admitter as a thread of each API process; false where admitter processes "
-        "(python -m services.api.admitter) run on their own, as make up and compose do",
+    max_pending_shards_per_tenant: int = Field(
+        2_000, ge=1, description="POST /jobs answers 429 while a tenant has this many shards not yet done"
     )
-    reconcile_interval_s: float = Field(
-        15.0, gt=0.0, description="seconds between the API's checks for jobs a lost Redis or worker left behind"
+    max_pending_shards: int = Field(10_000, ge=1, description="the same limit over all tenants")
+    busy_retry_after_s: int = Field(30, ge=1, description="the Retry-After of a 429")
+    sweep_interval_s: float = Field(
+        5.0, gt=0.0, description="seconds between the workers' recovery sweeps (lost Redis, killed workers)"
     )
-    admission_defer_s: float = Field(
-        1.0,
-        ge=0.0,
-        description="seconds at most that admission waits while a burst of POST /jobs arrives (0: never)",
-    )
-    admission_stale_s: int = Field(60, ge=1, description="an admission unfinished this long is taken up again")
     max_recoveries: int = Field(2, ge=0, le=20, description="resubmissions of a job whose finalize step was lost")
 
     @field_validator("api_keys")

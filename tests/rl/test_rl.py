@@ -8,9 +8,10 @@ import pytest
 from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets.shard import run_shard
-from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy, policy_record_key
+from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import sim_config
+from dexfactory.rl.policy_record import policy_record_key
 from dexfactory.rl.reward import r_dist, r_force, r_pick, r_success
 from dexfactory.rl.spec import PPOParams, RewardWeights, TrainingSpec
 from dexfactory.sim.rollout import rollout
@@ -207,7 +208,7 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
         assert shard["episodes"] and all(e["policy"] == "tiny" for e in shard["episodes"])
         assert policy.training is not None and policy.training.bounds == TINY.bounds  # generation uses its bounds
         lite = spec.model_copy(update={"scene": SceneConfig(hand="shadow_lite"), "dataset": DatasetTarget(id="lite")})
-        with pytest.raises(ValueError, match="trained for the shadow_hand, the job uses the shadow_lite"):
+        with pytest.raises(ValueError, match="trained for another hand or skill timing"):
             run_shard(lite, "job-lite", 0, store, policy=policy)
         with pytest.raises(PolicyNotFoundError, match="no policy 'missing'"):
             load_policy(store, "missing")
@@ -221,7 +222,7 @@ def test_training_stops_at_its_wall_time_budget(tmp_path: Path) -> None:
     from services.rl_trainer.trainer import train
 
     spec = TINY.model_copy(update={"total_timesteps": 100_000, "eval_every_timesteps": 100_000, "max_wall_s": 3.0})
-    record = train(spec, "budget", LocalStore(tmp_path))
+    record = train(spec, "budget", LocalStore(tmp_path)).model_dump(mode="json")
     assert record["status"] == "succeeded" and 0 < record["timesteps_done"] < 100_000
     assert record["train_wall_s"] < 60  # the budget, PPO's last update and one evaluation
     assert record["best"]["timesteps"] == record["timesteps_done"]  # the last evaluation after the stop
@@ -234,7 +235,7 @@ def test_linear_learning_rate_decays_over_the_run(tmp_path: Path) -> None:
 
     spec = TINY.model_copy(update={"ppo": TINY.ppo.model_copy(update={"lr_schedule": "linear"})})
     store = LocalStore(tmp_path)
-    record = train(spec, "linear", store)
+    record = train(spec, "linear", store).model_dump(mode="json")
     model = PPO.load(store.root / record["checkpoint"]["key"], device="cpu")
     # Each update runs at lr × the fraction of steps remaining: after 64 of 128 steps, half the initial lr.
     assert model.policy.optimizer.param_groups[0]["lr"] <= spec.ppo.learning_rate * 0.5
@@ -245,7 +246,7 @@ def test_a_policy_trained_on_the_shape_evaluates_and_generates(tmp_path: Path) -
     from services.rl_trainer.trainer import train
 
     store = LocalStore(tmp_path)
-    record = train(TINY.model_copy(update={"shape_in_observation": True}), "shaped", store)
+    record = train(TINY.model_copy(update={"shape_in_observation": True}), "shaped", store).model_dump(mode="json")
     assert record["status"] == "succeeded" and record["spec"]["shape_in_observation"] is True
     policy = load_policy(store, "shaped")
     assert policy is not None and policy.observes_shape

@@ -1,6 +1,5 @@
 """Service tests: a real Redis (DB 13, flushed around each test) and the real S3 endpoint (moto_server)."""
 
-import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -32,18 +31,6 @@ def job_body(**overrides: Any) -> dict[str, Any]:
     }
     body.update(overrides)
     return body
-
-
-def admitted(client: TestClient, job: dict[str, Any], timeout_s: float = 10.0) -> dict[str, Any]:
-    """Wait until the API's admitter has made a just-created job durable and queued it."""
-    from dexfactory.jobs.admission import staged_key
-
-    redis: Redis = client.app.state.context.redis  # type: ignore[attr-defined]
-    deadline = time.monotonic() + timeout_s
-    while redis.exists(staged_key(job["job_id"])):
-        assert time.monotonic() < deadline, f"job {job['job_id']} was not admitted in {timeout_s} s"
-        time.sleep(0.01)
-    return job
 
 
 @pytest.fixture

@@ -5,7 +5,7 @@ from dexfactory.datasets import layout
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 
-from tests.services.conftest import admitted, auth, job_body
+from tests.services.conftest import auth, job_body
 
 PROTECTED = [
     ("get", "/jobs"),
@@ -37,7 +37,7 @@ def test_health_needs_no_key(client: TestClient) -> None:
 
 
 def test_tenants_see_only_their_own_jobs(client: TestClient) -> None:
-    job = admitted(client, client.post("/jobs", json=job_body(), headers=auth("alpha")).json())
+    job = client.post("/jobs", json=job_body(), headers=auth("alpha")).json()
     assert client.get(f"/jobs/{job['job_id']}", headers=auth("beta")).status_code == 404
     assert client.post(f"/jobs/{job['job_id']}/cancel", headers=auth("beta")).status_code == 404
     assert client.get("/jobs", headers=auth("beta")).json()["items"] == []

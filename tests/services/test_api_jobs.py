@@ -5,32 +5,42 @@ import threading
 from typing import Any
 
 import pytest
+from dexfactory.config import SkillTiming
 from dexfactory.datasets import layout
-from dexfactory.jobs.admission import EPOCH, datasets_key
 from dexfactory.jobs.queue import FINALIZE_TASK, SHARD_TASK, finalize_task_id, shard_task_id
-from dexfactory.rl.checkpoints import default_policy_id
+from dexfactory.rl.policy_record import PolicyRecord, default_policy_for
+from dexfactory.rl.spec import TrainingSpec
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
-from redis.exceptions import ConnectionError as RedisConnectionError
 from rq import Queue
 from rq.job import Job, JobStatus
 
-from services.api.api.routes.jobs import _idempotency_slot
-from tests.services.conftest import admitted, auth, job_body
+from tests.services.conftest import auth, job_body
 
 
 def create(client: TestClient, tenant: str = "alpha", headers: dict[str, str] | None = None, **body: Any) -> Any:
     response = client.post("/jobs", json=job_body(**body), headers={**auth(tenant), **(headers or {})})
     assert response.status_code == 202, response.text
-    return admitted(client, response.json())
+    assert response.headers["Location"] == f"/jobs/{response.json()['job_id']}"
+    return response.json()
+
+
+def trained_policy(s3_store: S3Store, policy_id: str, tenant: str = "alpha", status: str = "succeeded") -> None:
+    """A policy record as the rl trainer leaves it (the checkpoint file itself is not needed to submit)."""
+    checkpoint = {"key": f"policies/{policy_id}/checkpoints/1.zip", "sha256": "0" * 64}
+    record = PolicyRecord.model_validate(
+        {"policy_id": policy_id, "tenant": tenant, "status": status, "spec": TrainingSpec(), "checkpoint": checkpoint}
+    )
+    s3_store.put_json(f"policies/{policy_id}/policy.json", record.model_dump(mode="json"))
 
 
 def test_create_writes_the_record_and_queues_shards_then_finalize(
     client: TestClient, s3_store: S3Store, redis_db: Redis
 ) -> None:
-    job = create(client, num_trajectories=10, shard_size=4)
+    job = create(client, num_trajectories=10, shard_size=4)  # durable when POST answers: no waiting
     assert job["state"] == "queued" and job["dataset_id"] == "grasps"
+    assert job["spec"]["policy"] == default_policy_for("shadow_hand", SkillTiming())  # "auto", resolved
     assert job["progress"] == {**job["progress"], "shards_total": 3, "shards_done": 0, "target": 10, "accepted": 0}
     record = s3_store.get_json(layout.job_record_key(job["job_id"]))
     assert record["tenant"] == "alpha" and record["spec"]["num_trajectories"] == 10
@@ -75,9 +85,8 @@ def test_cancel_removes_the_pending_shards(client: TestClient, s3_store: S3Store
 def test_idempotency_key_same_body_same_job(client: TestClient, redis_db: Redis) -> None:
     key = {"Idempotency-Key": "run-42"}
     first = client.post("/jobs", json=job_body(), headers={**auth(), **key})
-    admitted(client, first.json())
     # Same meaning, different spelling: defaults written out still name the same job.
-    replay = client.post("/jobs", json=job_body(seed=0, policy=default_policy_id()), headers={**auth(), **key})
+    replay = client.post("/jobs", json=job_body(seed=0, policy="auto"), headers={**auth(), **key})
     assert replay.status_code == 202 and replay.json()["job_id"] == first.json()["job_id"]
     assert replay.headers["Idempotent-Replayed"] == "true" and "Idempotent-Replayed" not in first.headers
     assert len(Queue("sim", connection=redis_db).job_ids) == 2  # queued once
@@ -108,29 +117,41 @@ def test_concurrent_requests_with_one_key_make_one_job(client: TestClient, redis
     for t in threads:
         t.join()
     assert len(results) == 8 and len(set(results)) == 1
-    admitted(client, {"job_id": results[0]})
     assert len(Queue("sim", connection=redis_db).job_ids) == 2
 
 
-def test_existing_dataset_needs_append(client: TestClient, s3_store: S3Store, redis_db: Redis) -> None:
-    """Known from the Redis dataset index (which the finalize step adds to), or from the store while the index
-    is rebuilt after a Redis loss."""
-    ctx = client.app.state.context  # type: ignore[attr-defined]
-    ctx.admitter.stop()
-    manifest = layout.dataset_prefix(layout.tenant_dataset_id("alpha", "grasps")) + "manifest.json"
-    s3_store.put_json(manifest, {})
-    s3_store.put_json(layout.tenant_marker_key("alpha", "datasets", "grasps"), {"dataset_id": "grasps"})
-    redis_db.delete(EPOCH)  # Redis lost, the index not rebuilt yet: the store answers
+def test_existing_dataset_needs_append(client: TestClient, s3_store: S3Store) -> None:
+    s3_store.put_json(layout.dataset_prefix(layout.tenant_dataset_id("alpha", "grasps")) + "manifest.json", {})
     response = client.post("/jobs", json=job_body(), headers=auth())
     assert response.status_code == 409 and "append" in response.json()["detail"]
-    ctx.admitter.reconcile()
-    assert redis_db.sismember(datasets_key("alpha"), "grasps") and redis_db.exists(EPOCH)
-    s3_store.delete(manifest)  # from now on the index answers, without asking the store
-    response = client.post("/jobs", json=job_body(), headers=auth())
-    assert response.status_code == 409 and "append" in response.json()["detail"]
-    ctx.admitter.start()
     assert create(client, dataset={"id": "grasps", "append": True})["state"] == "queued"
     assert create(client, "beta")["state"] == "queued"  # beta's "grasps" is another dataset
+
+
+def test_jobs_that_name_no_dataset_get_one_each(client: TestClient) -> None:
+    body = job_body()
+    del body["dataset"]
+    first, second = (client.post("/jobs", json=body, headers=auth()).json() for _ in range(2))
+    assert first["dataset_id"] != second["dataset_id"]
+    assert first["dataset_id"] == "ds-" + first["job_id"].removeprefix("job-")
+
+
+def test_past_the_pending_shard_limits_post_is_429_with_retry_after(
+    client: TestClient, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    ctx = client.app.state.context  # type: ignore[attr-defined]
+    limits = {"max_pending_shards_per_tenant": 3, "max_pending_shards": 5, "busy_retry_after_s": 7}
+    monkeypatch.setattr(ctx.jobs, "settings", ctx.settings.model_copy(update=limits))
+    first = create(client, num_trajectories=12, shard_size=4, dataset={"id": "a"})  # 3 shards: alpha is full
+    busy = client.post("/jobs", json=job_body(dataset={"id": "b"}), headers=auth())
+    assert busy.status_code == 429 and busy.headers["Retry-After"] == "7"
+    assert "3 of your shards are still pending" in busy.json()["detail"]
+    create(client, "beta", num_trajectories=8, dataset={"id": "c"})  # beta has room: 5 pending in all now
+    everyone = client.post("/jobs", json=job_body(num_trajectories=4, dataset={"id": "d"}), headers=auth("beta"))
+    assert everyone.status_code == 429 and "the factory's" in everyone.json()["detail"]
+    # A job that ends frees its shards' places.
+    client.post(f"/jobs/{first['job_id']}/cancel", headers=auth())
+    assert create(client, num_trajectories=8, dataset={"id": "b"})["state"] == "queued"
 
 
 def test_policies_are_queued_for_the_rl_worker(client: TestClient, s3_store: S3Store, redis_db: Redis) -> None:
@@ -171,48 +192,37 @@ def test_readiness_reports_a_dead_redis(settings: Any, s3_store: S3Store) -> Non
         assert unavailable.status_code == 503 and "Redis" in unavailable.json()["detail"]
 
 
-def test_a_job_whose_queueing_fails_is_queued_on_the_next_try(
+def test_a_failed_post_leaves_its_idempotency_key_free_and_no_queue_entries(
     client: TestClient, s3_store: S3Store, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Redis fails after the shards were queued but before the finalize job was: the client already has its
-    202; the admitter tries again and adds only what is missing (each shard is queued once)."""
+    """The store fails while the job is written: the client gets a 503, nothing is queued, and a retry with
+    the same key makes the job."""
+    from dexfactory.storage.base import StorageError
+
     ctx = client.app.state.context  # type: ignore[attr-defined]
-    enqueue_call = ctx.queue.sim.enqueue_call
-    calls: list[int] = []
+    put_json = ctx.store.put_json
 
-    def lost_once(*args: Any, **kwargs: Any) -> Any:
-        calls.append(1)
-        if len(calls) == 1:
-            raise RedisConnectionError("Connection reset by peer")
-        return enqueue_call(*args, **kwargs)
+    def store_down(key: str, value: object) -> None:
+        if key.startswith(layout.JOBS):
+            raise StorageError("connection refused")
+        put_json(key, value)
 
-    monkeypatch.setattr(ctx.queue.sim, "enqueue_call", lost_once)
-    job = create(client, headers={"Idempotency-Key": "k-lost"})
-    assert len(calls) == 2
+    monkeypatch.setattr(ctx.store, "put_json", store_down)
+    key = {"Idempotency-Key": "k-retry"}
+    failed = client.post("/jobs", json=job_body(), headers={**auth(), **key})
+    assert failed.status_code == 503 and Queue("sim", connection=redis_db).job_ids == []
+    monkeypatch.setattr(ctx.store, "put_json", put_json)
+    job = create(client, headers=key)
     assert Queue("sim", connection=redis_db).job_ids == [shard_task_id(job["job_id"], i) for i in range(2)]
-    assert Job.fetch(finalize_task_id(job["job_id"]), connection=redis_db).get_status() == JobStatus.DEFERRED
-    assert s3_store.get_json(layout.job_record_key(job["job_id"]))["state"] == "queued"
 
 
-def test_a_staged_job_is_visible_and_can_be_cancelled_before_admission(
-    client: TestClient, s3_store: S3Store, redis_db: Redis
-) -> None:
-    ctx = client.app.state.context  # type: ignore[attr-defined]
-    ctx.admitter.stop()
-    key = {"Idempotency-Key": "k-staged"}
-    job = client.post("/jobs", json=job_body(), headers={**auth(), **key}).json()
-    assert redis_db.ttl(_idempotency_slot("alpha", "k-staged")) > ctx.settings.idempotency_ttl_s - 60
-    assert client.get(f"/jobs/{job['job_id']}", headers=auth()).json()["state"] == "queued"
-    assert not s3_store.exists(layout.job_record_key(job["job_id"]))  # not durable yet
-    cancelled = client.post(f"/jobs/{job['job_id']}/cancel", headers=auth()).json()
-    assert cancelled["state"] == "cancelled"
-    assert s3_store.get_json(layout.job_record_key(job["job_id"]))["state"] == "cancelled"
-    assert ctx.admitter.admit_next() == job["job_id"]  # taken off the staged list, and nothing queued
-    assert Queue("sim", connection=redis_db).job_ids == []
-    assert [j["job_id"] for j in client.get("/jobs", headers=auth()).json()["items"]] == [job["job_id"]]
+def test_an_idempotency_key_survives_losing_redis(client: TestClient, redis_db: Redis) -> None:
+    key = {"Idempotency-Key": "k-durable"}
+    first = create(client, headers=key)
+    redis_db.flushdb()
     replay = client.post("/jobs", json=job_body(), headers={**auth(), **key})
-    assert replay.json()["job_id"] == job["job_id"] and replay.json()["state"] == "cancelled"
-    ctx.admitter.start()
+    assert replay.status_code == 202 and replay.json()["job_id"] == first["job_id"]
+    assert replay.headers["Idempotent-Replayed"] == "true"
 
 
 def test_reserved_and_too_long_dataset_ids_are_refused(client: TestClient) -> None:
@@ -229,52 +239,26 @@ def test_reserved_and_too_long_dataset_ids_are_refused(client: TestClient) -> No
 
 def test_a_trained_policy_is_checked_by_its_record_alone(client: TestClient, s3_store: S3Store) -> None:
     """POST /jobs reads the policy's record; it does not download the checkpoint (the workers do)."""
-    record = {"status": "succeeded", "tenant": "alpha", "checkpoint": {"key": "policies/pol-x/none.zip", "sha256": "0"}}
-    s3_store.put_json("policies/pol-trained/policy.json", record)
+    trained_policy(s3_store, "pol-trained")
     assert create(client, policy="pol-trained")["spec"]["policy"] == "pol-trained"
     theirs = client.post("/jobs", json=job_body(policy="pol-trained"), headers=auth("beta"))
     assert theirs.status_code == 422 and "no policy 'pol-trained'" in theirs.json()["detail"][0]["msg"]
     missing = client.post("/jobs", json=job_body(policy="pol-missing"), headers=auth())
     assert missing.status_code == 422 and "no policy 'pol-missing'" in missing.json()["detail"][0]["msg"]
-
-
-def test_policy_records_are_cached_until_trained(
-    client: TestClient, s3_store: S3Store, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """A record still training is looked up again after POLICY_RECORD_TTL_S; a trained one is kept."""
-    import services.api.context
-
-    key = "policies/pol-late/policy.json"
-    s3_store.put_json(key, {"status": "running", "tenant": "alpha"})
+    trained_policy(s3_store, "pol-late", status="running")
     running = client.post("/jobs", json=job_body(policy="pol-late"), headers=auth())
     assert running.status_code == 422 and "'running'" in running.json()["detail"][0]["msg"]
-    s3_store.put_json(key, {"status": "succeeded", "tenant": "alpha", "checkpoint": {"key": "k", "sha256": "0"}})
-    cached = client.post("/jobs", json=job_body(policy="pol-late"), headers=auth())
-    assert cached.status_code == 422  # within the TTL: the cached answer
-    monkeypatch.setattr(services.api.context, "POLICY_RECORD_TTL_S", 0.0)
-    assert create(client, policy="pol-late")["spec"]["policy"] == "pol-late"
-    s3_store.delete(key)  # trained: no longer read from the store
-    assert create(client, policy="pol-late", dataset={"id": "again"})["spec"]["policy"] == "pol-late"
+    lite = client.post("/jobs", json=job_body(policy="pol-trained", scene={"hand": "shadow_lite"}), headers=auth())
+    assert lite.status_code == 422 and "trained for the shadow_hand" in lite.json()["detail"][0]["msg"]
 
 
-def test_polling_a_job_reads_its_record_from_the_store_once_until_it_ends(
-    client: TestClient, s3_store: S3Store, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    from dexfactory.jobs.progress import mark_ended
+def test_polling_a_job_shows_its_end(client: TestClient, s3_store: S3Store) -> None:
     from dexfactory.jobs.record import JobRecord, JobState, save_job
 
-    ctx = client.app.state.context  # type: ignore[attr-defined]
     job = create(client)
-    reads: list[str] = []
-    get_json = ctx.store.get_json
-    monkeypatch.setattr(ctx.store, "get_json", lambda key: reads.append(key) or get_json(key))
-    for _ in range(3):
+    for _ in range(2):
         assert client.get(f"/jobs/{job['job_id']}", headers=auth()).json()["state"] == "queued"
-    # (Only the job's own record counts: the app's reconciler may read its checkpoint meanwhile.)
-    assert [key for key in reads if key.startswith(layout.JOBS)] == [layout.job_record_key(job["job_id"])]
-    # The job ends (as the finalize step ends it): the next poll reads the final record.
-    record = JobRecord.model_validate(get_json(layout.job_record_key(job["job_id"])))
+    record = JobRecord.model_validate(s3_store.get_json(layout.job_record_key(job["job_id"])))
     save_job(s3_store, record.with_state(JobState.failed, errors=["shards [0] did not finish"]))
-    mark_ended(redis_db, job["job_id"], 60)
     ended = client.get(f"/jobs/{job['job_id']}", headers=auth()).json()
     assert ended["state"] == "failed" and ended["errors"] == ["shards [0] did not finish"]

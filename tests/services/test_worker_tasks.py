@@ -15,7 +15,7 @@ from fastapi.testclient import TestClient
 from redis import Redis
 from rq import SimpleWorker
 
-from tests.services.conftest import admitted, auth, job_body
+from tests.services.conftest import auth, job_body
 
 
 def make_record(tenant: str = "alpha", **spec: object) -> JobRecord:
@@ -94,7 +94,7 @@ def test_rate_and_eta() -> None:
 
 
 def test_progress_survives_losing_redis(client: TestClient, s3_store: S3Store, redis_db: Redis) -> None:
-    job = admitted(client, client.post("/jobs", json=job_body(num_trajectories=8, shard_size=4), headers=auth()).json())
+    job = client.post("/jobs", json=job_body(num_trajectories=8, shard_size=4), headers=auth()).json()
     # Shard 0 finished (its record is in the store), then Redis was lost with everything in it.
     s3_store.put_json(
         layout.shard_record_key(job["job_id"], 0),
@@ -113,13 +113,13 @@ def test_a_job_that_outlives_the_heartbeat_ttl_is_not_abandoned(
     job (a long finalize, a shard's encode, PPO training on `rl`), so only a dead worker's job is abandoned."""
     from rq import Queue
 
-    import services.sim_worker.worker as sim_worker
+    import services.worker as sim_worker
 
     monkeypatch.setattr(sim_worker, "HEARTBEAT_TTL_S", 2)  # seconds; the real one is 120
     monkeypatch.setattr(sim_worker, "HEARTBEAT_INTERVAL_S", 0.3)
     queue = Queue("rl", connection=redis_db)
     job = queue.enqueue("tests.services.rq_tasks.outlive_the_heartbeat_ttl", 3.5, job_timeout=60)
-    sim_worker.SimWorker([queue], connection=redis_db).work(burst=True)
+    sim_worker.FactoryWorker([queue], connection=redis_db).work(burst=True)
     job.refresh()
     assert job.get_status() == "finished", job.latest_result()
     assert job.return_value() == {"still_started": True}
@@ -161,7 +161,7 @@ def test_cancel_and_finalize_are_ordered_by_the_transition_lock(
 
     from services.sim_worker.tasks import finalize_task
 
-    job = admitted(client, client.post("/jobs", json=job_body(dataset={"id": "late"}), headers=auth()).json())
+    job = client.post("/jobs", json=job_body(dataset={"id": "late"}), headers=auth()).json()
     answers: list[Any] = []
     with transition_lock(redis_db, job["job_id"]):  # as the finalize step holds it while it claims the job
         waiting = threading.Thread(
@@ -176,7 +176,7 @@ def test_cancel_and_finalize_are_ordered_by_the_transition_lock(
     assert refused.status_code == 409 and "being finalized" in refused.json()["detail"]
     assert load_job(s3_store, job["job_id"]).state == JobState.queued
 
-    other = admitted(client, client.post("/jobs", json=job_body(dataset={"id": "early"}), headers=auth()).json())
+    other = client.post("/jobs", json=job_body(dataset={"id": "early"}), headers=auth()).json()
     assert client.post(f"/jobs/{other['job_id']}/cancel", headers=auth()).status_code == 200
     assert finalize_task(other["job_id"])["state"] == "cancelled"
     assert load_job(s3_store, other["job_id"]).state == JobState.cancelled
@@ -212,7 +212,7 @@ def test_rejected_episodes_are_kept_even_when_none_was_accepted(
         num_trajectories=1, shard_size=1, max_attempts_per_trajectory=1, keep_rejected=True,
         success={"max_slip_m": 1e-6},  # no grasp holds this still: every episode is rejected
     )  # fmt: skip
-    job = admitted(client, client.post("/jobs", json=body, headers=auth()).json())
+    job = client.post("/jobs", json=body, headers=auth()).json()
     SimpleWorker(["sim"], connection=redis_db).work(burst=True)
     final = load_job(s3_store, job["job_id"])
     assert final.state == JobState.failed and "no accepted episodes" in final.errors[0]
@@ -224,12 +224,13 @@ def test_rejected_episodes_are_kept_even_when_none_was_accepted(
 
 
 def test_warm_up_loads_the_default_jobs_policy_before_the_first_task(worker_settings: Settings) -> None:
-    from dexfactory.rl.checkpoints import REFERENCE
+    from dexfactory.rl.policy_record import REFERENCE, default_policy_for
 
     from services.sim_worker.context import worker_context
 
     ctx = worker_context()
     ctx.warm_up()
-    policy_id = GenerationSpec().policy
+    spec = GenerationSpec()
+    policy_id = default_policy_for(spec.scene.hand, spec.timing)
     assert len(ctx._policies) == (0 if policy_id == REFERENCE else 1) and len(ctx._sims) == 1
     assert ctx.policy(policy_id) is ctx.policy(policy_id)  # the first task finds it loaded

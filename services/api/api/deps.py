@@ -1,13 +1,14 @@
 """Typed dependencies: ``Annotated[..., Depends()]`` aliases the routes declare as parameters.
 
 They are ``async`` although none awaits anything: FastAPI runs a plain ``def`` dependency on a worker
-thread, and three such hops per request cost more than the work they do."""
+thread, a hop per dependency for no work."""
 
 from __future__ import annotations
 
 import hmac
 from typing import Annotated
 
+from dexfactory.jobs.lifecycle import Jobs
 from dexfactory.settings import Settings
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPBearer
@@ -23,10 +24,17 @@ async def get_context(request: Request) -> ServiceContext:
 ContextDep = Annotated[ServiceContext, Depends(get_context)]
 
 
+async def get_jobs(request: Request) -> Jobs:
+    context: ServiceContext = request.app.state.context
+    return context.jobs
+
+
+JobsDep = Annotated[Jobs, Depends(get_jobs)]
+
+
 class ApiKeyAuth(HTTPBearer):
     """Bearer API keys, each belonging to one tenant. As a dependency it is the caller's tenant; 401 without
-    a valid key. (One dependency where a tenant dependency over the bearer scheme made two: FastAPI solves
-    each level per request. OpenAPI shows the scheme as ``HTTPBearer``, as before.)"""
+    a valid key."""
 
     async def __call__(self, request: Request) -> str:  # type: ignore[override]
         credentials = await super().__call__(request)

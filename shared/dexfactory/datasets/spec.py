@@ -5,17 +5,8 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-from typing import Any
 
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-    ModelWrapValidatorHandler,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from dexfactory.config import (
     RandomizationConfig,
@@ -26,7 +17,6 @@ from dexfactory.config import (
     SuccessConfig,
 )
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
-from dexfactory.rl.checkpoints import DEFAULT_POLICY_ID, REFERENCE, default_policy_id, policy_mismatch, shipped_record
 
 #: Largest job one request may ask for; the API can lower it through its settings.
 MAX_TRAJECTORIES = 100_000
@@ -34,6 +24,8 @@ DATASET_ID = r"^[a-z0-9][a-z0-9_\-]{0,62}$"
 #: Frames a shard holds in memory before encoding (decoded RGB); keeps one request from exhausting a worker.
 MAX_SHARD_FRAMES_GB = 4.0
 DEFAULT_TASK = "Grasp the object on the table and lift it."
+#: A job's ``policy`` when it names none: the factory's default for its hand and timing, chosen at submission.
+AUTO_POLICY = "auto"
 
 
 class DatasetTarget(BaseModel):
@@ -48,8 +40,9 @@ class DatasetTarget(BaseModel):
 class GenerationSpec(BaseModel):
     """``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ), in shards of ``shard_size``.
 
-    :param policy: "reference" for the zero residual, or a residual policy checkpoint id; by default the
-        shipped default checkpoint when there is one that beats the reference, else "reference".
+    :param policy: "reference" for the zero residual, a residual policy id, or "auto": when the job is
+        submitted, the shipped default residual if it serves the job's hand and timing and beats the
+        reference skill, else "reference" (the job's record names the one chosen).
     :param max_attempts_per_trajectory: attempt budget of each trajectory slot: a slot retries with its own
         seeds until a grasp is accepted or the budget is spent (then the job reports the shortfall).
     :param keep_rejected: also store rejected episodes, flagged, for people who study failures.
@@ -60,7 +53,7 @@ class GenerationSpec(BaseModel):
     skill_distribution: SkillDistribution = SkillDistribution()
     object_distribution: ObjectDistribution = ObjectDistribution()
     num_trajectories: int = Field(24, ge=1, le=MAX_TRAJECTORIES)
-    policy: str = Field(default_factory=default_policy_id, min_length=1, max_length=128)
+    policy: str = Field(AUTO_POLICY, min_length=1, max_length=128)
     scene: SceneConfig = SceneConfig()
     render: RenderConfig = RenderConfig()
     randomization: RandomizationConfig = RandomizationConfig()
@@ -70,7 +63,9 @@ class GenerationSpec(BaseModel):
     shard_size: int = Field(8, ge=1, le=1000)
     max_attempts_per_trajectory: int = Field(8, ge=1, le=100)
     keep_rejected: bool = False
-    dataset: DatasetTarget = DatasetTarget(id="dataset")
+    dataset: DatasetTarget | None = Field(
+        None, description="where the episodes go; none: a new dataset named after the job, when it is submitted"
+    )
     task: str = Field(DEFAULT_TASK, min_length=1, max_length=500)
 
     @field_validator("policy")
@@ -80,28 +75,8 @@ class GenerationSpec(BaseModel):
             raise ValueError("policy must be 'reference' or a checkpoint id (letters, digits, '_', '-', '.')")
         return value
 
-    @model_validator(mode="wrap")
-    @classmethod
-    def _checked(cls, data: Any, handler: ModelWrapValidatorHandler[GenerationSpec]) -> GenerationSpec:
-        # A spec that is already a GenerationSpec was checked when it was made. Pydantic runs a model's
-        # "after" validators again on every instance handed to a model that holds one (a job record, the
-        # API's view of a job), and these build a SimConfig: that cost showed in every POST /jobs.
-        if isinstance(data, cls):
-            return data
-        spec = handler(data)
-        spec._fit_default_policy()
-        spec._check_video()
-        return spec
-
-    def _fit_default_policy(self) -> None:
-        # The shipped default serves the hand and timing it was trained for; a job that names no policy
-        # and asks for another hand or timing gets the reference skill instead of an error.
-        if "policy" not in self.model_fields_set and self.policy == DEFAULT_POLICY_ID:
-            record = shipped_record()
-            if record is None or policy_mismatch(record, self.scene.hand, self.timing):
-                object.__setattr__(self, "policy", REFERENCE)
-
-    def _check_video(self) -> None:
+    @model_validator(mode="after")
+    def _check_video(self) -> GenerationSpec:
         if self.render.enabled and (self.render.width % 2 or self.render.height % 2):
             raise ValueError("render width and height must be even (H.264 video)")
         if abs(self.timing.control_hz - round(self.timing.control_hz)) > 1e-9:
@@ -121,6 +96,7 @@ class GenerationSpec(BaseModel):
                     f"a shard would hold up to {gb:.1f} GB of frames in memory (limit {MAX_SHARD_FRAMES_GB} GB): "
                     "lower shard_size, the image size or the number of cameras"
                 )
+        return self
 
     @property
     def sim_config(self) -> SimConfig:
@@ -131,6 +107,13 @@ class GenerationSpec(BaseModel):
             timing=self.timing,
             success=self.success,
         )
+
+    @property
+    def target(self) -> DatasetTarget:
+        """The dataset the episodes go to (a submitted job's spec always names one)."""
+        if self.dataset is None:
+            raise ValueError("this spec names no dataset yet: a job's submission names it")
+        return self.dataset
 
     @property
     def num_shards(self) -> int:

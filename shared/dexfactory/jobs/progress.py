@@ -10,17 +10,25 @@ from __future__ import annotations
 
 import time
 from datetime import UTC, datetime
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 from pydantic import BaseModel, Field
 from redis import Redis
 
 from dexfactory.datasets import layout
-from dexfactory.datasets.shard import ShardProgress
-from dexfactory.jobs.record import JobProgress, JobRecord, save_job
+from dexfactory.jobs.record import JobProgress, JobRecord
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 ShardStatus = Literal["running", "done", "failed", "cancelled"]
+
+
+class RolloutCount(Protocol):
+    """What a shard reports after each rollout (``dexfactory.datasets.shard.ShardProgress``)."""
+
+    @property
+    def attempted(self) -> int: ...
+    @property
+    def accepted(self) -> int: ...
 
 
 class JobCancelledError(RuntimeError):
@@ -57,31 +65,6 @@ def parse_shard_states(raw: dict[bytes, bytes]) -> dict[int, ShardState]:
 
 def mark_cancelled(redis: Redis, job_id: str, ttl_s: int) -> None:
     redis.set(cancel_key(job_id), b"1", ex=ttl_s)
-
-
-def ended_key(job_id: str) -> str:
-    return f"dexfactory:job:{job_id}:ended"
-
-
-def mark_ended(redis: Redis, job_id: str, ttl_s: int) -> None:
-    """The job's record has just been written in a final state: an API process that cached the record of the
-    running job reads it again (``ServiceContext.job``)."""
-    redis.set(ended_key(job_id), b"1", ex=ttl_s)
-
-
-def save_ended(store: ObjectStore, redis: Redis, record: JobRecord, ttl_s: int) -> None:
-    """Write a job's final record, then mark it ended: every writer of a final record goes through here."""
-    save_job(store, record)
-    mark_ended(redis, record.job_id, ttl_s)
-
-
-def write_shard_states(redis: Redis, job_id: str, states: dict[int, ShardState], ttl_s: int) -> None:
-    """Put shard states (rebuilt from the store after a Redis loss) back where live progress lives."""
-    if states:
-        pipe = redis.pipeline(transaction=False)
-        pipe.hset(shards_key(job_id), mapping={str(i): s.model_dump_json() for i, s in states.items()})
-        pipe.expire(shards_key(job_id), ttl_s)
-        pipe.execute()
 
 
 def finalizing_key(job_id: str) -> str:
@@ -126,7 +109,7 @@ class ShardReporter:
         if cancelled and self.state.status == "running":
             raise JobCancelledError(f"job {self.job_id} was cancelled")
 
-    def __call__(self, progress: ShardProgress) -> None:
+    def __call__(self, progress: RolloutCount) -> None:
         self._write(attempted=progress.attempted, accepted=progress.accepted)
 
     def finished(self, record: dict[str, Any]) -> None:
@@ -174,15 +157,15 @@ def progress_from_store(store: ObjectStore, record: JobRecord) -> dict[int, Shar
         key = layout.shard_record_key(record.job_id, index)
         if key not in done:
             continue
+        t = record.created_at.timestamp()
         try:
             shard = store.get_json(key)
-        except ObjectNotFoundError:
+            states[index] = ShardState(
+                status="done", target=shard["target"], attempted=shard["attempted"], accepted=shard["accepted"],
+                tries=1, started_at=t, updated_at=t,
+            )  # fmt: skip
+        except (ObjectNotFoundError, KeyError, TypeError, ValueError):  # gone, or unreadable: finalize says why
             continue
-        t = record.created_at.timestamp()
-        states[index] = ShardState(
-            status="done", target=shard["target"], attempted=shard["attempted"], accepted=shard["accepted"],
-            tries=1, started_at=t, updated_at=t,
-        )  # fmt: skip
     return states
 
 

@@ -1,10 +1,11 @@
-"""Queue orchestration on Redis + RQ: a job becomes one RQ job per shard on ``sim`` and a finalize job that
-depends on all of them; a policy becomes one training job on ``rl``.
+"""The queues on Redis + RQ: a job is one RQ job per shard on ``sim`` plus a finalize job that depends on all
+of them; a policy is one training job on ``rl``.
 
 Tasks are enqueued by dotted path, so the API never imports the simulator or torch. RQ job ids derive from
 the job id, so cancelling or inspecting needs nothing but the job record. The finalize job depends on the
 shards with ``allow_failure``: it runs once every shard has succeeded or used up its retries, and it is the
-one place that decides whether the job succeeded.
+one place that decides whether the job succeeded. Beside RQ's keys, a set per tenant (and one for all)
+holds the shards not yet done: what ``POST /jobs``'s backpressure counts.
 """
 
 from __future__ import annotations
@@ -29,6 +30,11 @@ TRAIN_TASK = "services.rl_trainer.worker.train_policy"
 PENDING = frozenset({JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED})
 #: RQ states of a finalize job that has ended (whether or not it ended its job's record).
 FINALIZE_ENDED = frozenset({JobStatus.FINISHED, JobStatus.FAILED, JobStatus.STOPPED, JobStatus.CANCELED})
+ALL_PENDING_SHARDS = "dexfactory:pending-shards"
+
+
+def tenant_pending_shards(tenant: str) -> str:
+    return f"{ALL_PENDING_SHARDS}:{tenant}"
 
 
 def shard_task_id(job_id: str, shard_index: int) -> str:
@@ -56,58 +62,84 @@ class JobQueue:
 
         Idempotent, so a submission cut short can simply be repeated: a shard that already has an RQ job is
         not enqueued again, and neither is a finalize job that can still run."""
-        s = self.settings
-        retry = Retry(max=s.shard_retries) if s.shard_retries else None
-        ids = [shard_task_id(record.job_id, i) for i in range(record.spec.num_shards)]
-        finalize = finalize_task_id(record.job_id)
-        known = {j.id for j in Job.fetch_many([*ids, finalize], connection=self.redis) if j is not None}
-        queued = [
+        s, job_id = self.settings, record.job_id
+        ids = [shard_task_id(job_id, i) for i in range(record.spec.num_shards)]
+        todo = [i for i in range(record.spec.num_shards) if i not in skip_shards]
+        finalize = finalize_task_id(job_id)
+        known = {j.id: j for j in Job.fetch_many([*ids, finalize], connection=self.redis) if j is not None}
+        batch = [
             Queue.prepare_data(
-                SHARD_TASK,
-                args=(record.job_id, index),
-                job_id=ids[index],
-                timeout=s.shard_timeout_s,
-                retry=retry,
-                result_ttl=s.progress_ttl_s,
-                failure_ttl=s.progress_ttl_s,
-                description=f"{record.job_id} shard {index}",
+                SHARD_TASK, args=(job_id, i), job_id=ids[i], timeout=s.shard_timeout_s,
+                retry=Retry(max=s.shard_retries) if s.shard_retries else None,
+                description=f"{job_id} shard {i}", result_ttl=s.progress_ttl_s, failure_ttl=s.progress_ttl_s,
             )
-            for index in range(record.spec.num_shards)
-            if index not in skip_shards and ids[index] not in known
-        ]
-        with self.redis.pipeline() as pipe:
-            self.sim.enqueue_many(queued, pipeline=pipe)
+            for i in todo
+            if ids[i] not in known
+        ]  # fmt: skip
+        if finalize not in known or known[finalize].get_status() in FINALIZE_ENDED:
+            batch.append(
+                Queue.prepare_data(
+                    FINALIZE_TASK, args=(job_id,), job_id=finalize, timeout=s.finalize_timeout_s, retry=Retry(max=1),
+                    depends_on=Dependency(jobs=[ids[i] for i in todo], allow_failure=True, enqueue_at_front=True)
+                    if todo else None,
+                    description=f"{job_id} finalize", result_ttl=s.progress_ttl_s, failure_ttl=s.progress_ttl_s,
+                )
+            )  # fmt: skip
+        pending = [ids[i] for i in todo]
+        with self.redis.pipeline(transaction=False) as pipe:
+            if pending:
+                pipe.sadd(tenant_pending_shards(record.tenant), *pending)
+                pipe.sadd(ALL_PENDING_SHARDS, *pending)
             pipe.execute()
-        if finalize in known and Job.fetch(finalize, connection=self.redis).get_status() not in FINALIZE_ENDED:
-            return
-        pending = [ids[i] for i in range(record.spec.num_shards) if i not in skip_shards]
-        # After the shards, through RQ's own dependency set-up (WATCH/MULTI), so a shard that has already
-        # finished or failed by now counts as met.
-        self.sim.enqueue_call(
-            FINALIZE_TASK,
-            args=(record.job_id,),
-            job_id=finalize,
-            timeout=s.finalize_timeout_s,
-            retry=Retry(max=1),
-            depends_on=Dependency(jobs=pending, allow_failure=True, enqueue_at_front=True) if pending else None,
-            result_ttl=s.progress_ttl_s,
-            failure_ttl=s.progress_ttl_s,
-            description=f"{record.job_id} finalize",
-        )
+        # RQ sets up the finalize job's dependencies with WATCH/MULTI, so a shard that has already finished
+        # or failed by then counts as met.
+        self.sim.enqueue_many(batch)
+
+    def shard_done(self, record: JobRecord, shard_index: int) -> None:
+        """A shard's output is in the store: it no longer counts against the backpressure limits."""
+        shard = shard_task_id(record.job_id, shard_index)
+        with self.redis.pipeline(transaction=False) as pipe:
+            pipe.srem(tenant_pending_shards(record.tenant), shard)
+            pipe.srem(ALL_PENDING_SHARDS, shard)
+            pipe.execute()
+
+    def pending_shards(self, tenant: str) -> tuple[int, int]:
+        """Shards not yet done: the tenant's, and everyone's."""
+        with self.redis.pipeline(transaction=False) as pipe:
+            pipe.scard(tenant_pending_shards(tenant))
+            pipe.scard(ALL_PENDING_SHARDS)
+            mine, everyone = pipe.execute()
+        return int(mine), int(everyone)
+
+    def forget(self, record: JobRecord) -> None:
+        """The job has ended: none of its shards is pending any more."""
+        ids = [shard_task_id(record.job_id, i) for i in range(record.spec.num_shards)]
+        with self.redis.pipeline(transaction=False) as pipe:
+            pipe.srem(tenant_pending_shards(record.tenant), *ids)
+            pipe.srem(ALL_PENDING_SHARDS, *ids)
+            pipe.execute()
+
+    def finalize_status(self, job_id: str) -> JobStatus | None:
+        """The finalize job's RQ state; None when Redis has no such job (lost, or never queued)."""
+        try:
+            return Job.fetch(finalize_task_id(job_id), connection=self.redis).get_status(refresh=False)
+        except NoSuchJobError:
+            return None
 
     def cancel(self, record: JobRecord) -> int:
         """Remove the job's pending shards and its finalize job; running shards see the cancel flag after
         their current rollout. Returns how many shards were removed before they started."""
         mark_cancelled(self.redis, record.job_id, self.settings.progress_ttl_s)
         removed = 0
+        finalize = finalize_task_id(record.job_id)
         ids = [shard_task_id(record.job_id, i) for i in range(record.spec.num_shards)]
-        for job in Job.fetch_many([*ids, finalize_task_id(record.job_id)], connection=self.redis):
+        for job in Job.fetch_many([*ids, finalize], connection=self.redis):
             if job is None:
                 continue
             try:
                 if job.get_status(refresh=True) in PENDING:
                     job.cancel(enqueue_dependents=False)
-                    removed += job.id != finalize_task_id(record.job_id)
+                    removed += job.id != finalize
             except NoSuchJobError:  # expired or removed meanwhile
                 continue
         return removed

@@ -1,9 +1,9 @@
 """The job record: the durable truth about a generation job, ``jobs/<job_id>/job.json`` in the object store.
 
-Only three moments write it: the API when the job is created (``queued``) or cancelled, and the finalize
-task when the job ends (``succeeded`` / ``failed``, with a final progress snapshot). Everything in between
-(which shards run, how many episodes were accepted) is live progress in Redis, so workers never race on
-the record. ``running`` is therefore derived, never stored: a queued job whose shards have started.
+Only ``dexfactory.jobs.lifecycle`` writes it: when the job is created (``queued``) and when it ends
+(``succeeded``, ``failed`` or ``cancelled``, with a final progress snapshot). Everything in between (which
+shards run, how many episodes were accepted) is live progress in Redis, so workers never race on the
+record. ``running`` is therefore derived, never stored: a queued job whose shards have started.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ class JobRecord(BaseModel):
     @property
     def store_dataset_id(self) -> str:
         """The dataset's id at store level: datasets/<tenant>/<dataset_id>/."""
-        return layout.tenant_dataset_id(self.tenant, self.spec.dataset.id)
+        return layout.tenant_dataset_id(self.tenant, self.spec.target.id)
 
     def with_state(self, state: JobState, **changes: object) -> JobRecord:
         return self.model_copy(update={"state": state, "updated_at": now(), **changes})
@@ -96,12 +96,12 @@ def now() -> datetime:
 
 def new_resource_id(kind: str) -> str:
     """``<kind>-<ms since epoch, hex>-<random>``: unique, and sorting by id sorts by creation time."""
-    return f"{resource_id_floor(kind, time.time())}-{secrets.token_hex(4)}"
+    return f"{kind}-{int(time.time() * 1000):012x}-{secrets.token_hex(4)}"
 
 
-def resource_id_floor(kind: str, unix_s: float) -> str:
-    """What every id of ``kind`` created at or after ``unix_s`` sorts after."""
-    return f"{kind}-{int(unix_s * 1000):012x}"
+def resource_age_s(resource_id: str) -> float:
+    """Seconds since a ``new_resource_id`` was made (from the time in it)."""
+    return time.time() - int(resource_id.split("-")[1], 16) / 1000
 
 
 def save_job(store: ObjectStore, record: JobRecord) -> None:
@@ -113,5 +113,5 @@ def load_job(store: ObjectStore, job_id: str) -> JobRecord:
         return JobRecord.model_validate(store.get_json(layout.job_record_key(job_id)))
     except ObjectNotFoundError:
         raise JobNotFoundError(f"no job {job_id!r}") from None
-    except ValueError as exc:  # not a service job (e.g. written by the embedded run_job)
-        raise JobNotFoundError(f"no job {job_id!r}: {exc}") from None
+    except ValueError as exc:  # written by another code version
+        raise JobNotFoundError(f"job {job_id!r} has an unreadable record: {exc}") from None

@@ -1,8 +1,10 @@
-"""Entry point of a sim worker: ``python -m services.sim_worker [--burst] [--queue sim]``.
+"""The RQ worker both worker services run: ``python -m services.sim_worker`` (queue ``sim``) and
+``python -m services.rl_trainer`` (queue ``rl``).
 
 An RQ ``SimpleWorker``: tasks run in the worker process itself rather than a forked child, so compiled
 scenes, the OpenGL renderer and loaded policies stay warm from one shard to the next (a fork per task
-would rebuild them and cannot share a GL context safely).
+would rebuild them and cannot share a GL context safely). Beside its tasks every worker runs the jobs'
+recovery sweep on a thread (``dexfactory.jobs.lifecycle.Jobs.sweep``; one pass at a time over all workers).
 """
 
 from __future__ import annotations
@@ -10,28 +12,30 @@ from __future__ import annotations
 import argparse
 import faulthandler
 import logging
-import os
 import signal
 import threading
+from collections.abc import Callable
 
-from dexfactory.jobs.queue import SIM_QUEUE
+from dexfactory.jobs.lifecycle import Jobs
+from dexfactory.jobs.queue import JobQueue
 from dexfactory.settings import get_settings
 from redis import Redis
 from rq import Queue, SimpleWorker
 from rq.executions import Execution
 from rq.job import Job
 
-#: Seconds between RQ maintenance passes (RQ's default is 600): how soon a dead worker's job is requeued.
+#: Seconds between RQ maintenance passes (RQ's default is 600); the sweep cleans up abandoned jobs sooner.
 MAINTENANCE_INTERVAL_S = 30
-#: Seconds a running job's heartbeat lasts: a killed worker's job counts as abandoned this long after.
-HEARTBEAT_TTL_S = 120
+#: Seconds a running job's heartbeat lasts: a killed worker's job counts as abandoned this long after, and
+#: the next sweep hands it back to the queue.
+HEARTBEAT_TTL_S = 10
 #: Seconds between the heartbeats the worker sends while a job runs (well inside ``HEARTBEAT_TTL_S``).
-HEARTBEAT_INTERVAL_S = 30
+HEARTBEAT_INTERVAL_S = 3
 #: Seconds the command listener waits per poll: bounds how long a stopping worker waits for it.
 PUBSUB_POLL_S = 1.0
 
 
-class SimWorker(SimpleWorker):
+class FactoryWorker(SimpleWorker):
     """RQ's SimpleWorker, with heartbeats while a job runs and a listener that stops promptly.
 
     A SimpleWorker has no monitoring loop to renew a running job's heartbeat, so RQ would give it the whole
@@ -39,7 +43,7 @@ class SimWorker(SimpleWorker):
     abandoned. Here a thread of the worker renews it every ``HEARTBEAT_INTERVAL_S`` while the job runs,
     whatever the job does (rollouts, a long finalize, a shard's video encode and upload, PPO training on the
     ``rl`` queue), and the TTL is short: the job of a dead worker (the thread dies with it) is retried within
-    ``HEARTBEAT_TTL_S`` + one maintenance pass. A job that hangs is still bounded by its RQ timeout.
+    ``HEARTBEAT_TTL_S`` + one sweep interval. A job that hangs is still bounded by its RQ timeout.
 
     RQ (3.1) listens for worker commands with ``run_in_thread(sleep_time=60)``; redis-py 8's
     ``PubSubWorkerThread.stop()`` joins that thread without a timeout, and after unsubscribing the thread
@@ -78,31 +82,29 @@ class SimWorker(SimpleWorker):
         )
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="dexfactory sim worker (RQ)")
-    parser.add_argument("--queue", action="append", dest="queues", help=f"queue(s) to serve (default {SIM_QUEUE})")
+def main(queue: str, warm_up: Callable[[], None], argv: list[str] | None = None) -> None:
+    """Serve ``queue`` (or ``--queue`` ones) until stopped; ``warm_up`` loads what the first task needs."""
+    parser = argparse.ArgumentParser(description=f"dexfactory worker (RQ, queue {queue!r} by default)")
+    parser.add_argument("--queue", action="append", dest="queues", help=f"queue(s) to serve (default {queue})")
     parser.add_argument("--burst", action="store_true", help="exit when the queues are empty")
     parser.add_argument("--name", default=None, help="worker name (default: RQ's)")
     args = parser.parse_args(argv)
-    os.environ.setdefault("MUJOCO_GL", "egl")
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack to the log
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    import services.sim_worker.tasks  # noqa: F401  (the simulator is imported before the first shard)
-    from services.sim_worker.context import worker_context
-
     try:
-        worker_context().warm_up()
+        warm_up()
     except Exception:  # the store may be down: the first task will say so; the worker still starts
         logging.getLogger(__name__).warning("warm-up failed", exc_info=True)
     settings = get_settings()
-    worker = SimWorker(
-        args.queues or [SIM_QUEUE],
-        connection=Redis.from_url(settings.redis_url),
-        name=args.name,
-        maintenance_interval=MAINTENANCE_INTERVAL_S,
+    redis = Redis.from_url(settings.redis_url)
+    jobs = Jobs(redis, settings.open_store(), JobQueue(redis, settings), settings)
+    stop = threading.Event()
+    sweeper = threading.Thread(target=jobs.sweep_until, args=(stop,), name="sweep", daemon=True)
+    sweeper.start()
+    worker = FactoryWorker(
+        args.queues or [queue], connection=redis, name=args.name, maintenance_interval=MAINTENANCE_INTERVAL_S
     )
-    worker.work(burst=args.burst, logging_level="INFO")
-
-
-if __name__ == "__main__":
-    main()
+    try:
+        worker.work(burst=args.burst, logging_level="INFO")
+    finally:
+        stop.set()

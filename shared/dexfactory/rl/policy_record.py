@@ -1,0 +1,135 @@
+"""The policy record: what a residual policy is, ``policies/<policy_id>/policy.json`` in the object store.
+
+The API writes it ``queued`` (with its tenant); the rl trainer updates it as training runs (status, learning
+curve, evaluations, the best checkpoint). The shipped default (``checkpoints/default`` in the repository)
+answers to the id ``default`` when the store has no record of that name.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from dexfactory.config import SkillTiming
+from dexfactory.rl.spec import TrainingSpec
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+
+REFERENCE = "reference"
+DEFAULT_POLICY_ID = "default"
+SHIPPED_DEFAULT = Path(__file__).resolve().parents[3] / "checkpoints" / DEFAULT_POLICY_ID
+
+PolicyStatus = Literal["queued", "running", "succeeded", "failed"]
+
+
+class CheckpointRef(BaseModel):
+    """One SB3 checkpoint in the store."""
+
+    key: str
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    timesteps: int | None = Field(None, ge=0)
+    size: int | None = Field(None, ge=0, description="bytes")
+
+
+class PolicyRecord(BaseModel):
+    """A residual-policy training run and, once it has succeeded, the checkpoint jobs generate with."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    policy_id: str
+    tenant: str | None = Field(None, description="the owner; None only for the shipped default")
+    status: PolicyStatus
+    spec: TrainingSpec
+    created_at: datetime | None = None
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    updated_at: datetime | None = None
+    timesteps_done: int = Field(0, ge=0)
+    learning_curve: list[dict[str, Any]] = Field(default_factory=list)
+    evaluations: list[dict[str, Any]] = Field(default_factory=list)
+    best: dict[str, Any] | None = Field(None, description="the best evaluation so far, with its checkpoint")
+    checkpoint: CheckpointRef | None = Field(None, description="what generation uses: the best checkpoint")
+    train_wall_s: float | None = Field(None, ge=0)
+    code_version: str | None = None
+    error: str | None = None
+    note: str | None = Field(None, description="set when a checkpoint is exported before training ended")
+
+    def mismatch(self, hand: str, timing: SkillTiming) -> str | None:
+        """Why this policy cannot serve a job of this hand and skill timing (None when it can)."""
+        return training_mismatch(self.spec, hand, timing)
+
+    def beats_reference(self) -> bool:
+        best = self.best or {}
+        return bool(best.get("residual_success", 0) > best.get("reference_success", 1))
+
+
+def training_mismatch(trained: TrainingSpec, hand: str, timing: SkillTiming) -> str | None:
+    """Why a policy trained with ``trained`` cannot serve a job of this hand and skill timing."""
+    if trained.scene.hand != hand:
+        return f"it was trained for the {trained.scene.hand}, the job uses the {hand}"
+    if trained.timing != timing:
+        return (
+            f"it was trained with other skill timing ({trained.timing.model_dump()}), the job has {timing.model_dump()}"
+        )
+    return None
+
+
+def policy_record_key(policy_id: str) -> str:
+    return f"policies/{policy_id}/policy.json"
+
+
+def read_policy_record(store: ObjectStore | None, policy_id: str) -> PolicyRecord | None:
+    """A policy's record from the store, else the shipped default's for ``default``; None when neither."""
+    if store is not None:
+        try:
+            return PolicyRecord.model_validate(store.get_json(policy_record_key(policy_id)))
+        except ObjectNotFoundError:
+            pass
+    return shipped_record() if policy_id == DEFAULT_POLICY_ID else None
+
+
+def shipped_record() -> PolicyRecord | None:
+    """The shipped default's record, or None when the repository has no complete default. Parsed once per
+    file version; the files are looked at at most once a second."""
+    global _shipped
+    now = time.monotonic()
+    if now - _shipped[0] > 1.0:
+        record, model = SHIPPED_DEFAULT / "policy.json", SHIPPED_DEFAULT / "model.zip"
+        try:
+            version = (record.stat().st_mtime_ns, record.stat().st_size, model.stat().st_size)
+        except FileNotFoundError:
+            version = None
+        parsed = _shipped[2] if version == _shipped[1] else None
+        if version is not None and parsed is None:
+            parsed = PolicyRecord.model_validate(json.loads(record.read_text()))
+        _shipped = (now, version, parsed)
+    return _shipped[2]
+
+
+_shipped: tuple[float, tuple[int, int, int] | None, PolicyRecord | None] = (-1e9, None, None)
+
+
+def default_policy_for(hand: str, timing: SkillTiming) -> str:
+    """The policy a job that asks for ``auto`` gets: the shipped default when it serves this hand and
+    timing and beat the reference skill in its recorded evaluation, else the reference skill."""
+    shipped = shipped_record()
+    if shipped is None or not shipped.beats_reference() or shipped.mismatch(hand, timing):
+        return REFERENCE
+    return DEFAULT_POLICY_ID
+
+
+def update_policy_record(store: ObjectStore, policy_id: str, /, **fields: Any) -> PolicyRecord:
+    """Read-modify-write of a policy's record in the store (created from ``fields`` when there is none), so
+    fields another writer owns, such as the API's ``tenant``, survive."""
+    key = policy_record_key(policy_id)
+    try:
+        current: dict[str, Any] = store.get_json(key)
+    except ObjectNotFoundError:
+        current = {"policy_id": policy_id}
+    record = PolicyRecord.model_validate({**current, **fields, "updated_at": datetime.now(UTC)})
+    store.put_json(key, record.model_dump(mode="json"))
+    return record

@@ -1,0 +1,134 @@
+"""The recovery sweep (``Jobs.sweep``): what a lost Redis, a killed worker or a lost finalize step leaves
+behind is queued again, driven by the active-job markers in the store (real Redis and S3; each pass runs
+when the test says)."""
+
+from typing import Any
+
+import dexfactory.jobs.lifecycle as lifecycle
+import pytest
+from dexfactory.datasets import layout
+from dexfactory.jobs.lifecycle import SWEEP_LOCK, Jobs
+from dexfactory.jobs.queue import finalize_task_id, shard_task_id
+from dexfactory.storage import S3Store
+from fastapi.testclient import TestClient
+from redis import Redis
+from rq import Queue, SimpleWorker
+from rq.job import Job, JobStatus
+from rq.registry import StartedJobRegistry
+
+from tests.services.conftest import auth, job_body
+
+
+@pytest.fixture
+def jobs(client: TestClient, monkeypatch: pytest.MonkeyPatch) -> Jobs:
+    monkeypatch.setattr(lifecycle, "SWEEP_GRACE_S", 0.0)  # the tests' jobs are milliseconds old
+    jobs: Jobs = client.app.state.context.jobs  # type: ignore[attr-defined]
+    return jobs
+
+
+def sweep(jobs: Jobs) -> dict[str, int]:
+    jobs.redis.delete(SWEEP_LOCK)  # passes a test runs back to back
+    return jobs.sweep()
+
+
+def create(client: TestClient, **body: Any) -> str:
+    response = client.post("/jobs", json=job_body(**{"num_trajectories": 12, **body}), headers=auth())
+    assert response.status_code == 202, response.text
+    job_id: str = response.json()["job_id"]
+    return job_id
+
+
+def queued_shards(redis: Redis) -> list[str]:
+    return Queue("sim", connection=redis).job_ids
+
+
+def finish_shard(s3_store: S3Store, job_id: str, index: int) -> None:
+    s3_store.put_json(layout.shard_record_key(job_id, index), {"target": 4, "attempted": 5, "accepted": 4})
+
+
+def test_a_healthy_job_is_left_alone(client: TestClient, jobs: Jobs, redis_db: Redis) -> None:
+    job_id = create(client)
+    assert sweep(jobs) == {"resubmitted": 0, "failed": 0, "retired": 0}
+    assert queued_shards(redis_db) == [shard_task_id(job_id, i) for i in range(3)]
+
+
+def test_after_redis_is_flushed_a_job_is_queued_again_minus_its_finished_shards(
+    client: TestClient, jobs: Jobs, s3_store: S3Store, redis_db: Redis
+) -> None:
+    job_id = create(client)
+    finish_shard(s3_store, job_id, 1)
+    redis_db.flushdb()
+    assert sweep(jobs)["resubmitted"] == 1
+    assert queued_shards(redis_db) == [shard_task_id(job_id, 0), shard_task_id(job_id, 2)]
+    finalize = Job.fetch(finalize_task_id(job_id), connection=redis_db)
+    assert finalize.get_status() == JobStatus.DEFERRED
+    assert set(finalize.dependency_ids) == {shard_task_id(job_id, 0), shard_task_id(job_id, 2)}
+    assert jobs.queue.pending_shards("alpha") == (2, 2)  # the backpressure books are rebuilt too
+    assert sweep(jobs)["resubmitted"] == 0  # queued once
+    seen = client.get(f"/jobs/{job_id}", headers=auth()).json()  # progress from the store's shard records
+    assert (seen["progress"]["shards_done"], seen["progress"]["accepted"]) == (1, 4)
+
+
+def test_a_killed_workers_shard_is_handed_back_within_a_heartbeat(
+    client: TestClient, jobs: Jobs, redis_db: Redis
+) -> None:
+    """A worker that dies mid-shard stops renewing the shard's heartbeat; once it has expired the next sweep
+    puts the shard back on the queue (RQ's abandoned-job handling, counted as one of its retries)."""
+    job_id = create(client, num_trajectories=4)
+    queue = Queue("sim", connection=redis_db)
+    worker = SimpleWorker([queue], connection=redis_db)
+    worker.register_birth()
+    shard = queue.dequeue_any([queue], timeout=None, connection=redis_db)
+    assert shard is not None
+    job, _ = shard
+    worker.prepare_execution(job)
+    worker.prepare_job_execution(job, remove_from_intermediate_queue=True)  # started, as a worker does
+    assert job.id in StartedJobRegistry(queue=queue).get_job_ids() and queued_shards(redis_db) == []
+    # The worker is SIGKILLed: its heartbeat runs out (here: at once).
+    execution = worker.execution
+    assert execution is not None
+    redis_db.zadd(StartedJobRegistry(queue=queue).key, {f"{job.id}:{execution.id}": 1})
+    sweep(jobs)
+    assert queued_shards(redis_db) == [shard_task_id(job_id, 0)]
+    assert Job.fetch(job.id, connection=redis_db).retries_left == 0  # one of its retries used
+
+
+def test_a_job_whose_finalize_worker_was_lost_is_retried_then_failed(
+    client: TestClient, jobs: Jobs, s3_store: S3Store, redis_db: Redis
+) -> None:
+    job_id = create(client, num_trajectories=4)
+    finish_shard(s3_store, job_id, 0)
+    for attempt in range(jobs.settings.max_recoveries + 1):
+        # The worker running finalize was killed on its last try: RQ marks it failed, the record stays queued.
+        Job.fetch(finalize_task_id(job_id), connection=redis_db).set_status(JobStatus.FAILED)
+        done = sweep(jobs)
+        if attempt < jobs.settings.max_recoveries:
+            assert done["resubmitted"] == 1
+            assert Job.fetch(finalize_task_id(job_id), connection=redis_db).get_status() == JobStatus.QUEUED
+            assert sweep(jobs)["resubmitted"] == 0  # a finalize that can still run is left alone
+    assert done["failed"] == 1
+    assert client.get(f"/jobs/{job_id}", headers=auth()).json()["state"] == "failed"
+    record = s3_store.get_json(layout.job_record_key(job_id))
+    assert record["state"] == "failed" and "without ending the job 3 times" in record["errors"][-1]
+    assert not s3_store.exists(layout.active_job_key(job_id))  # no longer swept
+
+
+def test_an_ended_job_and_an_orphan_marker_are_retired(
+    client: TestClient, jobs: Jobs, s3_store: S3Store, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    job_id = create(client)
+    client.post(f"/jobs/{job_id}/cancel", headers=auth())
+    assert not s3_store.exists(layout.active_job_key(job_id))  # a cancel retires it at once
+    s3_store.put_json(layout.active_job_key(job_id), {"job_id": job_id})  # as if the cancel died before
+    orphan = "job-000000000001-00000000"  # its POST died before writing the record
+    s3_store.put_json(layout.active_job_key(orphan), {"job_id": orphan})
+    assert sweep(jobs)["retired"] == 1
+    assert list(s3_store.list(layout.ACTIVE_JOBS)) == []
+
+
+def test_one_pass_at_a_time(client: TestClient, jobs: Jobs, redis_db: Redis) -> None:
+    create(client)
+    redis_db.flushdb()
+    redis_db.set(SWEEP_LOCK, b"1", ex=60)  # another worker's pass is running
+    assert jobs.sweep()["resubmitted"] == 0
+    assert sweep(jobs)["resubmitted"] == 1
