@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.geometry.superquadric import EPS_MAX, ShapeParams
 from dexfactory.skill.params import SkillParams
 
 #: Smallest exponent of the seed's shape distribution (ε ~ U[ε_min, 2]); below ≈0.1 the meshes are boxes.
@@ -136,15 +136,13 @@ class ObjectDistribution(_Dist):
     a1: Distribution = Uniform(low=0.02, high=0.05)
     a2: Distribution = Uniform(low=0.02, high=0.05)
     a3: Distribution = Uniform(low=0.05, high=0.10)
-    eps1: Distribution = Uniform(low=EPS_MIN, high=2.0)
-    eps2: Distribution = Uniform(low=EPS_MIN, high=2.0)
+    eps1: Distribution = Uniform(low=EPS_MIN, high=EPS_MAX)
+    eps2: Distribution = Uniform(low=EPS_MIN, high=EPS_MAX)
 
     @model_validator(mode="after")
     def _in_range(self) -> ObjectDistribution:
-        for name in ("a1", "a2", "a3"):
-            _check_support(name, getattr(self, name), 0.0, 1.0, low_open=True)
-        for name in ("eps1", "eps2"):
-            _check_support(name, getattr(self, name), 0.0, 2.0, low_open=True)
+        for name, (low, high) in ShapeParams.BOUNDS.items():  # lower bounds excluded
+            _check_support(name, getattr(self, name), low, high, low_open=True)
         return self
 
     def sample(self, rng: np.random.Generator, n: int) -> list[ShapeParams]:
@@ -164,9 +162,8 @@ class SkillDistribution(_Dist):
 
     @model_validator(mode="after")
     def _in_range(self) -> SkillDistribution:
-        _check_support("elevation_deg", self.elevation_deg, 10.0, 90.0)
-        _check_support("azimuth_deg", self.azimuth_deg, -360.0, 360.0)
-        _check_support("standoff_m", self.standoff_m, 0.03, 0.5)
+        for name, (low, high) in SkillParams.BOUNDS.items():
+            _check_support(name, getattr(self, name), low, high)
         return self
 
     def sample(self, rng: np.random.Generator, n: int) -> list[SkillParams]:

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 from dexfactory.distributions import Choice, Constant, Normal, ObjectDistribution, SkillDistribution, Uniform
+from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.skill.params import SkillParams, SkillParamsError
 from pydantic import ValidationError
 
@@ -50,3 +51,15 @@ def test_skill_params_validate() -> None:
         SkillParams(elevation_deg=95.0)
     up = SkillParams(elevation_deg=90.0).approach_from
     np.testing.assert_allclose(up, [0.0, 0.0, 1.0], atol=1e-12)
+
+
+def test_distribution_ranges_are_the_parameters_own() -> None:
+    for name, (low, high) in SkillParams.BOUNDS.items():
+        SkillDistribution(**{name: Constant(value=low)})
+        SkillDistribution(**{name: Constant(value=high)})
+        with pytest.raises(ValidationError, match=name):
+            SkillDistribution(**{name: Constant(value=high + 1.0)})
+    for name, (low, high) in ShapeParams.BOUNDS.items():
+        ObjectDistribution(**{name: Constant(value=high)})
+        with pytest.raises(ValidationError, match=rf"{name}: .* allowed range \({low:g}, {high:g}\]"):
+            ObjectDistribution(**{name: Constant(value=low)})  # the lower bound is excluded

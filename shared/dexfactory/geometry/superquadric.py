@@ -9,8 +9,10 @@ solid is convex, so MuJoCo's convex-hull collision of the mesh is exact.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from functools import cached_property
+from typing import ClassVar
 
 import numpy as np
 import trimesh
@@ -19,6 +21,9 @@ from scipy.special import beta
 
 FloatArray = NDArray[np.float64]
 
+#: Largest semi-axis, metres: a larger one is almost surely a length in centimetres or millimetres.
+SEMI_AXIS_MAX_M = 1.0
+#: Largest exponent ε for which the superquadric is convex.
 EPS_MAX = 2.0
 #: Mesh resolution: rings from pole to pole and vertices around each ring (≈1100 vertices).
 MESH_RINGS = 32
@@ -44,6 +49,15 @@ class ShapeParams:
     :param eps2: exponent of the xy cross-section, 0 < ε2 ≤ 2.
     """
 
+    #: Each field's allowed range (low, high], the lower bound excluded: semi-axes in metres, exponents unitless.
+    BOUNDS: ClassVar[Mapping[str, tuple[float, float]]] = {
+        "a1": (0.0, SEMI_AXIS_MAX_M),
+        "a2": (0.0, SEMI_AXIS_MAX_M),
+        "a3": (0.0, SEMI_AXIS_MAX_M),
+        "eps1": (0.0, EPS_MAX),
+        "eps2": (0.0, EPS_MAX),
+    }
+
     a1: float
     a2: float
     a3: float
@@ -57,16 +71,16 @@ class ShapeParams:
                 raise ShapeParamsError(
                     f"ShapeParams.{name} must be a finite semi-axis length in metres > 0, got {value!r}"
                 )
-            if value > 1.0:
+            if value > SEMI_AXIS_MAX_M:
                 raise ShapeParamsError(
-                    f"ShapeParams.{name} = {value!r} m is larger than 1 m; semi-axes are in metres "
+                    f"ShapeParams.{name} = {value!r} m is larger than {SEMI_AXIS_MAX_M:g} m; semi-axes are in metres "
                     "(the reference objects are 0.02–0.10 m)"
                 )
         for name in ("eps1", "eps2"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value) or not 0 < value <= EPS_MAX:
                 raise ShapeParamsError(
-                    f"ShapeParams.{name} must be in (0, 2] (0 boxy, 1 ellipsoidal, 2 diamond), got {value!r}"
+                    f"ShapeParams.{name} must be in (0, {EPS_MAX:g}] (0 boxy, 1 ellipsoidal, 2 diamond), got {value!r}"
                 )
         # Normalise to plain floats so equal shapes hash and serialise identically.
         for name in ("a1", "a2", "a3", "eps1", "eps2"):

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,17 +25,19 @@ class SkillParams:
     :param standoff_m: distance of the pre-grasp pose x0 from the grasp pose xg along the approach, metres.
     """
 
+    #: Each field's allowed range [low, high], both bounds included.
+    BOUNDS: ClassVar[Mapping[str, tuple[float, float]]] = {
+        "elevation_deg": (10.0, 90.0),
+        "azimuth_deg": (-360.0, 360.0),
+        "standoff_m": (0.03, 0.5),
+    }
+
     elevation_deg: float = 80.0
     azimuth_deg: float = 0.0
     standoff_m: float = 0.12
 
     def __post_init__(self) -> None:
-        checks = (
-            ("elevation_deg", 10.0, 90.0),
-            ("azimuth_deg", -360.0, 360.0),
-            ("standoff_m", 0.03, 0.5),
-        )
-        for name, low, high in checks:
+        for name, (low, high) in self.BOUNDS.items():
             value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value) or not low <= value <= high:
                 raise SkillParamsError(f"SkillParams.{name} must be in [{low:g}, {high:g}], got {value!r}")
