@@ -1,9 +1,13 @@
 """What is measured each control step: the privileged state s_t (for RL) and the observable state ŝ_t
 (for the robot's own policy: images plus proprioception).
+
+The privileged state's layout is declared once, as named blocks (``privileged_blocks``); ``privileged_state``
+fills exactly those blocks, in that order, and its size is their total.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -16,34 +20,79 @@ from dexfactory.sim.simulation import ContactReading, GraspSimulation
 FloatArray = NDArray[np.float64]
 
 
+@dataclass(frozen=True)
+class StateBlock:
+    """``size`` consecutive entries of s_t that hold one quantity.
+
+    :param name: the block's name, e.g. ``fingertips_in_hand``.
+    :param size: how many entries it has.
+    :param what: what it holds, with its frame and units.
+    """
+
+    name: str
+    size: int
+    what: str
+
+
+@lru_cache(maxsize=8)
+def privileged_blocks(n_fingers: int, n_hand_joints: int) -> tuple[StateBlock, ...]:
+    """The layout of s_t for a hand with ``n_fingers`` fingertips (thumb last) and ``n_hand_joints`` joints
+    (the two wrist joints first). Fingertip blocks are (finger, xyz) row-major."""
+    return (
+        StateBlock("wrist_position", 3, "wrist position p_h in the world frame, m"),
+        StateBlock("wrist_rotation", 6, "wrist orientation R_h in the world frame, 6-D rotation code"),
+        StateBlock("object_position_in_hand", 3, "object position relative to the wrist, hand frame, m"),
+        StateBlock("object_rotation_in_hand", 6, "object orientation in the hand frame, 6-D rotation code"),
+        StateBlock("fingertips_from_wrist", 3 * n_fingers, "fingertips minus wrist position, world axes, m"),
+        StateBlock("fingertips_in_hand", 3 * n_fingers, "fingertip positions in the hand frame, m"),
+        StateBlock("fingertips_in_object", 3 * n_fingers, "fingertip positions in the object frame, m"),
+        StateBlock("contact_targets_in_hand", 3 * n_fingers, "predicted contact points in the hand frame, m"),
+        StateBlock("hand_joints", n_hand_joints, "hand joint angles, model order, rad"),
+        StateBlock("fingertip_contacts", n_fingers, "fingertip touching the object, 0 or 1"),
+        StateBlock("fingertip_force_directions", 3 * n_fingers, "unit contact force direction per fingertip"),
+        StateBlock("phase", 1, "t/T: control steps done over the reference trajectory's length, in [0, 1]"),
+    )
+
+
+def privileged_state_size(n_fingers: int, n_hand_joints: int) -> int:
+    """Entries of s_t: the total of ``privileged_blocks``."""
+    return sum(block.size for block in privileged_blocks(n_fingers, n_hand_joints))
+
+
 def _rot6(R: FloatArray) -> FloatArray:
     """Continuous 6-D rotation code: the first two columns (Zhou et al. 2019)."""
     return R[:, :2].T.reshape(-1)
 
 
 def privileged_state(sim: GraspSimulation, contacts: ContactReading) -> NDArray[np.float32]:
-    """s_t: hand pose (world), object pose relative to the hand, fingertips in world, hand and object
-    frames, the predicted contact points in the hand frame, hand joint angles, fingertip contact flags and
-    force directions, and the phase t/T. Lengths in metres, angles in radians.
-    """
+    """s_t, laid out as ``privileged_blocks`` says. Lengths in metres, angles in radians."""
     R_h, p_h = sim.wrist_pose
     R_o, p_o = sim.object_pose
     tips = sim.fingertip_positions()
     targets = sim.contact_points_world()
+    joints = sim.hand_joint_positions()
     assert sim.trajectory is not None
-    parts: list[FloatArray] = [
-        p_h, _rot6(R_h),
-        R_h.T @ (p_o - p_h), _rot6(R_h.T @ R_o),
-        (tips - p_h).reshape(-1),
-        ((tips - p_h) @ R_h).reshape(-1),
-        ((tips - p_o) @ R_o).reshape(-1),
-        ((targets - p_h) @ R_h).reshape(-1),
-        sim.hand_joint_positions(),
-        contacts.touching.astype(np.float64),
-        contacts.force_direction.reshape(-1),
-        np.array([min(1.0, sim.t / len(sim.trajectory))]),
-    ]  # fmt: skip
-    return np.concatenate([np.ravel(p) for p in parts]).astype(np.float32)
+    values: dict[str, FloatArray] = {
+        "wrist_position": p_h,
+        "wrist_rotation": _rot6(R_h),
+        "object_position_in_hand": R_h.T @ (p_o - p_h),
+        "object_rotation_in_hand": _rot6(R_h.T @ R_o),
+        "fingertips_from_wrist": tips - p_h,
+        "fingertips_in_hand": (tips - p_h) @ R_h,
+        "fingertips_in_object": (tips - p_o) @ R_o,
+        "contact_targets_in_hand": (targets - p_h) @ R_h,
+        "hand_joints": joints,
+        "fingertip_contacts": contacts.touching.astype(np.float64),
+        "fingertip_force_directions": contacts.force_direction,
+        "phase": np.array([min(1.0, sim.t / len(sim.trajectory))]),
+    }
+    parts = []
+    for block in privileged_blocks(len(tips), len(joints)):
+        part = np.ravel(values[block.name])
+        if part.size != block.size:
+            raise ValueError(f"privileged state block {block.name!r} has {part.size} entries, declared {block.size}")
+        parts.append(part)
+    return np.concatenate(parts).astype(np.float32)
 
 
 def policy_input(privileged: NDArray[np.float32], shape: ShapeParams, with_shape: bool) -> NDArray[np.float32]:
@@ -53,10 +102,6 @@ def policy_input(privileged: NDArray[np.float32], shape: ShapeParams, with_shape
         return privileged
     phi = np.array([shape.a1, shape.a2, shape.a3, shape.eps1, shape.eps2], dtype=np.float32)
     return np.concatenate([privileged, phi])
-
-
-def privileged_state_size(n_fingers: int, n_hand_joints: int) -> int:
-    return 3 + 6 + 3 + 6 + 4 * 3 * n_fingers + n_hand_joints + n_fingers + 3 * n_fingers + 1
 
 
 def proprioception(sim: GraspSimulation) -> NDArray[np.float32]:
@@ -71,11 +116,17 @@ def proprioception(sim: GraspSimulation) -> NDArray[np.float32]:
 
 
 @lru_cache(maxsize=4)
+def hand_joint_names(hand: HandVariant) -> tuple[str, ...]:
+    """The hand's joints in model order, without the ``rh_`` prefix; the two wrist joints (WRJ2, WRJ1) first."""
+    model = hand_spec(hand).compile()
+    return tuple(model.joint(j).name.removeprefix("rh_") for j in range(model.njnt))
+
+
+@lru_cache(maxsize=4)
 def feature_names(hand: HandVariant) -> dict[str, list[str]]:
     """Names of the entries of ``observation.state``, ``observation.contacts`` and ``action``, in order."""
     info = HAND_INFO[hand]
-    model = hand_spec(hand).compile()
-    joints = [model.joint(j).name.removeprefix("rh_") for j in range(model.njnt)][2:]  # without WRJ2, WRJ1
+    joints = hand_joint_names(hand)[2:]  # without WRJ2, WRJ1
     wrist = ["wrist_x", "wrist_y", "wrist_z", "wrist_qw", "wrist_qx", "wrist_qy", "wrist_qz"]
     torques = [f"torque_{name.removeprefix('rh_')}" for name in info.torque_joints]
     tips = [t.removeprefix("rh_").removesuffix("distal") for t in info.fingertips]
