@@ -20,18 +20,14 @@ import pyarrow as pa
 
 import dexfactory
 from dexfactory.datasets import layout
-from dexfactory.datasets.arrow import parquet_bytes, read_parquet_bytes, vectors
+from dexfactory.datasets.arrow import feature_values, parquet_bytes, read_parquet_bytes
+from dexfactory.datasets.features import episode_schema
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.datasets.stats import aggregate_image_moments, vector_stats
-from dexfactory.datasets.video import CODEC, PIX_FMT
-from dexfactory.sim.observation import feature_names
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 #: Shard-record fields that are not episode metadata (LeRobot's rows carry the length and locations).
 _SHARD_LOCAL = {"image_moments", "length", "from_frame"}
-#: Features whose statistics come from the data files (images come from per-episode moments).
-VECTOR_FEATURES = ("observation.state", "observation.contacts", "observation.privileged", "action")
-STATS_FEATURES = (*VECTOR_FEATURES, "timestamp")
 
 
 class FinalizeError(RuntimeError):
@@ -51,30 +47,6 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         commit = ""
     return f"dexfactory {dexfactory.__version__}" + (f" ({commit})" if commit else "")
-
-
-def _features(
-    spec: GenerationSpec,
-    dims: dict[str, int],
-    names: dict[str, list[str] | None],
-    cameras: list[str],
-    fps: int,
-) -> dict[str, Any]:
-    h, w = spec.render.height, spec.render.width
-    features: dict[str, Any] = {}
-    for camera in cameras:
-        features[layout.image_key(camera)] = {
-            "dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"],
-            "info": {"video.height": h, "video.width": w, "video.codec": "h264", "video.pix_fmt": PIX_FMT,
-                     "video.is_depth_map": False, "video.fps": fps, "video.channels": 3, "has_audio": False,
-                     "video.encoder": CODEC},
-        }  # fmt: skip
-    for key in VECTOR_FEATURES:
-        features[key] = {"dtype": "float32", "shape": [dims[key]], "names": names.get(key)}
-    features["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
-    for key in ("frame_index", "episode_index", "index", "task_index"):
-        features[key] = {"dtype": "int64", "shape": [1], "names": None}
-    return features
 
 
 def load_manifest(store: ObjectStore, dataset_id: str) -> dict[str, Any] | None:
@@ -116,6 +88,8 @@ def finalize_job(
     # What every episode of a dataset must share: the same features, shapes and frame rate.
     signature = {"fps": fps, "cameras": sorted(cameras), "hand": spec.scene.hand,
                  "image_size": list(records[0]["image_size"]) if cameras else None}  # fmt: skip
+    height, width = records[0]["image_size"]
+    schema = episode_schema(spec.scene.hand, cameras, (height, width), fps)
     if old is not None and old.get("signature") != signature:
         differ = {k: (old.get("signature", {}).get(k), v) for k, v in signature.items()
                   if old.get("signature", {}).get(k) != v}  # fmt: skip
@@ -137,7 +111,7 @@ def finalize_job(
 
     episode_rows: list[dict[str, Any]] = []
     ours: list[dict[str, Any]] = []
-    columns: dict[str, list[np.ndarray]] = {k: [] for k in STATS_FEATURES}
+    columns: dict[str, list[np.ndarray]] = {k: [] for k in schema.stats_keys}
     moments: dict[str, list[dict[str, list[float]]]] = {c: [] for c in cameras}
     episode, frame, data_file = episode0, frame0, data_file0
     attempted = accepted_count = rejected_count = 0
@@ -174,8 +148,8 @@ def finalize_job(
             parquet_bytes(table),
             "application/vnd.apache.parquet",
         )
-        for key in STATS_FEATURES:
-            columns[key].append(vectors(table, key))
+        for key in schema.stats_keys:
+            columns[key].append(feature_values(table, schema[key]))
         for camera in cameras:
             src = layout.shard_video_key(job_id, rec["shard_index"], camera)
             dst = layout.VIDEO_PATH.format(video_key=layout.image_key(camera), chunk_index=chunk, file_index=file_index)
@@ -238,8 +212,8 @@ def finalize_job(
         for n in range(data_file0):
             chunk, fi = layout.chunk_file(n)
             t = read_parquet_bytes(store.get_bytes(prefix + layout.DATA_PATH.format(chunk_index=chunk, file_index=fi)))
-            for key in STATS_FEATURES:
-                columns[key].append(vectors(t, key))
+            for key in schema.stats_keys:
+                columns[key].append(feature_values(t, schema[key]))
     all_moments = {c: [*(old["image_moments"][c] if old else []), *moments[c]] for c in cameras}
     stats: dict[str, Any] = {k: vector_stats(np.concatenate(v)) for k, v in columns.items() if v}
     for camera in cameras:
@@ -247,17 +221,13 @@ def finalize_job(
             stats[layout.image_key(camera)] = aggregate_image_moments(all_moments[camera])
     put(layout.STATS_PATH, _json(stats), "application/json")
 
-    dims = {k: int(columns[k][0].shape[1]) for k in VECTOR_FEATURES if columns[k]}
-    names: dict[str, list[str] | None] = {"observation.privileged": None}
-    for key, values in feature_names(spec.scene.hand).items():
-        names[key] = values if len(values) == dims[key] else None
     info = {
         "codebase_version": "v3.0", "robot_type": f"{spec.scene.hand}_floating_wrist",
         "total_episodes": episode, "total_frames": frame, "total_tasks": len(tasks),
         "chunks_size": layout.CHUNKS_SIZE, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
         "fps": fps, "splits": {"train": f"0:{episode}"},
         "data_path": layout.DATA_PATH, "video_path": layout.VIDEO_PATH if cameras else None,
-        "features": _features(spec, dims, names, cameras, fps),
+        "features": schema.info_features(),
     }  # fmt: skip
     put(layout.INFO_PATH, _json(info), "application/json")
 

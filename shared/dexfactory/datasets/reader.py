@@ -20,8 +20,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dexfactory.datasets import layout, video
-from dexfactory.datasets.arrow import vectors
-from dexfactory.lru import LRUCache
+from dexfactory.datasets.arrow import feature_values
+from dexfactory.datasets.features import EpisodeSchema
 from dexfactory.storage.base import sha256_file
 
 
@@ -84,6 +84,12 @@ class GraspDataset:
         self.info: dict[str, Any] = json.loads(info_path.read_text())
         self.fps = int(self.info["fps"])
         self.cameras: list[str] = list(self.manifest["cameras"])
+        try:
+            self.schema = EpisodeSchema.from_info(self.info["features"])
+        except (KeyError, ValueError) as exc:
+            raise DatasetError(
+                f"{self.root}: {layout.INFO_PATH} declares features this reader does not know: {exc}"
+            ) from exc
 
     def __repr__(self) -> str:
         return (
@@ -119,8 +125,8 @@ class GraspDataset:
         return self.table().to_pandas()
 
     def arrays(self, feature: str) -> np.ndarray:
-        """One vector feature for every frame as an (N, D) float32 array."""
-        return vectors(self.table([feature]), feature)
+        """One data-file feature for every frame as an (N, *shape) array, shape and dtype as ``schema`` declares."""
+        return feature_values(self.table([feature]), self.schema[feature])
 
     def video_path(self, camera: str, episode_index: int) -> tuple[Path, int, int]:
         """(mp4 file, first frame, end frame) of an episode's video."""
@@ -138,27 +144,17 @@ class GraspDataset:
         """Decoded (T, H, W, 3) uint8 frames of one episode."""
         camera = camera or self.cameras[0]
         path, start, stop = self.video_path(camera, episode_index)
-        return video.decode(path, start, stop)
+        frames = video.decode(path, start, stop)
+        declared = self.schema[layout.image_key(camera)].shape
+        if frames.shape[1:] != declared:
+            raise DatasetError(f"{path}: frames of {frames.shape[1:]}, {layout.INFO_PATH} declares {declared}")
+        return frames
 
     def torch(self, cameras: list[str] | None = None, cache_episodes: int = 16) -> Any:
         """A PyTorch Dataset of frames (decoded), state, contacts and action; see ``BCFrameDataset``."""
-        from dexfactory.datasets.torch_dataset import BCFrameDataset
+        from dexfactory.datasets.torch_dataset import BCFrameDataset  # torch: a heavy import only this needs
 
         return BCFrameDataset(self, cameras or self.cameras, cache_episodes=cache_episodes)
-
-
-class EpisodeFrameCache:
-    """Decoded episodes, least recently used evicted (video decoding is the expensive part of reading)."""
-
-    def __init__(self, dataset: GraspDataset, capacity: int) -> None:
-        self.dataset = dataset
-        self._items = LRUCache[tuple[str, int], np.ndarray](capacity)
-
-    def get(self, camera: str, episode_index: int) -> np.ndarray:
-        frames = self._items.get((camera, episode_index))
-        if frames is None:
-            frames = self._items.put((camera, episode_index), self.dataset.episode_frames(episode_index, camera))
-        return frames
 
 
 def open(uri: str | Path) -> GraspDataset:

@@ -19,16 +19,27 @@ import numpy as np
 import pyarrow as pa
 
 from dexfactory.datasets import layout, video
-from dexfactory.datasets.arrow import parquet_bytes, vector_column
+from dexfactory.datasets.arrow import frame_table, parquet_bytes
+from dexfactory.datasets.features import (
+    ACTION,
+    CONTACTS,
+    EPISODE_INDEX,
+    FRAME_INDEX,
+    INDEX,
+    PRIVILEGED,
+    STATE,
+    TASK_INDEX,
+    TIMESTAMP,
+    EpisodeSchema,
+    episode_schema,
+)
 from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.datasets.stats import image_moments
 from dexfactory.sim.render import FrameRenderer, renderer_for
 from dexfactory.sim.rollout import Episode, rollout
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.grasp_skill import GraspSkill, ResidualBounds, ResidualPolicy
 from dexfactory.storage.base import ObjectStore
-
-#: Every k-th frame of an episode goes into the image statistics.
-IMAGE_STATS_STRIDE = 5
 
 
 @dataclass(frozen=True)
@@ -51,18 +62,6 @@ def slot_seed_sequence(job_seed: int, slot: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(entropy=job_seed, spawn_key=(slot,))
 
 
-def image_moments(frames: np.ndarray) -> dict[str, list[float]]:
-    """Per-channel sums for dataset image statistics, pixels scaled to [0, 1]."""
-    x = frames[::IMAGE_STATS_STRIDE].reshape(-1, 3).astype(np.float64) / 255.0
-    return {
-        "count": [float(len(x))],
-        "sum": x.sum(0).tolist(),
-        "sumsq": (x * x).sum(0).tolist(),
-        "min": x.min(0).tolist(),
-        "max": x.max(0).tolist(),
-    }
-
-
 def episode_metadata(ep: Episode, slot: int, attempt: int, accepted: bool, policy_id: str) -> dict[str, Any]:
     """Our per-episode record beside LeRobot's: everything needed to see what the episode was."""
     return {
@@ -80,20 +79,20 @@ def episode_metadata(ep: Episode, slot: int, attempt: int, accepted: bool, polic
     }
 
 
-def _table(kept: list[Episode], fps: int) -> pa.Table:
+def _table(kept: list[Episode], schema: EpisodeSchema, fps: int) -> pa.Table:
     lengths = [ep.length for ep in kept]
     frame_index = np.concatenate([np.arange(n) for n in lengths]).astype(np.int64)
     episode_index = np.concatenate([np.full(n, k) for k, n in enumerate(lengths)]).astype(np.int64)
-    return pa.table({
-        "observation.state": vector_column(np.concatenate([ep.state for ep in kept])),
-        "observation.contacts": vector_column(np.concatenate([ep.contacts for ep in kept])),
-        "observation.privileged": vector_column(np.concatenate([ep.privileged for ep in kept])),
-        "action": vector_column(np.concatenate([ep.action for ep in kept])),
-        "timestamp": pa.array((frame_index / fps).astype(np.float32)),
-        "frame_index": pa.array(frame_index),
-        "episode_index": pa.array(episode_index),
-        "index": pa.array(np.arange(len(frame_index), dtype=np.int64)),
-        "task_index": pa.array(np.zeros(len(frame_index), dtype=np.int64)),
+    return frame_table(schema, {
+        STATE: np.concatenate([ep.state for ep in kept]),
+        CONTACTS: np.concatenate([ep.contacts for ep in kept]),
+        PRIVILEGED: np.concatenate([ep.privileged for ep in kept]),
+        ACTION: np.concatenate([ep.action for ep in kept]),
+        TIMESTAMP: (frame_index / fps).astype(np.float32),
+        FRAME_INDEX: frame_index,
+        EPISODE_INDEX: episode_index,
+        INDEX: np.arange(len(frame_index), dtype=np.int64),
+        TASK_INDEX: np.zeros(len(frame_index), dtype=np.int64),
     })  # fmt: skip
 
 
@@ -184,20 +183,29 @@ def write_shard(spec: GenerationSpec, job_id: str, episodes: ShardEpisodes, stor
         m["from_frame"] = offset
         offset += ep.length
     cameras = list(config.render.cameras) if config.render.enabled else []
+    image_size = (config.render.height, config.render.width)
     if kept:
-        put(layout.shard_data_key(job_id, index), parquet_bytes(_table(kept, fps)), "application/vnd.apache.parquet")
+        schema = episode_schema(config.scene.hand, cameras, image_size, fps)
+        put(
+            layout.shard_data_key(job_id, index),
+            parquet_bytes(_table(kept, schema, fps)),
+            "application/vnd.apache.parquet",
+        )
         for camera in cameras:
             for ep, m in zip(kept, meta, strict=True):
                 m.setdefault("image_moments", {})[camera] = image_moments(ep.frames[camera])
             with tempfile.TemporaryDirectory() as tmp:
                 frames = np.concatenate([ep.frames[camera] for ep in kept])
+                declared = schema[layout.image_key(camera)].shape
+                if frames.shape[1:] != declared:
+                    raise ValueError(f"camera {camera!r}: frames of {frames.shape[1:]}, the schema declares {declared}")
                 path = video.encode(frames, Path(tmp) / "video.mp4", fps)
                 put(layout.shard_video_key(job_id, index, camera), path.read_bytes(), "video/mp4")
     record = {
         "job_id": job_id, "shard_index": index, "target": episodes.target,
         "attempted": episodes.attempted, "accepted": episodes.accepted,
         "budget_exhausted": episodes.accepted < episodes.target, "fps": fps, "cameras": cameras,
-        "image_size": [config.render.height, config.render.width],
+        "image_size": list(image_size),
         "episodes": meta, "attempts": episodes.attempts, "files": files,
     }  # fmt: skip
     record_key = layout.shard_record_key(job_id, index)

@@ -7,8 +7,11 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+#: Every k-th frame of an episode goes into the image statistics.
+IMAGE_STATS_STRIDE = 5
 
 
 def vector_stats(x: np.ndarray) -> dict[str, Any]:
@@ -21,6 +24,19 @@ def vector_stats(x: np.ndarray) -> dict[str, Any]:
     for q, values in zip(QUANTILES, np.quantile(x, QUANTILES, axis=0), strict=True):
         out[f"q{round(q * 100):02d}"] = values.tolist()
     return out
+
+
+def image_moments(frames: NDArray[np.uint8]) -> dict[str, list[float]]:
+    """Per-channel moments (count, sum, sumsq, min, max) of one episode's (T, H, W, 3) frames, pixels scaled
+    to [0, 1]; ``aggregate_image_moments`` combines them across episodes."""
+    x = frames[::IMAGE_STATS_STRIDE].reshape(-1, 3).astype(np.float64) / 255.0
+    return {
+        "count": [float(len(x))],
+        "sum": x.sum(0).tolist(),
+        "sumsq": (x * x).sum(0).tolist(),
+        "min": x.min(0).tolist(),
+        "max": x.max(0).tolist(),
+    }
 
 
 def aggregate_image_moments(moments: Sequence[dict[str, list[float]]]) -> dict[str, Any]:
