@@ -82,6 +82,15 @@ class FactoryWorker(SimpleWorker):
         )
 
 
+def _sweep_until(jobs: Jobs, stop: threading.Event) -> None:
+    """The jobs' recovery sweep every ``sweep_interval_s`` until ``stop`` is set."""
+    while not stop.wait(jobs.settings.sweep_interval_s):
+        try:
+            jobs.sweep()
+        except Exception:  # Redis or the store down: the next pass tries again
+            logging.getLogger(__name__).exception("sweep failed")
+
+
 def main(queue: str, warm_up: Callable[[], None], argv: list[str] | None = None) -> None:
     """Serve ``queue`` (or ``--queue`` ones) until stopped; ``warm_up`` loads what the first task needs."""
     parser = argparse.ArgumentParser(description=f"dexfactory worker (RQ, queue {queue!r} by default)")
@@ -99,7 +108,7 @@ def main(queue: str, warm_up: Callable[[], None], argv: list[str] | None = None)
     redis = Redis.from_url(settings.redis_url)
     jobs = Jobs(redis, settings.open_store(), JobQueue(redis, settings), settings)
     stop = threading.Event()
-    sweeper = threading.Thread(target=jobs.sweep_until, args=(stop,), name="sweep", daemon=True)
+    sweeper = threading.Thread(target=_sweep_until, args=(jobs, stop), name="sweep", daemon=True)
     sweeper.start()
     worker = FactoryWorker(
         args.queues or [queue], connection=redis, name=args.name, maintenance_interval=MAINTENANCE_INTERVAL_S

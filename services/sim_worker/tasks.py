@@ -7,12 +7,12 @@ from typing import Any
 from dexfactory.datasets import layout
 from dexfactory.datasets.finalize import FinalizeError, finalize_job
 from dexfactory.datasets.shard import run_shard
-from dexfactory.jobs.lifecycle import rejected_dataset_id
-from dexfactory.jobs.progress import JobCancelledError, ShardReporter
+from dexfactory.datasets.spec import rejected_dataset_id
 from dexfactory.jobs.record import TERMINAL_STATES, JobRecord, JobResult, load_job
 from rq import get_current_job
 
 from services.sim_worker.context import worker_context
+from services.sim_worker.reporter import JobCancelledError, ShardReporter
 
 
 def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:

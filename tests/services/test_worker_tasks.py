@@ -6,7 +6,7 @@ from typing import Any
 import pytest
 from dexfactory.datasets import layout
 from dexfactory.datasets.spec import GenerationSpec
-from dexfactory.jobs.progress import JobCancelledError, ShardReporter, mark_cancelled, read_shard_states, summarize
+from dexfactory.jobs.progress import mark_cancelled, read_shard_states, summarize
 from dexfactory.jobs.queue import JobQueue
 from dexfactory.jobs.record import JobRecord, JobState, load_job, new_resource_id, now, save_job
 from dexfactory.settings import Settings
@@ -15,6 +15,7 @@ from fastapi.testclient import TestClient
 from redis import Redis
 from rq import SimpleWorker
 
+from services.sim_worker.reporter import JobCancelledError, ShardReporter
 from tests.services.conftest import auth, job_body
 
 

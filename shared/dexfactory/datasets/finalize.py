@@ -67,7 +67,7 @@ def finalize_job(
 ) -> dict[str, Any]:
     """Write the job's episodes (accepted ones, or with ``accepted=False`` the kept rejected ones) into the
     dataset and return its manifest. Idempotent: finalizing a job twice changes nothing."""
-    dataset_id = dataset_id or spec.dataset.id
+    dataset_id = dataset_id or spec.target.id
     prefix = layout.dataset_prefix(dataset_id)
     records = []
     for index in range(spec.num_shards):
@@ -80,7 +80,7 @@ def finalize_job(
     old = load_manifest(store, dataset_id)
     if old is not None and job_id in {j["job_id"] for j in old["jobs"]}:
         return old
-    if old is not None and not spec.dataset.append and accepted:
+    if old is not None and not spec.target.append and accepted:
         raise FinalizeError(f"dataset {dataset_id!r} already exists; set dataset.append=true to add to it")
 
     fps = int(records[0]["fps"])

@@ -79,5 +79,14 @@ def tenant_marker_key(tenant: str, kind: str, resource_id: str) -> str:
     return tenant_prefix(tenant, kind) + resource_id
 
 
-#: How many jobs the services had admitted when the reconciler last looked (``dexfactory.jobs.admission``).
-ADMISSIONS_KEY = "system/admissions.json"
+#: One marker per job that has not ended: what the recovery sweep (``dexfactory.jobs.lifecycle``) walks.
+ACTIVE_JOBS = "active-jobs/"
+
+
+def active_job_key(job_id: str) -> str:
+    return ACTIVE_JOBS + job_id
+
+
+def idempotency_key_marker(tenant: str, key_sha256: str) -> str:
+    """The job an Idempotency-Key named, by the key's SHA-256: replays survive a lost Redis."""
+    return tenant_marker_key(tenant, "idempotency", key_sha256)

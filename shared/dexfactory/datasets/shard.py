@@ -101,11 +101,8 @@ def _policy_bounds(policy: ResidualPolicy | None, spec: GenerationSpec) -> Resid
     training = getattr(policy, "training", None)
     if training is None:
         return None
-    from dexfactory.rl.checkpoints import policy_mismatch
-
-    problem = policy_mismatch({"spec": training.model_dump(mode="json")}, spec.scene.hand, spec.timing)
-    if problem:
-        raise ValueError(f"policy {spec.policy!r} cannot generate this job: {problem}")
+    if training.scene.hand != spec.scene.hand or training.timing != spec.timing:  # the job path says why
+        raise ValueError(f"policy {spec.policy!r} was trained for another hand or skill timing than this job's")
     bounds: ResidualBounds = training.bounds
     return bounds
 

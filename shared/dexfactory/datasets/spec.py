@@ -21,6 +21,9 @@ from dexfactory.distributions import ObjectDistribution, SkillDistribution
 #: Largest job one request may ask for; the API can lower it through its settings.
 MAX_TRAJECTORIES = 100_000
 DATASET_ID = r"^[a-z0-9][a-z0-9_\-]{0,62}$"
+MAX_DATASET_ID_LENGTH = 63
+#: A job's kept rejected episodes go to the dataset "<id>-rejected": ids ending in it are not a user's to take.
+REJECTED_SUFFIX = "-rejected"
 #: Frames a shard holds in memory before encoding (decoded RGB); keeps one request from exhausting a worker.
 MAX_SHARD_FRAMES_GB = 4.0
 DEFAULT_TASK = "Grasp the object on the table and lift it."
@@ -35,6 +38,21 @@ class DatasetTarget(BaseModel):
 
     id: str = Field(pattern=DATASET_ID, description="dataset id: lower-case letters, digits, '_' and '-'")
     append: bool = False
+
+    @field_validator("id")
+    @classmethod
+    def _not_reserved(cls, value: str) -> str:
+        if value.endswith(REJECTED_SUFFIX):
+            raise ValueError(
+                f"dataset ids ending in {REJECTED_SUFFIX!r} are reserved for the rejected episodes of keep_rejected "
+                f"jobs (a job of dataset 'x' with keep_rejected writes them to 'x{REJECTED_SUFFIX}'): pick another id"
+            )
+        return value
+
+
+def rejected_dataset_id(dataset_id: str) -> str:
+    """Where a job's kept rejected episodes go."""
+    return dataset_id + REJECTED_SUFFIX
 
 
 class GenerationSpec(BaseModel):
@@ -77,6 +95,12 @@ class GenerationSpec(BaseModel):
 
     @model_validator(mode="after")
     def _check_video(self) -> GenerationSpec:
+        longest = MAX_DATASET_ID_LENGTH - len(REJECTED_SUFFIX)
+        if self.keep_rejected and self.dataset is not None and len(self.dataset.id) > longest:
+            raise ValueError(
+                f"with keep_rejected the dataset id may have at most {longest} characters (the rejected episodes "
+                f"go to '<id>{REJECTED_SUFFIX}', which must be a valid id too), got {len(self.dataset.id)}"
+            )
         if self.render.enabled and (self.render.width % 2 or self.render.height % 2):
             raise ValueError("render width and height must be even (H.264 video)")
         if abs(self.timing.control_hz - round(self.timing.control_hz)) > 1e-9:

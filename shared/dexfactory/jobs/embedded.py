@@ -14,8 +14,8 @@ from typing import Any
 from dexfactory.datasets import layout
 from dexfactory.datasets.finalize import FinalizeError, finalize_job, load_manifest
 from dexfactory.datasets.shard import ShardProgress, run_shard
-from dexfactory.datasets.spec import GenerationSpec, spec_digest
-from dexfactory.jobs.lifecycle import rejected_dataset_id, resolved
+from dexfactory.datasets.spec import GenerationSpec, rejected_dataset_id, spec_digest
+from dexfactory.jobs.lifecycle import resolved
 from dexfactory.jobs.record import (
     JobNotFoundError,
     JobRecord,

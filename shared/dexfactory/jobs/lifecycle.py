@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -56,9 +55,6 @@ from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 log = logging.getLogger(__name__)
 
-#: Dataset ids a ``keep_rejected`` job's rejected episodes go to end in this (so users cannot take them).
-REJECTED_SUFFIX = "-rejected"
-MAX_DATASET_ID_LENGTH = 63
 #: Seconds a replay waits for the record of a job another request is still creating.
 REPLAY_WAIT_S = 5.0
 #: Seconds after its creation before the sweep takes up a job that has no finalize step queued (its POST
@@ -94,10 +90,6 @@ class JobStatus:
     state: JobState
     progress: JobProgress
     errors: list[str]
-
-
-def rejected_dataset_id(dataset_id: str) -> str:
-    return dataset_id + REJECTED_SUFFIX
 
 
 def resolved(spec: GenerationSpec, job_id: str) -> GenerationSpec:
@@ -209,7 +201,6 @@ class Jobs:
                 f"{-(-spec.num_trajectories // s.max_shards_per_job)}",
                 spec.shard_size,
             )
-        self._check_dataset_id(spec)
         self._check_backlog(tenant, spec.num_shards)
         if spec.policy != REFERENCE:
             problem = self._policy_problem(tenant, spec)
@@ -221,25 +212,6 @@ class Jobs:
                 f"dataset {spec.target.id!r} already exists; set dataset.append=true to add to it, or pick another id"
             )
         return spec
-
-    @staticmethod
-    def _check_dataset_id(spec: GenerationSpec) -> None:
-        dataset_id = spec.target.id
-        if dataset_id.endswith(REJECTED_SUFFIX):
-            raise JobRejectedError(
-                ("dataset", "id"),
-                f"dataset ids ending in {REJECTED_SUFFIX!r} are reserved for the rejected episodes of keep_rejected "
-                f"jobs (a job of dataset 'x' with keep_rejected writes them to 'x{REJECTED_SUFFIX}'): pick another id",
-                dataset_id,
-            )
-        longest = MAX_DATASET_ID_LENGTH - len(REJECTED_SUFFIX)
-        if spec.keep_rejected and len(dataset_id) > longest:
-            raise JobRejectedError(
-                ("dataset", "id"),
-                f"with keep_rejected the dataset id may have at most {longest} characters (the rejected episodes "
-                f"go to '<id>{REJECTED_SUFFIX}', which must be a valid id too), got {len(dataset_id)}",
-                dataset_id,
-            )
 
     def _check_backlog(self, tenant: str, shards: int) -> None:
         """429 past the pending-shard limits; a job alone on an idle queue is always taken."""
@@ -351,14 +323,6 @@ class Jobs:
         if any(done.values()):
             log.warning("sweep: %s", done)
         return done
-
-    def sweep_until(self, stop: threading.Event) -> None:
-        """Sweep every ``sweep_interval_s`` until ``stop`` is set (a worker's background thread)."""
-        while not stop.wait(self.settings.sweep_interval_s):
-            try:
-                self.sweep()
-            except Exception:  # Redis or the store down: the next pass tries again
-                log.exception("sweep failed")
 
     def _recover(self, job_id: str) -> str | None:
         with transition_lock(self.redis, job_id):

@@ -1,4 +1,5 @@
-"""Live progress of a job's shards in Redis, and the cancel flag the workers watch.
+"""Live progress of a job's shards in Redis (written by ``services.sim_worker.reporter``), and the cancel
+flag the workers watch.
 
 One hash per job, ``dexfactory:job:<id>:shards``, one field per shard index holding a small JSON state the
 shard's worker rewrites after every rollout. Redis is not the truth: if it is lost, progress is rebuilt from
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 import time
 from datetime import UTC, datetime
-from typing import Any, Literal, Protocol
+from typing import Literal
 
 from pydantic import BaseModel, Field
 from redis import Redis
@@ -20,19 +21,6 @@ from dexfactory.jobs.record import JobProgress, JobRecord
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 ShardStatus = Literal["running", "done", "failed", "cancelled"]
-
-
-class RolloutCount(Protocol):
-    """What a shard reports after each rollout (``dexfactory.datasets.shard.ShardProgress``)."""
-
-    @property
-    def attempted(self) -> int: ...
-    @property
-    def accepted(self) -> int: ...
-
-
-class JobCancelledError(RuntimeError):
-    """Raised inside a running shard when its job is cancelled: the worker stops after the current rollout."""
 
 
 class ShardState(BaseModel):
@@ -78,48 +66,6 @@ def mark_finalizing(redis: Redis, job_id: str, ttl_s: int) -> None:
 
 def is_finalizing(redis: Redis, job_id: str) -> bool:
     return bool(redis.exists(finalizing_key(job_id)))
-
-
-class ShardReporter:
-    """The progress callback of one shard execution: writes its state after each rollout and stops the
-    shard (``JobCancelledError``) once its job is cancelled."""
-
-    def __init__(self, redis: Redis, job_id: str, shard_index: int, target: int, ttl_s: int) -> None:
-        self.redis, self.job_id, self.shard_index, self.ttl_s = redis, job_id, shard_index, ttl_s
-        previous = self.redis.hget(shards_key(job_id), str(shard_index))
-        t = time.time()
-        if previous is None:
-            self.state = ShardState(target=target, started_at=t, updated_at=t)
-        else:  # a retry: keep the first start (for the rate) and count the try
-            self.state = ShardState.model_validate_json(previous)
-        self.state = self.state.model_copy(update={"status": "running", "tries": self.state.tries + 1, "error": None})
-        self._write()
-
-    @property
-    def cancelled(self) -> bool:
-        return bool(self.redis.exists(cancel_key(self.job_id)))
-
-    def _write(self, **changes: Any) -> None:
-        self.state = self.state.model_copy(update={**changes, "updated_at": time.time()})
-        pipe = self.redis.pipeline(transaction=False)
-        pipe.hset(shards_key(self.job_id), str(self.shard_index), self.state.model_dump_json())
-        pipe.expire(shards_key(self.job_id), self.ttl_s)
-        pipe.exists(cancel_key(self.job_id))
-        *_, cancelled = pipe.execute()
-        if cancelled and self.state.status == "running":
-            raise JobCancelledError(f"job {self.job_id} was cancelled")
-
-    def __call__(self, progress: RolloutCount) -> None:
-        self._write(attempted=progress.attempted, accepted=progress.accepted)
-
-    def finished(self, record: dict[str, Any]) -> None:
-        self._write(status="done", attempted=record["attempted"], accepted=record["accepted"])
-
-    def failed(self, error: BaseException) -> None:
-        self._write(status="failed", error=f"{type(error).__name__}: {error}"[:2000])
-
-    def stopped(self) -> None:
-        self._write(status="cancelled")
 
 
 def summarize(record: JobRecord, states: dict[int, ShardState], now_s: float | None = None) -> JobProgress:
