@@ -13,11 +13,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from dexfactory.config import RenderConfig, SceneConfig
-from dexfactory.datasets import DatasetTarget, GenerationSpec, run_job
+from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets.finalize import FinalizeError, finalize_job
 from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.spec import DEFAULT_TASK
 from dexfactory.datasets.video import frame_count
+from dexfactory.jobs.embedded import run_job
 from dexfactory.storage import LocalStore, ObjectStore
 
 SMALL = RenderConfig(width=64, height=64)
@@ -39,7 +40,7 @@ def spec(n: int = 4, shard_size: int = 2, dataset: str = "ds", **kw: Any) -> Gen
 def generated(tmp_path_factory: pytest.TempPathFactory) -> tuple[LocalStore, GenerationSpec, dict[str, Any]]:
     store = LocalStore(tmp_path_factory.mktemp("store"))
     s = spec()
-    return store, s, run_job(s, store)
+    return store, s, run_job(s, store).manifest
 
 
 def test_lerobot_v3_layout_invariants(generated: tuple[LocalStore, GenerationSpec, dict[str, Any]]) -> None:
@@ -180,12 +181,12 @@ def test_a_shard_killed_mid_write_leaves_nothing_visible(tmp_path: Path) -> None
 
 def test_append_adds_episodes_without_rewriting(tmp_path: Path) -> None:
     store = LocalStore(tmp_path / "s")
-    first = run_job(spec(n=2, shard_size=2, dataset="grow"), store)
+    first = run_job(spec(n=2, shard_size=2, dataset="grow"), store).manifest
     before = {k: store.get_bytes(f"datasets/grow/{k}") for k in first["files"] if k.startswith(("data/", "videos/"))}
     with pytest.raises(FinalizeError, match=r"already exists; set dataset\.append=true"):
         run_job(spec(n=1, shard_size=1, dataset="grow").model_copy(update={"seed": 8}), store)
     other_task = "Pick up the object."
-    second = run_job(spec(n=1, shard_size=1, dataset="grow", append=True, seed=8, task=other_task), store)
+    second = run_job(spec(n=1, shard_size=1, dataset="grow", append=True, seed=8, task=other_task), store).manifest
     assert second["counts"]["episodes"] == 3 and len(second["jobs"]) == 2
     for key, data in before.items():
         assert store.get_bytes(f"datasets/grow/{key}") == data
@@ -232,7 +233,7 @@ def test_rejected_episodes_are_kept_apart_when_asked(tmp_path: Path) -> None:
 def test_s3_dataset_opens_through_the_reader(
     s3_store: ObjectStore, s3_endpoint: str, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
-    manifest = run_job(spec(n=1, shard_size=1, dataset="remote"), s3_store)
+    manifest = run_job(spec(n=1, shard_size=1, dataset="remote"), s3_store).manifest
     monkeypatch.setenv("DEXFACTORY_S3_ENDPOINT", s3_endpoint)
     monkeypatch.setenv("DEXFACTORY_CACHE", str(tmp_path / "cache"))
     ds = datasets.open(f"{s3_store.uri}/datasets/remote")
@@ -240,35 +241,30 @@ def test_s3_dataset_opens_through_the_reader(
     assert ds.torch()[0]["observation.images.left"].shape[0] == 3
 
 
-def test_jobs_default_to_the_shipped_policy_only_when_it_beats_the_reference() -> None:
-    from dexfactory.rl.checkpoints import SHIPPED_DEFAULT, default_policy_id
+def test_auto_is_the_shipped_policy_only_where_it_serves_and_beats_the_reference() -> None:
+    from dexfactory.jobs.lifecycle import resolved
+    from dexfactory.rl.policy_record import shipped_record
 
-    assert GenerationSpec().policy == default_policy_id()
-    if (SHIPPED_DEFAULT / "policy.json").is_file():
-        best = json.loads((SHIPPED_DEFAULT / "policy.json").read_text())["best"]
-        beats = best["residual_success"] > best["reference_success"]
-        assert default_policy_id() == ("default" if beats else "reference")
-        # A job for another hand than the shipped policy's, naming no policy, falls back to the reference.
-        assert GenerationSpec(scene=SceneConfig(hand="shadow_lite")).policy == "reference"
-        assert GenerationSpec(policy="default").policy == "default"
+    assert GenerationSpec().policy == "auto"  # chosen when the job is submitted, not when the spec is made
+    shipped = shipped_record()
+    full = resolved(GenerationSpec(), "job-a")
+    lite = resolved(GenerationSpec(scene=SceneConfig(hand="shadow_lite")), "job-b")
+    if shipped is not None and shipped.beats_reference():
+        assert full.policy == "default"
+        assert lite.policy == "reference"  # the shipped policy serves the five-finger hand only
     else:
-        assert default_policy_id() == "reference"
+        assert full.policy == lite.policy == "reference"
+    assert resolved(GenerationSpec(policy="reference"), "job-c").policy == "reference"
 
 
-def test_a_validated_spec_is_checked_once(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A spec's checks (they build its SimConfig) run when it is made from data, not again for each model
-    that holds it: POST /jobs wraps one spec in a job record and in the job's view."""
-    from dexfactory.jobs.record import JobRecord, now
+def test_the_embedded_run_writes_a_job_record_and_reuses_what_it_finished(tmp_path: Path) -> None:
+    from dexfactory.jobs.record import JobState, load_job
 
-    s = spec()
-    calls: list[str] = []
-    monkeypatch.setattr(GenerationSpec, "_check_video", lambda self: calls.append("checked"))
-    t = now()
-    record = JobRecord(job_id="job-1", tenant="t", spec=s, request_hash="h", created_at=t, updated_at=t)
-    assert record.spec is s and calls == []
-    # From data (a stored record), the checks run, and still reject what they must.
-    JobRecord.model_validate_json(record.model_dump_json())
-    assert calls == ["checked"]
-    monkeypatch.undo()
-    with pytest.raises(ValueError, match="must be even"):
-        GenerationSpec(render=RenderConfig(width=63, height=64))
+    store = LocalStore(tmp_path)
+    s = spec(n=2, shard_size=1, dataset="again")
+    first = run_job(s, store)
+    assert load_job(store, first.record.job_id).state == JobState.succeeded
+    assert first.record.spec.policy == "reference" and first.shards_reused == 0 and first.accepted_now == 2
+    second = run_job(s, store)  # the same spec: the same job, nothing generated again
+    assert second.record.job_id == first.record.job_id and second.shards_reused == 2 and second.accepted_now == 0
+    assert second.manifest["files"] == first.manifest["files"]
