@@ -32,6 +32,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check shared services sdk bench tests
 	$(VENV)/bin/ruff format --check shared services sdk bench tests
 	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports
 
 test: $(STAMP) lint
 	$(VENV)/bin/pytest -q $(ARGS)

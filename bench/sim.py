@@ -22,13 +22,14 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from dexfactory.config import RenderConfig, SimConfig, SkillTiming
+from dexfactory.config import RenderConfig, SimConfig
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
 from dexfactory.sim.observation import privileged_state
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.rollout import rollout
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.reference_trajectory import HandPose
+from dexfactory.skill.timing import SkillTiming
 
 ROOT = Path(__file__).resolve().parents[1]
 PEER_VENV = ROOT / ".venv-peer"

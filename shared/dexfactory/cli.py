@@ -164,7 +164,7 @@ def train_residual(
     """Train a residual PPO policy locally (no services), with a progress bar; checkpoints go to the store."""
 
     from dexfactory.rl.spec import HardEpisodeReplay, PPOParams, TrainingSpec
-    from dexfactory.skill.grasp_skill import ResidualBounds
+    from dexfactory.skill.params import ResidualBounds
     from dexfactory.storage import LocalStore
     from services.rl_trainer.trainer import train
 

@@ -1,6 +1,7 @@
-"""Typed configuration: the single source of truth for the scene, rendering, randomization, the skill's
-timing and the success filter. Every config is a frozen pydantic model, so it validates on construction
-(clear errors at every boundary) and serialises into job specs and manifests unchanged.
+"""Typed configuration: the single source of truth for the scene, rendering, randomization and the success
+filter (the skill's timing is the skill's own, ``dexfactory.skill.timing``). Every config is a frozen
+pydantic model, so it validates on construction (clear errors at every boundary) and serialises into job
+specs and manifests unchanged.
 """
 
 from __future__ import annotations
@@ -8,7 +9,8 @@ from __future__ import annotations
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dexfactory.distributions import Constant, Distribution, Uniform
-from dexfactory.sim.hand import HandVariant
+from dexfactory.skill.hand_info import HandVariant
+from dexfactory.skill.timing import SkillTiming
 
 #: The scene's cameras (``dexfactory.sim.scene`` builds them).
 CAMERA_NAMES = ("left", "right", "overview", "closeup")
@@ -82,17 +84,6 @@ class RandomizationConfig(_Config):
             camera_position_jitter_m=zero,
             camera_rotation_jitter_deg=zero,
         )
-
-
-class SkillTiming(_Config):
-    """Phases of the reference grasp skill, seconds, and the lift height in metres."""
-
-    control_hz: float = Field(10.0, ge=1.0, le=100.0)
-    approach_s: float = Field(1.5, gt=0.0, le=10.0)
-    close_s: float = Field(1.0, gt=0.0, le=10.0)
-    lift_s: float = Field(1.0, gt=0.0, le=10.0)
-    hold_s: float = Field(0.8, ge=0.0, le=10.0)
-    lift_height_m: float = Field(0.12, gt=0.0, le=0.5)
 
 
 class SuccessConfig(_Config):

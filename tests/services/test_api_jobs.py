@@ -5,11 +5,11 @@ import threading
 from typing import Any
 
 import pytest
-from dexfactory.config import SkillTiming
 from dexfactory.datasets import layout
 from dexfactory.jobs.queue import FINALIZE_TASK, SHARD_TASK, finalize_task_id, shard_task_id
 from dexfactory.rl.policy_record import PolicyRecord, default_policy_for
 from dexfactory.rl.spec import TrainingSpec
+from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis

@@ -93,3 +93,46 @@ def test_a_job_becomes_a_downloadable_dataset(factory: httpx.Client, redis_db: R
     redis_db.flushdb()
     after = factory.get(f"/jobs/{job['job_id']}", headers=auth()).json()
     assert after["state"] == "succeeded" and after["progress"]["accepted"] == 16
+
+
+def test_a_killed_worker_and_a_flushed_redis_lose_nothing(settings: Settings, redis_db: Redis, tmp_path: Path) -> None:
+    """A sim worker SIGKILLed mid-shard, then Redis flushed mid-job: the killed shard runs again within
+    seconds, the sweep queues again what Redis lost, and the job ends with exactly the episodes asked for."""
+    group = ProcessGroup(tmp_path / "state")
+    env = {**settings_env(settings.model_copy(update={"sweep_interval_s": 1.0})), **sim_env()}
+    port = free_port()
+    try:
+        group.start("api", api_command(port), env)
+        doomed = group.start("sim-worker-0", worker_command("sim"), env)
+        group.start("sim-worker-1", worker_command("sim"), env)
+        wait_until_listening(port)
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as client:
+            body = job_body(num_trajectories=8, shard_size=2, dataset={"id": "faults"})
+            job_id = client.post("/jobs", json=body, headers=auth()).json()["job_id"]
+            progress = wait_until(client, job_id, lambda p: p["shards_running"] == 2)
+            doomed.kill()  # SIGKILL mid-shard: no cleanup, its shard's heartbeat simply stops
+            killed_at = time.monotonic()
+            progress = wait_until(client, job_id, lambda p: p["shard_tries"] > progress["shard_tries"])
+            assert time.monotonic() - killed_at < 30  # its shard runs again within seconds, not minutes
+            wait_until(client, job_id, lambda p: p["shards_done"] >= 1)
+            redis_db.flushdb()  # queues, progress, heartbeats: all gone
+            job = wait_for(client, job_id)
+            assert job["state"] == "succeeded", job["errors"]
+            assert (job["result"]["accepted"], job["result"]["dataset_episodes"]) == (8, 8)
+            folder = Client(str(client.base_url), KEYS["alpha"]).download_dataset("faults", tmp_path / "faults")
+        episodes = open_dataset(folder).episodes
+        assert len(episodes) == 8 and episodes["slot"].is_unique  # no shard's episodes twice
+    finally:
+        group.stop()
+        assert group.running() == []
+
+
+def wait_until(client: httpx.Client, job_id: str, done: Any, timeout_s: float = 120) -> dict[str, Any]:
+    """The job's progress once ``done(progress)`` holds."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        progress: dict[str, Any] = client.get(f"/jobs/{job_id}", headers=auth()).json()["progress"]
+        if done(progress):
+            return progress
+        time.sleep(0.2)
+    raise TimeoutError(f"job {job_id}: progress {progress} after {timeout_s} s")

@@ -132,3 +132,22 @@ def test_one_pass_at_a_time(client: TestClient, jobs: Jobs, redis_db: Redis) -> 
     redis_db.set(SWEEP_LOCK, b"1", ex=60)  # another worker's pass is running
     assert jobs.sweep()["resubmitted"] == 0
     assert sweep(jobs)["resubmitted"] == 1
+
+
+def test_a_job_whose_queueing_failed_is_durable_and_queued_by_the_sweep(
+    client: TestClient, jobs: Jobs, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Redis fails after the record was written: the client still gets its 202 (the job is durable), and
+    the next sweep queues it."""
+    from redis.exceptions import ConnectionError as RedisConnectionError
+
+    def redis_down(*args: Any, **kwargs: Any) -> None:
+        raise RedisConnectionError("Connection reset by peer")
+
+    monkeypatch.setattr(jobs.queue, "submit", redis_down)
+    job_id = create(client)
+    assert queued_shards(redis_db) == []
+    monkeypatch.undo()
+    monkeypatch.setattr(lifecycle, "SWEEP_GRACE_S", 0.0)
+    assert sweep(jobs)["resubmitted"] == 1
+    assert queued_shards(redis_db) == [shard_task_id(job_id, i) for i in range(3)]

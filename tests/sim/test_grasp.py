@@ -7,8 +7,8 @@ from dexfactory.sim.hand import HAND_INFO
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.rollout import rollout
 from dexfactory.sim.simulation import GraspSimulation
-from dexfactory.skill.grasp_skill import GraspSkill, ResidualBounds, apply_residual
-from dexfactory.skill.params import SkillParams
+from dexfactory.skill.grasp_skill import GraspSkill, apply_residual
+from dexfactory.skill.params import ResidualBounds, SkillParams
 from dexfactory.skill.reference_trajectory import DEFAULT_PLAN, HandPose, finger_targets
 
 BOX = ShapeParams(0.03, 0.03, 0.06, 0.2, 0.2)  # a 6 x 6 x 12 cm box with rounded edges

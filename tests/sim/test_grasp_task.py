@@ -8,8 +8,8 @@ from dexfactory.sim.grasp_task import GraspObservation, GraspTask
 from dexfactory.sim.rollout import rollout
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.sim.success_filter import success_filter
-from dexfactory.skill.grasp_skill import ResidualBounds, apply_residual
-from dexfactory.skill.params import SkillParams
+from dexfactory.skill.grasp_skill import apply_residual
+from dexfactory.skill.params import ResidualBounds, SkillParams
 from dexfactory.skill.reference_trajectory import HandPose
 
 BOX = ShapeParams(0.03, 0.03, 0.06, 0.2, 0.2)

@@ -22,6 +22,7 @@ import dexfactory
 from dexfactory.datasets import layout
 from dexfactory.datasets.arrow import feature_values, parquet_bytes, read_parquet_bytes
 from dexfactory.datasets.features import episode_schema
+from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.datasets.stats import aggregate_image_moments, vector_stats
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
@@ -47,14 +48,6 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         commit = ""
     return f"dexfactory {dexfactory.__version__}" + (f" ({commit})" if commit else "")
-
-
-def load_manifest(store: ObjectStore, dataset_id: str) -> dict[str, Any] | None:
-    try:
-        manifest: dict[str, Any] = store.get_json(layout.dataset_prefix(dataset_id) + layout.MANIFEST_PATH)
-        return manifest
-    except ObjectNotFoundError:
-        return None
 
 
 def finalize_job(

@@ -38,7 +38,8 @@ from dexfactory.datasets.stats import image_moments
 from dexfactory.sim.render import FrameRenderer, renderer_for
 from dexfactory.sim.rollout import Episode, rollout
 from dexfactory.sim.simulation import GraspSimulation
-from dexfactory.skill.grasp_skill import GraspSkill, ResidualBounds, ResidualPolicy
+from dexfactory.skill.grasp_skill import GraspSkill, ResidualPolicy
+from dexfactory.skill.params import ResidualBounds
 from dexfactory.storage.base import ObjectStore
 
 

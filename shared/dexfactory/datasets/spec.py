@@ -8,15 +8,9 @@ import re
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from dexfactory.config import (
-    RandomizationConfig,
-    RenderConfig,
-    SceneConfig,
-    SimConfig,
-    SkillTiming,
-    SuccessConfig,
-)
+from dexfactory.config import RandomizationConfig, RenderConfig, SceneConfig, SimConfig, SuccessConfig
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
+from dexfactory.skill.timing import SkillTiming
 
 #: Largest job one request may ask for; the API can lower it through its settings.
 MAX_TRAJECTORIES = 100_000

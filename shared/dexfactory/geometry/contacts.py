@@ -7,15 +7,11 @@ centre height, at that finger's lateral position, meets the surface from the fin
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from numpy.typing import NDArray
 
+from dexfactory.geometry.object_geometry import ObjectGeometry
 from dexfactory.geometry.superquadric import ShapeParams
-
-if TYPE_CHECKING:
-    from dexfactory.skill.reference_trajectory import ObjectGeometry
 
 FloatArray = NDArray[np.float64]
 

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from dexfactory.datasets import layout
-from dexfactory.datasets.finalize import FinalizeError, finalize_job, load_manifest
+from dexfactory.datasets.finalize import FinalizeError, finalize_job
+from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.shard import ShardProgress, run_shard
 from dexfactory.datasets.spec import GenerationSpec, rejected_dataset_id, spec_digest
 from dexfactory.jobs.lifecycle import resolved

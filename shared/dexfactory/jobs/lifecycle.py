@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from redis import Redis
+from redis.exceptions import RedisError
 from rq.registry import StartedJobRegistry
 
 from dexfactory.datasets import layout
@@ -49,7 +50,13 @@ from dexfactory.jobs.record import (
     resource_age_s,
     save_job,
 )
-from dexfactory.rl.policy_record import REFERENCE, default_policy_for, read_policy_record
+from dexfactory.rl.policy_record import (
+    DEFAULT_POLICY_ID,
+    REFERENCE,
+    default_policy_for,
+    read_policy_record,
+    shipped_record,
+)
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
@@ -103,6 +110,10 @@ def resolved(spec: GenerationSpec, job_id: str) -> GenerationSpec:
     return spec.model_copy(update=changes) if changes else spec
 
 
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 class Jobs:
     """The jobs of one factory: its Redis, object store, queues and settings."""
 
@@ -115,48 +126,47 @@ class Jobs:
         request with the same Idempotency-Key (and body)."""
         digest = spec_digest(spec)
         job_id = new_resource_id("job")
+        claim = {"job_id": job_id, "request_hash": digest}
         slot = None
         if idempotency_key is not None:
-            slot = f"dexfactory:idempotency:{tenant}:{hashlib.sha256(idempotency_key.encode()).hexdigest()}"
-            claim = json.dumps({"job_id": job_id, "request_hash": digest})
-            if not self.redis.set(slot, claim, nx=True, ex=self.settings.idempotency_ttl_s):
+            slot = f"dexfactory:idempotency:{tenant}:{_sha256(idempotency_key)}"
+            if not self.redis.set(slot, json.dumps(claim), nx=True, ex=self.settings.idempotency_ttl_s):
                 return self._replay(tenant, idempotency_key, digest, json.loads(self.redis.get(slot) or "null")), True
             durable = self._claimed_before(tenant, idempotency_key)  # a claim Redis lost
             if durable is not None:
                 self.redis.set(slot, json.dumps(durable), ex=self.settings.idempotency_ttl_s)
                 return self._replay(tenant, idempotency_key, digest, durable), True
         try:
-            record = self._write(job_id, tenant, spec, digest, idempotency_key)
+            spec = self._checked(tenant, resolved(spec, job_id))
+            t = now()
+            record = JobRecord(
+                job_id=job_id, tenant=tenant, spec=spec, request_hash=digest, idempotency_key=idempotency_key,
+                created_at=t, updated_at=t,
+            )  # fmt: skip
+            # The markers first, so the sweep and the listing see every record there is.
+            self.store.put_json(layout.active_job_key(job_id), {"job_id": job_id})
+            self.store.put_json(layout.tenant_marker_key(tenant, "jobs", job_id), {"job_id": job_id})
+            save_job(self.store, record)
         except BaseException:
-            if slot is not None:  # free the key for the client's retry
+            if slot is not None:  # no job: the key is free for the client's retry
                 self.redis.delete(slot)
             raise
+        # From here on the job exists: a failure keeps the key's claim, so a retry replays the job.
+        if idempotency_key is not None:
+            self.store.put_json(self._claim_marker(tenant, idempotency_key), claim)
+        try:  # the record before the queue entries, so a shard always finds its job
+            self.queue.submit(record)
+        except RedisError:  # the job is durable: the sweep queues it once Redis answers again
+            log.warning("job %s is stored but not queued (Redis unavailable); the sweep will queue it", job_id)
         return record, False
 
-    def _write(
-        self, job_id: str, tenant: str, spec: GenerationSpec, digest: str, idempotency_key: str | None
-    ) -> JobRecord:
-        spec = self._checked(tenant, resolved(spec, job_id))
-        t = now()
-        record = JobRecord(
-            job_id=job_id, tenant=tenant, spec=spec, request_hash=digest, idempotency_key=idempotency_key,
-            created_at=t, updated_at=t,
-        )  # fmt: skip
-        # The markers first, so the sweep and the listing see every record there is; the record before the
-        # queue entries, so a shard always finds its job.
-        self.store.put_json(layout.active_job_key(job_id), {"job_id": job_id})
-        self.store.put_json(layout.tenant_marker_key(tenant, "jobs", job_id), {"job_id": job_id})
-        save_job(self.store, record)
-        if idempotency_key is not None:
-            marker = layout.idempotency_key_marker(tenant, hashlib.sha256(idempotency_key.encode()).hexdigest())
-            self.store.put_json(marker, {"job_id": job_id, "request_hash": digest})
-        self.queue.submit(record)
-        return record
+    @staticmethod
+    def _claim_marker(tenant: str, key: str) -> str:
+        return layout.idempotency_key_marker(tenant, _sha256(key))
 
     def _claimed_before(self, tenant: str, key: str) -> dict[str, Any] | None:
-        marker = layout.idempotency_key_marker(tenant, hashlib.sha256(key.encode()).hexdigest())
         try:
-            claim: dict[str, Any] = self.store.get_json(marker)
+            claim: dict[str, Any] = self.store.get_json(self._claim_marker(tenant, key))
         except ObjectNotFoundError:
             return None
         return claim
@@ -230,7 +240,9 @@ class Jobs:
 
     def _policy_problem(self, tenant: str, spec: GenerationSpec) -> str | None:
         """Why the spec's policy cannot generate this job for this tenant (None: it can)."""
-        record = read_policy_record(self.store, spec.policy)
+        # The shipped default has no record in a service's store (trained policies have "pol-" ids).
+        shipped = spec.policy == DEFAULT_POLICY_ID
+        record = shipped_record() if shipped else read_policy_record(self.store, spec.policy)
         if record is None or record.tenant not in {None, tenant}:
             return f"no policy {spec.policy!r}; use 'reference', 'auto' or the id of a trained policy"
         if record.status != "succeeded" or record.checkpoint is None:
@@ -246,10 +258,11 @@ class Jobs:
             raise JobNotFoundError(f"no job {job_id!r}")
         return record
 
-    def status(self, record: JobRecord) -> JobStatus:
+    def status(self, record: JobRecord, *, fresh: bool = False) -> JobStatus:
+        """``fresh``: the job was created just now, so no shard has a state to look up yet."""
         if record.state in TERMINAL_STATES and record.progress is not None:
             return JobStatus(record.state, record.progress, record.errors)
-        states = self._shard_states(record)
+        states = {} if fresh else self._shard_states(record)
         running = record.state == JobState.queued and bool(states)
         state = JobState.running if running else record.state
         return JobStatus(state, summarize(record, states), record.errors or shard_errors(states))

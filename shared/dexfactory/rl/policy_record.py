@@ -15,8 +15,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from dexfactory.config import SkillTiming
 from dexfactory.rl.spec import TrainingSpec
+from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 REFERENCE = "reference"

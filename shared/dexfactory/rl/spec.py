@@ -6,9 +6,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from dexfactory.config import RandomizationConfig, SceneConfig, SkillTiming, SuccessConfig
+from dexfactory.config import RandomizationConfig, SceneConfig, SuccessConfig
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
-from dexfactory.skill.grasp_skill import ResidualBounds
+from dexfactory.skill.params import ResidualBounds
+from dexfactory.skill.timing import SkillTiming
 
 MAX_TIMESTEPS = 50_000_000
 

@@ -32,8 +32,8 @@ from dexfactory.sim.observation import privileged_state, proprioception
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.simulation import ContactReading, GraspSimulation
 from dexfactory.sim.success_filter import SuccessVerdict, success_filter
-from dexfactory.skill.grasp_skill import ResidualBounds, apply_residual
-from dexfactory.skill.params import SkillParams
+from dexfactory.skill.grasp_skill import apply_residual
+from dexfactory.skill.params import ResidualBounds, SkillParams
 from dexfactory.skill.reference_trajectory import HandPose, ReferenceTrajectory
 
 FloatArray = NDArray[np.float64]

@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from dexfactory.config import SimConfig
 from dexfactory.geometry.contacts import predicted_contact_points
+from dexfactory.geometry.object_geometry import ObjectGeometry
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.geometry.transforms import matrix_from_quat, quat_from_matrix
 from dexfactory.sim import randomization
@@ -25,7 +26,6 @@ from dexfactory.skill.reference_trajectory import (
     DEFAULT_PLAN,
     GraspPlanParams,
     HandPose,
-    ObjectGeometry,
     ReferenceTrajectory,
     finger_targets,
     plan_reference,

@@ -11,32 +11,12 @@ from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.geometry.transforms import matrix_from_rotvec
+from dexfactory.skill.params import ResidualBounds
 from dexfactory.skill.reference_trajectory import HandPose
 
 FloatArray = NDArray[np.float64]
-
-
-class ResidualBounds(BaseModel):
-    """Largest residual per component: wrist position (m), wrist rotation (rad, rotation vector in the
-    wrist frame), finger actuator targets (rad)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    wrist_position_m: float = Field(0.02, ge=0.0, le=0.1)
-    wrist_rotation_rad: float = Field(0.2, ge=0.0, le=1.0)
-    finger_rad: float = Field(0.3, ge=0.0, le=1.5)
-
-    def action_size(self, n_finger_actuators: int) -> int:
-        return 6 + n_finger_actuators
-
-    def scale(self, n_finger_actuators: int) -> FloatArray:
-        return np.concatenate([
-            np.full(3, self.wrist_position_m), np.full(3, self.wrist_rotation_rad),
-            np.full(n_finger_actuators, self.finger_rad),
-        ])  # fmt: skip
 
 
 class ResidualPolicy(Protocol):

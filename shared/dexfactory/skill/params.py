@@ -1,4 +1,4 @@
-"""Skill parameters z: how the grasp approaches the object."""
+"""Skill parameters z (how the grasp approaches the object) and the bounds of the residual on top of it."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
 
 
 class SkillParamsError(ValueError):
@@ -51,3 +52,23 @@ class SkillParams:
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
+
+
+class ResidualBounds(BaseModel):
+    """Largest residual per component: wrist position (m), wrist rotation (rad, rotation vector in the
+    wrist frame), finger actuator targets (rad)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    wrist_position_m: float = Field(0.02, ge=0.0, le=0.1)
+    wrist_rotation_rad: float = Field(0.2, ge=0.0, le=1.0)
+    finger_rad: float = Field(0.3, ge=0.0, le=1.5)
+
+    def action_size(self, n_finger_actuators: int) -> int:
+        return 6 + n_finger_actuators
+
+    def scale(self, n_finger_actuators: int) -> NDArray[np.float64]:
+        return np.concatenate([
+            np.full(3, self.wrist_position_m), np.full(3, self.wrist_rotation_rad),
+            np.full(n_finger_actuators, self.finger_rad),
+        ])  # fmt: skip

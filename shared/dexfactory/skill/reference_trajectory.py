@@ -20,10 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from dexfactory.config import SkillTiming
+from dexfactory.geometry.object_geometry import ObjectGeometry
 from dexfactory.geometry.transforms import slerp_matrix
 from dexfactory.skill.hand_info import GRASP_SITE_IN_MODEL_M, WRIST_IN_MODEL_M, HandInfo
 from dexfactory.skill.params import SkillParams
+from dexfactory.skill.timing import SkillTiming
 
 FloatArray = NDArray[np.float64]
 
@@ -88,26 +89,6 @@ def finger_targets(hand: HandInfo, table: tuple[tuple[str, float], ...]) -> Floa
     """The hand variant's finger actuator targets, in its actuator order, from a name → value table."""
     values = dict(table)
     return np.array([values[name] for name in hand.finger_actuators])
-
-
-@dataclass(frozen=True)
-class ObjectGeometry:
-    """What the grasp planner needs to know of the settled object (world frame)."""
-
-    centre: FloatArray  # metres
-    rotation: FloatArray  # 3×3
-    vertices: FloatArray  # mesh vertices in the world frame, (N, 3) metres
-
-    def support(self, direction: FloatArray) -> float:
-        """Extent of the object from its centre along a unit direction, metres."""
-        return float(np.max((self.vertices - self.centre) @ direction))
-
-    def long_horizontal_axis(self) -> FloatArray:
-        """Unit horizontal direction of the object's largest horizontal extent (principal axis)."""
-        xy = self.vertices[:, :2] - self.centre[:2]
-        _, vecs = np.linalg.eigh(xy.T @ xy)
-        axis = vecs[:, -1]
-        return np.array([axis[0], axis[1], 0.0])
 
 
 def grasp_orientation(z: SkillParams, obj: ObjectGeometry) -> FloatArray:

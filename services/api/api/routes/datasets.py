@@ -7,7 +7,7 @@ from datetime import timedelta
 from typing import Annotated, Any
 
 from dexfactory.datasets import layout
-from dexfactory.datasets.finalize import load_manifest
+from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import DATASET_ID
 from dexfactory.jobs.record import now
 from dexfactory.storage.base import ObjectNotFoundError

@@ -22,9 +22,9 @@ JOB_ID = r"^job-[0-9a-f]{12}-[0-9a-f]{8}$"
 JobIdPath = Annotated[str, Path(pattern=JOB_ID, description="a job id, as POST /jobs returned it")]
 
 
-def job_view(jobs: Jobs, record: JobRecord) -> Job:
-    """The job as a client sees it: the durable record and its live progress."""
-    now = jobs.status(record)
+def job_view(jobs: Jobs, record: JobRecord, *, fresh: bool = False) -> Job:
+    """The job as a client sees it: the durable record and its live progress (``fresh``: created just now)."""
+    now = jobs.status(record, fresh=fresh)
     return Job(
         job_id=record.job_id,
         state=now.state,
@@ -73,7 +73,7 @@ def create_job(
     response.headers["Location"] = f"/jobs/{record.job_id}"
     if replayed:
         response.headers["Idempotent-Replayed"] = "true"
-    return job_view(jobs, record)
+    return job_view(jobs, record, fresh=not replayed)
 
 
 @router.get("", operation_id="list_jobs", summary="List jobs")
