@@ -44,11 +44,6 @@ class FactoryWorker(SimpleWorker):
     whatever the job does (rollouts, a long finalize, a shard's video encode and upload, PPO training on the
     ``rl`` queue), and the TTL is short: the job of a dead worker (the thread dies with it) is retried within
     ``HEARTBEAT_TTL_S`` + one sweep interval. A job that hangs is still bounded by its RQ timeout.
-
-    RQ (3.1) listens for worker commands with ``run_in_thread(sleep_time=60)``; redis-py 8's
-    ``PubSubWorkerThread.stop()`` joins that thread without a timeout, and after unsubscribing the thread
-    waits up to ``sleep_time`` for a subscription. A worker asked to stop while busy then took up to 60 s
-    to exit. A 1 s poll bounds that.
     """
 
     def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
@@ -74,6 +69,7 @@ class FactoryWorker(SimpleWorker):
                 self.log.warning("Worker %s: heartbeat of job %s failed", self.name, job.id, exc_info=True)
 
     def subscribe(self) -> None:
+        # RQ polls for worker commands every 60 s, and stopping a busy worker waits for that poll: 1 s.
         self.log.info("Worker %s: subscribing to channel %s", self.name, self.pubsub_channel_name)
         self.pubsub = self.connection.pubsub()
         self.pubsub.subscribe(**{self.pubsub_channel_name: self.handle_payload})

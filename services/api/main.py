@@ -17,7 +17,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
-from redis.exceptions import RedisError
+from redis.exceptions import LockError, RedisError
 
 from services.api.api.routes import datasets, health, jobs, policies
 from services.api.context import ServiceContext
@@ -95,6 +95,11 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
     @app.exception_handler(StorageError)
     async def storage_unavailable(request: Request, exc: StorageError) -> JSONResponse:
         return JSONResponse({"detail": f"object store unavailable: {exc}"}, status.HTTP_503_SERVICE_UNAVAILABLE)
+
+    @app.exception_handler(LockError)
+    async def job_busy(request: Request, exc: LockError) -> JSONResponse:
+        detail = f"the job is being changed by another request or worker right now; retry in a few seconds ({exc})"
+        return JSONResponse({"detail": detail}, status.HTTP_409_CONFLICT, headers={"Retry-After": "5"})
 
     @app.exception_handler(RedisError)
     async def redis_unavailable(request: Request, exc: RedisError) -> JSONResponse:

@@ -24,13 +24,11 @@ def page(
     cursor: str | None,
     load: Callable[[str], T | None],
     newest_first: bool = True,
-    also: set[str] | frozenset[str] = frozenset(),
 ) -> tuple[list[T], str | None]:
     """Up to ``limit`` items after ``cursor``; ``load`` returns None to skip an id (filtered out or gone).
-    ``also``: ids that have no marker yet (staged jobs). Returns the items and the next cursor (None on the
-    last page)."""
+    Returns the items and the next cursor (None on the last page)."""
     prefix = layout.tenant_prefix(tenant, kind)
-    ids = sorted({k.removeprefix(prefix) for k in store.list(prefix)} | also, reverse=newest_first)
+    ids = sorted((k.removeprefix(prefix) for k in store.list(prefix)), reverse=newest_first)
     if cursor is not None:
         ids = [i for i in ids if (i < cursor if newest_first else i > cursor)]
     items: list[T] = []

@@ -6,13 +6,18 @@ from typing import Any
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.finalize import FinalizeError, finalize_job
+from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.spec import rejected_dataset_id
+from dexfactory.jobs.locks import renewed_lock
 from dexfactory.jobs.record import TERMINAL_STATES, JobRecord, JobResult, load_job
 from rq import get_current_job
 
 from services.sim_worker.context import worker_context
 from services.sim_worker.reporter import JobCancelledError, ShardReporter
+
+#: Seconds the per-dataset finalize lock lives without renewal: a killed finalize frees it this soon.
+DATASET_LOCK_S = 30
 
 
 def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
@@ -21,14 +26,14 @@ def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
     ctx = worker_context()
     record = load_job(ctx.store, job_id)
     if record.state in TERMINAL_STATES:  # cancelled, or failed before it could be queued completely
-        return {"shard_index": shard_index, "skipped": f"job {record.state.value}"}
+        return _skipped(record, shard_index, f"job {record.state.value}")
     spec = record.spec
     try:
         reporter = ShardReporter(
             ctx.redis, job_id, shard_index, spec.shard_target(shard_index), ctx.settings.progress_ttl_s
         )
     except JobCancelledError:
-        return {"shard_index": shard_index, "skipped": "job cancelled"}
+        return _skipped(record, shard_index, "job cancelled")
     try:
         shard = run_shard(
             spec,
@@ -42,13 +47,18 @@ def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
         )
     except JobCancelledError:
         reporter.stopped()
-        return {"shard_index": shard_index, "skipped": "job cancelled"}
+        return _skipped(record, shard_index, "job cancelled")
     except Exception as exc:
         reporter.failed(exc)
         raise
     reporter.finished(shard)
     ctx.jobs.queue.shard_done(record, shard_index)
     return {"shard_index": shard_index, "accepted": shard["accepted"], "attempted": shard["attempted"]}
+
+
+def _skipped(record: JobRecord, shard_index: int, why: str) -> dict[str, Any]:
+    worker_context().jobs.queue.shard_done(record, shard_index)  # it no longer counts against the limits
+    return {"shard_index": shard_index, "skipped": why}
 
 
 def finalize_task(job_id: str) -> dict[str, Any]:
@@ -60,24 +70,40 @@ def finalize_task(job_id: str) -> dict[str, Any]:
     ctx = worker_context()
     record = load_job(ctx.store, job_id)
     if record.state in TERMINAL_STATES:
-        return {"job_id": job_id, "state": record.state.value}
+        return _summary(record)
     try:
-        missing = [i for i in range(record.spec.num_shards) if not ctx.store.exists(layout.shard_record_key(job_id, i))]
-        if missing:
-            errors = ctx.jobs.status(record).errors or [f"shards {missing} did not finish"]
-            return _summary(ctx.jobs.fail(record, errors))
         # One finalize at a time per dataset: two jobs appending to the same dataset must not interleave.
-        with ctx.redis.lock(
-            f"dexfactory:lock:dataset:{record.store_dataset_id}", timeout=ctx.settings.finalize_timeout_s
-        ):
+        lock = f"dexfactory:lock:dataset:{record.store_dataset_id}"
+        with renewed_lock(ctx.redis, lock, DATASET_LOCK_S, wait_s=ctx.settings.finalize_timeout_s) as held:
+            if not held:
+                raise TimeoutError(f"dataset {record.spec.target.id!r} was being finalized by another job throughout")
             if not ctx.jobs.claim_finalize(record):  # cancelled before finalize could start: the cancel stands
                 return _summary(load_job(ctx.store, job_id))
+            missing = [
+                i for i in range(record.spec.num_shards) if not ctx.store.exists(layout.shard_record_key(job_id, i))
+            ]
+            if missing:
+                errors = ctx.jobs.view(record).errors or [f"shards {missing} did not finish"]
+                return _summary(ctx.jobs.fail(record, errors))
             return _summary(_merge(record))
     except Exception as exc:
         current = get_current_job()
         if current is None or not current.retries_left:
-            ctx.jobs.fail(record, [f"finalize failed: {type(exc).__name__}: {exc}"[:2000]])
+            _end_after(record, exc)
         raise
+
+
+def _end_after(record: JobRecord, exc: Exception) -> None:
+    """End the record after an unexpected error on the last try: succeeded if the dataset was written with
+    this job in it (only its marker or the record's write failed), else failed."""
+    ctx = worker_context()
+    manifest = load_manifest(ctx.store, record.store_dataset_id)
+    job = next((j for j in (manifest or {}).get("jobs", []) if j["job_id"] == record.job_id), None)
+    if manifest is None or job is None:
+        ctx.jobs.fail(record, [f"finalize failed: {type(exc).__name__}: {exc}"[:2000]])
+        return
+    _write_dataset_marker(record, record.spec.target.id, manifest)
+    ctx.jobs.succeed(record, _result(record, manifest, job, None))
 
 
 def _merge(record: JobRecord) -> JobRecord:
@@ -95,14 +121,17 @@ def _merge(record: JobRecord) -> JobRecord:
         return ctx.jobs.fail(record, [f"{exc}{kept}"])
     _write_dataset_marker(record, record.spec.target.id, manifest)
     job = next(j for j in manifest["jobs"] if j["job_id"] == record.job_id)
-    result = JobResult(
+    return ctx.jobs.succeed(record, _result(record, manifest, job, rejected_id))
+
+
+def _result(record: JobRecord, manifest: dict[str, Any], job: dict[str, Any], rejected_id: str | None) -> JobResult:
+    return JobResult(
         dataset_id=record.spec.target.id,
         rejected_dataset_id=rejected_id,
         dataset_episodes=manifest["info"]["total_episodes"],
         accepted=job["accepted"],
         attempted=job["attempted"],
     )
-    return ctx.jobs.succeed(record, result)
 
 
 def _finalize_rejected(record: JobRecord) -> str | None:

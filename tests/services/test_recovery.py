@@ -2,16 +2,20 @@
 behind is queued again, driven by the active-job markers in the store (real Redis and S3; each pass runs
 when the test says)."""
 
+import hashlib
+import json
+import time
 from typing import Any
 
 import dexfactory.jobs.lifecycle as lifecycle
 import pytest
 from dexfactory.datasets import layout
-from dexfactory.jobs.lifecycle import SWEEP_LOCK, Jobs
+from dexfactory.jobs.lifecycle import SWEEP_DUE, SWEEP_LOCK, Jobs
 from dexfactory.jobs.queue import finalize_task_id, shard_task_id
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
+from redis.exceptions import ConnectionError as RedisConnectionError
 from rq import Queue, SimpleWorker
 from rq.job import Job, JobStatus
 from rq.registry import StartedJobRegistry
@@ -27,7 +31,7 @@ def jobs(client: TestClient, monkeypatch: pytest.MonkeyPatch) -> Jobs:
 
 
 def sweep(jobs: Jobs) -> dict[str, int]:
-    jobs.redis.delete(SWEEP_LOCK)  # passes a test runs back to back
+    jobs.redis.delete(SWEEP_DUE)  # passes a test runs back to back
     return jobs.sweep()
 
 
@@ -126,12 +130,16 @@ def test_an_ended_job_and_an_orphan_marker_are_retired(
     assert list(s3_store.list(layout.ACTIVE_JOBS)) == []
 
 
-def test_one_pass_at_a_time(client: TestClient, jobs: Jobs, redis_db: Redis) -> None:
+def test_one_pass_at_a_time_and_one_per_interval(client: TestClient, jobs: Jobs, redis_db: Redis) -> None:
     create(client)
     redis_db.flushdb()
-    redis_db.set(SWEEP_LOCK, b"1", ex=60)  # another worker's pass is running
-    assert jobs.sweep()["resubmitted"] == 0
+    redis_db.set(SWEEP_LOCK, b"another worker's", ex=60)  # another worker's pass is running, past an interval
+    assert sweep(jobs)["resubmitted"] == 0
+    redis_db.delete(SWEEP_LOCK)
     assert sweep(jobs)["resubmitted"] == 1
+    redis_db.flushdb()
+    assert jobs.sweep()["resubmitted"] == 1  # the flush took the interval's mark too
+    assert jobs.sweep()["resubmitted"] == 0  # a pass was made within the interval: none now
 
 
 def test_a_job_whose_queueing_failed_is_durable_and_queued_by_the_sweep(
@@ -139,7 +147,6 @@ def test_a_job_whose_queueing_failed_is_durable_and_queued_by_the_sweep(
 ) -> None:
     """Redis fails after the record was written: the client still gets its 202 (the job is durable), and
     the next sweep queues it."""
-    from redis.exceptions import ConnectionError as RedisConnectionError
 
     def redis_down(*args: Any, **kwargs: Any) -> None:
         raise RedisConnectionError("Connection reset by peer")
@@ -151,3 +158,58 @@ def test_a_job_whose_queueing_failed_is_durable_and_queued_by_the_sweep(
     monkeypatch.setattr(lifecycle, "SWEEP_GRACE_S", 0.0)
     assert sweep(jobs)["resubmitted"] == 1
     assert queued_shards(redis_db) == [shard_task_id(job_id, i) for i in range(3)]
+
+
+def test_a_cancel_whose_queue_cleanup_fails_still_ends_the_job(
+    client: TestClient, jobs: Jobs, s3_store: S3Store, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The record is written first: a cancel cut short afterwards leaves a cancelled job, nothing pending,
+    and shards that skip when they come up."""
+    job_id = create(client, num_trajectories=8)
+
+    def redis_down(record: Any) -> None:
+        raise RedisConnectionError("Connection reset by peer")
+
+    monkeypatch.setattr(jobs.queue, "cancel", redis_down)
+    assert client.post(f"/jobs/{job_id}/cancel", headers=auth()).json()["state"] == "cancelled"
+    assert jobs.queue.pending_shards("alpha") == (0, 0)
+    assert sweep(jobs) == {"resubmitted": 0, "failed": 0, "retired": 0}
+    assert s3_store.get_json(layout.job_record_key(job_id))["state"] == "cancelled"
+
+
+def test_a_claim_whose_request_died_frees_its_key(client: TestClient, jobs: Jobs, redis_db: Redis) -> None:
+    """A POST that died between claiming its key and writing the job (minutes ago): a retry with the key
+    makes the job instead of waiting on it for the key's whole lifetime."""
+    from dexfactory.datasets.spec import GenerationSpec, spec_digest
+
+    dead = "job-" + format(int((time.time() - 120) * 1000), "012x") + "-00000000"
+    body = job_body()
+    digest = spec_digest(GenerationSpec.model_validate(body))
+    stuck = "dexfactory:idempotency:alpha:" + hashlib.sha256(b"k-dead").hexdigest()
+    redis_db.set(stuck, json.dumps({"job_id": dead, "request_hash": digest}), ex=3600)
+    response = client.post("/jobs", json=body, headers={**auth(), "Idempotency-Key": "k-dead"})
+    assert response.status_code == 202 and response.json()["job_id"] != dead
+    assert "Idempotent-Replayed" not in response.headers
+
+
+def test_a_shard_of_an_ended_job_frees_its_place(worker_settings: Any, client: TestClient, jobs: Jobs) -> None:
+    from services.sim_worker.tasks import run_shard_task
+
+    job_id = create(client, num_trajectories=4)
+    record = jobs.get("alpha", job_id)
+    jobs.fail(record, ["stopped by the test"])
+    jobs.queue.submit(record)  # queued after its end (a late resubmission)
+    assert jobs.queue.pending_shards("alpha") == (1, 1)
+    assert run_shard_task(job_id, 0)["skipped"] == "job failed"
+    assert jobs.queue.pending_shards("alpha") == (0, 0)
+
+
+def test_the_sweep_leaves_a_job_whose_finalize_just_ended_it_alone(
+    client: TestClient, jobs: Jobs, s3_store: S3Store, redis_db: Redis
+) -> None:
+    job_id = create(client, num_trajectories=4)
+    record = jobs.get("alpha", job_id)
+    jobs.fail(record, ["ended by its finalize step"])
+    Job.fetch(finalize_task_id(job_id), connection=redis_db).set_status(JobStatus.FINISHED)
+    assert sweep(jobs) == {"resubmitted": 0, "failed": 0, "retired": 0}
+    assert jobs.queue.pending_shards("alpha") == (0, 0) and not redis_db.keys("*recoveries*")

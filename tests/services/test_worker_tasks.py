@@ -114,13 +114,13 @@ def test_a_job_that_outlives_the_heartbeat_ttl_is_not_abandoned(
     job (a long finalize, a shard's encode, PPO training on `rl`), so only a dead worker's job is abandoned."""
     from rq import Queue
 
-    import services.worker as sim_worker
+    import services.worker as worker
 
-    monkeypatch.setattr(sim_worker, "HEARTBEAT_TTL_S", 2)  # seconds; the real one is 120
-    monkeypatch.setattr(sim_worker, "HEARTBEAT_INTERVAL_S", 0.3)
+    monkeypatch.setattr(worker, "HEARTBEAT_TTL_S", 2)  # seconds; the real one is 10
+    monkeypatch.setattr(worker, "HEARTBEAT_INTERVAL_S", 0.3)
     queue = Queue("rl", connection=redis_db)
     job = queue.enqueue("tests.services.rq_tasks.outlive_the_heartbeat_ttl", 3.5, job_timeout=60)
-    sim_worker.FactoryWorker([queue], connection=redis_db).work(burst=True)
+    worker.FactoryWorker([queue], connection=redis_db).work(burst=True)
     job.refresh()
     assert job.get_status() == "finished", job.latest_result()
     assert job.return_value() == {"still_started": True}
@@ -153,32 +153,49 @@ def test_an_unexpected_finalize_error_fails_the_record_on_the_last_try(
 def test_cancel_and_finalize_are_ordered_by_the_transition_lock(
     worker_settings: Settings, client: TestClient, s3_store: S3Store, redis_db: Redis
 ) -> None:
-    """A cancel that arrives while the finalize step claims the job waits for it, then is refused (the
-    dataset is being written); a finalize that comes after a cancel writes nothing."""
+    """A cancel that arrives while the finalize step claims the job waits for the claim, then is refused
+    (the dataset is being written); a claim that comes after a cancel fails, and finalize writes nothing."""
     import threading
 
-    from dexfactory.jobs.locks import transition_lock
-    from dexfactory.jobs.progress import mark_finalizing
-
+    from services.sim_worker.context import worker_context
     from services.sim_worker.tasks import finalize_task
 
+    jobs = worker_context().jobs
     job = client.post("/jobs", json=job_body(dataset={"id": "late"}), headers=auth()).json()
+    record = load_job(s3_store, job["job_id"])
+    claiming, go_on = threading.Event(), threading.Event()
+    put_json = jobs.store.put_json
+
+    def slow_claim(key: str, value: object) -> None:  # the claim holds the lock while it writes its marker
+        if key == layout.finalizing_key(record.job_id):
+            claiming.set()
+            assert go_on.wait(30)
+        put_json(key, value)
+
+    jobs.store.put_json = slow_claim  # type: ignore[method-assign]
+    claims: list[bool] = []
+    claim = threading.Thread(target=lambda: claims.append(jobs.claim_finalize(record)))
+    claim.start()
+    assert claiming.wait(30)
     answers: list[Any] = []
-    with transition_lock(redis_db, job["job_id"]):  # as the finalize step holds it while it claims the job
-        waiting = threading.Thread(
-            target=lambda: answers.append(client.post(f"/jobs/{job['job_id']}/cancel", headers=auth()))
-        )
-        waiting.start()
-        waiting.join(timeout=1.0)
-        assert waiting.is_alive()  # the cancel waits for the lock
-        mark_finalizing(redis_db, job["job_id"], 60)
-    waiting.join(timeout=30)
+    cancel = threading.Thread(
+        target=lambda: answers.append(client.post(f"/jobs/{job['job_id']}/cancel", headers=auth()))
+    )
+    cancel.start()
+    cancel.join(timeout=1.0)
+    assert cancel.is_alive()  # the cancel waits for the claim's lock
+    go_on.set()
+    claim.join(timeout=30)
+    cancel.join(timeout=30)
+    jobs.store.put_json = put_json  # type: ignore[method-assign]
     (refused,) = answers
-    assert refused.status_code == 409 and "being finalized" in refused.json()["detail"]
+    assert claims == [True] and refused.status_code == 409 and "being finalized" in refused.json()["detail"]
     assert load_job(s3_store, job["job_id"]).state == JobState.queued
 
     other = client.post("/jobs", json=job_body(dataset={"id": "early"}), headers=auth()).json()
+    stale = load_job(s3_store, other["job_id"])  # what a finalize step read before the cancel
     assert client.post(f"/jobs/{other['job_id']}/cancel", headers=auth()).status_code == 200
+    assert jobs.claim_finalize(stale) is False
     assert finalize_task(other["job_id"])["state"] == "cancelled"
     assert load_job(s3_store, other["job_id"]).state == JobState.cancelled
     assert not s3_store.exists(layout.dataset_prefix(layout.tenant_dataset_id("alpha", "early")) + "manifest.json")

@@ -40,6 +40,11 @@ def job_record_key(job_id: str) -> str:
     return job_prefix(job_id) + JOB_RECORD
 
 
+def finalizing_key(job_id: str) -> str:
+    """Written when the job's finalize step claims it: from then on a cancel is refused."""
+    return job_prefix(job_id) + "finalizing.json"
+
+
 def shard_prefix(job_id: str, shard_index: int) -> str:
     return f"jobs/{job_id}/shards/{shard_index:05d}/"
 

@@ -1,13 +1,13 @@
-"""A generation job from its POST to its end: the one module that writes job records.
+"""A generation job from its POST to its end: the one module that writes the services' job records.
 
-- ``create`` (POST /jobs): check the limits, claim the Idempotency-Key, write the record, enqueue the
-  shards and the finalize step. When it returns, the job is durable.
+- ``create`` (POST /jobs): claim the Idempotency-Key, check what only the server can, write the job's
+  markers and record, enqueue its shards and finalize step. When it returns, the job is durable.
 - ``cancel`` (POST /jobs/{id}/cancel), and ``claim_finalize`` / ``succeed`` / ``fail`` (the finalize
-  task): ordered by the job's transition lock, so a cancel either wins before finalize starts writing the
-  dataset or is refused.
-- ``sweep`` (a loop in the sim workers): the store is the truth and Redis may be lost, so every active job
-  (a marker under ``active-jobs/``) whose finalize step is missing or ended without ending the job gets
-  what is missing enqueued again; a killed worker's shard is handed back to the queue by RQ's own
+  task): ordered by the job's transition lock and the store's finalizing marker, so a cancel either wins
+  before finalize starts writing the dataset or is refused.
+- ``sweep`` (a thread of every worker): the store is the truth and Redis may be lost, so every active job
+  (a marker under ``active-jobs/``) whose finalize step is missing, or ended without ending the job, gets
+  what is missing enqueued again; a killed worker's job is handed back to its queue by RQ's own
   abandoned-job cleanup, run here every pass.
 """
 
@@ -21,21 +21,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from redis import Redis
-from redis.exceptions import RedisError
+from redis.exceptions import RedisError, WatchError
 from rq.registry import StartedJobRegistry
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.spec import AUTO_POLICY, DatasetTarget, GenerationSpec, spec_digest
-from dexfactory.jobs.locks import transition_lock
-from dexfactory.jobs.progress import (
-    ShardState,
-    is_finalizing,
-    mark_finalizing,
-    progress_from_store,
-    read_shard_states,
-    shard_errors,
-    summarize,
-)
+from dexfactory.jobs.locks import renewed_lock, transition_lock
+from dexfactory.jobs.progress import ShardState, progress_from_store, read_shard_states, shard_errors, summarize
 from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue
 from dexfactory.jobs.record import (
     TERMINAL_STATES,
@@ -50,13 +42,7 @@ from dexfactory.jobs.record import (
     resource_age_s,
     save_job,
 )
-from dexfactory.rl.policy_record import (
-    DEFAULT_POLICY_ID,
-    REFERENCE,
-    default_policy_for,
-    read_policy_record,
-    shipped_record,
-)
+from dexfactory.rl.policy_record import REFERENCE, default_policy_for, read_policy_record
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
@@ -64,10 +50,11 @@ log = logging.getLogger(__name__)
 
 #: Seconds a replay waits for the record of a job another request is still creating.
 REPLAY_WAIT_S = 5.0
-#: Seconds after its creation before the sweep takes up a job that has no finalize step queued (its POST
-#: may still be enqueueing it).
+#: Seconds after which a job that has no record yet, or no finalize step queued, counts as abandoned by its
+#: POST (which has long timed out by then): its Idempotency-Key is free again, and the sweep takes it up.
 SWEEP_GRACE_S = 60.0
 SWEEP_LOCK = "dexfactory:lock:sweep"
+SWEEP_DUE = "dexfactory:sweep:recent"  # set for an interval after each pass: one pass per interval
 
 
 class JobRejectedError(ValueError):
@@ -91,7 +78,7 @@ class FactoryBusyError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class JobStatus:
+class JobView:
     """A job as it stands: the record's state (``running`` derived from the shards) and live progress."""
 
     state: JobState
@@ -125,55 +112,93 @@ class Jobs:
         """Make the job durable and queue it; returns the record and whether it is a replay of an earlier
         request with the same Idempotency-Key (and body)."""
         digest = spec_digest(spec)
-        job_id = new_resource_id("job")
-        claim = {"job_id": job_id, "request_hash": digest}
-        slot = None
-        if idempotency_key is not None:
-            slot = f"dexfactory:idempotency:{tenant}:{_sha256(idempotency_key)}"
-            if not self.redis.set(slot, json.dumps(claim), nx=True, ex=self.settings.idempotency_ttl_s):
-                return self._replay(tenant, idempotency_key, digest, json.loads(self.redis.get(slot) or "null")), True
-            durable = self._claimed_before(tenant, idempotency_key)  # a claim Redis lost
-            if durable is not None:
-                self.redis.set(slot, json.dumps(durable), ex=self.settings.idempotency_ttl_s)
-                return self._replay(tenant, idempotency_key, digest, durable), True
+        if idempotency_key is None:
+            return self._make(new_resource_id("job"), tenant, spec, digest), False
+        slot = f"dexfactory:idempotency:{tenant}:{_sha256(idempotency_key)}"
+        for _ in range(3):  # again only after taking over the claim of a request that died
+            claim = json.dumps({"job_id": new_resource_id("job"), "request_hash": digest})
+            if self.redis.set(slot, claim, nx=True, ex=self.settings.idempotency_ttl_s):
+                try:
+                    earlier = self._durable_claim(tenant, idempotency_key)  # a claim Redis lost
+                    replayed = self._replay(tenant, idempotency_key, digest, earlier) if earlier else None
+                except BaseException:
+                    self._release(slot, claim)
+                    raise
+                if replayed is None:
+                    return self._make(json.loads(claim)["job_id"], tenant, spec, digest, idempotency_key, slot), False
+                self.redis.set(slot, json.dumps(earlier), ex=self.settings.idempotency_ttl_s)
+                return replayed, True
+            held = self.redis.get(slot)
+            replayed = self._replay(tenant, idempotency_key, digest, json.loads(held)) if held else None
+            if replayed is not None:
+                return replayed, True
+            if held:
+                self._release(slot, held)
+        raise JobConflictError(f"Idempotency-Key {idempotency_key!r} is being claimed by other requests; retry")
+
+    def _make(
+        self, job_id: str, tenant: str, spec: GenerationSpec, digest: str, key: str | None = None, slot: str = ""
+    ) -> JobRecord:
         try:
             spec = self._checked(tenant, resolved(spec, job_id))
             t = now()
             record = JobRecord(
-                job_id=job_id, tenant=tenant, spec=spec, request_hash=digest, idempotency_key=idempotency_key,
+                job_id=job_id, tenant=tenant, spec=spec, request_hash=digest, idempotency_key=key,
                 created_at=t, updated_at=t,
             )  # fmt: skip
-            # The markers first, so the sweep and the listing see every record there is.
+            # The markers first, so the sweep, the listing and a replay after a Redis loss see every record.
             self.store.put_json(layout.active_job_key(job_id), {"job_id": job_id})
             self.store.put_json(layout.tenant_marker_key(tenant, "jobs", job_id), {"job_id": job_id})
+            if key is not None:
+                self.store.put_json(self._claim_marker(tenant, key), {"job_id": job_id, "request_hash": digest})
             save_job(self.store, record)
         except BaseException:
-            if slot is not None:  # no job: the key is free for the client's retry
-                self.redis.delete(slot)
+            if slot:  # the key is free for the client's retry, which replays the job if it exists after all
+                self._forget_claim(tenant, key, job_id, slot, json.dumps({"job_id": job_id, "request_hash": digest}))
             raise
-        # From here on the job exists: a failure keeps the key's claim, so a retry replays the job.
-        if idempotency_key is not None:
-            self.store.put_json(self._claim_marker(tenant, idempotency_key), claim)
         try:  # the record before the queue entries, so a shard always finds its job
             self.queue.submit(record)
         except RedisError:  # the job is durable: the sweep queues it once Redis answers again
             log.warning("job %s is stored but not queued (Redis unavailable); the sweep will queue it", job_id)
-        return record, False
+        return record
+
+    def _forget_claim(self, tenant: str, key: str | None, job_id: str, slot: str, claim: str) -> None:
+        """After a POST failed: its key's store claim goes unless the record was written after all (a write
+        that timed out but happened), then the Redis claim."""
+        try:
+            if key is not None and not self.store.exists(layout.job_record_key(job_id)):
+                self.store.delete(self._claim_marker(tenant, key))
+        except Exception:  # the store is failing: a retry finds the claim stale after SWEEP_GRACE_S
+            log.warning("job %s: could not remove the Idempotency-Key's store claim", job_id, exc_info=True)
+        self._release(slot, claim)
+
+    def _release(self, slot: str, claim: str | bytes) -> None:
+        """Free the Idempotency-Key ``slot`` if it still holds ``claim`` (another request may own it now)."""
+        expected = claim.encode() if isinstance(claim, str) else claim
+        with self.redis.pipeline() as pipe:
+            try:
+                pipe.watch(slot)  # type: ignore[no-untyped-call]
+                if pipe.get(slot) == expected:
+                    pipe.multi()
+                    pipe.delete(slot)
+                    pipe.execute()
+            except WatchError:  # changed meanwhile: not ours to free
+                pass
 
     @staticmethod
     def _claim_marker(tenant: str, key: str) -> str:
         return layout.idempotency_key_marker(tenant, _sha256(key))
 
-    def _claimed_before(self, tenant: str, key: str) -> dict[str, Any] | None:
+    def _durable_claim(self, tenant: str, key: str) -> dict[str, Any] | None:
+        """The store's record of the key's claim, unless it is older than the key's lifetime."""
         try:
             claim: dict[str, Any] = self.store.get_json(self._claim_marker(tenant, key))
         except ObjectNotFoundError:
             return None
-        return claim
+        return None if resource_age_s(claim["job_id"]) > self.settings.idempotency_ttl_s else claim
 
-    def _replay(self, tenant: str, key: str, digest: str, claim: dict[str, Any] | None) -> JobRecord:
-        if claim is None:  # expired between the two calls: rare enough to let the client retry
-            raise JobConflictError(f"Idempotency-Key {key!r} changed while this request read it; retry")
+    def _replay(self, tenant: str, key: str, digest: str, claim: dict[str, Any]) -> JobRecord | None:
+        """The job a claim names; None when its request died before writing it (the key is free again)."""
         if claim["request_hash"] != digest:
             raise JobRejectedError(
                 ("Idempotency-Key",),
@@ -187,9 +212,11 @@ class Jobs:
             try:
                 return self.get(tenant, claim["job_id"])
             except JobNotFoundError:
+                if resource_age_s(claim["job_id"]) > SWEEP_GRACE_S:
+                    return None
                 if time.monotonic() > deadline:
                     raise JobConflictError(
-                        f"Idempotency-Key {key!r} names job {claim['job_id']}, which is not there (yet); retry"
+                        f"a request with Idempotency-Key {key!r} is still creating job {claim['job_id']}; retry"
                     ) from None
                 time.sleep(0.05)
 
@@ -211,7 +238,6 @@ class Jobs:
                 f"{-(-spec.num_trajectories // s.max_shards_per_job)}",
                 spec.shard_size,
             )
-        self._check_backlog(tenant, spec.num_shards)
         if spec.policy != REFERENCE:
             problem = self._policy_problem(tenant, spec)
             if problem:
@@ -221,6 +247,7 @@ class Jobs:
             raise JobConflictError(
                 f"dataset {spec.target.id!r} already exists; set dataset.append=true to add to it, or pick another id"
             )
+        self._check_backlog(tenant, spec.num_shards)  # last: a request that cannot succeed is told so at once
         return spec
 
     def _check_backlog(self, tenant: str, shards: int) -> None:
@@ -240,9 +267,7 @@ class Jobs:
 
     def _policy_problem(self, tenant: str, spec: GenerationSpec) -> str | None:
         """Why the spec's policy cannot generate this job for this tenant (None: it can)."""
-        # The shipped default has no record in a service's store (trained policies have "pol-" ids).
-        shipped = spec.policy == DEFAULT_POLICY_ID
-        record = shipped_record() if shipped else read_policy_record(self.store, spec.policy)
+        record = read_policy_record(self.store, spec.policy)
         if record is None or record.tenant not in {None, tenant}:
             return f"no policy {spec.policy!r}; use 'reference', 'auto' or the id of a trained policy"
         if record.status != "succeeded" or record.checkpoint is None:
@@ -258,14 +283,14 @@ class Jobs:
             raise JobNotFoundError(f"no job {job_id!r}")
         return record
 
-    def status(self, record: JobRecord, *, fresh: bool = False) -> JobStatus:
+    def view(self, record: JobRecord, *, fresh: bool = False) -> JobView:
         """``fresh``: the job was created just now, so no shard has a state to look up yet."""
         if record.state in TERMINAL_STATES and record.progress is not None:
-            return JobStatus(record.state, record.progress, record.errors)
+            return JobView(record.state, record.progress, record.errors)
         states = {} if fresh else self._shard_states(record)
         running = record.state == JobState.queued and bool(states)
         state = JobState.running if running else record.state
-        return JobStatus(state, summarize(record, states), record.errors or shard_errors(states))
+        return JobView(state, summarize(record, states), record.errors or shard_errors(states))
 
     def _shard_states(self, record: JobRecord) -> dict[int, ShardState]:
         # Redis holds them while shards run; after a Redis loss the store's shard records tell.
@@ -281,20 +306,24 @@ class Jobs:
             record = load_job(self.store, job_id)
             if record.state in TERMINAL_STATES:
                 raise JobConflictError(f"job {job_id} has already {record.state.value}")
-            if is_finalizing(self.redis, job_id):
+            if self.store.exists(layout.finalizing_key(job_id)):
                 raise JobConflictError(
                     f"job {job_id} is being finalized (its dataset is being written) and can no longer be "
                     "cancelled; it ends on its own"
                 )
-            self.queue.cancel(record)
-            return self._end(record, JobState.cancelled)
+            cancelled = self._end(record, JobState.cancelled)  # first: shards of an ended job do nothing
+        try:
+            self.queue.cancel(cancelled)
+        except RedisError:  # the record says cancelled: whatever still runs stops at its next look
+            log.warning("job %s is cancelled but its queue entries could not be removed", job_id, exc_info=True)
+        return cancelled
 
     def claim_finalize(self, record: JobRecord) -> bool:
-        """Mark the job as finalizing, unless it was cancelled first (the transition lock orders the two)."""
+        """Mark the job as finalizing, unless it has ended first (the transition lock orders the two)."""
         with transition_lock(self.redis, record.job_id):
             if load_job(self.store, record.job_id).state in TERMINAL_STATES:
                 return False
-            mark_finalizing(self.redis, record.job_id, self.settings.finalize_timeout_s)
+            self.store.put_json(layout.finalizing_key(record.job_id), {"at": time.time()})
             return True
 
     def succeed(self, record: JobRecord, result: JobResult) -> JobRecord:
@@ -313,51 +342,73 @@ class Jobs:
             latest = latest.with_state(state, progress=summarize(latest, states), errors=errors, **changes)
             save_job(self.store, latest)
         self.queue.forget(latest)
+        self.redis.delete(_recoveries_key(latest.job_id))
         self.store.delete(layout.active_job_key(latest.job_id))
         return latest
 
     # -- recovery ---------------------------------------------------------------------------------------
     def sweep(self) -> dict[str, int]:
-        """One recovery pass, unless another process's pass holds the sweep lock. Returns what it did."""
+        """One recovery pass, unless another process made one within the sweep interval or is making one
+        now. Returns what it did."""
         done = {"resubmitted": 0, "failed": 0, "retired": 0}
-        if not self.redis.set(SWEEP_LOCK, b"1", nx=True, ex=max(1, round(self.settings.sweep_interval_s))):
+        interval_ms = max(1, round(self.settings.sweep_interval_s * 1000))
+        if not self.redis.set(SWEEP_DUE, b"1", nx=True, px=interval_ms):
             return done
-        for queue in (self.queue.sim, self.queue.rl):  # a dead worker's job: retried, or failed if out of tries
-            StartedJobRegistry(queue=queue).cleanup()
-        for key in self.store.list(layout.ACTIVE_JOBS):
-            job_id = key.removeprefix(layout.ACTIVE_JOBS)
-            try:
-                outcome = self._recover(job_id)
-            except Exception:  # one job's trouble (a bad record, a store hiccup) must not stop the pass
-                log.exception("recovering job %s failed; the next pass tries again", job_id)
-                continue
-            if outcome:
-                done[outcome] += 1
+        with renewed_lock(self.redis, SWEEP_LOCK, 30, wait_s=0) as held:
+            if not held:  # a longer pass of another process is still running
+                return done
+            for queue in (self.queue.sim, self.queue.rl):  # a dead worker's job: retried, or failed if out of tries
+                StartedJobRegistry(queue=queue).cleanup()
+            for key in self.store.list(layout.ACTIVE_JOBS):
+                job_id = key.removeprefix(layout.ACTIVE_JOBS)
+                try:
+                    outcome = self._recover(job_id)
+                except Exception:  # one job's trouble (a bad record, a store hiccup) must not stop the pass
+                    log.exception("recovering job %s failed; the next pass tries again", job_id)
+                    continue
+                if outcome:
+                    done[outcome] += 1
         if any(done.values()):
             log.warning("sweep: %s", done)
         return done
 
     def _recover(self, job_id: str) -> str | None:
         with transition_lock(self.redis, job_id):
+            # The finalize step's state first: it ends its record before RQ marks it ended, so a record read
+            # after it is never older than the state says.
+            status = self.queue.finalize_status(job_id)
+            if status is not None and status not in FINALIZE_ENDED:
+                return None  # healthy: waiting for its shards, or finalizing
             try:
                 record = load_job(self.store, job_id)
             except JobNotFoundError:
-                if resource_age_s(job_id) > SWEEP_GRACE_S:  # its POST died before writing the record
+                gone = not self.store.exists(layout.job_record_key(job_id))  # not merely unreadable here
+                if gone and resource_age_s(job_id) > SWEEP_GRACE_S:  # its POST died before the record
                     self.store.delete(layout.active_job_key(job_id))
                 return None
             if record.state in TERMINAL_STATES:  # its end was written, the marker not yet removed
                 self._end(record, record.state)
                 return "retired"
-            status = self.queue.finalize_status(job_id)
-            if status is None and resource_age_s(job_id) < SWEEP_GRACE_S:
-                return None  # its POST may be enqueueing it right now
-            if status is not None and status not in FINALIZE_ENDED:
-                return None  # healthy: waiting for its shards, or finalizing
+            if status is None and (resource_age_s(job_id) < SWEEP_GRACE_S or self._finalizing_recently(job_id)):
+                return None  # its POST may be enqueueing it, or a finalize Redis forgot may still be running
             if status is not None:  # the finalize step ended without ending the job (its worker was lost)
-                tries = int(self.redis.incr(f"dexfactory:job:{job_id}:recoveries"))
+                tries = int(self.redis.incr(_recoveries_key(job_id)))
+                self.redis.expire(_recoveries_key(job_id), self.settings.progress_ttl_s)
                 if tries > self.settings.max_recoveries:
                     self.fail(record, [f"the finalize step ended {status.value} without ending the job {tries} times"])
                     return "failed"
             done = frozenset(progress_from_store(self.store, record))
             self.queue.submit(record, skip_shards=done)
             return "resubmitted"
+
+    def _finalizing_recently(self, job_id: str) -> bool:
+        """Whether a finalize step claimed the job less than its timeout ago."""
+        try:
+            claimed_at = float(self.store.get_json(layout.finalizing_key(job_id))["at"])
+        except ObjectNotFoundError:
+            return False
+        return time.time() - claimed_at < self.settings.finalize_timeout_s
+
+
+def _recoveries_key(job_id: str) -> str:
+    return f"dexfactory:job:{job_id}:recoveries"

@@ -1,6 +1,6 @@
 """Redis locks held as long as their holder runs: renewed from a thread every third of their lifetime, so a
-slow step (a store stall, a long reconcile pass) cannot let one lapse midway, while a holder that dies frees
-it within one lifetime."""
+slow step (a store stall, a long sweep pass or merge) cannot let one lapse midway, while a holder that dies
+frees it within one lifetime."""
 
 from __future__ import annotations
 
@@ -57,9 +57,9 @@ def _renew(lock: Lock, ttl_s: float, stop: threading.Event) -> None:
 
 @contextmanager
 def transition_lock(redis: Redis, job_id: str) -> Iterator[None]:
-    """The lock the writers of a queued job's record take before deciding: its admission, a cancel (API),
-    the start of the finalize step (worker) and the reconciler. Whoever gets it first wins; the others see
-    its mark and back off. Raises ``LockError`` when it is not free within ``TRANSITION_LOCK_S``."""
+    """The lock taken before deciding a queued job's fate: a cancel (API), the finalize step's claim
+    (worker) and the sweep's recovery. Whoever gets it first decides; the others then find the record
+    ended, or the finalizing marker. Raises ``LockError`` when it is not free within ``TRANSITION_LOCK_S``."""
     with renewed_lock(redis, f"dexfactory:lock:job:{job_id}", TRANSITION_LOCK_S, wait_s=TRANSITION_LOCK_S) as held:
         if not held:
             raise LockError(f"job {job_id}: its transition lock was not free within {TRANSITION_LOCK_S} s")

@@ -55,19 +55,6 @@ def mark_cancelled(redis: Redis, job_id: str, ttl_s: int) -> None:
     redis.set(cancel_key(job_id), b"1", ex=ttl_s)
 
 
-def finalizing_key(job_id: str) -> str:
-    return f"dexfactory:job:{job_id}:finalizing"
-
-
-def mark_finalizing(redis: Redis, job_id: str, ttl_s: int) -> None:
-    """Finalize has started (hold the transition lock): from now on a cancel is refused."""
-    redis.set(finalizing_key(job_id), b"1", ex=ttl_s)
-
-
-def is_finalizing(redis: Redis, job_id: str) -> bool:
-    return bool(redis.exists(finalizing_key(job_id)))
-
-
 def summarize(record: JobRecord, states: dict[int, ShardState], now_s: float | None = None) -> JobProgress:
     """Progress of a job from its shards' states (shards without a state have not started)."""
     now_s = time.time() if now_s is None else now_s

@@ -126,11 +126,10 @@ class JobQueue:
         except NoSuchJobError:
             return None
 
-    def cancel(self, record: JobRecord) -> int:
+    def cancel(self, record: JobRecord) -> None:
         """Remove the job's pending shards and its finalize job; running shards see the cancel flag after
-        their current rollout. Returns how many shards were removed before they started."""
+        their current rollout."""
         mark_cancelled(self.redis, record.job_id, self.settings.progress_ttl_s)
-        removed = 0
         finalize = finalize_task_id(record.job_id)
         ids = [shard_task_id(record.job_id, i) for i in range(record.spec.num_shards)]
         for job in Job.fetch_many([*ids, finalize], connection=self.redis):
@@ -139,10 +138,8 @@ class JobQueue:
             try:
                 if job.get_status(refresh=True) in PENDING:
                     job.cancel(enqueue_dependents=False)
-                    removed += job.id != finalize
             except NoSuchJobError:  # expired or removed meanwhile
                 continue
-        return removed
 
     def submit_training(self, policy_id: str, spec: dict[str, Any]) -> None:
         self.rl.enqueue(

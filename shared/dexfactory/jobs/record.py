@@ -1,13 +1,15 @@
 """The job record: the durable truth about a generation job, ``jobs/<job_id>/job.json`` in the object store.
 
-Only ``dexfactory.jobs.lifecycle`` writes it: when the job is created (``queued``) and when it ends
-(``succeeded``, ``failed`` or ``cancelled``, with a final progress snapshot). Everything in between (which
+``dexfactory.jobs.lifecycle`` writes it for the services, ``dexfactory.jobs.embedded`` for a job run in one
+process: when the job is created (``queued``) and when it ends (``succeeded``, ``failed`` or
+``cancelled``, with a final progress snapshot). Everything in between (which
 shards run, how many episodes were accepted) is live progress in Redis, so workers never race on the
 record. ``running`` is therefore derived, never stored: a queued job whose shards have started.
 """
 
 from __future__ import annotations
 
+import logging
 import secrets
 import time
 from datetime import UTC, datetime
@@ -18,6 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from dexfactory.datasets import layout
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+
+log = logging.getLogger(__name__)
 
 
 class JobState(StrEnum):
@@ -113,5 +117,6 @@ def load_job(store: ObjectStore, job_id: str) -> JobRecord:
         return JobRecord.model_validate(store.get_json(layout.job_record_key(job_id)))
     except ObjectNotFoundError:
         raise JobNotFoundError(f"no job {job_id!r}") from None
-    except ValueError as exc:  # written by another code version
-        raise JobNotFoundError(f"job {job_id!r} has an unreadable record: {exc}") from None
+    except ValueError as exc:  # written by another code version: a 404 to clients, the details in the log
+        log.error("job %s: unreadable record: %s", job_id, exc)
+        raise JobNotFoundError(f"no job {job_id!r}") from None

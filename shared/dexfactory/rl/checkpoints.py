@@ -16,7 +16,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dexfactory.rl.policy_record import REFERENCE, SHIPPED_DEFAULT, PolicyRecord, read_policy_record, shipped_record
+from dexfactory.rl.policy_record import (
+    DEFAULT_POLICY_ID,
+    REFERENCE,
+    SHIPPED_DEFAULT,
+    PolicyRecord,
+    read_policy_record,
+)
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.storage.base import ObjectStore, sha256_file
 
@@ -58,7 +64,7 @@ def fetch_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[Path, P
         raise PolicyNotFoundError(f"no policy {policy_id!r}; use 'reference' or the id of a trained policy")
     if record.status != "succeeded" or record.checkpoint is None:
         raise PolicyNotFoundError(f"policy {policy_id!r} is {record.status!r}, not ready to generate with")
-    if record is shipped_record():  # its file is in the repository
+    if policy_id == DEFAULT_POLICY_ID:  # the shipped one: its file is in the repository
         return SHIPPED_DEFAULT / "model.zip", record
     sha = record.checkpoint.sha256
     local = _cache_dir() / f"{sha}.zip"

@@ -83,13 +83,15 @@ def policy_record_key(policy_id: str) -> str:
 
 
 def read_policy_record(store: ObjectStore | None, policy_id: str) -> PolicyRecord | None:
-    """A policy's record from the store, else the shipped default's for ``default``; None when neither."""
-    if store is not None:
-        try:
-            return PolicyRecord.model_validate(store.get_json(policy_record_key(policy_id)))
-        except ObjectNotFoundError:
-            pass
-    return shipped_record() if policy_id == DEFAULT_POLICY_ID else None
+    """A policy's record: ``default`` is the shipped one, any other id the store's; None when there is none."""
+    if policy_id == DEFAULT_POLICY_ID:
+        return shipped_record()
+    if store is None:
+        return None
+    try:
+        return PolicyRecord.model_validate(store.get_json(policy_record_key(policy_id)))
+    except ObjectNotFoundError:
+        return None
 
 
 def shipped_record() -> PolicyRecord | None:

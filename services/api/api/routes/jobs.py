@@ -24,7 +24,7 @@ JobIdPath = Annotated[str, Path(pattern=JOB_ID, description="a job id, as POST /
 
 def job_view(jobs: Jobs, record: JobRecord, *, fresh: bool = False) -> Job:
     """The job as a client sees it: the durable record and its live progress (``fresh``: created just now)."""
-    now = jobs.status(record, fresh=fresh)
+    now = jobs.view(record, fresh=fresh)
     return Job(
         job_id=record.job_id,
         state=now.state,
@@ -68,7 +68,8 @@ def create_job(
     """Queue ``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ) into a dataset.
 
     When this answers 202 the job is durable: its record is in the object store and its shards and finalize
-    step are on the ``sim`` queue. ``Location`` is the job's URL; poll it for progress."""
+    step are queued on ``sim`` (by the workers' recovery sweep, should Redis fail just then). ``Location`` is
+    the job's URL; poll it for progress."""
     record, replayed = jobs.create(tenant, spec, idempotency_key)
     response.headers["Location"] = f"/jobs/{record.job_id}"
     if replayed:
