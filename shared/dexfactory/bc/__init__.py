@@ -1,0 +1,1 @@
+"""Behaviour cloning: vision-action policies trained on chosen mixes of datasets, and their records."""

@@ -1,0 +1,73 @@
+"""The BC run record: ``bc-runs/<run_id>/run.json`` in the object store.
+
+The API writes it ``queued`` (with its tenant); the bc trainer updates it read-modify-write as training runs
+(status, progress, loss curves, the checkpoint) and keeps the fields it does not own.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from dexfactory.bc.spec import BCRunSpec, BCRunStatus
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+
+
+class ManifestRef(BaseModel):
+    """A dataset a run trained on, as it was then: its id and the SHA-256 of its manifest."""
+
+    dataset_id: str
+    manifest_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    episodes: int = Field(ge=0)
+    frames: int = Field(ge=0)
+
+
+class BCCheckpointRef(BaseModel):
+    key: str
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    size: int = Field(ge=0, description="bytes")
+
+
+class BCRunRecord(BaseModel):
+    """A BC run: its spec, where training stands, and once it has succeeded, the checkpoint."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    run_id: str
+    tenant: str
+    status: BCRunStatus
+    spec: BCRunSpec
+    created_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    updated_at: datetime | None = None
+    epochs_done: int = Field(0, ge=0)
+    samples_seen: int = Field(0, ge=0)
+    progress: float = Field(0.0, ge=0.0, le=1.0, description="fraction of the planned epochs (or wall time)")
+    curves: list[dict[str, Any]] = Field(default_factory=list, description="per epoch: train and val loss")
+    manifests: list[ManifestRef] = Field(default_factory=list)
+    checkpoint: BCCheckpointRef | None = None
+    train_samples_per_s: float | None = None
+    code_version: str | None = None
+    error: str | None = None
+
+
+def bc_run_key(run_id: str) -> str:
+    return f"bc-runs/{run_id}/run.json"
+
+
+def read_bc_run(store: ObjectStore, run_id: str) -> BCRunRecord | None:
+    try:
+        return BCRunRecord.model_validate(store.get_json(bc_run_key(run_id)))
+    except ObjectNotFoundError:
+        return None
+
+
+def update_bc_run(store: ObjectStore, run_id: str, /, **fields: Any) -> BCRunRecord:
+    """Read-modify-write of a run's record, so fields another writer owns (the API's ``tenant``) survive."""
+    current: dict[str, Any] = store.get_json(bc_run_key(run_id))
+    record = BCRunRecord.model_validate({**current, **fields, "updated_at": datetime.now(UTC)})
+    store.put_json(bc_run_key(run_id), record.model_dump(mode="json"))
+    return record
