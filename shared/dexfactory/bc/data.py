@@ -1,0 +1,387 @@
+"""Training data for behaviour cloning: every dataset of a run's mix decoded once into memory, batches sampled
+from the arrays by the mix's weights.
+
+Videos are decoded once per run (uint8, resized to ``inputs.image_size``), so a batch costs one gather from
+memory rather than a video decode per sample (the per-frame torch dataset re-decodes whole episodes). The
+arrays take ``frames × image_size² × 3`` bytes: 4,000 episodes of 43 frames at 96 px are ≈ 4.8 GB.
+
+Each sample's dataset is drawn by the mix's normalised weights, whatever the datasets' sizes (robomimic's and
+the seed's co-training: 40 real demos and 4,000 simulated ones sampled 50/50), then a frame uniformly within
+it. Episodes are held out for validation per dataset, so no validation frame shares an episode with training.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch.nn import functional
+
+from dexfactory.bc.record import ManifestRef
+from dexfactory.bc.spec import Augmentation, BCRunSpec, Inputs
+from dexfactory.datasets import layout
+from dexfactory.datasets.arrow import feature_values
+from dexfactory.datasets.features import ACTION, CONTACTS, EPISODE_INDEX, STATE
+from dexfactory.datasets.reader import DatasetError, GraspDataset, cache_root
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, sha256_file
+from dexfactory.storage.local import LocalStore
+
+#: Vector features z-scored from the datasets' stats. Contacts are binary (0 or 1) and stay as they are.
+NORMALISED = (STATE, ACTION)
+#: Smallest standard deviation a z-score divides by: a dimension that barely varies in the data (a joint at
+#: its limit) is not amplified beyond ×100 when it does vary at test time.
+MIN_STD = {STATE: 1e-2, ACTION: 1e-6}
+
+
+class BCDataError(ValueError):
+    """A dataset of the mix is missing or lacks what the run needs; the message says which and what."""
+
+
+# --------------------------------------------------------------------------- datasets from the store
+def open_store_dataset(store: ObjectStore, store_dataset_id: str) -> tuple[GraspDataset, ManifestRef]:
+    """A finalized dataset of the store (``datasets/<store_dataset_id>/``), opened from local disk, and the
+    reference the run record keeps (the SHA-256 of the manifest's bytes as read now).
+
+    A local folder store is read in place; any other store is copied once into the local cache
+    (``DEXFACTORY_CACHE``), keyed by the manifest's hash, every file checked against the manifest.
+    """
+    prefix = layout.dataset_prefix(store_dataset_id)
+    try:
+        manifest_bytes = store.get_bytes(prefix + layout.MANIFEST_PATH)
+    except ObjectNotFoundError:
+        raise BCDataError(f"dataset {store_dataset_id!r} does not exist or is not finalized yet") from None
+    digest = hashlib.sha256(manifest_bytes).hexdigest()
+    if isinstance(store, LocalStore):
+        root = store.path(prefix.rstrip("/"))
+    else:
+        root = cache_root() / "bc" / store_dataset_id / digest[:16]
+        if not (root / layout.MANIFEST_PATH).exists():
+            for key, meta in json.loads(manifest_bytes)["files"].items():
+                target = root / key
+                if not (target.exists() and sha256_file(target) == meta["sha256"]):
+                    store.get_file(prefix + key, target)
+                    if sha256_file(target) != meta["sha256"]:
+                        raise BCDataError(f"dataset {store_dataset_id!r}: {key} does not match its manifest hash")
+            (root / layout.MANIFEST_PATH).write_bytes(manifest_bytes)
+    try:
+        dataset = GraspDataset(root)
+    except DatasetError as exc:
+        raise BCDataError(str(exc)) from exc
+    if hashlib.sha256((root / layout.MANIFEST_PATH).read_bytes()).hexdigest() != digest:
+        raise BCDataError(f"dataset {store_dataset_id!r} changed while it was opened; try again")
+    ref = ManifestRef(
+        dataset_id=store_dataset_id,
+        manifest_sha256=digest,
+        episodes=dataset.num_episodes,
+        frames=int(dataset.info["total_frames"]),
+    )
+    return dataset, ref
+
+
+# --------------------------------------------------------------------------- images
+def resize_frames(frames: NDArray[np.uint8], size: int) -> NDArray[np.uint8]:
+    """(T, H, W, 3) uint8 frames resized to (T, size, size, 3) with antialiased bilinear interpolation; the
+    trainer and ``BCPolicy`` resize with this one function, so training and test images match."""
+    if frames.shape[1] == size and frames.shape[2] == size:
+        return np.ascontiguousarray(frames)
+    x = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float()
+    y = functional.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+    return y.round_().clamp_(0, 255).to(torch.uint8).permute(0, 2, 3, 1).contiguous().numpy()
+
+
+def center_crop(images: NDArray[np.uint8], crop: int) -> NDArray[np.uint8]:
+    """The centre ``crop`` × ``crop`` of (B, S, S, 3) images: the test-time view of the training crops."""
+    top = (images.shape[1] - crop) // 2
+    left = (images.shape[2] - crop) // 2
+    return images[:, top : top + crop, left : left + crop]
+
+
+def to_model_images(images: NDArray[np.uint8] | torch.Tensor) -> torch.Tensor:
+    """(B, H, W, 3) uint8 → (B, 3, H, W) float32 in [0, 1], the encoder's input."""
+    x = torch.from_numpy(np.ascontiguousarray(images)) if isinstance(images, np.ndarray) else images
+    return x.permute(0, 3, 1, 2).float().div_(255.0)
+
+
+def random_crops(
+    frames: NDArray[np.uint8], index: NDArray[np.int64], crop: int, rng: np.random.Generator
+) -> NDArray[np.uint8]:
+    """Frames ``index`` of (N, S, S, 3) ``frames``, each cropped to ``crop`` px at a random offset, gathered
+    in one indexing operation (the random shift of robomimic's CropRandomizer: ±(S − crop)/2 px)."""
+    size = frames.shape[1]
+    n = len(index)
+    top = rng.integers(0, size - crop + 1, n)
+    left = rng.integers(0, size - crop + 1, n)
+    span = np.arange(crop)
+    rows = (top[:, None] + span)[:, :, None]
+    cols = (left[:, None] + span)[:, None, :]
+    crops: NDArray[np.uint8] = frames[index[:, None, None], rows, cols]
+    return crops
+
+
+def colour_jitter(images: torch.Tensor, augmentation: Augmentation, rng: np.random.Generator) -> torch.Tensor:
+    """Per-image brightness and contrast jitter of (B, 3, H, W) images in [0, 1] (torchvision's
+    ColorJitter factors: brightness × U[1 − b, 1 + b], contrast about the image's mean grey × U[1 − c, 1 + c])."""
+    n = images.shape[0]
+    if augmentation.brightness > 0:
+        b = rng.uniform(1 - augmentation.brightness, 1 + augmentation.brightness, n).astype(np.float32)
+        images = images * torch.from_numpy(b).view(n, 1, 1, 1)
+    if augmentation.contrast > 0:
+        c = torch.from_numpy(rng.uniform(1 - augmentation.contrast, 1 + augmentation.contrast, n).astype(np.float32))
+        mean = images.mean(dim=(1, 2, 3), keepdim=True)
+        images = (images - mean) * c.view(n, 1, 1, 1) + mean
+    return images.clamp(0.0, 1.0)
+
+
+# --------------------------------------------------------------------------- normalisation
+@dataclass(frozen=True)
+class Normalization:
+    """Mean and standard deviation of each z-scored vector feature (``NORMALISED``), as plain lists."""
+
+    stats: dict[str, dict[str, list[float]]]
+
+    def mean(self, key: str) -> NDArray[np.float32]:
+        return np.asarray(self.stats[key]["mean"], dtype=np.float32)
+
+    def std(self, key: str) -> NDArray[np.float32]:
+        return np.asarray(self.stats[key]["std"], dtype=np.float32)
+
+    def normalise(self, key: str, x: NDArray[np.float32]) -> NDArray[np.float32]:
+        return ((x - self.mean(key)) / self.std(key)).astype(np.float32)
+
+    def denormalise(self, key: str, z: NDArray[np.float32]) -> NDArray[np.float32]:
+        return (z * self.std(key) + self.mean(key)).astype(np.float32)
+
+    @classmethod
+    def combine(cls, parts: Sequence[tuple[dict[str, Any], float]]) -> Normalization:
+        """The mean and standard deviation of the mixture the batches sample: each dataset's
+        ``meta/stats.json`` moments weighted by its normalised mixing weight (not by its frame count, which
+        would let a large simulated dataset set the scale of a 50/50 mix)."""
+        total = sum(w for _, w in parts)
+        out: dict[str, dict[str, list[float]]] = {}
+        for key in NORMALISED:
+            mean = sum(np.asarray(s[key]["mean"], np.float64) * (w / total) for s, w in parts)
+            second = sum(
+                (np.asarray(s[key]["std"], np.float64) ** 2 + np.asarray(s[key]["mean"], np.float64) ** 2) * (w / total)
+                for s, w in parts
+            )
+            std = np.sqrt(np.maximum(np.asarray(second) - np.asarray(mean) ** 2, 0.0))
+            std = np.maximum(std, MIN_STD[key])
+            out[key] = {"mean": np.asarray(mean).tolist(), "std": std.tolist()}
+        return cls(out)
+
+
+# --------------------------------------------------------------------------- the arrays
+@dataclass
+class EpisodeArrays:
+    """The frames of some episodes of one dataset, in memory.
+
+    :param images: (N, S, S, 3) uint8, or None when the run uses no image.
+    :param state: (N, Ds) normalised proprioception.
+    :param contacts: (N, Dc) binarized contacts.
+    :param actions: (N, Da) normalised actions.
+    :param targets: (N, chunk) frame indices of each frame's next ``chunk`` actions, the last action of the
+        episode repeated past its end.
+    """
+
+    images: NDArray[np.uint8] | None
+    state: NDArray[np.float32]
+    contacts: NDArray[np.float32]
+    actions: NDArray[np.float32]
+    targets: NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+
+def chunk_targets(episode_index: NDArray[np.int64], chunk: int) -> NDArray[np.int64]:
+    """For frames grouped by episode in order, the indices of each frame's next ``chunk`` actions, clipped to
+    the episode's last frame (pad by repeating the last action)."""
+    n = len(episode_index)
+    change = np.flatnonzero(np.diff(episode_index)) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [n]])
+    last = np.repeat(ends - 1, ends - starts)
+    targets: NDArray[np.int64] = np.minimum(np.arange(n)[:, None] + np.arange(chunk)[None, :], last[:, None])
+    return targets.astype(np.int64)
+
+
+def load_episodes(
+    dataset: GraspDataset, episodes: NDArray[np.int64], inputs: Inputs, normalization: Normalization, chunk: int
+) -> EpisodeArrays:
+    """Decode and gather the given episodes of ``dataset`` (each video decoded once)."""
+    table = dataset.table([STATE, CONTACTS, ACTION, EPISODE_INDEX])
+    ep = feature_values(table, dataset.schema[EPISODE_INDEX])[:, 0].astype(np.int64)
+    order = np.argsort(ep, kind="stable")
+    ep = ep[order]
+    keep = np.isin(ep, episodes)
+    rows = order[keep]
+    ep = ep[keep]
+    vectors = {k: feature_values(table, dataset.schema[k])[rows].astype(np.float32) for k in (STATE, CONTACTS, ACTION)}
+    images: NDArray[np.uint8] | None = None
+    if inputs.image:
+        if inputs.camera not in dataset.cameras:
+            raise BCDataError(
+                f"dataset {dataset.manifest['dataset_id']!r} has no camera {inputs.camera!r} (it has {dataset.cameras})"
+            )
+        size = inputs.image_size
+        images = np.empty((len(ep), size, size, 3), dtype=np.uint8)
+        at = 0
+        for e, n in zip(*np.unique(ep, return_counts=True), strict=True):
+            frames = resize_frames(dataset.episode_frames(int(e), inputs.camera), size)
+            if len(frames) != n:
+                raise BCDataError(f"episode {e}: {len(frames)} video frames for {n} data rows")
+            images[at : at + n] = frames
+            at += n
+    return EpisodeArrays(
+        images=images,
+        state=normalization.normalise(STATE, vectors[STATE]),
+        contacts=vectors[CONTACTS],
+        actions=normalization.normalise(ACTION, vectors[ACTION]),
+        targets=chunk_targets(ep, chunk),
+    )
+
+
+def split_episodes(n_episodes: int, fraction: float, rng: np.random.Generator) -> tuple[NDArray[np.int64], ...]:
+    """(train, validation) episode indices: ``round(fraction × n)`` episodes held out (at least one when the
+    fraction is positive and there are two or more episodes; never all)."""
+    n_val = 0 if fraction <= 0 or n_episodes < 2 else min(max(1, round(fraction * n_episodes)), n_episodes - 1)
+    perm = rng.permutation(n_episodes).astype(np.int64)
+    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+
+
+@dataclass
+class Batch:
+    """One batch, ready for the model: images (B, 3, crop, crop) in [0, 1] (or None), state, contacts,
+    normalised action chunks (B, chunk, Da), and each sample's dataset (its index in the mix)."""
+
+    images: torch.Tensor | None
+    state: torch.Tensor
+    contacts: torch.Tensor
+    actions: torch.Tensor
+    origin: NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return len(self.origin)
+
+
+class MixedBCData:
+    """A run's training and validation frames, per dataset of the mix, and the mixing sampler.
+
+    :param parts: per dataset (train arrays, validation arrays, weight).
+    """
+
+    def __init__(self, parts: Sequence[tuple[EpisodeArrays, EpisodeArrays, float]], spec: BCRunSpec) -> None:
+        self.train = [p[0] for p in parts]
+        self.val = [p[1] for p in parts]
+        if any(len(t) == 0 for t in self.train):
+            raise BCDataError("every dataset of the mix needs at least one training episode")
+        weights = np.asarray([p[2] for p in parts], dtype=np.float64)
+        self.weights = weights / weights.sum()
+        self.spec = spec
+        first = self.train[0]
+        self.state_dim, self.contacts_dim = first.state.shape[1], first.contacts.shape[1]
+        self.action_dim = first.actions.shape[1]
+        for arrays in self.train[1:]:
+            if (arrays.state.shape[1], arrays.contacts.shape[1], arrays.actions.shape[1]) != (
+                self.state_dim,
+                self.contacts_dim,
+                self.action_dim,
+            ):
+                raise BCDataError("the datasets of a mix must share the hand: their state/contacts/action differ")
+
+    @property
+    def train_frames(self) -> int:
+        return sum(len(t) for t in self.train)
+
+    @property
+    def val_frames(self) -> int:
+        return sum(len(v) for v in self.val)
+
+    def _gather(self, arrays: EpisodeArrays, index: NDArray[np.int64], rng: np.random.Generator | None) -> Batch:
+        inputs = self.spec.inputs
+        images = None
+        if arrays.images is not None:
+            if rng is None:
+                crops = center_crop(arrays.images[index], inputs.crop)
+                images = to_model_images(crops)
+            else:
+                images = colour_jitter(
+                    to_model_images(random_crops(arrays.images, index, inputs.crop, rng)), self.spec.augmentation, rng
+                )
+        return Batch(
+            images=images,
+            state=torch.from_numpy(arrays.state[index]),
+            contacts=torch.from_numpy(arrays.contacts[index]),
+            actions=torch.from_numpy(arrays.actions[arrays.targets[index]]),
+            origin=np.zeros(len(index), dtype=np.int64),
+        )
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> Batch:
+        """A training batch: each sample's dataset drawn by the mix's weights, then a frame uniformly within
+        it; random crop and colour jitter applied. Samples come grouped by dataset (``origin`` says which)."""
+        counts = np.bincount(rng.choice(len(self.train), size=batch_size, p=self.weights), minlength=len(self.train))
+        parts = [
+            self._gather(arrays, rng.integers(0, len(arrays), int(n)), rng)
+            for arrays, n in zip(self.train, counts, strict=True)
+            if n
+        ]
+        origin = np.repeat(np.arange(len(self.train), dtype=np.int64), counts)
+        if len(parts) == 1:
+            parts[0].origin = origin
+            return parts[0]
+        images = [p.images for p in parts if p.images is not None]
+        return Batch(
+            images=torch.cat(images) if images else None,
+            state=torch.cat([p.state for p in parts]),
+            contacts=torch.cat([p.contacts for p in parts]),
+            actions=torch.cat([p.actions for p in parts]),
+            origin=origin,
+        )
+
+    def validation_batches(self, batch_size: int) -> list[tuple[int, Batch]]:
+        """Every validation frame once, centre-cropped and unjittered, as (dataset, batch) pairs."""
+        out: list[tuple[int, Batch]] = []
+        for d, arrays in enumerate(self.val):
+            for start in range(0, len(arrays), batch_size):
+                index = np.arange(start, min(start + batch_size, len(arrays)), dtype=np.int64)
+                batch = self._gather(arrays, index, None)
+                batch.origin[:] = d
+                out.append((d, batch))
+        return out
+
+
+def stats_of(dataset: GraspDataset) -> dict[str, Any]:
+    """The dataset's ``meta/stats.json``, checked to hold the z-scored features."""
+    path = Path(dataset.root) / layout.STATS_PATH
+    stats: dict[str, Any] = json.loads(path.read_text())
+    missing = [k for k in NORMALISED if k not in stats]
+    if missing:
+        raise BCDataError(f"dataset {dataset.manifest['dataset_id']!r}: {layout.STATS_PATH} lacks {missing}")
+    return stats
+
+
+def build_data(
+    datasets: Sequence[tuple[GraspDataset, float]],
+    spec: BCRunSpec,
+    normalization: Normalization | None = None,
+) -> tuple[MixedBCData, Normalization]:
+    """Decode every dataset of the mix once and split it by episode; ``normalization`` given (a fine-tuned
+    run keeps its parent's, so the weights mean what they meant), else combined from the datasets' stats."""
+    if normalization is None:
+        normalization = Normalization.combine([(stats_of(ds), w) for ds, w in datasets])
+    rng = np.random.default_rng([spec.seed, 1])
+    parts = []
+    for dataset, weight in datasets:
+        train_eps, val_eps = split_episodes(dataset.num_episodes, spec.optimisation.validation_fraction, rng)
+        chunk = spec.model.chunk
+        train = load_episodes(dataset, train_eps, spec.inputs, normalization, chunk)
+        val = load_episodes(dataset, val_eps, spec.inputs, normalization, chunk)
+        parts.append((train, val, weight))
+    return MixedBCData(parts, spec), normalization

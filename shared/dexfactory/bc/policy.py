@@ -1,0 +1,116 @@
+"""A trained BC run as a policy: its checkpoint read from the store (verified against the run's record) and
+``BCPolicy.act`` from what a robot observes to the observable action.
+
+The checkpoint (``bc-runs/<run_id>/policy.pt``) holds tensors and plain data only — the state dict, the
+run's spec as JSON, the normalisation stats, the input sizes and the code version — so it is read with
+``torch.load(weights_only=True)``, after its SHA-256 matches the record's.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from dexfactory.bc.data import Normalization, center_crop, resize_frames, to_model_images
+from dexfactory.bc.modeling_vision_bc import VisionBCNet
+from dexfactory.bc.record import BCRunRecord, read_bc_run
+from dexfactory.bc.spec import BCRunSpec
+from dexfactory.datasets.features import ACTION, STATE
+from dexfactory.sim.grasp_task import GraspObservation
+from dexfactory.storage.base import ObjectStore
+
+#: Version of the checkpoint's layout.
+CHECKPOINT_FORMAT = 1
+
+
+class BCPolicyError(ValueError):
+    """The run is not a policy this caller can load: another tenant's, not finished, or its checkpoint does
+    not match its record."""
+
+
+def checkpoint_key(run_id: str) -> str:
+    return f"bc-runs/{run_id}/policy.pt"
+
+
+def read_checkpoint(store: ObjectStore, run_id: str, tenant: str) -> tuple[BCRunRecord, dict[str, Any]]:
+    """The run's record and its checkpoint's contents, once the run is the tenant's, succeeded, and the
+    checkpoint's bytes have the SHA-256 the record gives."""
+    record = read_bc_run(store, run_id)
+    if record is None or record.tenant != tenant:
+        raise BCPolicyError(f"no BC run {run_id!r} of tenant {tenant!r}")
+    if record.status != "succeeded" or record.checkpoint is None:
+        raise BCPolicyError(f"BC run {run_id!r} is {record.status!r}: only a succeeded run has a policy")
+    data = store.get_bytes(record.checkpoint.key)
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != record.checkpoint.sha256:
+        raise BCPolicyError(
+            f"BC run {run_id!r}: the checkpoint's SHA-256 ({digest[:12]}…) is not the record's "
+            f"({record.checkpoint.sha256[:12]}…); it was replaced or damaged"
+        )
+    payload: dict[str, Any] = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    if payload.get("format") != CHECKPOINT_FORMAT:
+        raise BCPolicyError(f"BC run {run_id!r}: checkpoint format {payload.get('format')!r}, this code reads 1")
+    return record, payload
+
+
+def build_net(spec: BCRunSpec, dims: dict[str, int]) -> VisionBCNet:
+    return VisionBCNet(spec.model, spec.inputs, dims["state"], dims["contacts"], dims["action"])
+
+
+@dataclass
+class BCPolicy:
+    """A trained vision BC policy: observation → observable action (6-D wrist displacement, then absolute
+    finger targets, in the dataset's units).
+
+    With action chunking it predicts the next ``chunk`` actions at every step and executes the first: the
+    simplest closed loop, re-planned every step (ACT's temporal ensemble is a possible refinement). It reads
+    only ``frames[camera]``, ``contacts`` and ``proprioception`` of an observation — never ``privileged``.
+    """
+
+    net: VisionBCNet = field(repr=False)
+    spec: BCRunSpec
+    normalization: Normalization = field(repr=False)
+    run_id: str = ""
+
+    def __post_init__(self) -> None:
+        self.net.eval()
+
+    def reset(self) -> None:
+        """Start a new episode (the policy keeps no state between steps; kept for a temporal ensemble)."""
+
+    @torch.no_grad()
+    def act(self, observation: GraspObservation) -> NDArray[np.float32]:
+        """The action to take now: the first of the predicted chunk, de-normalised."""
+        inputs = self.spec.inputs
+        images = None
+        if inputs.image:
+            frame = observation.frames.get(inputs.camera)
+            if frame is None:
+                raise ValueError(
+                    f"this policy sees camera {inputs.camera!r}; the observation has {sorted(observation.frames)}"
+                )
+            resized = resize_frames(np.asarray(frame, dtype=np.uint8)[None], inputs.image_size)
+            images = to_model_images(center_crop(resized, inputs.crop))
+        state = self.normalization.normalise(STATE, np.asarray(observation.proprioception, np.float32))
+        contacts = np.asarray(observation.contacts, np.float32)
+        z = self.net(images, torch.from_numpy(state[None]), torch.from_numpy(contacts[None]))
+        return self.normalization.denormalise(ACTION, z[0, 0].numpy())
+
+
+def policy_from_checkpoint(payload: dict[str, Any], run_id: str = "") -> BCPolicy:
+    spec = BCRunSpec.model_validate(payload["spec"])
+    net = build_net(spec, payload["dims"])
+    net.load_state_dict(payload["state_dict"])
+    return BCPolicy(net=net, spec=spec, normalization=Normalization(payload["normalization"]), run_id=run_id)
+
+
+def load_bc_policy(store: ObjectStore, run_id: str, tenant: str) -> BCPolicy:
+    """The succeeded BC run ``run_id`` of ``tenant`` as a policy (checkpoint verified before it is read)."""
+    _, payload = read_checkpoint(store, run_id, tenant)
+    return policy_from_checkpoint(payload, run_id)
