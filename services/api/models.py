@@ -1,11 +1,13 @@
 """Response models of the API (request bodies are the library's own specs: ``GenerationSpec``,
-``TrainingSpec``). Ids in responses are tenant-relative: a tenant never sees another tenant's names."""
+``TrainingSpec``, ``BCRunSpec``). Ids in responses are tenant-relative: a tenant never sees another tenant's names."""
 
 from __future__ import annotations
 
 from datetime import datetime
 from typing import Any, Literal
 
+from dexfactory.bc.record import BCCheckpointRef, ManifestRef
+from dexfactory.bc.spec import BCRunSpec, BCRunStatus
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.record import JobProgress, JobResult, JobState
 from dexfactory.rl.spec import TrainingSpec
@@ -116,6 +118,38 @@ class Policy(BaseModel):
 class PolicyList(BaseModel):
     items: list[Policy]
     next_cursor: str | None = None
+
+
+class BCRun(BaseModel):
+    """A behaviour-cloning run: its spec, where training stands, and once it has succeeded, the checkpoint
+    (its record, less the tenant)."""
+
+    run_id: str
+    status: BCRunStatus
+    spec: BCRunSpec
+    created_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    updated_at: datetime | None = None
+    epochs_done: int = Field(0, ge=0)
+    samples_seen: int = Field(0, ge=0)
+    progress: float = Field(0.0, ge=0.0, le=1.0, description="fraction of the planned epochs (or wall time)")
+    curves: list[dict[str, Any]] = Field(default_factory=list, description="per epoch: train and val loss")
+    manifests: list[ManifestRef] = Field(
+        default_factory=list, description="the datasets it trained on, with their manifests' SHA-256"
+    )
+    checkpoint: BCCheckpointRef | None = None
+    train_samples_per_s: float | None = None
+    code_version: str | None = None
+    error: str | None = None
+    evaluations: list[str] = Field(
+        default_factory=list, description="ids of the closed-loop evaluations of this run's policy, oldest first"
+    )
+
+
+class BCRunList(BaseModel):
+    items: list[BCRun]
+    next_cursor: str | None = Field(None, description="pass as ?cursor= for the next page; null on the last")
 
 
 class Health(BaseModel):

@@ -44,6 +44,12 @@ class Settings(BaseSettings):
     shard_timeout_s: int = Field(3_600, ge=10)
     finalize_timeout_s: int = Field(1_800, ge=10)
     rl_timeout_s: int = Field(7 * 24 * 3_600, ge=60)
+    bc_timeout_s: int = Field(
+        7 * 24 * 3_600, ge=60, description="RQ's limit on one BC run (a run's own max_wall_s stops it sooner)"
+    )
+    max_bc_runs_per_tenant: int = Field(
+        2, ge=1, description="POST /bc-runs answers 429 while a tenant has this many BC runs queued or running"
+    )
     presign_expiry_s: int = Field(3_600, ge=60, le=7 * 24 * 3_600)
     idempotency_ttl_s: int = Field(24 * 3_600, ge=60, description="how long an Idempotency-Key names its job")
     progress_ttl_s: int = Field(7 * 24 * 3_600, ge=60, description="how long Redis keeps a job's live progress")

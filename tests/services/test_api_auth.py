@@ -18,6 +18,10 @@ PROTECTED = [
     ("get", "/policies"),
     ("post", "/policies"),
     ("get", "/policies/pol-000000000000-00000000"),
+    ("get", "/bc-runs"),
+    ("post", "/bc-runs"),
+    ("get", "/bc-runs/bc-000000000000-00000000"),
+    ("post", "/bc-runs/bc-000000000000-00000000/cancel"),
 ]
 
 

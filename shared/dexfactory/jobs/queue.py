@@ -1,5 +1,5 @@
 """The queues on Redis + RQ: a job is one RQ job per shard on ``sim`` plus a finalize job that depends on all
-of them; a policy is one training job on ``rl``.
+of them; a policy is one training job on ``rl``; a BC run one on ``bc``.
 
 Tasks are enqueued by dotted path, so the API never imports the simulator or torch. RQ job ids derive from
 the job id, so cancelling or inspecting needs nothing but the job record. The finalize job depends on the
@@ -23,9 +23,11 @@ from dexfactory.settings import Settings
 
 SIM_QUEUE = "sim"
 RL_QUEUE = "rl"
+BC_QUEUE = "bc"
 SHARD_TASK = "services.sim_worker.tasks.run_shard_task"
 FINALIZE_TASK = "services.sim_worker.tasks.finalize_task"
 TRAIN_TASK = "services.rl_trainer.worker.train_policy"
+BC_TASK = "services.bc_trainer.worker.train_bc_run"
 #: RQ states of a job that has not started: cancelling removes these from the queue.
 PENDING = frozenset({JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED})
 #: RQ states of a finalize job that has ended (whether or not it ended its job's record).
@@ -49,6 +51,15 @@ def train_task_id(policy_id: str) -> str:
     return f"{policy_id}-train"
 
 
+def bc_task_id(run_id: str) -> str:
+    return f"{run_id}-train"
+
+
+def bc_cancel_key(run_id: str) -> str:
+    """The flag a BC run's trainer looks for between steps: set, it stops the run as ``cancelled``."""
+    return f"dexfactory:bc-run:{run_id}:cancelled"
+
+
 class JobQueue:
     """Puts jobs and policies on the queues and takes them off again."""
 
@@ -56,6 +67,7 @@ class JobQueue:
         self.redis, self.settings = redis, settings
         self.sim = Queue(SIM_QUEUE, connection=redis)
         self.rl = Queue(RL_QUEUE, connection=redis)
+        self.bc = Queue(BC_QUEUE, connection=redis)
 
     def submit(self, record: JobRecord, skip_shards: frozenset[int] = frozenset()) -> None:
         """Enqueue the job's shards (except ``skip_shards``, finished in the store) and its finalize job.
@@ -153,6 +165,31 @@ class JobQueue:
             description=f"train {policy_id}",
         )
 
+    def submit_bc(self, run_id: str) -> None:
+        """Queue a BC run on ``bc``; the trainer reads everything else from the run's record."""
+        self.bc.enqueue(
+            BC_TASK,
+            run_id,
+            job_id=bc_task_id(run_id),
+            job_timeout=self.settings.bc_timeout_s,
+            result_ttl=self.settings.progress_ttl_s,
+            failure_ttl=self.settings.progress_ttl_s,
+            description=f"bc {run_id}",
+        )
+
+    def cancel_bc(self, run_id: str) -> bool:
+        """Set the run's cancel flag (a running trainer stops at its next look) and take its RQ job off the
+        queue if it has not started. Returns whether it was taken off (it will never start)."""
+        self.redis.set(bc_cancel_key(run_id), b"1", ex=self.settings.progress_ttl_s)
+        try:
+            job = Job.fetch(bc_task_id(run_id), connection=self.redis)
+            if job.get_status(refresh=True) in PENDING:
+                job.cancel()
+                return True
+        except NoSuchJobError:  # lost with Redis, or expired: the flag stops it should it come back
+            pass
+        return False
+
     def depths(self) -> dict[str, int]:
         """Waiting entries per queue (for /metrics)."""
-        return {q.name: q.count for q in (self.sim, self.rl)}
+        return {q.name: q.count for q in (self.sim, self.rl, self.bc)}

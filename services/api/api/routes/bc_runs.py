@@ -1,0 +1,292 @@
+"""Behaviour-cloning runs: queue a vision BC run on ``bc``, follow it, list the tenant's runs, cancel one.
+
+The API checks what only the server can (the datasets exist for this tenant, ``init_from`` names a finished
+run of the tenant's that fits, the tenant's limit of concurrent runs), writes the ``queued`` record
+(``BCRunRecord``, with the tenant) and the tenant's marker, and enqueues the run. The bc trainer
+(``services.bc_trainer.worker.train_bc_run``) updates the record read-modify-write and keeps ``tenant``; it
+stops a run whose cancel flag (``dexfactory.jobs.queue.bc_cancel_key``) is set or whose record says
+``cancelled``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from typing import Annotated, Any
+
+from dexfactory.bc.record import BCRunRecord, bc_run_key, read_bc_run, update_bc_run
+from dexfactory.bc.spec import BC_RUN_ID, BCRunSpec, BCRunStatus
+from dexfactory.datasets import layout
+from dexfactory.datasets.manifest import load_manifest
+from dexfactory.datasets.spec import spec_json_digest
+from dexfactory.jobs.locks import renewed_lock
+from dexfactory.jobs.queue import PENDING, bc_task_id
+from dexfactory.jobs.record import new_resource_id, now, resource_age_s
+from dexfactory.storage.base import StorageError
+from fastapi import APIRouter, Header, HTTPException, Path, Query, Response, status
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
+from redis.exceptions import LockError, WatchError
+from rq.job import Job, JobStatus
+
+from services.api.api.deps import ContextDep, TenantDep
+from services.api.context import ServiceContext
+from services.api.models import UNREADABLE_BODY, BCRun, BCRunList, ErrorMessage
+from services.api.pagination import page
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(prefix="/bc-runs", tags=["bc-runs"], responses={401: {"model": ErrorMessage}})
+
+BCRunIdPath = Annotated[str, Path(pattern=BC_RUN_ID, description="a BC run id, as POST /bc-runs returned it")]
+
+#: A run in one of these states counts against the tenant's limit and can be cancelled.
+ACTIVE: frozenset[BCRunStatus] = frozenset({"queued", "running"})
+#: Seconds a replay waits for the record of a run another request with the same key is still creating.
+REPLAY_WAIT_S = 5.0
+#: Seconds after which a key whose run has no record counts as abandoned by its request: it is free again.
+CLAIM_GRACE_S = 60.0
+#: Seconds the per-tenant creation lock lives (renewed while held) and how long a POST waits for it.
+CREATE_LOCK_S = 30
+
+
+def _owned(ctx: ServiceContext, tenant: str, run_id: str) -> BCRunRecord | None:
+    """The tenant's run; None when it does not exist, is unreadable, or is another tenant's."""
+    try:
+        record = read_bc_run(ctx.store, run_id)
+    except ValidationError:  # a record no model reads: as good as missing to a client
+        log.warning("BC run %s: unreadable record", run_id, exc_info=True)
+        return None
+    return record if record is not None and record.tenant == tenant else None
+
+
+def _view(record: BCRunRecord) -> BCRun:
+    """The run as its tenant sees it: the record less the tenant, dataset ids relative to the tenant."""
+    data = record.model_dump(include=set(BCRun.model_fields))
+    prefix = layout.tenant_dataset_id(record.tenant, "")
+    for ref in data["manifests"]:
+        ref["dataset_id"] = ref["dataset_id"].removeprefix(prefix)
+    return BCRun.model_validate(data)
+
+
+def _rejected(loc: tuple[str | int, ...], message: str, value: object) -> RequestValidationError:
+    """A 422 shaped like pydantic's own errors (``services.api.main`` renders it)."""
+    return RequestValidationError([{"loc": loc, "msg": message, "type": "value_error", "input": value}])
+
+
+def _check(ctx: ServiceContext, tenant: str, spec: BCRunSpec) -> None:
+    """What only the server can check: every dataset is the tenant's, and ``init_from`` can be continued."""
+    for i, mix in enumerate(spec.datasets):
+        if load_manifest(ctx.store, layout.tenant_dataset_id(tenant, mix.id)) is None:
+            raise _rejected(("body", "datasets", i, "id"), f"no dataset {mix.id!r}: name one of GET /datasets", mix.id)
+    if spec.init_from is None:
+        return
+    loc = ("body", "init_from")
+    earlier = _owned(ctx, tenant, spec.init_from)
+    if earlier is None:
+        raise _rejected(loc, f"no BC run {spec.init_from!r} to continue from", spec.init_from)
+    if earlier.status != "succeeded" or earlier.checkpoint is None:
+        message = f"BC run {spec.init_from!r} is {earlier.status!r}: only a succeeded run can be continued"
+        raise _rejected(loc, message, spec.init_from)
+    for part in ("inputs", "model"):
+        if getattr(earlier.spec, part) != getattr(spec, part):
+            raise _rejected(
+                loc,
+                f"BC run {spec.init_from!r} was trained with other {part} ({getattr(earlier.spec, part)!r}); "
+                f"continuing needs the same {part}",
+                spec.init_from,
+            )
+
+
+def _active_runs(ctx: ServiceContext, tenant: str) -> int:
+    """The tenant's runs that are queued or running: by their records, less those whose RQ job has ended
+    or is gone without ending the record (a lost trainer must not hold a place forever)."""
+    candidates = []
+    for key in ctx.store.list(layout.tenant_prefix(tenant, "bc-runs")):
+        record = _owned(ctx, tenant, key.rsplit("/", 1)[-1])
+        if record is not None and record.status in ACTIVE:
+            candidates.append(record.run_id)
+    if not candidates:
+        return 0
+    jobs = Job.fetch_many([bc_task_id(r) for r in candidates], connection=ctx.redis)
+    alive = PENDING | {JobStatus.STARTED}
+    return sum(1 for job in jobs if job is not None and job.get_status(refresh=False) in alive)
+
+
+def _make(ctx: ServiceContext, tenant: str, run_id: str, spec: BCRunSpec) -> BCRunRecord:
+    """Check, count, write the record and the marker, enqueue. Under the tenant's creation lock, so two
+    POSTs cannot both take the last place."""
+    _check(ctx, tenant, spec)
+    s = ctx.settings
+    with renewed_lock(ctx.redis, f"dexfactory:lock:bc-runs:{tenant}", CREATE_LOCK_S, wait_s=CREATE_LOCK_S) as held:
+        if not held:
+            raise LockError(f"tenant {tenant}: another POST /bc-runs held the lock for {CREATE_LOCK_S} s")
+        active = _active_runs(ctx, tenant)
+        if active >= s.max_bc_runs_per_tenant:
+            raise HTTPException(
+                status.HTTP_429_TOO_MANY_REQUESTS,
+                f"{active} of your BC runs are queued or running (limit {s.max_bc_runs_per_tenant}): retry once "
+                "one has ended, or cancel one",
+                headers={"Retry-After": str(s.busy_retry_after_s)},
+            )
+        record = BCRunRecord(run_id=run_id, tenant=tenant, status="queued", spec=spec, created_at=now())
+        ctx.store.put_json(bc_run_key(run_id), record.model_dump(mode="json"))
+        try:
+            ctx.store.put_json(layout.tenant_marker_key(tenant, "bc-runs", run_id), {"run_id": run_id})
+            ctx.queue.submit_bc(run_id)
+        except BaseException as exc:  # no run without its marker and queue entry: end it, then answer 503
+            try:
+                update_bc_run(ctx.store, run_id, status="failed", finished_at=now(), error=f"not queued: {exc}")
+            except (StorageError, ValidationError):
+                log.warning("BC run %s: could not end the record of a run never queued", run_id, exc_info=True)
+            raise
+    return record
+
+
+def _release(ctx: ServiceContext, slot: str, claim: bytes) -> None:
+    """Free the Idempotency-Key ``slot`` if it still holds ``claim`` (another request may own it now)."""
+    with ctx.redis.pipeline() as pipe:
+        try:
+            pipe.watch(slot)  # type: ignore[no-untyped-call]
+            if pipe.get(slot) == claim:
+                pipe.multi()
+                pipe.delete(slot)
+                pipe.execute()
+        except WatchError:  # changed meanwhile: not ours to free
+            pass
+
+
+def _create(ctx: ServiceContext, tenant: str, spec: BCRunSpec, key: str | None) -> tuple[BCRunRecord, bool]:
+    """The new run, or the one an earlier request with the same Idempotency-Key and body made (then True)."""
+    if key is None:
+        return _make(ctx, tenant, new_resource_id("bc"), spec), False
+    digest = spec_json_digest(spec.model_dump_json())
+    slot = f"dexfactory:idempotency:bc-runs:{tenant}:{hashlib.sha256(key.encode()).hexdigest()}"
+    for _ in range(3):  # again only after freeing the claim of a request that died
+        claim = json.dumps({"run_id": new_resource_id("bc"), "request_hash": digest}).encode()
+        if ctx.redis.set(slot, claim, nx=True, ex=ctx.settings.idempotency_ttl_s):
+            try:
+                return _make(ctx, tenant, json.loads(claim)["run_id"], spec), False
+            except BaseException:  # the key is free for the client's retry
+                _release(ctx, slot, claim)
+                raise
+        held = ctx.redis.get(slot)
+        if not isinstance(held, bytes):  # expired or freed meanwhile
+            continue
+        earlier: dict[str, Any] = json.loads(held)
+        if earlier["request_hash"] != digest:
+            raise _rejected(
+                ("header", "Idempotency-Key"),
+                f"Idempotency-Key {key!r} was already used with a different request body (BC run "
+                f"{earlier['run_id']}); use a new key for a new run",
+                key,
+            )
+        deadline = time.monotonic() + REPLAY_WAIT_S
+        while (record := _owned(ctx, tenant, earlier["run_id"])) is None and time.monotonic() < deadline:
+            if resource_age_s(earlier["run_id"]) > CLAIM_GRACE_S:
+                break
+            time.sleep(0.05)
+        if record is not None:
+            return record, True
+        if resource_age_s(earlier["run_id"]) <= CLAIM_GRACE_S:
+            raise HTTPException(
+                status.HTTP_409_CONFLICT,
+                f"a request with Idempotency-Key {key!r} is still creating BC run {earlier['run_id']}; retry",
+                headers={"Retry-After": "1"},
+            )
+        _release(ctx, slot, held)  # its request died before writing the record
+    raise HTTPException(status.HTTP_409_CONFLICT, f"Idempotency-Key {key!r} is being claimed by other requests; retry")
+
+
+@router.post(
+    "",
+    operation_id="create_bc_run",
+    status_code=status.HTTP_202_ACCEPTED,
+    summary="Train a vision BC policy",
+    responses={
+        **UNREADABLE_BODY,
+        409: {"model": ErrorMessage, "description": "a request with the same Idempotency-Key is still running"},
+        429: {"model": ErrorMessage, "description": "too many of your BC runs are queued or running"},
+    },
+)
+def create_bc_run(
+    spec: BCRunSpec,
+    tenant: TenantDep,
+    ctx: ContextDep,
+    response: Response,
+    idempotency_key: Annotated[
+        str | None,
+        Header(
+            alias="Idempotency-Key",
+            min_length=1,
+            max_length=255,
+            description="the same key and body return the same run; the same key with another body is a 422",
+        ),
+    ] = None,
+) -> BCRun:
+    """Queue behaviour cloning on a weighted mix of the tenant's datasets (optionally continuing an earlier
+    run). When this answers 202 the run's record is in the object store and it is queued on ``bc``;
+    ``Location`` is its URL: poll it for progress, curves and, once it has succeeded, the checkpoint."""
+    record, replayed = _create(ctx, tenant, spec, idempotency_key)
+    response.headers["Location"] = f"/bc-runs/{record.run_id}"
+    if replayed:
+        response.headers["Idempotent-Replayed"] = "true"
+    return _view(record)
+
+
+@router.get("", operation_id="list_bc_runs", summary="List BC runs")
+def list_bc_runs(
+    tenant: TenantDep,
+    ctx: ContextDep,
+    status_: Annotated[BCRunStatus | None, Query(alias="status", description="only runs in this state")] = None,
+    limit: Annotated[int, Query(ge=1, le=100)] = 20,
+    cursor: Annotated[str | None, Query(pattern=BC_RUN_ID, description="next_cursor of the previous page")] = None,
+) -> BCRunList:
+    """The tenant's BC runs, newest first."""
+
+    def load(run_id: str) -> BCRun | None:
+        record = _owned(ctx, tenant, run_id)
+        return _view(record) if record is not None and status_ in (None, record.status) else None
+
+    items, next_cursor = page(ctx.store, tenant, "bc-runs", limit=limit, cursor=cursor, load=load)
+    return BCRunList(items=items, next_cursor=next_cursor)
+
+
+@router.get(
+    "/{run_id}",
+    operation_id="get_bc_run",
+    summary="Get a BC run and its training progress",
+    responses={404: {"model": ErrorMessage}},
+)
+def get_bc_run(run_id: BCRunIdPath, tenant: TenantDep, ctx: ContextDep) -> BCRun:
+    """State, progress, loss curves, the manifests it trained on, the checkpoint and its evaluations."""
+    record = _owned(ctx, tenant, run_id)
+    if record is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no BC run {run_id!r}")
+    return _view(record)
+
+
+@router.post(
+    "/{run_id}/cancel",
+    operation_id="cancel_bc_run",
+    summary="Cancel a BC run",
+    responses={
+        404: {"model": ErrorMessage},
+        409: {"model": ErrorMessage, "description": "the run has already ended"},
+    },
+)
+def cancel_bc_run(run_id: BCRunIdPath, tenant: TenantDep, ctx: ContextDep) -> BCRun:
+    """A queued run is taken off the queue and ends ``cancelled`` at once; a running one stops at the
+    trainer's next look at its cancel flag, which then writes ``cancelled``. An ended run is a 409."""
+    record = _owned(ctx, tenant, run_id)
+    if record is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no BC run {run_id!r}")
+    if record.status not in ACTIVE:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"BC run {run_id} has already ended ({record.status})")
+    ctx.queue.cancel_bc(run_id)  # the flag first: whatever the record says next, the trainer stops
+    latest = _owned(ctx, tenant, run_id) or record
+    if latest.status == "queued":
+        latest = update_bc_run(ctx.store, run_id, status="cancelled", finished_at=now())
+    return _view(latest)
