@@ -19,7 +19,7 @@ from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from redis.exceptions import LockError, RedisError
 
-from services.api.api.routes import bc_runs, datasets, health, jobs, policies
+from services.api.api.routes import bc_runs, datasets, evaluations, health, jobs, policies
 from services.api.context import ServiceContext
 from services.api.metrics import MetricsMiddleware
 from services.api.models import ErrorMessage
@@ -36,6 +36,7 @@ TAGS = [
     {"name": "datasets", "description": "finalized datasets (LeRobot v3.0 layout) and their files"},
     {"name": "policies", "description": "residual PPO policies the jobs can generate with"},
     {"name": "bc-runs", "description": "vision behaviour-cloning policies trained on a weighted mix of datasets"},
+    {"name": "evaluations", "description": "closed-loop evaluations of a policy on listed objects, in Table form"},
     {"name": "health", "description": "liveness, readiness and metrics"},
 ]
 
@@ -61,7 +62,7 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
         lifespan=lifespan,
     )
     app.state.context = context
-    for router in (jobs.router, datasets.router, policies.router, bc_runs.router):
+    for router in (jobs.router, datasets.router, policies.router, bc_runs.router, evaluations.router):
         app.include_router(router, responses=_UNAVAILABLE)
     app.include_router(health.router)
     app.add_middleware(MetricsMiddleware, metrics=context.metrics)

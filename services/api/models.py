@@ -6,6 +6,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
+from dexfactory.bc.evaluation_record import EvaluationProgress, EvaluationResults, EvaluationSpec, EvaluationStatus
 from dexfactory.bc.record import BCCheckpointRef, ManifestRef
 from dexfactory.bc.spec import BCRunSpec, BCRunStatus
 from dexfactory.datasets.spec import GenerationSpec
@@ -159,3 +160,24 @@ class Health(BaseModel):
 class Readiness(BaseModel):
     status: Literal["ready", "unavailable"]
     checks: dict[str, str] = Field(description="'ok' or what is wrong, per dependency (redis, store)")
+
+
+class Evaluation(BaseModel):
+    """A closed-loop evaluation: its request, progress (trials done of all) and, once it has succeeded, the
+    results in the seed's Table form (its record, less the tenant)."""
+
+    evaluation_id: str
+    spec: EvaluationSpec
+    status: EvaluationStatus
+    created_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    updated_at: datetime | None = None
+    progress: EvaluationProgress
+    results: EvaluationResults | None = None
+    error: str | None = None
+
+
+class EvaluationList(BaseModel):
+    items: list[Evaluation]
+    next_cursor: str | None = Field(None, description="pass as ?cursor= for the next page; null on the last")

@@ -243,5 +243,45 @@ def export_policy(
     )
 
 
+@app.command()
+def evaluate(
+    spec_file: Annotated[
+        Path, typer.Argument(help="an EvaluationSpec as JSON (policy, objects, domain, trials, seed)")
+    ],
+    store_dir: Annotated[
+        Path, typer.Option("--store", help="object store folder (policies in, frame strips out)")
+    ] = Path("data"),
+    out: Annotated[Path | None, typer.Option(help="write the results here as JSON")] = None,
+    tenant: Annotated[str, typer.Option(help="whose BC runs the policy id names")] = "local",
+) -> None:
+    """Run a policy in closed loop on the spec's objects (locally, no server) and print the success table."""
+    from pydantic import ValidationError
+
+    from dexfactory.bc.evaluation import evaluate as run_evaluation
+    from dexfactory.bc.evaluation import local_evaluation_id
+    from dexfactory.bc.evaluation_record import EvaluationSpec
+    from dexfactory.storage import LocalStore
+
+    try:
+        spec = EvaluationSpec.model_validate_json(spec_file.read_text())
+    except (OSError, ValidationError) as exc:
+        raise typer.BadParameter(f"{spec_file}: {exc}") from None
+    store = LocalStore(store_dir)
+    bar = tqdm(total=spec.total_trials, desc="trials", unit="trial")
+
+    def progress(done: int, total: int) -> None:
+        bar.update(done - bar.n)
+
+    results = run_evaluation(spec, store, tenant, evaluation_id=local_evaluation_id(spec), progress=progress)
+    bar.close()
+    typer.echo(results.text())
+    for obj in results.objects:
+        if obj.strip:
+            typer.echo(f"{obj.name}: frames in {store.root / obj.strip}")
+    if out is not None:
+        out.write_text(results.model_dump_json(indent=2))
+        typer.echo(f"wrote {out}")
+
+
 if __name__ == "__main__":
     app()

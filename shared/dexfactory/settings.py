@@ -50,6 +50,10 @@ class Settings(BaseSettings):
     max_bc_runs_per_tenant: int = Field(
         2, ge=1, description="POST /bc-runs answers 429 while a tenant has this many BC runs queued or running"
     )
+    max_evaluation_trials: int = Field(
+        2_000, ge=1, description="POST /evaluations refuses more trials in all (objects × trials_per_object)"
+    )
+    evaluation_timeout_s: int = Field(24 * 3_600, ge=60, description="RQ's limit on one closed-loop evaluation")
     presign_expiry_s: int = Field(3_600, ge=60, le=7 * 24 * 3_600)
     idempotency_ttl_s: int = Field(24 * 3_600, ge=60, description="how long an Idempotency-Key names its job")
     progress_ttl_s: int = Field(7 * 24 * 3_600, ge=60, description="how long Redis keeps a job's live progress")

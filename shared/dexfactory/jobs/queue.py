@@ -28,6 +28,7 @@ SHARD_TASK = "services.sim_worker.tasks.run_shard_task"
 FINALIZE_TASK = "services.sim_worker.tasks.finalize_task"
 TRAIN_TASK = "services.rl_trainer.worker.train_policy"
 BC_TASK = "services.bc_trainer.worker.train_bc_run"
+EVALUATION_TASK = "services.bc_trainer.evaluation_task.run_evaluation"
 #: RQ states of a job that has not started: cancelling removes these from the queue.
 PENDING = frozenset({JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED})
 #: RQ states of a finalize job that has ended (whether or not it ended its job's record).
@@ -53,6 +54,10 @@ def train_task_id(policy_id: str) -> str:
 
 def bc_task_id(run_id: str) -> str:
     return f"{run_id}-train"
+
+
+def evaluation_task_id(evaluation_id: str) -> str:
+    return f"{evaluation_id}-evaluate"
 
 
 def bc_cancel_key(run_id: str) -> str:
@@ -175,6 +180,18 @@ class JobQueue:
             result_ttl=self.settings.progress_ttl_s,
             failure_ttl=self.settings.progress_ttl_s,
             description=f"bc {run_id}",
+        )
+
+    def submit_evaluation(self, evaluation_id: str) -> None:
+        """Queue a closed-loop evaluation on ``bc``; the worker reads its spec from the evaluation's record."""
+        self.bc.enqueue(
+            EVALUATION_TASK,
+            evaluation_id,
+            job_id=evaluation_task_id(evaluation_id),
+            job_timeout=self.settings.evaluation_timeout_s,
+            result_ttl=self.settings.progress_ttl_s,
+            failure_ttl=self.settings.progress_ttl_s,
+            description=f"evaluate {evaluation_id}",
         )
 
     def cancel_bc(self, run_id: str) -> bool:

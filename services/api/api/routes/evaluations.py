@@ -1,0 +1,141 @@
+"""Closed-loop evaluations: run a policy in simulation on listed objects, answered in the seed's Table form.
+
+The API checks what only the server can (the policy exists, is the tenant's or the shipped default, and has
+finished training; the cost, objects × trials, is within ``max_evaluation_trials``), writes the ``queued``
+record (``EvaluationRecord``, with the tenant) and the tenant's marker, and enqueues the evaluation on ``bc``.
+The bc worker (``services.bc_trainer.evaluation_task.run_evaluation``) updates the record as it runs.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Annotated
+
+from dexfactory.bc.evaluation_record import (
+    EVALUATION_ID,
+    EvaluationProgress,
+    EvaluationRecord,
+    EvaluationSpec,
+    read_evaluation,
+    write_evaluation,
+)
+from dexfactory.bc.record import read_bc_run
+from dexfactory.datasets import layout
+from dexfactory.jobs.lifecycle import JobRejectedError
+from dexfactory.jobs.record import new_resource_id, now
+from dexfactory.rl.policy_record import read_policy_record
+from dexfactory.skill.timing import SkillTiming
+from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+from pydantic import ValidationError
+
+from services.api.api.deps import ContextDep, TenantDep
+from services.api.context import ServiceContext
+from services.api.models import UNREADABLE_BODY, ErrorMessage, Evaluation, EvaluationList
+from services.api.pagination import page
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(prefix="/evaluations", tags=["evaluations"], responses={401: {"model": ErrorMessage}})
+
+EvaluationIdPath = Annotated[
+    str, Path(pattern=EVALUATION_ID, description="an evaluation id, as POST /evaluations returned it")
+]
+
+
+def _owned(ctx: ServiceContext, tenant: str, evaluation_id: str) -> EvaluationRecord | None:
+    """The tenant's evaluation; None when it does not exist, is unreadable, or is another tenant's."""
+    try:
+        record = read_evaluation(ctx.store, evaluation_id)
+    except ValidationError:
+        log.warning("evaluation %s: unreadable record", evaluation_id, exc_info=True)
+        return None
+    return record if record is not None and record.tenant == tenant else None
+
+
+def _view(record: EvaluationRecord) -> Evaluation:
+    return Evaluation.model_validate(record.model_dump(include=set(Evaluation.model_fields)))
+
+
+def _policy_problem(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> str | None:
+    """Why the spec's policy cannot be evaluated for this tenant (None: it can)."""
+    ref = spec.policy
+    if ref.kind == "reference":
+        return None
+    if ref.kind == "bc":
+        run = read_bc_run(ctx.store, ref.id or "")
+        if run is None or run.tenant != tenant:
+            return f"no BC run {ref.id!r}; give the id of one of your BC runs"
+        if run.status != "succeeded" or run.checkpoint is None:
+            return f"BC run {ref.id!r} is {run.status!r}, not a trained policy yet"
+        return None
+    record = read_policy_record(ctx.store, ref.id or "")
+    if record is None or record.tenant not in {None, tenant}:
+        return f"no policy {ref.id!r}; give 'default' or the id of one of your residual policies"
+    if record.status != "succeeded" or record.checkpoint is None:
+        return f"policy {ref.id!r} is {record.status!r}, not a trained policy yet"
+    problem = record.mismatch(spec.hand, SkillTiming())
+    return f"policy {ref.id!r} cannot be evaluated here: {problem}" if problem else None
+
+
+@router.post(
+    "",
+    operation_id="create_evaluation",
+    status_code=status.HTTP_202_ACCEPTED,
+    summary="Evaluate a policy in closed loop",
+    responses=UNREADABLE_BODY,
+)
+def create_evaluation(spec: EvaluationSpec, tenant: TenantDep, ctx: ContextDep, response: Response) -> Evaluation:
+    """Queue the evaluation; ``Location`` is its URL: poll it for progress and, once it has succeeded, the
+    per-object and per-group (ID, OOD) successes."""
+    limit = ctx.settings.max_evaluation_trials
+    if spec.total_trials > limit:
+        raise JobRejectedError(
+            ("trials_per_object",),
+            f"{len(spec.objects)} objects × {spec.trials_per_object} trials = {spec.total_trials} trials, more than "
+            f"max_evaluation_trials ({limit}): ask for fewer objects or trials",
+            spec.trials_per_object,
+        )
+    problem = _policy_problem(ctx, tenant, spec)
+    if problem:
+        raise JobRejectedError(("policy", "id"), problem, spec.policy.id)
+    evaluation_id = new_resource_id("eval")
+    record = EvaluationRecord(
+        evaluation_id=evaluation_id, tenant=tenant, spec=spec, status="queued", created_at=now(),
+        progress=EvaluationProgress(trials_total=spec.total_trials),
+    )  # fmt: skip
+    write_evaluation(ctx.store, record)
+    ctx.store.put_json(layout.tenant_marker_key(tenant, "evaluations", evaluation_id), {"evaluation_id": evaluation_id})
+    ctx.queue.submit_evaluation(evaluation_id)
+    response.headers["Location"] = f"/evaluations/{evaluation_id}"
+    return _view(record)
+
+
+@router.get("", operation_id="list_evaluations", summary="List evaluations")
+def list_evaluations(
+    tenant: TenantDep,
+    ctx: ContextDep,
+    limit: Annotated[int, Query(ge=1, le=100)] = 20,
+    cursor: Annotated[str | None, Query(pattern=EVALUATION_ID, description="next_cursor of the previous page")] = None,
+) -> EvaluationList:
+    """The tenant's evaluations, newest first."""
+
+    def load(evaluation_id: str) -> Evaluation | None:
+        record = _owned(ctx, tenant, evaluation_id)
+        return _view(record) if record is not None else None
+
+    items, next_cursor = page(ctx.store, tenant, "evaluations", limit=limit, cursor=cursor, load=load)
+    return EvaluationList(items=items, next_cursor=next_cursor)
+
+
+@router.get(
+    "/{evaluation_id}",
+    operation_id="get_evaluation",
+    summary="Get an evaluation, its progress and results",
+    responses={404: {"model": ErrorMessage}},
+)
+def get_evaluation(evaluation_id: EvaluationIdPath, tenant: TenantDep, ctx: ContextDep) -> Evaluation:
+    """Progress (trials done of all) and, once it has succeeded, ``results``: per object and per group."""
+    record = _owned(ctx, tenant, evaluation_id)
+    if record is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no evaluation {evaluation_id!r}")
+    return _view(record)

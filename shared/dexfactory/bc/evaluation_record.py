@@ -1,0 +1,214 @@
+"""Closed-loop evaluation, typed: the request (``EvaluationSpec``), its results in the seed's Table form, and
+the record ``evaluations/<id>/evaluation.json`` in the object store.
+
+Light on purpose (pydantic and the light dexfactory modules only): the API validates and stores these
+without importing the simulator; ``dexfactory.bc.evaluation`` runs them.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from dexfactory.bc.domains import DomainName, VisualDomain
+from dexfactory.distributions import SkillDistribution
+from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.skill.hand_info import HandVariant
+from dexfactory.skill.timing import SkillTiming
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+
+MAX_OBJECTS = 32
+EVALUATION_ID = r"^eval-[0-9a-f]{12}-[0-9a-f]{8}$"
+#: The reference trajectory's duration (approach, close, lift, hold) at the skill's timing, seconds.
+REFERENCE_DURATION_S = sum(getattr(SkillTiming(), f) for f in ("approach_s", "close_s", "lift_s", "hold_s"))
+
+PolicyKind = Literal["bc", "residual", "reference"]
+Group = Literal["ID", "OOD"]
+EvaluationStatus = Literal["queued", "running", "succeeded", "failed"]
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class PolicyRef(_Spec):
+    """The policy evaluated: a BC run's, a residual policy (on the privileged state, as generation runs it),
+    or the reference skill alone."""
+
+    kind: PolicyKind
+    id: str | None = Field(None, min_length=1, max_length=64, description="required unless kind is reference")
+
+    @model_validator(mode="after")
+    def _id_when_needed(self) -> PolicyRef:
+        if self.kind != "reference" and self.id is None:
+            raise ValueError(f"policy.id is required for a {self.kind!r} policy")
+        if self.kind == "reference" and self.id is not None:
+            raise ValueError("policy.id must be left out for the reference skill")
+        return self
+
+
+class Shape(_Spec):
+    """φ: superquadric semi-axes (metres) and exponents, in ``ShapeParams.BOUNDS``."""
+
+    a1: float
+    a2: float
+    a3: float
+    eps1: float
+    eps2: float
+
+    @model_validator(mode="after")
+    def _in_bounds(self) -> Shape:
+        for name, (low, high) in ShapeParams.BOUNDS.items():
+            value = getattr(self, name)
+            if not low < value <= high:
+                raise ValueError(f"shape.{name} = {value:g} outside ({low:g}, {high:g}]")
+        return self
+
+    def params(self) -> ShapeParams:
+        return ShapeParams(self.a1, self.a2, self.a3, self.eps1, self.eps2)
+
+
+class EvaluatedObject(_Spec):
+    """One object of the evaluation: its shape, colour and density, and whether it is in the training
+    distribution (ID) or out of it (OOD)."""
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    group: Group
+    shape: Shape
+    rgb: tuple[float, float, float]
+    density_kg_m3: float = Field(150.0, gt=0.0, le=5000.0)
+
+    @field_validator("rgb")
+    @classmethod
+    def _unit_rgb(cls, rgb: tuple[float, float, float]) -> tuple[float, float, float]:
+        if any(not 0.0 <= c <= 1.0 for c in rgb):
+            raise ValueError(f"rgb: each channel in [0, 1], got {list(rgb)}")
+        return rgb
+
+
+class EvaluationSpec(_Spec):
+    """Run a policy in closed loop on the listed objects, ``trials_per_object`` times each, in a visual domain.
+
+    Trial k of every object starts from the same draw (object pose, approach z, image noise), derived from
+    ``seed`` and k alone, so objects and policies are compared on the same cases and a fixed seed gives
+    the same results.
+
+    :param horizon_s: how long each trial runs; longer than the reference trajectory (4.3 s), so a slower lift
+        still gets the success filter's hold window (the hand holds ξ's last pose after its end). A trial
+        succeeds if generation's filter passes on the episode up to some step between ξ's end and the horizon.
+    :param skill_distribution: p(z) the pre-grasp pose (where the hand starts: the arm's planned approach) is
+        drawn from.
+    """
+
+    policy: PolicyRef
+    objects: list[EvaluatedObject] = Field(min_length=1, max_length=MAX_OBJECTS)
+    domain: DomainName | VisualDomain = "generation"
+    trials_per_object: int = Field(20, ge=1, le=200)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    horizon_s: float = Field(6.0, ge=REFERENCE_DURATION_S, le=20.0)
+    hand: HandVariant = "shadow_hand"
+    skill_distribution: SkillDistribution = SkillDistribution()
+
+    @model_validator(mode="after")
+    def _distinct_names(self) -> EvaluationSpec:
+        names = [o.name for o in self.objects]
+        if len(set(names)) != len(names):
+            raise ValueError(f"objects: each name at most once (got {names})")
+        return self
+
+    @property
+    def total_trials(self) -> int:
+        return len(self.objects) * self.trials_per_object
+
+
+def success_table(successes: int, trials: int) -> str:
+    """The seed's Table form: ``5/5 (100%)``."""
+    rate = f"{100 * successes / trials:.0f}%" if trials else "–"
+    return f"{successes}/{trials} ({rate})"
+
+
+class ObjectResult(BaseModel):
+    """One object's outcome: successes over trials, why the failures failed, and the frame strip's key."""
+
+    name: str
+    group: Group
+    successes: int = Field(ge=0)
+    trials: int = Field(ge=0)
+    table: str
+    reasons: dict[str, int] = Field(default_factory=dict, description="failure reason → count")
+    strip: str | None = Field(None, description="store key of a PNG: first and last frame of the first trials")
+
+
+class GroupResult(BaseModel):
+    successes: int = Field(ge=0)
+    trials: int = Field(ge=0)
+    table: str
+
+
+class EvaluationResults(BaseModel):
+    """What an evaluation found, per object and per group (ID, OOD), with the resolved visual domain."""
+
+    objects: list[ObjectResult]
+    groups: dict[Group, GroupResult]
+    domain: VisualDomain
+
+    def text(self) -> str:
+        """A plain-text table: one line per object, then the groups."""
+        width = max([len(o.name) for o in self.objects] + [5])
+        lines = [f"{'object':<{width}}  group  success"]
+        lines += [f"{o.name:<{width}}  {o.group:<5}  {o.table}" for o in self.objects]
+        lines += [f"{'all ' + g:<{width}}  {g:<5}  {r.table}" for g, r in self.groups.items()]
+        return "\n".join(lines)
+
+
+class EvaluationProgress(BaseModel):
+    trials_done: int = Field(0, ge=0)
+    trials_total: int = Field(0, ge=0)
+
+
+class EvaluationRecord(BaseModel):
+    """An evaluation: its request, where it stands and, once it has succeeded, its results."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    evaluation_id: str
+    tenant: str
+    spec: EvaluationSpec
+    status: EvaluationStatus
+    created_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    updated_at: datetime | None = None
+    progress: EvaluationProgress = EvaluationProgress()
+    results: EvaluationResults | None = None
+    error: str | None = None
+
+
+def evaluation_key(evaluation_id: str) -> str:
+    return f"evaluations/{evaluation_id}/evaluation.json"
+
+
+def strip_key(evaluation_id: str, object_name: str) -> str:
+    return f"evaluations/{evaluation_id}/strips/{object_name}.png"
+
+
+def read_evaluation(store: ObjectStore, evaluation_id: str) -> EvaluationRecord | None:
+    try:
+        return EvaluationRecord.model_validate(store.get_json(evaluation_key(evaluation_id)))
+    except ObjectNotFoundError:
+        return None
+
+
+def write_evaluation(store: ObjectStore, record: EvaluationRecord) -> None:
+    store.put_json(evaluation_key(record.evaluation_id), record.model_dump(mode="json"))
+
+
+def update_evaluation(store: ObjectStore, evaluation_id: str, /, **fields: Any) -> EvaluationRecord:
+    """Read-modify-write of an evaluation's record, so fields another writer owns (the API's ``tenant``)
+    survive."""
+    current: dict[str, Any] = store.get_json(evaluation_key(evaluation_id))
+    record = EvaluationRecord.model_validate({**current, **fields, "updated_at": datetime.now(UTC)})
+    write_evaluation(store, record)
+    return record

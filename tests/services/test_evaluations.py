@@ -1,0 +1,91 @@
+"""POST /evaluations: the record and the RQ job on ``bc``; policies checked (exists, the tenant's, trained);
+the cost limit; another tenant's evaluation is a 404."""
+
+from typing import Any
+
+from dexfactory.bc.record import BCRunRecord, bc_run_key
+from dexfactory.bc.spec import BCRunSpec
+from dexfactory.jobs.record import now
+from dexfactory.storage import S3Store
+from fastapi.testclient import TestClient
+from redis import Redis
+from rq import Queue
+
+from tests.services.conftest import auth
+from tests.services.test_api_jobs import trained_policy
+
+BOX = {"a1": 0.045, "a2": 0.02, "a3": 0.05, "eps1": 0.1, "eps2": 0.1}
+BC_RUN = "bc-000000000001-0000abcd"
+
+
+def body(**overrides: Any) -> dict[str, Any]:
+    request: dict[str, Any] = {
+        "policy": {"kind": "reference"},
+        "objects": [{"name": "orange_box", "group": "ID", "shape": BOX, "rgb": [1.0, 0.5, 0.05], "density_kg_m3": 400}],
+        "domain": "heldout",
+        "trials_per_object": 2,
+        "seed": 0,
+    }
+    request.update(overrides)
+    return request
+
+
+def bc_run(s3_store: S3Store, run_id: str, tenant: str = "alpha", status: str = "succeeded") -> None:
+    checkpoint = {"key": f"bc-runs/{run_id}/policy.pt", "sha256": "0" * 64, "size": 1}
+    record = BCRunRecord(
+        run_id=run_id, tenant=tenant, status=status, spec=BCRunSpec.model_validate({"datasets": [{"id": "sim"}]}),
+        created_at=now(), checkpoint=checkpoint if status == "succeeded" else None,
+    )  # fmt: skip
+    s3_store.put_json(bc_run_key(run_id), record.model_dump(mode="json"))
+
+
+def test_create_writes_the_record_and_queues_the_evaluation(
+    client: TestClient, s3_store: S3Store, redis_db: Redis
+) -> None:
+    response = client.post("/evaluations", json=body(), headers=auth())
+    assert response.status_code == 202, response.text
+    evaluation = response.json()
+    evaluation_id = evaluation["evaluation_id"]
+    assert response.headers["Location"] == f"/evaluations/{evaluation_id}"
+    assert evaluation["status"] == "queued" and evaluation["progress"] == {"trials_done": 0, "trials_total": 2}
+    record = s3_store.get_json(f"evaluations/{evaluation_id}/evaluation.json")
+    assert record["tenant"] == "alpha" and record["spec"]["domain"] == "heldout"
+    (job,) = Queue("bc", connection=redis_db).jobs
+    assert job.func_name == "services.bc_trainer.evaluation_task.run_evaluation" and job.args == (evaluation_id,)
+    assert client.get(f"/evaluations/{evaluation_id}", headers=auth()).json() == evaluation
+    listed = client.get("/evaluations", headers=auth()).json()["items"]
+    assert [e["evaluation_id"] for e in listed] == [evaluation_id]
+    # Another tenant's evaluation does not exist for this one.
+    assert client.get(f"/evaluations/{evaluation_id}", headers=auth("beta")).status_code == 404
+    assert client.get("/evaluations", headers=auth("beta")).json()["items"] == []
+
+
+def test_the_policy_must_exist_be_the_tenants_and_be_trained(client: TestClient, s3_store: S3Store) -> None:
+    def post(policy: dict[str, Any], tenant: str = "alpha") -> Any:
+        return client.post("/evaluations", json=body(policy=policy), headers=auth(tenant))
+
+    assert post({"kind": "residual", "id": "default"}).status_code == 202  # the shipped one: everyone's
+    missing = post({"kind": "residual", "id": "pol-missing"})
+    assert missing.status_code == 422 and "no policy 'pol-missing'" in missing.json()["detail"][0]["msg"]
+    trained_policy(s3_store, "pol-trained")
+    assert post({"kind": "residual", "id": "pol-trained"}).status_code == 202
+    assert post({"kind": "residual", "id": "pol-trained"}, "beta").status_code == 422
+    trained_policy(s3_store, "pol-late", status="running")
+    assert "'running'" in post({"kind": "residual", "id": "pol-late"}).json()["detail"][0]["msg"]
+
+    unknown = post({"kind": "bc", "id": BC_RUN})
+    assert unknown.status_code == 422 and unknown.json()["detail"][0]["loc"] == ["body", "policy", "id"]
+    bc_run(s3_store, BC_RUN)
+    assert post({"kind": "bc", "id": BC_RUN}).status_code == 202
+    assert post({"kind": "bc", "id": BC_RUN}, "beta").status_code == 422  # another tenant's run
+    bc_run(s3_store, "bc-000000000002-0000abcd", status="running")
+    assert "'running'" in post({"kind": "bc", "id": "bc-000000000002-0000abcd"}).json()["detail"][0]["msg"]
+    assert post({"kind": "bc"}).status_code == 422  # no id
+
+
+def test_the_cost_is_bounded(client: TestClient) -> None:
+    objects = [{**body()["objects"][0], "name": f"box{i}"} for i in range(11)]  # 11 × 200 > 2,000
+    refused = client.post("/evaluations", json=body(objects=objects, trials_per_object=200), headers=auth())
+    assert refused.status_code == 422
+    assert "max_evaluation_trials" in refused.json()["detail"][0]["msg"]
+    assert client.get("/evaluations/eval-000000000000-00000000", headers=auth()).status_code == 404
