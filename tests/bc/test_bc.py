@@ -1,0 +1,172 @@
+"""The BC trainer: a tiny run end to end, the mixing sampler, fine-tuning, reproducibility, and a policy that
+never reads the privileged state."""
+
+import dataclasses
+import hashlib
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+import pytest
+import torch
+from dexfactory.bc.data import build_data, chunk_targets, open_store_dataset, split_episodes
+from dexfactory.bc.policy import BCPolicyError, load_bc_policy
+from dexfactory.bc.record import read_bc_run
+from dexfactory.bc.spec import DatasetMix, VisionBCModel
+from dexfactory.bc.train import BCInitError, train_bc
+from dexfactory.config import RandomizationConfig, RenderConfig, SimConfig
+from dexfactory.datasets import layout
+from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.sim.grasp_task import GraspObservation, GraspTask
+from dexfactory.sim.render import FrameRenderer
+from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.skill.params import SkillParams
+from dexfactory.storage import LocalStore
+
+from tests.bc.conftest import TENANT, run_id, small_spec
+
+
+def observation(size: int = 48) -> GraspObservation:
+    """A real observation from the grasp task, rendered at another size than the policy's images."""
+    config = SimConfig(randomization=RandomizationConfig.off(), render=RenderConfig(width=size, height=size))
+    task = GraspTask(GraspSimulation(config), renderer=FrameRenderer(size, size))
+    task.reset(ShapeParams(0.03, 0.03, 0.06, 0.2, 0.2), SkillParams(elevation_deg=90.0, azimuth_deg=0.0), 0)
+    return task.observe()
+
+
+class NoPrivileged:
+    """An observation whose privileged state raises when read."""
+
+    def __init__(self, observation: GraspObservation) -> None:
+        self._o = observation
+        self.proprioception, self.contacts, self.frames = (
+            observation.proprioception,
+            observation.contacts,
+            observation.frames,
+        )
+        self.wrist_rotation, self.wrist_position_m = observation.wrist_rotation, observation.wrist_position_m
+
+    @property
+    def privileged(self) -> Any:
+        raise AssertionError("a BC policy read the privileged state")
+
+
+def test_a_tiny_run_writes_a_checkpoint_a_policy_loads_and_acts_with(store: LocalStore) -> None:
+    spec = small_spec(
+        datasets=[DatasetMix(id="sim"), DatasetMix(id="real")], optimisation={"batch_size": 16, "epochs": 2}
+    )
+    record = train_bc(spec, run_id(1), store, TENANT, log_dir=None)
+    assert record.status == "succeeded" and record.epochs_done == 2 and record.progress == 1.0
+    assert [p["epoch"] for p in record.curves] == [1, 2] and all(p["val_loss"] is not None for p in record.curves)
+    assert record.train_samples_per_s and record.train_samples_per_s > 0 and record.samples_seen > 0
+    assert record.checkpoint is not None and store.size(record.checkpoint.key) == record.checkpoint.size
+    assert store.exists(f"bc-runs/{record.run_id}/loss_curve.png")
+    assert any("tfevents" in k for k in store.list(f"bc-runs/{record.run_id}/tensorboard/"))
+    for ref, dataset_id in zip(record.manifests, ("sim", "real"), strict=True):
+        key = layout.dataset_prefix(layout.tenant_dataset_id(TENANT, dataset_id)) + layout.MANIFEST_PATH
+        assert ref.dataset_id == f"{TENANT}/{dataset_id}"
+        assert ref.manifest_sha256 == hashlib.sha256(store.get_bytes(key)).hexdigest() and ref.frames > ref.episodes
+    assert read_bc_run(store, record.run_id) == record
+
+    policy = load_bc_policy(store, record.run_id, TENANT)
+    obs = observation()
+    action = policy.act(obs)
+    assert action.dtype == np.float32 and action.shape == (24,) and np.isfinite(action).all()
+    policy.reset()
+    # Never the privileged state: NaN there changes nothing; reading it at all raises.
+    nan = dataclasses.replace(obs, privileged=np.full_like(obs.privileged, np.nan))
+    np.testing.assert_array_equal(policy.act(nan), action)
+    np.testing.assert_array_equal(policy.act(cast(GraspObservation, NoPrivileged(obs))), action)
+
+    with pytest.raises(BCPolicyError, match="no BC run"):
+        load_bc_policy(store, record.run_id, "beta")
+    store.put_bytes(record.checkpoint.key, store.get_bytes(record.checkpoint.key) + b"x")
+    with pytest.raises(BCPolicyError, match="SHA-256"):
+        load_bc_policy(store, record.run_id, TENANT)
+
+
+def test_mixing_weights_set_each_datasets_share_whatever_its_size(store: LocalStore) -> None:
+    spec = small_spec(datasets=[DatasetMix(id="sim", weight=1.0), DatasetMix(id="real", weight=3.0)])
+    opened = [open_store_dataset(store, f"{TENANT}/{m.id}")[0] for m in spec.datasets]
+    data, _ = build_data([(ds, m.weight) for ds, m in zip(opened, spec.datasets, strict=True)], spec)
+    assert len(data.train[0]) > len(data.train[1])  # sim has twice the episodes, yet gets a quarter of samples
+    rng = np.random.default_rng(0)
+    origins = np.concatenate([data.sample(rng, 32).origin for _ in range(300)])
+    assert abs((origins == 1).mean() - 0.75) < 0.02
+    batch = data.sample(rng, 32)
+    assert batch.images is not None and batch.images.shape == (32, 3, 28, 28)
+    assert float(batch.images.min()) >= 0.0 and float(batch.images.max()) <= 1.0
+    assert batch.actions.shape == (32, 2, 24)
+
+
+def test_chunks_repeat_the_last_action_and_validation_holds_out_whole_episodes() -> None:
+    episodes = np.array([0, 0, 0, 1, 1], dtype=np.int64)
+    np.testing.assert_array_equal(chunk_targets(episodes, 3), [[0, 1, 2], [1, 2, 2], [2, 2, 2], [3, 4, 4], [4, 4, 4]])
+    train, val = split_episodes(10, 0.2, np.random.default_rng(0))
+    assert len(val) == 2 and len(train) == 8 and not set(train) & set(val)
+    assert len(split_episodes(2, 0.1, np.random.default_rng(0))[1]) == 1  # at least one held out ...
+    assert len(split_episodes(1, 0.5, np.random.default_rng(0))[1]) == 0  # ... never all
+
+
+def test_init_from_starts_from_the_earlier_weights_and_refuses_another_model(
+    store: LocalStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    first = train_bc(small_spec(), run_id(1), store, TENANT)
+    assert first.checkpoint is not None
+    earlier = torch.load(store.path(first.checkpoint.key), weights_only=True)["state_dict"]
+
+    import dexfactory.bc.train as train_module
+
+    built: list[torch.nn.Module] = []
+    real_build = train_module.build_net
+
+    def build_and_keep(*args: Any) -> torch.nn.Module:
+        built.append(real_build(*args))
+        return built[-1]
+
+    monkeypatch.setattr(train_module, "build_net", build_and_keep)
+    seen: list[bool] = []
+
+    def first_step_weights_equal() -> bool:
+        if not seen:
+            now = built[0].state_dict()
+            seen.append(all(torch.equal(now[k], v) for k, v in earlier.items()))
+        return False
+
+    second = train_bc(
+        small_spec(init_from=first.run_id), run_id(2), store, TENANT, should_stop=first_step_weights_equal
+    )
+    assert seen == [True] and second.status == "succeeded"
+
+    other = small_spec(init_from=first.run_id, model=VisionBCModel(encoder_channels=(8,), keypoints=8, hidden=(32,)))
+    with pytest.raises(BCInitError, match="other model"):
+        train_bc(other, run_id(3), store, TENANT)
+    failed = read_bc_run(store, run_id(3))
+    assert failed is not None and failed.status == "failed" and "other model" in (failed.error or "")
+    with pytest.raises(BCInitError, match="no BC run"):
+        train_bc(small_spec(init_from=first.run_id), run_id(4), LocalStore(store.root), "beta")
+
+
+def test_a_fixed_seed_gives_the_same_first_epoch_loss(store: LocalStore) -> None:
+    losses = [
+        train_bc(small_spec(seed=s), run_id(10 + i), store, TENANT).curves[0]["train_loss"]
+        for i, s in enumerate((3, 3, 4))
+    ]
+    assert losses[0] == losses[1] != losses[2]
+
+
+def test_should_stop_ends_the_run_cancelled_without_a_checkpoint(store: LocalStore) -> None:
+    calls = iter(range(1000))
+    record = train_bc(
+        small_spec(optimisation={"epochs": 3}), run_id(20), store, TENANT, should_stop=lambda: next(calls) >= 3
+    )
+    assert record.status == "cancelled" and record.checkpoint is None and record.finished_at is not None
+    assert not store.exists(f"bc-runs/{record.run_id}/policy.pt")
+
+
+def test_a_missing_dataset_fails_the_run_with_a_clear_error(tmp_path: Path) -> None:
+    store = LocalStore(tmp_path)
+    with pytest.raises(ValueError, match="does not exist"):
+        train_bc(small_spec(), run_id(30), store, TENANT)
+    record = read_bc_run(store, run_id(30))
+    assert record is not None and record.status == "failed" and "alpha/sim" in (record.error or "")
