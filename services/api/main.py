@@ -8,6 +8,7 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from dexfactory import __version__
+from dexfactory.jobs.idempotency import KeyBusyError, KeyReusedError
 from dexfactory.jobs.lifecycle import FactoryBusyError, JobConflictError, JobRejectedError
 from dexfactory.jobs.record import JobNotFoundError
 from dexfactory.settings import Settings, get_settings
@@ -80,6 +81,15 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
         # any other invalid value does.
         detail = [{"loc": list(exc.loc), "msg": str(exc), "type": "value_error", "input": _finite(exc.value)}]
         return JSONResponse({"detail": detail}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+    @app.exception_handler(KeyReusedError)
+    async def key_reused(request: Request, exc: KeyReusedError) -> JSONResponse:
+        detail = [{"loc": ["header", "Idempotency-Key"], "msg": str(exc), "type": "value_error", "input": None}]
+        return JSONResponse({"detail": detail}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+    @app.exception_handler(KeyBusyError)
+    async def key_busy(request: Request, exc: KeyBusyError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT, headers={"Retry-After": "1"})
 
     @app.exception_handler(JobConflictError)
     async def job_conflict(request: Request, exc: JobConflictError) -> JSONResponse:

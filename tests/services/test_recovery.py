@@ -185,8 +185,8 @@ def test_a_claim_whose_request_died_frees_its_key(client: TestClient, jobs: Jobs
     dead = "job-" + format(int((time.time() - 120) * 1000), "012x") + "-00000000"
     body = job_body()
     digest = spec_digest(GenerationSpec.model_validate(body))
-    stuck = "dexfactory:idempotency:alpha:" + hashlib.sha256(b"k-dead").hexdigest()
-    redis_db.set(stuck, json.dumps({"job_id": dead, "request_hash": digest}), ex=3600)
+    stuck = "dexfactory:idempotency:job:alpha:" + hashlib.sha256(b"k-dead").hexdigest()
+    redis_db.set(stuck, json.dumps({"id": dead, "request_hash": digest}), ex=3600)
     response = client.post("/jobs", json=body, headers={**auth(), "Idempotency-Key": "k-dead"})
     assert response.status_code == 202 and response.json()["job_id"] != dead
     assert "Idempotent-Replayed" not in response.headers

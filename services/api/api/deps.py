@@ -10,7 +10,7 @@ from typing import Annotated
 
 from dexfactory.jobs.lifecycle import Jobs
 from dexfactory.settings import Settings
-from fastapi import Depends, HTTPException, Request, status
+from fastapi import Depends, Header, HTTPException, Request, status
 from fastapi.security import HTTPBearer
 
 from services.api.context import ServiceContext
@@ -65,3 +65,13 @@ api_key_auth = ApiKeyAuth(
 
 
 TenantDep = Annotated[str, Depends(api_key_auth)]
+
+IdempotencyKeyHeader = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        min_length=1,
+        max_length=255,
+        description="the same key and body return the same resource; the same key with another body is a 422",
+    ),
+]

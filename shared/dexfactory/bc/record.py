@@ -58,6 +58,11 @@ def bc_run_key(run_id: str) -> str:
     return f"bc-runs/{run_id}/run.json"
 
 
+def bc_run_evaluations_prefix(run_id: str) -> str:
+    """One marker per closed-loop evaluation of the run's policy: what GET /bc-runs/{id} lists."""
+    return f"bc-runs/{run_id}/evaluations/"
+
+
 def read_bc_run(store: ObjectStore, run_id: str) -> BCRunRecord | None:
     try:
         return BCRunRecord.model_validate(store.get_json(bc_run_key(run_id)))

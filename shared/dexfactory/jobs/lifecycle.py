@@ -14,18 +14,18 @@
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import time
 from dataclasses import dataclass
 from typing import Any
 
 from redis import Redis
-from redis.exceptions import RedisError, WatchError
+from redis.exceptions import RedisError
 from rq.registry import StartedJobRegistry
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.spec import AUTO_POLICY, DatasetTarget, GenerationSpec, spec_digest
+from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.locks import renewed_lock, transition_lock
 from dexfactory.jobs.progress import ShardState, progress_from_store, read_shard_states, shard_errors, summarize
 from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue
@@ -48,10 +48,8 @@ from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 log = logging.getLogger(__name__)
 
-#: Seconds a replay waits for the record of a job another request is still creating.
-REPLAY_WAIT_S = 5.0
-#: Seconds after which a job that has no record yet, or no finalize step queued, counts as abandoned by its
-#: POST (which has long timed out by then): its Idempotency-Key is free again, and the sweep takes it up.
+#: Seconds after which a job with no finalize step queued counts as abandoned by its POST (which has long
+#: timed out by then): the sweep takes it up.
 SWEEP_GRACE_S = 60.0
 SWEEP_LOCK = "dexfactory:lock:sweep"
 SWEEP_DUE = "dexfactory:sweep:recent"  # set for an interval after each pass: one pass per interval
@@ -97,15 +95,12 @@ def resolved(spec: GenerationSpec, job_id: str) -> GenerationSpec:
     return spec.model_copy(update=changes) if changes else spec
 
 
-def _sha256(text: str) -> str:
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
 class Jobs:
     """The jobs of one factory: its Redis, object store, queues and settings."""
 
     def __init__(self, redis: Redis, store: ObjectStore, queue: JobQueue, settings: Settings) -> None:
         self.redis, self.store, self.queue, self.settings = redis, store, queue, settings
+        self.keys = IdempotencyKeys(redis, "job", settings.idempotency_ttl_s)
 
     # -- create -----------------------------------------------------------------------------------------
     def create(self, tenant: str, spec: GenerationSpec, idempotency_key: str | None = None) -> tuple[JobRecord, bool]:
@@ -114,31 +109,16 @@ class Jobs:
         digest = spec_digest(spec)
         if idempotency_key is None:
             return self._make(new_resource_id("job"), tenant, spec, digest), False
-        slot = f"dexfactory:idempotency:{tenant}:{_sha256(idempotency_key)}"
-        for _ in range(3):  # again only after taking over the claim of a request that died
-            claim = json.dumps({"job_id": new_resource_id("job"), "request_hash": digest})
-            if self.redis.set(slot, claim, nx=True, ex=self.settings.idempotency_ttl_s):
-                try:
-                    earlier = self._durable_claim(tenant, idempotency_key)  # a claim Redis lost
-                    replayed = self._replay(tenant, idempotency_key, digest, earlier) if earlier else None
-                except BaseException:
-                    self._release(slot, claim)
-                    raise
-                if replayed is None:
-                    return self._make(json.loads(claim)["job_id"], tenant, spec, digest, idempotency_key, slot), False
-                self.redis.set(slot, json.dumps(earlier), ex=self.settings.idempotency_ttl_s)
-                return replayed, True
-            held = self.redis.get(slot)
-            replayed = self._replay(tenant, idempotency_key, digest, json.loads(held)) if held else None
-            if replayed is not None:
-                return replayed, True
-            if held:
-                self._release(slot, held)
-        raise JobConflictError(f"Idempotency-Key {idempotency_key!r} is being claimed by other requests; retry")
+        return self.keys.create(
+            tenant,
+            idempotency_key,
+            digest,
+            make=lambda job_id: self._make(job_id, tenant, spec, digest, idempotency_key),
+            find=lambda job_id: self._find(tenant, job_id),
+            durable=lambda: self._durable_claim(tenant, idempotency_key),
+        )
 
-    def _make(
-        self, job_id: str, tenant: str, spec: GenerationSpec, digest: str, key: str | None = None, slot: str = ""
-    ) -> JobRecord:
+    def _make(self, job_id: str, tenant: str, spec: GenerationSpec, digest: str, key: str | None = None) -> JobRecord:
         try:
             spec = self._checked(tenant, resolved(spec, job_id))
             t = now()
@@ -150,11 +130,11 @@ class Jobs:
             self.store.put_json(layout.active_job_key(job_id), {"job_id": job_id})
             self.store.put_json(layout.tenant_marker_key(tenant, "jobs", job_id), {"job_id": job_id})
             if key is not None:
-                self.store.put_json(self._claim_marker(tenant, key), {"job_id": job_id, "request_hash": digest})
+                self.store.put_json(self._claim_marker(tenant, key), {"id": job_id, "request_hash": digest})
             save_job(self.store, record)
         except BaseException:
-            if slot:  # the key is free for the client's retry, which replays the job if it exists after all
-                self._forget_claim(tenant, key, job_id, slot, json.dumps({"job_id": job_id, "request_hash": digest}))
+            if key is not None:
+                self._forget_durable_claim(tenant, key, job_id)
             raise
         try:  # the record before the queue entries, so a shard always finds its job
             self.queue.submit(record)
@@ -162,63 +142,32 @@ class Jobs:
             log.warning("job %s is stored but not queued (Redis unavailable); the sweep will queue it", job_id)
         return record
 
-    def _forget_claim(self, tenant: str, key: str | None, job_id: str, slot: str, claim: str) -> None:
-        """After a POST failed: its key's store claim goes unless the record was written after all (a write
-        that timed out but happened), then the Redis claim."""
+    def _find(self, tenant: str, job_id: str) -> JobRecord | None:
         try:
-            if key is not None and not self.store.exists(layout.job_record_key(job_id)):
-                self.store.delete(self._claim_marker(tenant, key))
-        except Exception:  # the store is failing: a retry finds the claim stale after SWEEP_GRACE_S
-            log.warning("job %s: could not remove the Idempotency-Key's store claim", job_id, exc_info=True)
-        self._release(slot, claim)
-
-    def _release(self, slot: str, claim: str | bytes) -> None:
-        """Free the Idempotency-Key ``slot`` if it still holds ``claim`` (another request may own it now)."""
-        expected = claim.encode() if isinstance(claim, str) else claim
-        with self.redis.pipeline() as pipe:
-            try:
-                pipe.watch(slot)  # type: ignore[no-untyped-call]
-                if pipe.get(slot) == expected:
-                    pipe.multi()
-                    pipe.delete(slot)
-                    pipe.execute()
-            except WatchError:  # changed meanwhile: not ours to free
-                pass
+            return self.get(tenant, job_id)
+        except JobNotFoundError:
+            return None
 
     @staticmethod
     def _claim_marker(tenant: str, key: str) -> str:
-        return layout.idempotency_key_marker(tenant, _sha256(key))
+        return layout.idempotency_key_marker(tenant, hashlib.sha256(key.encode()).hexdigest())
 
     def _durable_claim(self, tenant: str, key: str) -> dict[str, Any] | None:
-        """The store's record of the key's claim, unless it is older than the key's lifetime."""
+        """The store's copy of the key's claim (what a lost Redis forgot), unless older than the key's lifetime."""
         try:
             claim: dict[str, Any] = self.store.get_json(self._claim_marker(tenant, key))
         except ObjectNotFoundError:
             return None
-        return None if resource_age_s(claim["job_id"]) > self.settings.idempotency_ttl_s else claim
+        return None if resource_age_s(claim["id"]) > self.settings.idempotency_ttl_s else claim
 
-    def _replay(self, tenant: str, key: str, digest: str, claim: dict[str, Any]) -> JobRecord | None:
-        """The job a claim names; None when its request died before writing it (the key is free again)."""
-        if claim["request_hash"] != digest:
-            raise JobRejectedError(
-                ("Idempotency-Key",),
-                f"Idempotency-Key {key!r} was already used with a different request body (job {claim['job_id']}); "
-                "use a new key for a new job",
-                key,
-                where="header",
-            )
-        deadline = time.monotonic() + REPLAY_WAIT_S
-        while True:  # the first request may still be writing the record
-            try:
-                return self.get(tenant, claim["job_id"])
-            except JobNotFoundError:
-                if resource_age_s(claim["job_id"]) > SWEEP_GRACE_S:
-                    return None
-                if time.monotonic() > deadline:
-                    raise JobConflictError(
-                        f"a request with Idempotency-Key {key!r} is still creating job {claim['job_id']}; retry"
-                    ) from None
-                time.sleep(0.05)
+    def _forget_durable_claim(self, tenant: str, key: str, job_id: str) -> None:
+        """After a POST failed: the store's claim goes unless the record was written after all (a write that
+        timed out but happened: the client's retry then replays the job)."""
+        try:
+            if not self.store.exists(layout.job_record_key(job_id)):
+                self.store.delete(self._claim_marker(tenant, key))
+        except Exception:  # the store is failing: a retry finds the claim stale after CLAIM_GRACE_S
+            log.warning("job %s: could not remove the Idempotency-Key's store claim", job_id, exc_info=True)
 
     def _checked(self, tenant: str, spec: GenerationSpec) -> GenerationSpec:
         """The (resolved) spec, once it passes what only the server can check."""

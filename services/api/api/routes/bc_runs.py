@@ -10,28 +10,26 @@ stops a run whose cancel flag (``dexfactory.jobs.queue.bc_cancel_key``) is set o
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
-import time
-from typing import Annotated, Any
+from typing import Annotated
 
-from dexfactory.bc.record import BCRunRecord, bc_run_key, read_bc_run, update_bc_run
+from dexfactory.bc.record import BCRunRecord, bc_run_evaluations_prefix, bc_run_key, read_bc_run, update_bc_run
 from dexfactory.bc.spec import BC_RUN_ID, BCRunSpec, BCRunStatus
 from dexfactory.datasets import layout
 from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import spec_json_digest
+from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.locks import renewed_lock
 from dexfactory.jobs.queue import PENDING, bc_task_id
-from dexfactory.jobs.record import new_resource_id, now, resource_age_s
+from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.storage.base import StorageError
-from fastapi import APIRouter, Header, HTTPException, Path, Query, Response, status
+from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
-from redis.exceptions import LockError, WatchError
+from redis.exceptions import LockError
 from rq.job import Job, JobStatus
 
-from services.api.api.deps import ContextDep, TenantDep
+from services.api.api.deps import ContextDep, IdempotencyKeyHeader, TenantDep
 from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, BCRun, BCRunList, ErrorMessage
 from services.api.pagination import page
@@ -44,10 +42,6 @@ BCRunIdPath = Annotated[str, Path(pattern=BC_RUN_ID, description="a BC run id, a
 
 #: A run in one of these states counts against the tenant's limit and can be cancelled.
 ACTIVE: frozenset[BCRunStatus] = frozenset({"queued", "running"})
-#: Seconds a replay waits for the record of a run another request with the same key is still creating.
-REPLAY_WAIT_S = 5.0
-#: Seconds after which a key whose run has no record counts as abandoned by its request: it is free again.
-CLAIM_GRACE_S = 60.0
 #: Seconds the per-tenant creation lock lives (renewed while held) and how long a POST waits for it.
 CREATE_LOCK_S = 30
 
@@ -145,59 +139,15 @@ def _make(ctx: ServiceContext, tenant: str, run_id: str, spec: BCRunSpec) -> BCR
     return record
 
 
-def _release(ctx: ServiceContext, slot: str, claim: bytes) -> None:
-    """Free the Idempotency-Key ``slot`` if it still holds ``claim`` (another request may own it now)."""
-    with ctx.redis.pipeline() as pipe:
-        try:
-            pipe.watch(slot)  # type: ignore[no-untyped-call]
-            if pipe.get(slot) == claim:
-                pipe.multi()
-                pipe.delete(slot)
-                pipe.execute()
-        except WatchError:  # changed meanwhile: not ours to free
-            pass
-
-
 def _create(ctx: ServiceContext, tenant: str, spec: BCRunSpec, key: str | None) -> tuple[BCRunRecord, bool]:
     """The new run, or the one an earlier request with the same Idempotency-Key and body made (then True)."""
     if key is None:
         return _make(ctx, tenant, new_resource_id("bc"), spec), False
+    keys = IdempotencyKeys(ctx.redis, "bc", ctx.settings.idempotency_ttl_s)
     digest = spec_json_digest(spec.model_dump_json())
-    slot = f"dexfactory:idempotency:bc-runs:{tenant}:{hashlib.sha256(key.encode()).hexdigest()}"
-    for _ in range(3):  # again only after freeing the claim of a request that died
-        claim = json.dumps({"run_id": new_resource_id("bc"), "request_hash": digest}).encode()
-        if ctx.redis.set(slot, claim, nx=True, ex=ctx.settings.idempotency_ttl_s):
-            try:
-                return _make(ctx, tenant, json.loads(claim)["run_id"], spec), False
-            except BaseException:  # the key is free for the client's retry
-                _release(ctx, slot, claim)
-                raise
-        held = ctx.redis.get(slot)
-        if not isinstance(held, bytes):  # expired or freed meanwhile
-            continue
-        earlier: dict[str, Any] = json.loads(held)
-        if earlier["request_hash"] != digest:
-            raise _rejected(
-                ("header", "Idempotency-Key"),
-                f"Idempotency-Key {key!r} was already used with a different request body (BC run "
-                f"{earlier['run_id']}); use a new key for a new run",
-                key,
-            )
-        deadline = time.monotonic() + REPLAY_WAIT_S
-        while (record := _owned(ctx, tenant, earlier["run_id"])) is None and time.monotonic() < deadline:
-            if resource_age_s(earlier["run_id"]) > CLAIM_GRACE_S:
-                break
-            time.sleep(0.05)
-        if record is not None:
-            return record, True
-        if resource_age_s(earlier["run_id"]) <= CLAIM_GRACE_S:
-            raise HTTPException(
-                status.HTTP_409_CONFLICT,
-                f"a request with Idempotency-Key {key!r} is still creating BC run {earlier['run_id']}; retry",
-                headers={"Retry-After": "1"},
-            )
-        _release(ctx, slot, held)  # its request died before writing the record
-    raise HTTPException(status.HTTP_409_CONFLICT, f"Idempotency-Key {key!r} is being claimed by other requests; retry")
+    return keys.create(
+        tenant, key, digest, make=lambda run_id: _make(ctx, tenant, run_id, spec), find=lambda i: _owned(ctx, tenant, i)
+    )
 
 
 @router.post(
@@ -216,15 +166,7 @@ def create_bc_run(
     tenant: TenantDep,
     ctx: ContextDep,
     response: Response,
-    idempotency_key: Annotated[
-        str | None,
-        Header(
-            alias="Idempotency-Key",
-            min_length=1,
-            max_length=255,
-            description="the same key and body return the same run; the same key with another body is a 422",
-        ),
-    ] = None,
+    idempotency_key: IdempotencyKeyHeader = None,
 ) -> BCRun:
     """Queue behaviour cloning on a weighted mix of the tenant's datasets (optionally continuing an earlier
     run). When this answers 202 the run's record is in the object store and it is queued on ``bc``;
@@ -265,7 +207,9 @@ def get_bc_run(run_id: BCRunIdPath, tenant: TenantDep, ctx: ContextDep) -> BCRun
     record = _owned(ctx, tenant, run_id)
     if record is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no BC run {run_id!r}")
-    return _view(record)
+    prefix = bc_run_evaluations_prefix(run_id)
+    evaluations = sorted(key.removeprefix(prefix) for key in ctx.store.list(prefix))
+    return _view(record).model_copy(update={"evaluations": evaluations})
 
 
 @router.post(

@@ -19,7 +19,7 @@ from dexfactory.bc.evaluation_record import (
     read_evaluation,
     write_evaluation,
 )
-from dexfactory.bc.record import read_bc_run
+from dexfactory.bc.record import bc_run_evaluations_prefix, read_bc_run
 from dexfactory.datasets import layout
 from dexfactory.jobs.lifecycle import JobRejectedError
 from dexfactory.jobs.record import new_resource_id, now
@@ -105,6 +105,8 @@ def create_evaluation(spec: EvaluationSpec, tenant: TenantDep, ctx: ContextDep, 
     )  # fmt: skip
     write_evaluation(ctx.store, record)
     ctx.store.put_json(layout.tenant_marker_key(tenant, "evaluations", evaluation_id), {"evaluation_id": evaluation_id})
+    if spec.policy.kind == "bc":
+        ctx.store.put_json(bc_run_evaluations_prefix(spec.policy.id or "") + evaluation_id, {})
     ctx.queue.submit_evaluation(evaluation_id)
     response.headers["Location"] = f"/evaluations/{evaluation_id}"
     return _view(record)

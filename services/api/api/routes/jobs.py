@@ -10,9 +10,9 @@ from typing import Annotated
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.lifecycle import Jobs
 from dexfactory.jobs.record import JobNotFoundError, JobRecord, JobState
-from fastapi import APIRouter, Header, Path, Query, Response, status
+from fastapi import APIRouter, Path, Query, Response, status
 
-from services.api.api.deps import JobsDep, TenantDep
+from services.api.api.deps import IdempotencyKeyHeader, JobsDep, TenantDep
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Job, JobList
 from services.api.pagination import page
 
@@ -55,15 +55,7 @@ def create_job(
     tenant: TenantDep,
     jobs: JobsDep,
     response: Response,
-    idempotency_key: Annotated[
-        str | None,
-        Header(
-            alias="Idempotency-Key",
-            min_length=1,
-            max_length=255,
-            description="the same key and body return the same job; the same key with another body is a 422",
-        ),
-    ] = None,
+    idempotency_key: IdempotencyKeyHeader = None,
 ) -> Job:
     """Queue ``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ) into a dataset.
 
