@@ -44,7 +44,7 @@ clean:
 	rm -rf $(VENV) .venv-peer .mypy_cache .ruff_cache .pytest_cache
 
 # The factory as local processes (Redis, S3 via moto_server, the API on 127.0.0.1:8000, WORKERS sim workers,
-# an rl worker); `make down` stops exactly what `make up` started (pid files under .dexfactory/).
+# an rl and a bc worker); `make down` stops exactly what `make up` started (pid files under .dexfactory/).
 .PHONY: up down openapi
 WORKERS ?= 2
 

@@ -72,6 +72,12 @@ services:
     volumes: ["../../shared/menagerie:/menagerie:ro"]
     stop_grace_period: 60s
 
+  bc-worker:
+    <<: *factory-image
+    command: ["python", "-m", "services.bc_trainer"]
+    volumes: ["../../shared/menagerie:/menagerie:ro"]
+    stop_grace_period: 60s
+
 volumes:
   redis-data:
   minio-data:

@@ -94,6 +94,10 @@ def rl_worker_command() -> list[str]:
     return [sys.executable, "-m", "services.rl_trainer"]
 
 
+def bc_worker_command() -> list[str]:
+    return [sys.executable, "-m", "services.bc_trainer"]
+
+
 @dataclass(frozen=True)
 class Stopped:
     """One service ``stop`` ended: its name and pid, every process of its group seen meanwhile (the pid and
@@ -273,8 +277,12 @@ def up(workers: int, api_port: int, s3_port: int, redis_url: str, state_dir: Pat
     for i in range(workers):
         group.start(f"sim-worker-{i}", worker_command("sim"), env)
     group.start("rl-worker", rl_worker_command(), env)
+    group.start("bc-worker", bc_worker_command(), env)
     wait_until_listening(api_port)
-    print(f"dexfactory is up: API http://127.0.0.1:{api_port} (docs at /docs), {workers} sim worker(s), 1 rl worker")
+    print(
+        f"dexfactory is up: API http://127.0.0.1:{api_port} (docs at /docs), {workers} sim worker(s), "
+        "1 rl worker, 1 bc worker"
+    )
     print(f"development API key (tenant {DEV_TENANT!r}, also in {state_dir / 'dev-api-key'}):")
     print(f"  {key}")
     print(f"  curl -H 'Authorization: Bearer {key}' http://127.0.0.1:{api_port}/jobs")

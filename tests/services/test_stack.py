@@ -81,7 +81,7 @@ def test_up_then_down(tmp_path: Path, redis_db: Redis) -> None:
         key = (state / "dev-api-key").read_text().strip()
         assert f"http://127.0.0.1:{api_port}" in printed and key in printed
         group = ProcessGroup(state)
-        assert group.running() == ["api", "rl-worker", "s3", "sim-worker-0"]  # Redis was up: not started
+        assert group.running() == ["api", "bc-worker", "rl-worker", "s3", "sim-worker-0"]  # Redis was up: not started
         pids = [json.loads(p.read_text())["pid"] for p in (state / "pids").glob("*.json")]
         jobs = httpx.get(f"http://127.0.0.1:{api_port}/jobs", headers={"Authorization": f"Bearer {key}"})
         assert jobs.status_code == 200 and jobs.json()["items"] == []
