@@ -283,5 +283,46 @@ def evaluate(
         typer.echo(f"wrote {out}")
 
 
+@app.command("fit-skill-distribution")
+def fit_skill_distribution(
+    dataset: Annotated[str, typer.Argument(help="dataset folder, or s3://bucket/[prefix/]datasets/<id>")],
+    as_json: Annotated[bool, typer.Option("--json", help="print the fit as one JSON object")] = False,
+    per_episode: Annotated[bool, typer.Option(help="with --json, also list each episode's estimate")] = False,
+) -> None:
+    """Fit p(z) (a skill_distribution for a job spec) to a dataset's wrist trajectories: imported demos too."""
+    import json
+    from urllib.parse import urlparse
+
+    from dexfactory.datasets.skill_fit import SkillFitError
+    from dexfactory.datasets.skill_fit import fit_skill_distribution as fit
+    from dexfactory.storage import LocalStore
+    from dexfactory.storage.base import ObjectStore, StorageError
+    from dexfactory.storage.uri import open_store
+
+    store: ObjectStore
+    if dataset.startswith("s3://"):
+        parsed = urlparse(dataset)
+        store = open_store(f"s3://{parsed.netloc}/{parsed.path.strip('/')}")
+    else:
+        folder = Path(dataset.removeprefix("file://"))
+        if not folder.is_dir():
+            raise typer.BadParameter(f"{folder} is not a folder")
+        store = LocalStore(folder)
+    try:
+        result = fit(store)
+    except (SkillFitError, StorageError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    if as_json:
+        typer.echo(json.dumps(result.to_json(per_episode=per_episode)))
+        return
+    el, az = result.elevation_deg, result.azimuth_deg
+    typer.echo(f"{result.episodes} episodes fitted ({result.skipped} skipped: no approach before contact)")
+    typer.echo(f"elevation  mean {el.mean:.1f}°  std {el.std:.1f}°  range [{el.min:.1f}, {el.max:.1f}]")
+    if az is not None:
+        typer.echo(f"azimuth    mean {az.mean:.1f}°  std {az.std:.1f}°  range [{az.min:.1f}, {az.max:.1f}]")
+    typer.echo("skill_distribution " + result.skill_distribution.model_dump_json())
+
+
 if __name__ == "__main__":
     app()
