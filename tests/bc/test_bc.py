@@ -170,3 +170,22 @@ def test_a_missing_dataset_fails_the_run_with_a_clear_error(tmp_path: Path) -> N
         train_bc(small_spec(), run_id(30), store, TENANT)
     record = read_bc_run(store, run_id(30))
     assert record is not None and record.status == "failed" and "alpha/sim" in (record.error or "")
+
+
+def test_a_budget_spent_before_the_first_step_fails_the_run(store: LocalStore) -> None:
+    with pytest.raises(ValueError, match="ended before the first training step"):
+        train_bc(small_spec(max_wall_s=1e-3), run_id(40), store, TENANT)
+    record = read_bc_run(store, run_id(40))
+    assert record is not None and record.status == "failed" and record.checkpoint is None
+
+
+def test_a_mix_of_hands_is_refused_and_the_signature_recorded(store: LocalStore) -> None:
+    record = train_bc(small_spec(), run_id(41), store, TENANT)
+    assert record.data_signature is not None and record.data_signature["hand"] == "shadow_hand"
+    assert load_bc_policy(store, run_id(41), TENANT).data_signature == record.data_signature
+    manifest_key = layout.dataset_prefix(layout.tenant_dataset_id(TENANT, "real")) + layout.MANIFEST_PATH
+    manifest = store.get_json(manifest_key)
+    store.put_json(manifest_key, {**manifest, "signature": {**manifest["signature"], "hand": "shadow_lite"}})
+    mixed = small_spec(datasets=[DatasetMix(id="sim"), DatasetMix(id="real")])
+    with pytest.raises(ValueError, match="differ in hand"):
+        train_bc(mixed, run_id(42), store, TENANT)

@@ -170,12 +170,18 @@ def test_cancel_a_queued_run_ends_it_and_takes_it_off_the_queue(
 def test_cancel_a_running_run_sets_its_flag_and_an_ended_one_is_409(
     client: TestClient, s3_store: S3Store, redis_db: Redis
 ) -> None:
-    running, done = "bc-000000000001-00000001", "bc-000000000002-00000002"
-    finished_run(s3_store, running, status="running")
+    running, lost, done = "bc-000000000001-00000001", "bc-000000000003-00000003", "bc-000000000002-00000002"
+    for run_id in (running, lost):
+        finished_run(s3_store, run_id, status="running")
     finished_run(s3_store, done, status="succeeded")
+    queue = Queue(BC_QUEUE, connection=redis_db)
+    queue.enqueue("tests.services.rq_tasks.outlive_the_heartbeat_ttl", 1, job_id=bc_task_id(running))
+    Job.fetch(bc_task_id(running), connection=redis_db).set_status(JobStatus.STARTED)  # its trainer runs it
     response = client.post(f"/bc-runs/{running}/cancel", headers=auth())
     assert response.status_code == 200 and response.json()["status"] == "running"  # the trainer ends it
     assert redis_db.exists(bc_cancel_key(running)) and stored(s3_store, running).status == "running"
+    gone = client.post(f"/bc-runs/{lost}/cancel", headers=auth())  # its trainer was killed: nobody else ends it
+    assert gone.status_code == 200 and gone.json()["status"] == "cancelled"
     ended = client.post(f"/bc-runs/{done}/cancel", headers=auth())
     assert ended.status_code == 409 and "already ended (succeeded)" in ended.json()["detail"]
     assert not redis_db.exists(bc_cancel_key(done))

@@ -89,3 +89,11 @@ def test_the_cost_is_bounded(client: TestClient) -> None:
     assert refused.status_code == 422
     assert "max_evaluation_trials" in refused.json()["detail"][0]["msg"]
     assert client.get("/evaluations/eval-000000000000-00000000", headers=auth()).status_code == 404
+
+
+def test_a_bc_policy_of_another_hand_is_refused(client: TestClient, s3_store: S3Store) -> None:
+    bc_run(s3_store, BC_RUN)
+    record = s3_store.get_json(bc_run_key(BC_RUN))
+    s3_store.put_json(bc_run_key(BC_RUN), {**record, "data_signature": {"hand": "shadow_lite", "fps": 10}})
+    refused = client.post("/evaluations", json=body(policy={"kind": "bc", "id": BC_RUN}), headers=auth())
+    assert refused.status_code == 422 and "trained on shadow_lite data" in refused.json()["detail"][0]["msg"]

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -345,16 +345,15 @@ class MixedBCData:
             origin=origin,
         )
 
-    def validation_batches(self, batch_size: int) -> list[tuple[int, Batch]]:
-        """Every validation frame once, centre-cropped and unjittered, as (dataset, batch) pairs."""
-        out: list[tuple[int, Batch]] = []
+    def validation_batches(self, batch_size: int) -> Iterator[tuple[int, Batch]]:
+        """Every validation frame once, centre-cropped and unjittered, as (dataset, batch) pairs (one batch
+        in memory at a time)."""
         for d, arrays in enumerate(self.val):
             for start in range(0, len(arrays), batch_size):
                 index = np.arange(start, min(start + batch_size, len(arrays)), dtype=np.int64)
                 batch = self._gather(arrays, index, None)
                 batch.origin[:] = d
-                out.append((d, batch))
-        return out
+                yield d, batch
 
 
 def stats_of(dataset: GraspDataset) -> dict[str, Any]:

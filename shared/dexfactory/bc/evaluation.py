@@ -6,8 +6,7 @@ density; the hand starts at the pre-grasp pose x0(z) (the reference trajectory's
 arm's planned approach); the policy drives it for ``horizon_s`` (the hand holds ξ's last pose once ξ has
 ended); generation's success filter judges the episode up to each step from ξ's end to the horizon, and the
 trial succeeds at the first step it passes: a slower lift still gets its hold window, and a grasp that
-generation would have kept at ξ's end is not failed by the extra holding (the reference skill drops some
-objects between 4.3 s and 6 s).
+generation would have kept at ξ's end is not failed by the extra holding.
 
 - ``reference``: ξ_t. ``residual``: ξ_t + π(s_t) on the privileged state, as generation runs it.
 - ``bc``: â_t = policy.act(ŝ_t) turned into a pose by ``GraspTask.observable_command`` (the inverse of the
@@ -39,6 +38,7 @@ from dexfactory.bc.evaluation_record import (
     EvaluationSpec,
     GroupResult,
     ObjectResult,
+    bc_mismatch,
     strip_key,
     success_table,
 )
@@ -197,7 +197,9 @@ class _BCDriver(_Driver):
     def __init__(self, policy: BCPolicyLike) -> None:
         self.policy = policy
         self.camera = policy.spec.inputs.camera
-        self.image_size = policy.spec.inputs.image_size
+        # Rendered at the size its training frames were recorded at, so the policy resizes them as it did.
+        recorded = (getattr(policy, "data_signature", None) or {}).get("image_size")
+        self.image_size = int(recorded[0]) if recorded else policy.spec.inputs.image_size
 
     def reset(self, task: GraspTask, obj: EvaluatedObject) -> None:
         super().reset(task, obj)
@@ -225,7 +227,11 @@ def load_driver(spec: EvaluationSpec, store: ObjectStore | None, tenant: str) ->
     from dexfactory.bc.policy import load_bc_policy  # torch: only for BC
 
     assert store is not None, "a BC policy lives in the store"
-    return _BCDriver(load_bc_policy(store, ref.id, tenant))
+    bc = load_bc_policy(store, ref.id, tenant)
+    problem = bc_mismatch(bc.data_signature, spec.hand)
+    if problem:
+        raise PolicyNotFoundError(f"BC run {ref.id!r} cannot be evaluated here: {problem}")
+    return _BCDriver(bc)
 
 
 # ---------------------------------------------------------------------------------------------- evaluate

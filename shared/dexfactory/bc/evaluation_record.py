@@ -212,3 +212,16 @@ def update_evaluation(store: ObjectStore, evaluation_id: str, /, **fields: Any) 
     record = EvaluationRecord.model_validate({**current, **fields, "updated_at": datetime.now(UTC)})
     write_evaluation(store, record)
     return record
+
+
+def bc_mismatch(data_signature: dict[str, Any] | None, hand: str) -> str | None:
+    """Why a BC policy trained on data of ``data_signature`` cannot run an evaluation of this hand at the
+    skill's control rate (None when it can)."""
+    if not data_signature:
+        return None
+    if data_signature.get("hand") != hand:
+        return f"it was trained on {data_signature.get('hand')} data, the evaluation uses the {hand}"
+    fps = data_signature.get("fps")
+    if fps is not None and abs(float(fps) - SkillTiming().control_hz) > 1e-9:
+        return f"it was trained at {fps} Hz, evaluations run the skill at {SkillTiming().control_hz:g} Hz"
+    return None

@@ -77,6 +77,7 @@ class BCPolicy:
     spec: BCRunSpec
     normalization: Normalization = field(repr=False)
     run_id: str = ""
+    data_signature: dict[str, Any] | None = None  # the record's: the hand, fps and frame size it was trained on
 
     def __post_init__(self) -> None:
         self.net.eval()
@@ -112,5 +113,7 @@ def policy_from_checkpoint(payload: dict[str, Any], run_id: str = "") -> BCPolic
 
 def load_bc_policy(store: ObjectStore, run_id: str, tenant: str) -> BCPolicy:
     """The succeeded BC run ``run_id`` of ``tenant`` as a policy (checkpoint verified before it is read)."""
-    _, payload = read_checkpoint(store, run_id, tenant)
-    return policy_from_checkpoint(payload, run_id)
+    record, payload = read_checkpoint(store, run_id, tenant)
+    policy = policy_from_checkpoint(payload, run_id)
+    policy.data_signature = record.data_signature
+    return policy

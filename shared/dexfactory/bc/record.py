@@ -48,6 +48,9 @@ class BCRunRecord(BaseModel):
     progress: float = Field(0.0, ge=0.0, le=1.0, description="fraction of the planned epochs (or wall time)")
     curves: list[dict[str, Any]] = Field(default_factory=list, description="per epoch: train and val loss")
     manifests: list[ManifestRef] = Field(default_factory=list)
+    data_signature: dict[str, Any] | None = Field(
+        None, description="what the mix's datasets share (hand, fps, cameras, frame size): what the policy serves"
+    )
     checkpoint: BCCheckpointRef | None = None
     train_samples_per_s: float | None = None
     code_version: str | None = None

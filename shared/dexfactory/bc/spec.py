@@ -31,7 +31,7 @@ class DatasetMix(_Spec):
 
 class Inputs(_Spec):
     """What the policy observes. Contacts and the image are the seed's inputs; proprioception (wrist pose,
-    finger joints, one torque per finger) is on by default: without it closed-loop grasps mostly fail."""
+    finger joints, one torque per finger) is on by default, as closed-loop grasping needs it."""
 
     image: bool = True
     contacts: bool = True

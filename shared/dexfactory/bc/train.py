@@ -162,7 +162,10 @@ def _train(
     parent = _parent(store, spec, tenant)
     opened = [open_store_dataset(store, layout.tenant_dataset_id(tenant, mix.id)) for mix in spec.datasets]
     manifests = [ref for _, ref in opened]
-    update_bc_run(store, run_id, manifests=[m.model_dump(mode="json") for m in manifests])
+    signature = _shared_signature(
+        [(mix.id, ds.manifest.get("signature") or {}) for (ds, _), mix in zip(opened, spec.datasets, strict=True)]
+    )
+    update_bc_run(store, run_id, manifests=[m.model_dump(mode="json") for m in manifests], data_signature=signature)
     data, normalization = build_data(
         [(ds, mix.weight) for (ds, _), mix in zip(opened, spec.datasets, strict=True)],
         spec,
@@ -234,6 +237,11 @@ def _train(
     finally:
         writer.close()
     _upload_logs(store, run_id, log_dir, curves)
+    if samples == 0 and not stopped:
+        raise BCRunError(
+            f"the wall-time budget (max_wall_s = {spec.max_wall_s} s) ended before the first training step "
+            f"(loading the data took {time.monotonic() - start:.0f} s): raise max_wall_s"
+        )
     rate = samples / train_s if train_s > 0 else None
     if stopped:
         return update_bc_run(
@@ -248,6 +256,24 @@ def _train(
         store, run_id, status="succeeded", finished_at=_now(), progress=1.0, checkpoint=ref.model_dump(),
         curves=curves, epochs_done=epochs_done, samples_seen=samples, train_samples_per_s=rate,
     )  # fmt: skip
+
+
+class BCRunError(ValueError):
+    """The run cannot train as asked: the message says what to change."""
+
+
+def _shared_signature(signatures: list[tuple[str, dict[str, Any]]]) -> dict[str, Any]:
+    """The first dataset's signature, once every dataset of the mix has its hand and frame rate: a policy
+    serves one hand at one control rate (its actions are displacements per control step)."""
+    first_id, first = signatures[0]
+    for dataset_id, signature in signatures[1:]:
+        for key in ("hand", "fps"):
+            if signature.get(key) != first.get(key):
+                raise BCRunError(
+                    f"datasets {first_id!r} and {dataset_id!r} differ in {key} ({first.get(key)!r} vs "
+                    f"{signature.get(key)!r}): a policy serves one hand at one control rate"
+                )
+    return first
 
 
 def _upload_logs(store: ObjectStore, run_id: str, log_dir: Path, curves: list[dict[str, Any]]) -> None:

@@ -223,7 +223,8 @@ def get_bc_run(run_id: BCRunIdPath, tenant: TenantDep, ctx: ContextDep) -> BCRun
 )
 def cancel_bc_run(run_id: BCRunIdPath, tenant: TenantDep, ctx: ContextDep) -> BCRun:
     """A queued run is taken off the queue and ends ``cancelled`` at once; a running one stops at the
-    trainer's next look at its cancel flag, which then writes ``cancelled``. An ended run is a 409."""
+    trainer's next look at its cancel flag, which then writes ``cancelled`` (a run whose trainer is gone ends
+    ``cancelled`` at once too). An ended run is a 409."""
     record = _owned(ctx, tenant, run_id)
     if record is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no BC run {run_id!r}")
@@ -231,6 +232,8 @@ def cancel_bc_run(run_id: BCRunIdPath, tenant: TenantDep, ctx: ContextDep) -> BC
         raise HTTPException(status.HTTP_409_CONFLICT, f"BC run {run_id} has already ended ({record.status})")
     ctx.queue.cancel_bc(run_id)  # the flag first: whatever the record says next, the trainer stops
     latest = _owned(ctx, tenant, run_id) or record
-    if latest.status == "queued":
+    trainer = Job.fetch_many([bc_task_id(run_id)], connection=ctx.redis)[0]
+    gone = trainer is None or trainer.get_status(refresh=False) not in PENDING | {JobStatus.STARTED}
+    if latest.status == "queued" or (latest.status == "running" and gone):
         latest = update_bc_run(ctx.store, run_id, status="cancelled", finished_at=now())
     return _view(latest)

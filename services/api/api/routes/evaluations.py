@@ -16,6 +16,7 @@ from dexfactory.bc.evaluation_record import (
     EvaluationProgress,
     EvaluationRecord,
     EvaluationSpec,
+    bc_mismatch,
     read_evaluation,
     write_evaluation,
 )
@@ -67,7 +68,8 @@ def _policy_problem(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> s
             return f"no BC run {ref.id!r}; give the id of one of your BC runs"
         if run.status != "succeeded" or run.checkpoint is None:
             return f"BC run {ref.id!r} is {run.status!r}, not a trained policy yet"
-        return None
+        problem = bc_mismatch(run.data_signature, spec.hand)
+        return f"BC run {ref.id!r} cannot be evaluated here: {problem}" if problem else None
     record = read_policy_record(ctx.store, ref.id or "")
     if record is None or record.tenant not in {None, tenant}:
         return f"no policy {ref.id!r}; give 'default' or the id of one of your residual policies"
