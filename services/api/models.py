@@ -9,7 +9,8 @@ from typing import Any, Literal
 from dexfactory.bc.evaluation_record import EvaluationProgress, EvaluationResults, EvaluationSpec, EvaluationStatus
 from dexfactory.bc.record import BCCheckpointRef, ManifestRef
 from dexfactory.bc.spec import BCRunSpec, BCRunStatus
-from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.datasets.spec import DATASET_ID, GenerationSpec
+from dexfactory.distributions import SkillDistribution
 from dexfactory.jobs.record import JobProgress, JobResult, JobState
 from dexfactory.rl.spec import TrainingSpec
 from pydantic import BaseModel, ConfigDict, Field
@@ -84,6 +85,41 @@ class DatasetManifest(BaseModel):
     tasks: list[str]
     jobs: list[dict[str, Any]]
     files: dict[str, FileInfo]
+
+
+class DatasetImport(BaseModel):
+    """Demonstrations in the LeRobot v3.0 layout to register as one of the tenant's datasets (copied)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    source: str = Field(
+        pattern=r"^(s3://[a-z0-9][a-z0-9.\-]{1,61}[a-z0-9](/\S*)?|local:\S+)$",
+        description="s3://bucket/prefix (read with the server's S3 credentials) or local:<path> under the "
+        "server's import root",
+        examples=["local:teleop/orange-box", "s3://demos/teleop/orange-box"],
+    )
+    dataset_id: str = Field(pattern=DATASET_ID, description="the new dataset's id (409 if the tenant has it)")
+
+
+class EstimateSpread(BaseModel):
+    """One field's per-episode estimates, degrees."""
+
+    count: int = Field(ge=0)
+    mean: float
+    std: float
+    min: float
+    max: float
+
+
+class SkillDistributionFit(BaseModel):
+    """p(z) fitted to a dataset's wrist trajectories, and the per-episode estimates behind it."""
+
+    dataset_id: str
+    skill_distribution: SkillDistribution = Field(description="ready to put in a job spec's skill_distribution")
+    episodes: int = Field(ge=0, description="episodes whose approach was estimated")
+    skipped: int = Field(ge=0, description="episodes whose wrist moved under 1 cm before contact")
+    elevation_deg: EstimateSpread
+    azimuth_deg: EstimateSpread | None = Field(description="null when every approach is (nearly) vertical")
 
 
 class DatasetFile(BaseModel):

@@ -65,6 +65,11 @@ class Settings(BaseSettings):
     sweep_interval_s: float = Field(
         5.0, gt=0.0, description="seconds between the workers' recovery sweeps (lost Redis, killed workers)"
     )
+    import_root: str | None = Field(
+        None, description="folder POST /datasets/import may read local:<path> sources under; none: local imports off"
+    )
+    import_max_files: int = Field(2_000, ge=1, description="most files one POST /datasets/import copies")
+    import_max_bytes: int = Field(2 * 1024**3, ge=1, description="most bytes one POST /datasets/import copies")
     max_recoveries: int = Field(2, ge=0, le=20, description="resubmissions of a job whose finalize step was lost")
 
     @field_validator("api_keys")

@@ -12,6 +12,8 @@ EXPECTED_OPERATIONS = {
     ("get", "/datasets"): ("list_datasets", "datasets"),
     ("get", "/datasets/{dataset_id}"): ("get_dataset", "datasets"),
     ("get", "/datasets/{dataset_id}/files"): ("list_dataset_files", "datasets"),
+    ("post", "/datasets/import"): ("import_dataset", "datasets"),
+    ("post", "/datasets/{dataset_id}/fit-skill-distribution"): ("fit_skill_distribution", "datasets"),
     ("post", "/policies"): ("create_policy", "policies"),
     ("get", "/policies"): ("list_policies", "policies"),
     ("get", "/policies/{policy_id}"): ("get_policy", "policies"),

@@ -7,16 +7,37 @@ from datetime import timedelta
 from typing import Annotated, Any
 
 from dexfactory.datasets import layout
+from dexfactory.datasets.importer import (
+    DatasetExistsError,
+    DatasetImportError,
+    ImportLimits,
+    local_source,
+)
+from dexfactory.datasets.importer import import_dataset as run_import
 from dexfactory.datasets.manifest import load_manifest
-from dexfactory.datasets.spec import DATASET_ID
+from dexfactory.datasets.skill_fit import SkillFitError
+from dexfactory.datasets.skill_fit import fit_skill_distribution as run_fit
+from dexfactory.datasets.spec import DATASET_ID, REJECTED_SUFFIX
 from dexfactory.jobs.record import now
-from dexfactory.storage.base import ObjectNotFoundError
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 from dexfactory.storage.local import LocalStore
-from fastapi import APIRouter, HTTPException, Path, Query, status
+from dexfactory.storage.s3 import S3Store
+from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+from fastapi.exceptions import RequestValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.context import ServiceContext
-from services.api.models import DatasetFile, DatasetFiles, DatasetList, DatasetManifest, DatasetSummary, ErrorMessage
+from services.api.models import (
+    UNREADABLE_BODY,
+    DatasetFile,
+    DatasetFiles,
+    DatasetImport,
+    DatasetList,
+    DatasetManifest,
+    DatasetSummary,
+    ErrorMessage,
+    SkillDistributionFit,
+)
 from services.api.pagination import page
 
 router = APIRouter(prefix="/datasets", tags=["datasets"], responses={401: {"model": ErrorMessage}})
@@ -107,3 +128,72 @@ def list_dataset_files(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Contex
         ]
         files.append(DatasetFile(path=layout.MANIFEST_PATH, size=manifest_size.result(), url=manifest_url.result()))
     return DatasetFiles(dataset_id=dataset_id, expires_at=expires_at, files=files)
+
+
+def _rejected(loc: tuple[str, str], messages: list[str], value: object) -> RequestValidationError:
+    """A 422 shaped like pydantic's own errors: one per message, each naming ``loc``."""
+    return RequestValidationError([{"loc": loc, "msg": m, "type": "value_error", "input": value} for m in messages])
+
+
+def _source_store(ctx: ServiceContext, source: str) -> ObjectStore:
+    """The store an import's ``source`` names: a folder under the import root, or an S3 prefix read with
+    the server's S3 endpoint and credentials."""
+    if source.startswith("local:"):
+        return LocalStore(local_source(ctx.settings.import_root, source.removeprefix("local:")))
+    if not ctx.settings.s3_endpoint:
+        raise DatasetImportError(["s3:// sources need the server's S3 endpoint (DEXFACTORY_S3_ENDPOINT)"])
+    bucket, _, prefix = source.removeprefix("s3://").partition("/")
+    s3 = ctx.settings.s3_settings().model_copy(update={"bucket": bucket, "prefix": prefix.strip("/")})
+    try:
+        return S3Store(s3, create_bucket=False)
+    except ValueError as exc:  # minio's own check of the bucket name
+        raise DatasetImportError([f"source {source}: {exc}"]) from None
+
+
+@router.post(
+    "/import",
+    operation_id="import_dataset",
+    summary="Import demonstrations (LeRobot v3.0) as a dataset",
+    status_code=status.HTTP_201_CREATED,
+    responses={**UNREADABLE_BODY, 409: {"model": ErrorMessage, "description": "the tenant has a dataset of that id"}},
+)
+def import_dataset(body: DatasetImport, tenant: TenantDep, ctx: ContextDep, response: Response) -> DatasetManifest:
+    """Copy demonstrations recorded elsewhere (``s3://`` prefix, or ``local:<path>`` under the server's import
+    root) under the tenant's datasets, so ``GET /datasets`` lists them and ``POST /bc-runs`` mixes them.
+
+    A source that lacks what BC needs (``meta/info.json`` v3.0 with ``action``, ``observation.state``,
+    ``observation.contacts`` and a video ``observation.images.<camera>``; data, video, episode and stats
+    files) is a 422 listing every missing thing. Synchronous: bounded by ``import_max_files`` and
+    ``import_max_bytes``."""
+    if body.dataset_id.endswith(REJECTED_SUFFIX):
+        message = f"dataset ids ending in {REJECTED_SUFFIX!r} are reserved for rejected episodes: pick another id"
+        raise _rejected(("body", "dataset_id"), [message], body.dataset_id)
+    limits = ImportLimits(ctx.settings.import_max_files, ctx.settings.import_max_bytes)
+    try:
+        source = _source_store(ctx, body.source)
+        manifest = run_import(source, ctx.store, tenant, body.dataset_id, source_uri=body.source, limits=limits)
+    except DatasetExistsError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    except DatasetImportError as exc:
+        raise _rejected(("body", "source"), exc.problems, body.source) from None
+    response.headers["Location"] = f"/datasets/{body.dataset_id}"
+    return DatasetManifest.model_validate({**manifest, "dataset_id": body.dataset_id})
+
+
+@router.post(
+    "/{dataset_id}/fit-skill-distribution",
+    operation_id="fit_skill_distribution",
+    summary="Fit p(z) to a dataset's wrist trajectories",
+    responses={404: {"model": ErrorMessage}},
+)
+def fit_skill_distribution(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: ContextDep) -> SkillDistributionFit:
+    """The approach-direction distribution of the dataset's demonstrations, as a ``skill_distribution`` a job
+    spec takes: per episode, the wrist's displacement up to first contact gives elevation and azimuth; each
+    is fitted normal (uniform where clearly flat) within ``SkillParams``' bounds. Reads the frames, never our
+    metadata, so imported demonstrations fit too."""
+    _manifest(ctx, tenant, dataset_id)
+    try:
+        fit = run_fit(ctx.store, layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id)))
+    except SkillFitError as exc:  # a 422 shaped like pydantic's, naming the dataset
+        raise _rejected(("path", "dataset_id"), [str(exc)], dataset_id) from None
+    return SkillDistributionFit.model_validate({**fit.to_json(), "dataset_id": dataset_id})
