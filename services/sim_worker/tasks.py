@@ -6,7 +6,7 @@ from typing import Any
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.finalize import FinalizeError, finalize_job
-from dexfactory.datasets.manifest import load_manifest
+from dexfactory.datasets.manifest import load_manifest, write_dataset_marker
 from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.spec import rejected_dataset_id
 from dexfactory.jobs.locks import renewed_lock
@@ -156,19 +156,7 @@ def _finalize_rejected(record: JobRecord) -> str | None:
 
 
 def _write_dataset_marker(record: JobRecord, dataset_id: str, manifest: dict[str, Any]) -> None:
-    """The tenant's index entry for a dataset: what GET /datasets lists without reading manifests."""
-    worker_context().store.put_json(
-        layout.tenant_marker_key(record.tenant, "datasets", dataset_id),
-        {
-            "dataset_id": dataset_id,
-            "episodes": manifest["info"]["total_episodes"],
-            "frames": manifest["info"]["total_frames"],
-            "yield": manifest["yield"],
-            "jobs": [j["job_id"] for j in manifest["jobs"]],
-            "created_at": manifest["created_at"],
-            "updated_at": manifest["updated_at"],
-        },
-    )
+    write_dataset_marker(worker_context().store, record.tenant, dataset_id, manifest)
 
 
 def _summary(record: JobRecord) -> dict[str, Any]:

@@ -23,7 +23,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dexfactory.datasets import layout
-from dexfactory.datasets.manifest import load_manifest
+from dexfactory.datasets.manifest import load_manifest, write_dataset_marker
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, StorageError
 
 #: The frame features BC reads from the data files, and what each one is.
@@ -272,16 +272,5 @@ def import_dataset(
         "files": dict(sorted(files.items())),
     }
     dest.put_json(prefix + layout.MANIFEST_PATH, manifest)  # last: the dataset now exists
-    dest.put_json(
-        layout.tenant_marker_key(tenant, "datasets", dataset_id),
-        {
-            "dataset_id": dataset_id,
-            "episodes": n_episodes,
-            "frames": n_frames,
-            "yield": 1.0,
-            "jobs": [],
-            "created_at": stamp,
-            "updated_at": stamp,
-        },
-    )
+    write_dataset_marker(dest, tenant, dataset_id, manifest)
     return manifest

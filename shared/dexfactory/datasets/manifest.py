@@ -14,3 +14,20 @@ def load_manifest(store: ObjectStore, dataset_id: str) -> dict[str, Any] | None:
         return manifest
     except ObjectNotFoundError:
         return None
+
+
+def write_dataset_marker(store: ObjectStore, tenant: str, dataset_id: str, manifest: dict[str, Any]) -> None:
+    """The tenant's index entry for a dataset (from its manifest): what GET /datasets lists without reading
+    manifests."""
+    store.put_json(
+        layout.tenant_marker_key(tenant, "datasets", dataset_id),
+        {
+            "dataset_id": dataset_id,
+            "episodes": manifest["info"]["total_episodes"],
+            "frames": manifest["info"]["total_frames"],
+            "yield": manifest["yield"],
+            "jobs": [j["job_id"] for j in manifest["jobs"]],
+            "created_at": manifest["created_at"],
+            "updated_at": manifest["updated_at"],
+        },
+    )
