@@ -174,10 +174,13 @@ def test_policies_are_queued_for_the_rl_worker(client: TestClient, s3_store: S3S
 def test_health_readiness_and_metrics(client: TestClient) -> None:
     assert client.get("/healthz").json() == {"status": "ok"}
     assert client.get("/readyz").json() == {"status": "ready", "checks": {"redis": "ok", "store": "ok"}}
-    create(client)
+    job = create(client)
     text = client.get("/metrics").text
     assert 'dexfactory_http_requests_total{method="POST",route="/jobs",status="202"} 1.0' in text
+    assert "dexfactory_jobs_created_total 1.0" in text
     assert 'dexfactory_queue_depth{queue="sim"} 2.0' in text
+    client.post(f"/jobs/{job['job_id']}/cancel", headers=auth())
+    assert "dexfactory_jobs_cancelled_total 1.0" in client.get("/metrics").text
 
 
 def test_readiness_reports_a_dead_redis(settings: Any, s3_store: S3Store) -> None:

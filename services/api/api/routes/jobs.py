@@ -12,7 +12,7 @@ from dexfactory.jobs.lifecycle import Jobs
 from dexfactory.jobs.record import JobNotFoundError, JobRecord, JobState
 from fastapi import APIRouter, Path, Query, Response, status
 
-from services.api.api.deps import IdempotencyKeyHeader, JobsDep, TenantDep
+from services.api.api.deps import ContextDep, IdempotencyKeyHeader, JobsDep, TenantDep
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Job, JobList
 from services.api.pagination import page
 
@@ -54,6 +54,7 @@ def create_job(
     spec: GenerationSpec,
     tenant: TenantDep,
     jobs: JobsDep,
+    ctx: ContextDep,
     response: Response,
     idempotency_key: IdempotencyKeyHeader = None,
 ) -> Job:
@@ -66,6 +67,8 @@ def create_job(
     response.headers["Location"] = f"/jobs/{record.job_id}"
     if replayed:
         response.headers["Idempotent-Replayed"] = "true"
+    else:
+        ctx.metrics.jobs_created.inc()
     return job_view(jobs, record, fresh=not replayed)
 
 
@@ -109,8 +112,10 @@ def get_job(job_id: JobIdPath, tenant: TenantDep, jobs: JobsDep) -> Job:
         409: {"model": ErrorMessage, "description": "the job has already ended, or is being finalized"},
     },
 )
-def cancel_job(job_id: JobIdPath, tenant: TenantDep, jobs: JobsDep) -> Job:
+def cancel_job(job_id: JobIdPath, tenant: TenantDep, jobs: JobsDep, ctx: ContextDep) -> Job:
     """Remove the job's pending shards; running shards stop after their current rollout. Finished shards
     stay in the store, but no dataset is written. Once the finalize step has started writing the dataset the
     job can no longer be cancelled (409): it ends on its own."""
-    return job_view(jobs, jobs.cancel(tenant, job_id))
+    cancelled = jobs.cancel(tenant, job_id)
+    ctx.metrics.jobs_cancelled.inc()
+    return job_view(jobs, cancelled)
