@@ -6,9 +6,8 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-from dexfactory.bc.evaluation_record import EvaluationProgress, EvaluationResults, EvaluationSpec, EvaluationStatus
-from dexfactory.bc.record import BCCheckpointRef, ManifestRef
-from dexfactory.bc.spec import BCRunSpec, BCRunStatus
+from dexfactory.bc.evaluation_record import EvaluationProgress, EvaluationView
+from dexfactory.bc.record import BCRunView
 from dexfactory.datasets.spec import DATASET_ID, GenerationSpec
 from dexfactory.distributions import SkillDistribution
 from dexfactory.jobs.record import JobProgress, JobResult, JobState
@@ -157,28 +156,10 @@ class PolicyList(BaseModel):
     next_cursor: str | None = None
 
 
-class BCRun(BaseModel):
+class BCRun(BCRunView):
     """A behaviour-cloning run: its spec, where training stands, and once it has succeeded, the checkpoint
     (its record, less the tenant)."""
 
-    run_id: str
-    status: BCRunStatus
-    spec: BCRunSpec
-    created_at: datetime
-    started_at: datetime | None = None
-    finished_at: datetime | None = None
-    updated_at: datetime | None = None
-    epochs_done: int = Field(0, ge=0)
-    samples_seen: int = Field(0, ge=0)
-    progress: float = Field(0.0, ge=0.0, le=1.0, description="fraction of the planned epochs (or wall time)")
-    curves: list[dict[str, Any]] = Field(default_factory=list, description="per epoch: train and val loss")
-    manifests: list[ManifestRef] = Field(
-        default_factory=list, description="the datasets it trained on, with their manifests' SHA-256"
-    )
-    checkpoint: BCCheckpointRef | None = None
-    train_samples_per_s: float | None = None
-    code_version: str | None = None
-    error: str | None = None
     evaluations: list[str] = Field(
         default_factory=list, description="ids of the closed-loop evaluations of this run's policy, oldest first"
     )
@@ -198,20 +179,11 @@ class Readiness(BaseModel):
     checks: dict[str, str] = Field(description="'ok' or what is wrong, per dependency (redis, store)")
 
 
-class Evaluation(BaseModel):
+class Evaluation(EvaluationView):
     """A closed-loop evaluation: its request, progress (trials done of all) and, once it has succeeded, the
     results in the seed's Table form (its record, less the tenant)."""
 
-    evaluation_id: str
-    spec: EvaluationSpec
-    status: EvaluationStatus
-    created_at: datetime
-    started_at: datetime | None = None
-    finished_at: datetime | None = None
-    updated_at: datetime | None = None
-    progress: EvaluationProgress
-    results: EvaluationResults | None = None
-    error: str | None = None
+    progress: EvaluationProgress  # always in an answer, though a record may be made without it
 
 
 class EvaluationList(BaseModel):

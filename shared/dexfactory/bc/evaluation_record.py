@@ -7,7 +7,7 @@ without importing the simulator; ``dexfactory.bc.evaluation`` runs them.
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -17,7 +17,8 @@ from dexfactory.distributions import SkillDistribution
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.timing import SkillTiming
-from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+from dexfactory.storage.base import ObjectStore
+from dexfactory.storage.records import read_record, update_record
 
 MAX_OBJECTS = 32
 EVALUATION_ID = r"^eval-[0-9a-f]{12}-[0-9a-f]{8}$"
@@ -168,13 +169,13 @@ class EvaluationProgress(BaseModel):
     trials_total: int = Field(0, ge=0)
 
 
-class EvaluationRecord(BaseModel):
-    """An evaluation: its request, where it stands and, once it has succeeded, its results."""
+class EvaluationView(BaseModel):
+    """An evaluation as its tenant sees it: its request, where it stands and, once it has succeeded, its
+    results."""
 
     model_config = ConfigDict(extra="forbid")
 
     evaluation_id: str
-    tenant: str
     spec: EvaluationSpec
     status: EvaluationStatus
     created_at: datetime
@@ -186,6 +187,12 @@ class EvaluationRecord(BaseModel):
     error: str | None = None
 
 
+class EvaluationRecord(EvaluationView):
+    """The stored record: the view and its owner."""
+
+    tenant: str
+
+
 def evaluation_key(evaluation_id: str) -> str:
     return f"evaluations/{evaluation_id}/evaluation.json"
 
@@ -195,10 +202,7 @@ def strip_key(evaluation_id: str, object_name: str) -> str:
 
 
 def read_evaluation(store: ObjectStore, evaluation_id: str) -> EvaluationRecord | None:
-    try:
-        return EvaluationRecord.model_validate(store.get_json(evaluation_key(evaluation_id)))
-    except ObjectNotFoundError:
-        return None
+    return read_record(store, evaluation_key(evaluation_id), EvaluationRecord)
 
 
 def write_evaluation(store: ObjectStore, record: EvaluationRecord) -> None:
@@ -208,10 +212,7 @@ def write_evaluation(store: ObjectStore, record: EvaluationRecord) -> None:
 def update_evaluation(store: ObjectStore, evaluation_id: str, /, **fields: Any) -> EvaluationRecord:
     """Read-modify-write of an evaluation's record, so fields another writer owns (the API's ``tenant``)
     survive."""
-    current: dict[str, Any] = store.get_json(evaluation_key(evaluation_id))
-    record = EvaluationRecord.model_validate({**current, **fields, "updated_at": datetime.now(UTC)})
-    write_evaluation(store, record)
-    return record
+    return update_record(store, evaluation_key(evaluation_id), EvaluationRecord, fields)
 
 
 def bc_mismatch(data_signature: dict[str, Any] | None, hand: str) -> str | None:

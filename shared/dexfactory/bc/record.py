@@ -6,13 +6,14 @@ The API writes it ``queued`` (with its tenant); the bc trainer updates it read-m
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.bc.spec import BCRunSpec, BCRunStatus
-from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+from dexfactory.storage.base import ObjectStore
+from dexfactory.storage.records import read_record, update_record
 
 
 class ManifestRef(BaseModel):
@@ -30,13 +31,13 @@ class BCCheckpointRef(BaseModel):
     size: int = Field(ge=0, description="bytes")
 
 
-class BCRunRecord(BaseModel):
-    """A BC run: its spec, where training stands, and once it has succeeded, the checkpoint."""
+class BCRunView(BaseModel):
+    """A BC run as its tenant sees it: its spec, where training stands, and once it has succeeded, the
+    checkpoint."""
 
     model_config = ConfigDict(extra="forbid")
 
     run_id: str
-    tenant: str
     status: BCRunStatus
     spec: BCRunSpec
     created_at: datetime
@@ -47,7 +48,9 @@ class BCRunRecord(BaseModel):
     samples_seen: int = Field(0, ge=0)
     progress: float = Field(0.0, ge=0.0, le=1.0, description="fraction of the planned epochs (or wall time)")
     curves: list[dict[str, Any]] = Field(default_factory=list, description="per epoch: train and val loss")
-    manifests: list[ManifestRef] = Field(default_factory=list)
+    manifests: list[ManifestRef] = Field(
+        default_factory=list, description="the datasets it trained on, with their manifests' SHA-256"
+    )
     data_signature: dict[str, Any] | None = Field(
         None, description="what the mix's datasets share (hand, fps, cameras, frame size): what the policy serves"
     )
@@ -55,6 +58,12 @@ class BCRunRecord(BaseModel):
     train_samples_per_s: float | None = None
     code_version: str | None = None
     error: str | None = None
+
+
+class BCRunRecord(BCRunView):
+    """The stored record: the view and its owner."""
+
+    tenant: str
 
 
 def bc_run_key(run_id: str) -> str:
@@ -67,15 +76,9 @@ def bc_run_evaluations_prefix(run_id: str) -> str:
 
 
 def read_bc_run(store: ObjectStore, run_id: str) -> BCRunRecord | None:
-    try:
-        return BCRunRecord.model_validate(store.get_json(bc_run_key(run_id)))
-    except ObjectNotFoundError:
-        return None
+    return read_record(store, bc_run_key(run_id), BCRunRecord)
 
 
 def update_bc_run(store: ObjectStore, run_id: str, /, **fields: Any) -> BCRunRecord:
     """Read-modify-write of a run's record, so fields another writer owns (the API's ``tenant``) survive."""
-    current: dict[str, Any] = store.get_json(bc_run_key(run_id))
-    record = BCRunRecord.model_validate({**current, **fields, "updated_at": datetime.now(UTC)})
-    store.put_json(bc_run_key(run_id), record.model_dump(mode="json"))
-    return record
+    return update_record(store, bc_run_key(run_id), BCRunRecord, fields)

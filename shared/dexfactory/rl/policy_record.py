@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import time
-from datetime import UTC, datetime
+from datetime import datetime
 from pathlib import Path
 from typing import Any, Literal
 
@@ -17,7 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.skill.timing import SkillTiming
-from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+from dexfactory.storage.base import ObjectStore
+from dexfactory.storage.records import read_record, update_record
 
 REFERENCE = "reference"
 DEFAULT_POLICY_ID = "default"
@@ -86,12 +87,7 @@ def read_policy_record(store: ObjectStore | None, policy_id: str) -> PolicyRecor
     """A policy's record: ``default`` is the shipped one, any other id the store's; None when there is none."""
     if policy_id == DEFAULT_POLICY_ID:
         return shipped_record()
-    if store is None:
-        return None
-    try:
-        return PolicyRecord.model_validate(store.get_json(policy_record_key(policy_id)))
-    except ObjectNotFoundError:
-        return None
+    return None if store is None else read_record(store, policy_record_key(policy_id), PolicyRecord)
 
 
 def shipped_record() -> PolicyRecord | None:
@@ -127,11 +123,4 @@ def default_policy_for(hand: str, timing: SkillTiming) -> str:
 def update_policy_record(store: ObjectStore, policy_id: str, /, **fields: Any) -> PolicyRecord:
     """Read-modify-write of a policy's record in the store (created from ``fields`` when there is none), so
     fields another writer owns, such as the API's ``tenant``, survive."""
-    key = policy_record_key(policy_id)
-    try:
-        current: dict[str, Any] = store.get_json(key)
-    except ObjectNotFoundError:
-        current = {"policy_id": policy_id}
-    record = PolicyRecord.model_validate({**current, **fields, "updated_at": datetime.now(UTC)})
-    store.put_json(key, record.model_dump(mode="json"))
-    return record
+    return update_record(store, policy_record_key(policy_id), PolicyRecord, fields, new={"policy_id": policy_id})
