@@ -82,3 +82,23 @@ def read_bc_run(store: ObjectStore, run_id: str) -> BCRunRecord | None:
 def update_bc_run(store: ObjectStore, run_id: str, /, **fields: Any) -> BCRunRecord:
     """Read-modify-write of a run's record, so fields another writer owns (the API's ``tenant``) survive."""
     return update_record(store, bc_run_key(run_id), BCRunRecord, fields)
+
+
+def init_from_problem(earlier: BCRunRecord | None, spec: BCRunSpec, tenant: str) -> str | None:
+    """Why ``spec`` cannot continue the run its ``init_from`` names, whose record is ``earlier`` (None: the
+    run does not exist), for ``tenant``: missing or another tenant's, not succeeded, or trained with other
+    inputs or model. None when it can (or when ``spec`` continues nothing). The API (422 on ``init_from``)
+    and the trainer (``BCInitError``) both ask this, so they refuse the same runs with the same words."""
+    if spec.init_from is None:
+        return None
+    if earlier is None or earlier.tenant != tenant or earlier.run_id != spec.init_from:
+        return f"no BC run {spec.init_from!r} to continue from"
+    if earlier.status != "succeeded" or earlier.checkpoint is None:
+        return f"BC run {spec.init_from!r} is {earlier.status!r}: only a succeeded run can be continued"
+    for part in ("inputs", "model"):
+        if getattr(earlier.spec, part) != getattr(spec, part):
+            return (
+                f"BC run {spec.init_from!r} was trained with other {part} ({getattr(earlier.spec, part)!r}); "
+                f"continuing needs the same {part}"
+            )
+    return None

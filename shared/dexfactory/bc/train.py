@@ -28,7 +28,15 @@ from dexfactory.bc.data import MixedBCData, Normalization, build_data, open_stor
 from dexfactory.bc.modeling_vision_bc import VisionBCNet
 from dexfactory.bc.plots import loss_curve_png
 from dexfactory.bc.policy import CHECKPOINT_FORMAT, BCPolicyError, build_net, checkpoint_key, read_checkpoint
-from dexfactory.bc.record import BCCheckpointRef, BCRunRecord, ManifestRef, bc_run_key, read_bc_run, update_bc_run
+from dexfactory.bc.record import (
+    BCCheckpointRef,
+    BCRunRecord,
+    ManifestRef,
+    bc_run_key,
+    init_from_problem,
+    read_bc_run,
+    update_bc_run,
+)
 from dexfactory.bc.spec import BCRunSpec
 from dexfactory.datasets import layout
 from dexfactory.datasets.finalize import code_version
@@ -61,16 +69,13 @@ def _parent(store: ObjectStore, spec: BCRunSpec, tenant: str) -> dict[str, Any] 
     """The checkpoint of the run ``init_from`` names, once it is the tenant's, succeeded and compatible."""
     if spec.init_from is None:
         return None
+    problem = init_from_problem(read_bc_run(store, spec.init_from), spec, tenant)
+    if problem:
+        raise BCInitError(f"init_from: {problem}")
     try:
-        record, payload = read_checkpoint(store, spec.init_from, tenant)
-    except BCPolicyError as exc:
+        _, payload = read_checkpoint(store, spec.init_from, tenant)
+    except BCPolicyError as exc:  # the checkpoint is not the one its record names
         raise BCInitError(f"init_from: {exc}") from exc
-    for part in ("inputs", "model"):
-        if getattr(record.spec, part) != getattr(spec, part):
-            raise BCInitError(
-                f"init_from: BC run {spec.init_from!r} was trained with other {part} "
-                f"({getattr(record.spec, part)!r}); continuing needs the same {part}"
-            )
     return payload
 
 

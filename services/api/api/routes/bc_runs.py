@@ -13,7 +13,14 @@ from __future__ import annotations
 import logging
 from typing import Annotated
 
-from dexfactory.bc.record import BCRunRecord, bc_run_evaluations_prefix, bc_run_key, read_bc_run, update_bc_run
+from dexfactory.bc.record import (
+    BCRunRecord,
+    bc_run_evaluations_prefix,
+    bc_run_key,
+    init_from_problem,
+    read_bc_run,
+    update_bc_run,
+)
 from dexfactory.bc.spec import BC_RUN_ID, BCRunSpec, BCRunStatus
 from dexfactory.datasets import layout
 from dexfactory.datasets.manifest import load_manifest
@@ -75,23 +82,9 @@ def _check(ctx: ServiceContext, tenant: str, spec: BCRunSpec) -> None:
     for i, mix in enumerate(spec.datasets):
         if load_manifest(ctx.store, layout.tenant_dataset_id(tenant, mix.id)) is None:
             raise _rejected(("body", "datasets", i, "id"), f"no dataset {mix.id!r}: name one of GET /datasets", mix.id)
-    if spec.init_from is None:
-        return
-    loc = ("body", "init_from")
-    earlier = _owned(ctx, tenant, spec.init_from)
-    if earlier is None:
-        raise _rejected(loc, f"no BC run {spec.init_from!r} to continue from", spec.init_from)
-    if earlier.status != "succeeded" or earlier.checkpoint is None:
-        message = f"BC run {spec.init_from!r} is {earlier.status!r}: only a succeeded run can be continued"
-        raise _rejected(loc, message, spec.init_from)
-    for part in ("inputs", "model"):
-        if getattr(earlier.spec, part) != getattr(spec, part):
-            raise _rejected(
-                loc,
-                f"BC run {spec.init_from!r} was trained with other {part} ({getattr(earlier.spec, part)!r}); "
-                f"continuing needs the same {part}",
-                spec.init_from,
-            )
+    problem = init_from_problem(_owned(ctx, tenant, spec.init_from) if spec.init_from else None, spec, tenant)
+    if problem:
+        raise _rejected(("body", "init_from"), problem, spec.init_from)
 
 
 def _active_runs(ctx: ServiceContext, tenant: str) -> int:
