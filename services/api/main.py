@@ -20,7 +20,7 @@ from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from redis.exceptions import LockError, RedisError
 
-from services.api.api.routes import bc_runs, datasets, evaluations, health, jobs, policies
+from services.api.api.routes import bc_runs, console, datasets, evaluations, health, jobs, policies
 from services.api.context import ServiceContext
 from services.api.metrics import MetricsMiddleware
 from services.api.models import ErrorMessage
@@ -63,8 +63,9 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
         lifespan=lifespan,
     )
     app.state.context = context
-    for router in (jobs.router, datasets.router, policies.router, bc_runs.router, evaluations.router):
+    for router in (jobs.router, datasets.router, policies.router, bc_runs.router, evaluations.router, console.router):
         app.include_router(router, responses=_UNAVAILABLE)
+    console.mount(app)  # the web console at /, and /docs and /redoc without a CDN
     app.include_router(health.router)
     app.add_middleware(MetricsMiddleware, metrics=context.metrics)
 
