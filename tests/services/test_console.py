@@ -1,0 +1,179 @@
+"""The web console at ``/`` and the offline API docs.
+
+The HTTP checks run on an app over a local store. The browser test drives Debian's chromium through
+Playwright against the real stack as processes (the API under uvicorn, a sim worker, Redis, moto S3): it enters
+a key, submits a small job through the form, sees it finish, opens its dataset and plays an episode, and keeps
+a screenshot under ``$DEXFACTORY_TEST_ARTIFACTS`` (default ``tests/artifacts/``)."""
+
+import importlib.util
+import os
+import re
+from collections.abc import Iterator
+from pathlib import Path
+from urllib.parse import urlparse
+
+import pytest
+from dexfactory.settings import Settings
+from fastapi.testclient import TestClient
+
+from services.local_stack import (
+    ProcessGroup,
+    api_command,
+    free_port,
+    settings_env,
+    sim_env,
+    wait_until_listening,
+    worker_command,
+)
+from tests.services.conftest import KEYS, auth
+
+CHROMIUM = Path(os.environ.get("DEXFACTORY_CHROMIUM", "/usr/bin/chromium"))
+ARTIFACTS = Path(os.environ.get("DEXFACTORY_TEST_ARTIFACTS", Path(__file__).resolve().parents[1] / "artifacts"))
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture
+def local_client(tmp_path: Path) -> Iterator[TestClient]:
+    """The API over a local store; these routes touch neither Redis nor a dataset."""
+    from services.api.main import create_app
+
+    settings = Settings(store_uri=str(tmp_path / "store"), api_keys={key: tenant for tenant, key in KEYS.items()})
+    with TestClient(create_app(settings)) as client:
+        yield client
+
+
+def _assets(html: str) -> list[str]:
+    return re.findall(r"""(?:src|href)\s*=\s*["']([^"']+)["']""", html)
+
+
+@pytest.mark.parametrize("page", ["/docs", "/redoc", "/"])
+def test_pages_reference_only_local_assets(local_client: TestClient, page: str) -> None:
+    response = local_client.get(page)
+    assert response.status_code == 200 and response.headers["content-type"].startswith("text/html")
+    assets = _assets(response.text)
+    assert assets, "the page loads no script or style at all?"
+    for url in assets:
+        parsed = urlparse(url)
+        assert not parsed.scheme and not parsed.netloc, f"{page} loads {url} from elsewhere"
+        if url.startswith("/") and not url.startswith("//"):
+            if url.split("#")[0] in {"/docs"}:  # the console's link to the docs page
+                continue
+            asset = local_client.get(url)
+            assert asset.status_code == 200 and asset.content, url
+    if page == "/docs":
+        assert "validatorUrl" in response.text  # no badge fetched from the online validator
+    if page == "/redoc":
+        assert "fonts.googleapis" not in response.text
+
+
+def test_preview_draws_the_posted_distribution(local_client: TestClient) -> None:
+    body = {"object_distribution": {"eps1": {"kind": "constant", "value": 1.0}}, "count": 4, "seed": 3}
+    first = local_client.post("/previews/shapes", json=body, headers=auth())
+    assert first.status_code == 200 and first.headers["content-type"] == "image/png"
+    assert first.content.startswith(PNG)
+    assert local_client.post("/previews/shapes", json=body, headers=auth()).content == first.content  # seeded
+    other = local_client.post("/previews/shapes", json={**body, "seed": 4}, headers=auth())
+    assert other.content != first.content
+    bad = {"object_distribution": {"a1": {"kind": "uniform", "low": -0.1, "high": 0.05}}}
+    rejected = local_client.post("/previews/shapes", json=bad, headers=auth())
+    assert rejected.status_code == 422 and rejected.json()["detail"][0]["loc"] == ["body", "object_distribution"]
+    assert local_client.post("/previews/shapes", json={"count": 13}, headers=auth()).status_code == 422
+    assert local_client.post("/previews/shapes", json={}).status_code == 401
+
+
+def test_dataset_routes_answer_404_for_what_is_not_there(local_client: TestClient) -> None:
+    for path in ("/datasets/nope/episodes", "/datasets/nope/attempts", "/datasets/nope/content/manifest.json"):
+        response = local_client.get(path, headers=auth())
+        assert response.status_code == 404, path
+    assert local_client.get("/datasets/nope/episodes").status_code == 401
+
+
+# ------------------------------------------------------------------------------------------------ browser
+def _browser_missing() -> str | None:
+    if importlib.util.find_spec("playwright") is None:
+        return "playwright is not installed (pip install playwright; no browser download needed)"
+    if not CHROMIUM.exists():
+        return f"no chromium at {CHROMIUM} (apt-get install chromium, as deploy/system-packages.sh does)"
+    return None
+
+
+@pytest.fixture
+def stack(settings: Settings, tmp_path: Path) -> Iterator[str]:
+    """The API and one sim worker as processes over the real Redis and S3; the API's URL."""
+    group = ProcessGroup(tmp_path / "state")
+    env = {**settings_env(settings), **sim_env()}
+    port = free_port()
+    try:
+        group.start("api", api_command(port), env)
+        group.start("sim-worker", worker_command("sim"), env)
+        wait_until_listening(port)
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        group.stop()
+        assert group.running() == []
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(_browser_missing() is not None, reason=_browser_missing() or "")
+def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
+    from playwright.sync_api import expect, sync_playwright
+
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    foreign: list[str] = []
+    page_errors: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=["--no-sandbox", "--disable-gpu"])
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.on("request", lambda r: None if r.url.startswith((stack, "blob:", "data:")) else foreign.append(r.url))
+            page.on("pageerror", lambda e: page_errors.append(str(e)))
+            page.goto(stack + "/")
+            expect(page.locator("body[data-ready=true]")).to_have_count(1)
+            # The form shows the spec's defaults before anything is typed.
+            expect(page.get_by_label("Trajectories (accepted demonstrations)")).to_have_value("24")
+            expect(page.locator("#skill-elevation_deg-low")).to_have_value("70")
+
+            page.get_by_label("API key").fill(KEYS["alpha"])
+            page.get_by_role("button", name="Use key").click()
+            expect(page.locator("#key-state")).to_have_text("key set for this tab")
+            page.get_by_role("button", name="Draw shapes").click()
+            expect(page.locator("#preview-state")).to_contain_text("Six draws", timeout=10_000)
+            assert page.evaluate("document.querySelector('#preview-image').naturalWidth") > 0
+
+            page.get_by_label("Trajectories (accepted demonstrations)").fill("2")
+            page.get_by_label("Shard size").fill("2")
+            page.get_by_label("Image width (px, even)").fill("64")
+            page.get_by_label("Image height (px, even)").fill("64")
+            page.get_by_label("Dataset id (empty: named after the job)").fill("console-grasps")
+            page.get_by_label("Policy", exact=True).fill("reference")
+            page.screenshot(path=str(ARTIFACTS / "console-new-job.png"), full_page=True)
+            page.get_by_role("button", name="Submit job").click()
+
+            row = page.locator("#jobs-table tbody tr[data-job]")
+            expect(row).to_have_count(1, timeout=10_000)
+            expect(row).to_have_attribute("data-state", "succeeded", timeout=90_000)
+            expect(row).to_contain_text("2/2")
+            page.screenshot(path=str(ARTIFACTS / "console-jobs.png"), full_page=True)
+
+            row.get_by_role("link", name="Open dataset").click()
+            expect(page.locator("#dataset-title")).to_have_text("Dataset console-grasps")
+            expect(page.locator("#episodes-table tbody tr")).to_have_count(2)
+            expect(page.locator("#success-plot svg circle")).to_have_count(2)  # both slots' accepted attempts
+            expect(page.locator("#episode-frames[data-ready=true] canvas")).to_have_count(4, timeout=20_000)
+            page.get_by_role("button", name="Play episode 1").click()
+            expect(page.locator("#episode-video[data-episode='1']")).to_have_count(1, timeout=10_000)
+            assert page.evaluate("document.querySelector('#episode-video').videoWidth") == 64
+            page.screenshot(path=str(ARTIFACTS / "console-dataset.png"), full_page=True)
+
+            phone = browser.new_page(viewport={"width": 390, "height": 844}, is_mobile=True)
+            phone.goto(stack + "/#jobs")
+            phone.get_by_label("API key").fill(KEYS["alpha"])
+            phone.get_by_label("API key").press("Enter")  # the key form submits from the keyboard
+            expect(phone.locator("#jobs-table tbody tr[data-job]")).to_have_count(1)
+            scroll = phone.evaluate("document.documentElement.scrollWidth")
+            assert scroll <= 390, f"the page scrolls sideways on a phone ({scroll} px)"
+            phone.screenshot(path=str(ARTIFACTS / "console-phone.png"), full_page=True)
+        finally:
+            browser.close()
+    assert not foreign, f"the console fetched from elsewhere: {foreign}"
+    assert not page_errors, page_errors
