@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from dexfactory.bc.domains import GENERATION, HELDOUT, VisualDomain
 from dexfactory.bc.evaluation import (
+    BCDriver,
     PrivilegedStateError,
-    _BCDriver,
     evaluate,
     trial_cases,
 )
@@ -119,7 +119,7 @@ BC_ONE = {"policy": {"kind": "bc", "id": "bc-000000000000-00000000"}, "trials_pe
 def test_a_bc_policy_never_sees_the_privileged_state() -> None:
     one = spec(**BC_ONE, objects=spec().objects[:1])
     with pytest.raises(PrivilegedStateError):
-        evaluate(one, None, "alpha", driver=_BCDriver(_Snooping()))
+        evaluate(one, None, "alpha", driver=BCDriver(_Snooping()))
 
 
 def test_a_bc_policy_sees_its_camera_at_its_image_size_and_runs() -> None:
@@ -130,7 +130,7 @@ def test_a_bc_policy_sees_its_camera_at_its_image_size_and_runs() -> None:
     dims = _dims()
     recording = _Recording(dims["action"])
     one = spec(**BC_ONE, objects=spec().objects[:1])
-    results = evaluate(one, None, "alpha", driver=_BCDriver(recording))
+    results = evaluate(one, None, "alpha", driver=BCDriver(recording))
     assert recording.resets == 1 and len(recording.seen) == round(one.horizon_s * 10)
     assert set(recording.seen) == {(("left",), (64, 64, 3))}
     assert results.objects[0].successes == 0  # fingers at zero, never closing: nothing lifts
@@ -144,7 +144,7 @@ def test_a_bc_policy_sees_its_camera_at_its_image_size_and_runs() -> None:
         ACTION: {"mean": [0.0] * dims["action"], "std": [1e-3] * dims["action"]},
     }
     policy = BCPolicy(net=build_net(bc_spec, dims), spec=bc_spec, normalization=Normalization(stats))
-    assert evaluate(one, None, "alpha", driver=_BCDriver(policy)).objects[0].trials == 1
+    assert evaluate(one, None, "alpha", driver=BCDriver(policy)).objects[0].trials == 1
 
 
 def test_the_heldout_domain_lies_outside_the_generation_randomization() -> None:

@@ -53,6 +53,7 @@ from dexfactory.sim.scene import OBJECT_MATERIALS, SceneCache
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.sim.success_filter import SuccessVerdict, success_filter
 from dexfactory.skill.grasp_skill import GraspSkill
+from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.params import ResidualBounds, SkillParams
 from dexfactory.skill.reference_trajectory import HandPose
 from dexfactory.skill.timing import SkillTiming
@@ -167,22 +168,26 @@ def _noisy(frame: Image8, std: float, rng: np.random.Generator) -> Image8:
 
 
 # ---------------------------------------------------------------------------------------------- policies
-class _Driver:
-    """Maps an observation to the pose to command, for one policy kind; ``reset`` before each trial."""
+class Driver:
+    """Maps an observation to the pose to command, for one policy kind; ``reset`` before each trial and
+    ``finish`` with its verdict after it."""
 
     camera = STRIP_CAMERA
     image_size = STRIP_SIZE
     renders_each_step = False
     bounds = ResidualBounds()
 
-    def reset(self, task: GraspTask, obj: EvaluatedObject) -> None:
+    def reset(self, task: GraspTask, obj: EvaluatedObject, case: TrialCase) -> None:
         self.task, self.obj = task, obj
 
     def __call__(self, observation: GraspObservation) -> HandPose:
         return self.task.command()
 
+    def finish(self, verdict: SuccessVerdict) -> None:
+        """The trial ended with this verdict (a recording driver keeps the episode)."""
 
-class _ResidualDriver(_Driver):
+
+class ResidualDriver(Driver):
     def __init__(self, skill: GraspSkill) -> None:
         self.skill, self.bounds = skill, skill.bounds
 
@@ -191,7 +196,7 @@ class _ResidualDriver(_Driver):
         return self.task.command(self.skill.residual(privileged))
 
 
-class _BCDriver(_Driver):
+class BCDriver(Driver):
     renders_each_step = True
 
     def __init__(self, policy: BCPolicyLike) -> None:
@@ -201,8 +206,8 @@ class _BCDriver(_Driver):
         recorded = (getattr(policy, "data_signature", None) or {}).get("image_size")
         self.image_size = int(recorded[0]) if recorded else policy.spec.inputs.image_size
 
-    def reset(self, task: GraspTask, obj: EvaluatedObject) -> None:
-        super().reset(task, obj)
+    def reset(self, task: GraspTask, obj: EvaluatedObject, case: TrialCase) -> None:
+        super().reset(task, obj, case)
         self.policy.reset()
 
     def __call__(self, observation: GraspObservation) -> HandPose:
@@ -210,20 +215,26 @@ class _BCDriver(_Driver):
         return self.task.observable_command(np.asarray(action), observation)
 
 
-def load_driver(spec: EvaluationSpec, store: ObjectStore | None, tenant: str) -> _Driver:
+def residual_skill(store: ObjectStore | None, policy_id: str, hand: HandVariant) -> GraspSkill:
+    """The grasp skill of a residual policy (its checkpoint and bounds), once it serves ``hand`` and the
+    skill timing; ``PolicyNotFoundError`` otherwise."""
+    policy = load_policy(store, policy_id)
+    training = getattr(policy, "training", None)
+    if training is not None:
+        problem = training_mismatch(training, hand, SkillTiming())
+        if problem:
+            raise PolicyNotFoundError(f"policy {policy_id!r} cannot be evaluated here: {problem}")
+    return GraspSkill(policy, bounds=training.bounds if training is not None else None)
+
+
+def load_driver(spec: EvaluationSpec, store: ObjectStore | None, tenant: str) -> Driver:
     """The driver of the spec's policy: the reference skill, a residual checkpoint, or a BC run's policy."""
     ref = spec.policy
     if ref.kind == "reference":
-        return _Driver()
+        return Driver()
     assert ref.id is not None
     if ref.kind == "residual":
-        policy = load_policy(store, ref.id)
-        training = getattr(policy, "training", None)
-        if training is not None:
-            problem = training_mismatch(training, spec.hand, SkillTiming())
-            if problem:
-                raise PolicyNotFoundError(f"policy {ref.id!r} cannot be evaluated here: {problem}")
-        return _ResidualDriver(GraspSkill(policy, bounds=training.bounds if training is not None else None))
+        return ResidualDriver(residual_skill(store, ref.id, spec.hand))
     from dexfactory.bc.policy import load_bc_policy  # torch: only for BC
 
     assert store is not None, "a BC policy lives in the store"
@@ -231,7 +242,7 @@ def load_driver(spec: EvaluationSpec, store: ObjectStore | None, tenant: str) ->
     problem = bc_mismatch(bc.data_signature, spec.hand)
     if problem:
         raise PolicyNotFoundError(f"BC run {ref.id!r} cannot be evaluated here: {problem}")
-    return _BCDriver(bc)
+    return BCDriver(bc)
 
 
 # ---------------------------------------------------------------------------------------------- evaluate
@@ -242,7 +253,7 @@ def evaluate(
     *,
     evaluation_id: str | None = None,
     progress: ProgressCallback | None = None,
-    driver: _Driver | None = None,
+    driver: Driver | None = None,
 ) -> EvaluationResults:
     """Run every object's trials with the spec's policy and count the success filter's verdicts.
 
@@ -265,7 +276,9 @@ def evaluate(
     try:
         for obj in spec.objects:
             config = SimConfig(
-                scene=SceneConfig(hand=spec.hand, object_density_kg_m3=obj.density_kg_m3),
+                scene=SceneConfig(
+                    hand=spec.hand, object_density_kg_m3=obj.density_kg_m3, object_friction=obj.friction
+                ),
                 render=RenderConfig(
                     enabled=driver.renders_each_step, width=size, height=size, cameras=(driver.camera,),
                     shadows=domain.shadows,
@@ -309,7 +322,7 @@ def evaluate(
 
 def _trial(
     task: GraspTask,
-    driver: _Driver,
+    driver: Driver,
     obj: EvaluatedObject,
     domain: VisualDomain,
     case: TrialCase,
@@ -321,7 +334,7 @@ def _trial(
     task.reset(obj.shape.params(), case.skill, case.episode_seed)
     apply_domain(sim, domain, obj)
     noise = np.random.default_rng(case.noise_seed)
-    driver.reset(task, obj)
+    driver.reset(task, obj, case)
 
     def snapshot() -> Image8:
         assert sim.scene is not None and sim.data is not None
@@ -335,7 +348,9 @@ def _trial(
             frames = {cam: _noisy(f, domain.image_noise_std, noise) for cam, f in observation.frames.items()}
             observation = replace(observation, frames=frames)
         task.step(driver(observation))
-    return _verdict(task), first, snapshot()
+    verdict = _verdict(task)
+    driver.finish(verdict)
+    return verdict, first, snapshot()
 
 
 def _verdict(task: GraspTask) -> SuccessVerdict:

@@ -27,7 +27,9 @@ REFERENCE_DURATION_S = sum(getattr(SkillTiming(), f) for f in ("approach_s", "cl
 
 PolicyKind = Literal["bc", "residual", "reference"]
 Group = Literal["ID", "OOD"]
-EvaluationStatus = Literal["queued", "running", "succeeded", "failed"]
+EvaluationStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+#: States of an evaluation that is still to end: it counts against the tenant's limit and can be cancelled.
+ACTIVE_EVALUATION: frozenset[EvaluationStatus] = frozenset({"queued", "running"})
 
 
 class _Spec(BaseModel):
@@ -72,14 +74,15 @@ class Shape(_Spec):
 
 
 class EvaluatedObject(_Spec):
-    """One object of the evaluation: its shape, colour and density, and whether it is in the training
-    distribution (ID) or out of it (OOD)."""
+    """One object of the evaluation: its shape, colour, density (kg/m³) and sliding friction coefficient,
+    and whether it is in the training distribution (ID) or out of it (OOD)."""
 
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
     group: Group
     shape: Shape
     rgb: tuple[float, float, float]
     density_kg_m3: float = Field(150.0, gt=0.0, le=5000.0)
+    friction: float = Field(1.0, gt=0.0, le=3.0, description="object sliding friction (generation: 1.0)")
 
     @field_validator("rgb")
     @classmethod
