@@ -168,7 +168,7 @@ WAITS = {
         "evaluation",
         lambda r: r.status,
         "succeeded",
-        frozenset({"succeeded", "failed"}),
+        frozenset({"succeeded", "failed", "cancelled"}),
         lambda r: r.error or "",
         _evaluation_progress,
     ),

@@ -35,7 +35,6 @@ MANIFEST = "manifest.json"
 #: A listing whose URLs expire sooner than this is renewed before the next file starts.
 EXPIRY_MARGIN_S = 30.0
 MAX_REFRESHES = 5
-CHUNK = 1 << 20
 
 
 def _umask() -> int:
@@ -253,7 +252,7 @@ class Downloader:
             flags = os.O_WRONLY | os.O_CREAT | (os.O_APPEND if append else os.O_TRUNC)
             fd = os.open(part, flags, 0o666)  # the umask applies, as for any new file
             with os.fdopen(fd, "wb") as out:
-                for chunk in response.iter_bytes(CHUNK):
+                for chunk in response.iter_bytes():  # as received: a dropped connection keeps what came
                     out.write(chunk)
                     self._advance(len(chunk))
         return append

@@ -466,7 +466,7 @@ class Evaluation(ApiModel):
     evaluation_id: str
     progress: EvaluationProgress
     spec: EvaluationSpec
-    status: Literal["queued", "running", "succeeded", "failed"]
+    status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
     error: str | None = None
     finished_at: datetime | None = None
     results: EvaluationResults | None = None
