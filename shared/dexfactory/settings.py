@@ -50,6 +50,9 @@ class Settings(BaseSettings):
     max_bc_runs_per_tenant: int = Field(
         2, ge=1, description="POST /bc-runs answers 429 while a tenant has this many BC runs queued or running"
     )
+    max_evaluations_per_tenant: int = Field(
+        4, ge=1, description="POST /evaluations answers 429 while a tenant has this many evaluations queued or running"
+    )
     max_evaluation_trials: int = Field(
         2_000, ge=1, description="POST /evaluations refuses more trials in all (objects × trials_per_object)"
     )

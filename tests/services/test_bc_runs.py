@@ -195,7 +195,7 @@ def test_past_the_tenants_limit_post_is_429_with_retry_after(
     first, _ = create(client), create(client)  # the limit is 2
     busy = client.post("/bc-runs", json=body(), headers=auth())
     assert busy.status_code == 429 and busy.headers["Retry-After"] == str(settings.busy_retry_after_s)
-    assert "2 of your BC runs are queued or running (limit 2)" in busy.json()["detail"]
+    assert "2 of your BC runs are queued or running (limit 2, max_bc_runs_per_tenant)" in busy.json()["detail"]
     assert len(list(s3_store.list(layout.tenant_prefix("alpha", "bc-runs")))) == 2
     create(client, "beta")  # beta has room
     client.post(f"/bc-runs/{first['run_id']}/cancel", headers=auth())  # an ended run frees its place

@@ -65,6 +65,11 @@ def bc_cancel_key(run_id: str) -> str:
     return f"dexfactory:bc-run:{run_id}:cancelled"
 
 
+def evaluation_cancel_key(evaluation_id: str) -> str:
+    """The flag an evaluation's worker looks for between trials: set, it stops the evaluation as ``cancelled``."""
+    return f"dexfactory:evaluation:{evaluation_id}:cancelled"
+
+
 class JobQueue:
     """Puts jobs and policies on the queues and takes them off again."""
 
@@ -197,15 +202,32 @@ class JobQueue:
     def cancel_bc(self, run_id: str) -> bool:
         """Set the run's cancel flag (a running trainer stops at its next look) and take its RQ job off the
         queue if it has not started. Returns whether it was taken off (it will never start)."""
-        self.redis.set(bc_cancel_key(run_id), b"1", ex=self.settings.progress_ttl_s)
+        return self._cancel_task(bc_cancel_key(run_id), bc_task_id(run_id))
+
+    def cancel_evaluation(self, evaluation_id: str) -> bool:
+        """Set the evaluation's cancel flag (a running one stops after its current trial) and take its RQ job
+        off the queue if it has not started. Returns whether it was taken off (it will never start)."""
+        return self._cancel_task(evaluation_cancel_key(evaluation_id), evaluation_task_id(evaluation_id))
+
+    def _cancel_task(self, flag: str, task_id: str) -> bool:
+        self.redis.set(flag, b"1", ex=self.settings.progress_ttl_s)
         try:
-            job = Job.fetch(bc_task_id(run_id), connection=self.redis)
+            job = Job.fetch(task_id, connection=self.redis)
             if job.get_status(refresh=True) in PENDING:
                 job.cancel()
                 return True
         except NoSuchJobError:  # lost with Redis, or expired: the flag stops it should it come back
             pass
         return False
+
+    def alive(self, task_ids: list[str]) -> list[bool]:
+        """For each RQ job id, whether that job is queued or running (False: ended, or gone with Redis): what
+        tells a record left ``queued`` or ``running`` by a lost worker from one that still holds a place."""
+        if not task_ids:
+            return []
+        live = PENDING | {JobStatus.STARTED}
+        jobs = Job.fetch_many(task_ids, connection=self.redis)
+        return [job is not None and job.get_status(refresh=False) in live for job in jobs]
 
     def depths(self) -> dict[str, int]:
         """Waiting entries per queue (for /metrics)."""

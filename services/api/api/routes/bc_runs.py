@@ -27,14 +27,13 @@ from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import spec_json_digest
 from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.locks import renewed_lock
-from dexfactory.jobs.queue import PENDING, bc_task_id
+from dexfactory.jobs.queue import bc_task_id
 from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.storage.base import StorageError
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 from redis.exceptions import LockError
-from rq.job import Job, JobStatus
 
 from services.api.api.deps import ContextDep, IdempotencyKeyHeader, TenantDep
 from services.api.context import ServiceContext
@@ -95,11 +94,7 @@ def _active_runs(ctx: ServiceContext, tenant: str) -> int:
         record = _owned(ctx, tenant, key.rsplit("/", 1)[-1])
         if record is not None and record.status in ACTIVE:
             candidates.append(record.run_id)
-    if not candidates:
-        return 0
-    jobs = Job.fetch_many([bc_task_id(r) for r in candidates], connection=ctx.redis)
-    alive = PENDING | {JobStatus.STARTED}
-    return sum(1 for job in jobs if job is not None and job.get_status(refresh=False) in alive)
+    return sum(ctx.queue.alive([bc_task_id(r) for r in candidates]))
 
 
 def _make(ctx: ServiceContext, tenant: str, run_id: str, spec: BCRunSpec) -> BCRunRecord:
@@ -114,8 +109,8 @@ def _make(ctx: ServiceContext, tenant: str, run_id: str, spec: BCRunSpec) -> BCR
         if active >= s.max_bc_runs_per_tenant:
             raise HTTPException(
                 status.HTTP_429_TOO_MANY_REQUESTS,
-                f"{active} of your BC runs are queued or running (limit {s.max_bc_runs_per_tenant}): retry once "
-                "one has ended, or cancel one",
+                f"{active} of your BC runs are queued or running (limit {s.max_bc_runs_per_tenant}, "
+                "max_bc_runs_per_tenant): retry once one has ended, or cancel one",
                 headers={"Retry-After": str(s.busy_retry_after_s)},
             )
         record = BCRunRecord(run_id=run_id, tenant=tenant, status="queued", spec=spec, created_at=now())
@@ -225,8 +220,7 @@ def cancel_bc_run(run_id: BCRunIdPath, tenant: TenantDep, ctx: ContextDep) -> BC
         raise HTTPException(status.HTTP_409_CONFLICT, f"BC run {run_id} has already ended ({record.status})")
     ctx.queue.cancel_bc(run_id)  # the flag first: whatever the record says next, the trainer stops
     latest = _owned(ctx, tenant, run_id) or record
-    trainer = Job.fetch_many([bc_task_id(run_id)], connection=ctx.redis)[0]
-    gone = trainer is None or trainer.get_status(refresh=False) not in PENDING | {JobStatus.STARTED}
-    if latest.status == "queued" or (latest.status == "running" and gone):
+    (alive,) = ctx.queue.alive([bc_task_id(run_id)])
+    if latest.status == "queued" or (latest.status == "running" and not alive):
         latest = update_bc_run(ctx.store, run_id, status="cancelled", finished_at=now())
     return _view(latest)

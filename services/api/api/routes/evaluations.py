@@ -4,6 +4,12 @@ The API checks what only the server can (the policy exists, is the tenant's or t
 finished training; the cost, objects × trials, is within ``max_evaluation_trials``), writes the ``queued``
 record (``EvaluationRecord``, with the tenant) and the tenant's marker, and enqueues the evaluation on ``bc``.
 The bc worker (``services.bc_trainer.evaluation_task.run_evaluation``) updates the record as it runs.
+
+A tenant has at most ``max_evaluations_per_tenant`` evaluations queued or running (429 with ``Retry-After``
+past it; counted under a per-tenant Redis lock, so two POSTs cannot both take the last place). ``POST
+/evaluations/{id}/cancel`` sets the cancel flag (``dexfactory.jobs.queue.evaluation_cancel_key``; a running
+evaluation stops after its current trial and the worker writes ``cancelled``), takes a queued one off the
+queue and writes it ``cancelled``; an ended one is a 409.
 """
 
 from __future__ import annotations
@@ -12,22 +18,28 @@ import logging
 from typing import Annotated
 
 from dexfactory.bc.evaluation_record import (
+    ACTIVE_EVALUATION,
     EVALUATION_ID,
     EvaluationProgress,
     EvaluationRecord,
     EvaluationSpec,
     bc_mismatch,
     read_evaluation,
+    update_evaluation,
     write_evaluation,
 )
 from dexfactory.bc.record import bc_run_evaluations_prefix, read_bc_run
 from dexfactory.datasets import layout
 from dexfactory.jobs.lifecycle import JobRejectedError
+from dexfactory.jobs.locks import renewed_lock
+from dexfactory.jobs.queue import evaluation_task_id
 from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.rl.policy_record import read_policy_record
 from dexfactory.skill.timing import SkillTiming
+from dexfactory.storage.base import StorageError
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 from pydantic import ValidationError
+from redis.exceptions import LockError
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.context import ServiceContext
@@ -37,6 +49,9 @@ from services.api.pagination import page
 log = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/evaluations", tags=["evaluations"], responses={401: {"model": ErrorMessage}})
+
+#: Seconds the per-tenant creation lock lives (renewed while held) and how long a POST waits for it.
+CREATE_LOCK_S = 30
 
 EvaluationIdPath = Annotated[
     str, Path(pattern=EVALUATION_ID, description="an evaluation id, as POST /evaluations returned it")
@@ -79,12 +94,66 @@ def _policy_problem(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> s
     return f"policy {ref.id!r} cannot be evaluated here: {problem}" if problem else None
 
 
+def _active_evaluations(ctx: ServiceContext, tenant: str) -> int:
+    """The tenant's evaluations that are queued or running: by their records, less those whose RQ job has
+    ended or is gone without ending the record (a lost worker must not hold a place forever)."""
+    candidates = []
+    for key in ctx.store.list(layout.tenant_prefix(tenant, "evaluations")):
+        record = _owned(ctx, tenant, key.rsplit("/", 1)[-1])
+        if record is not None and record.status in ACTIVE_EVALUATION:
+            candidates.append(evaluation_task_id(record.evaluation_id))
+    return sum(ctx.queue.alive(candidates))
+
+
+def _make(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> EvaluationRecord:
+    """Count, write the record and the markers, enqueue: under the tenant's creation lock, so two POSTs
+    cannot both take the last place."""
+    s = ctx.settings
+    lock = f"dexfactory:lock:evaluations:{tenant}"
+    with renewed_lock(ctx.redis, lock, CREATE_LOCK_S, wait_s=CREATE_LOCK_S) as held:
+        if not held:
+            raise LockError(f"tenant {tenant}: another POST /evaluations held the lock for {CREATE_LOCK_S} s")
+        active = _active_evaluations(ctx, tenant)
+        if active >= s.max_evaluations_per_tenant:
+            raise HTTPException(
+                status.HTTP_429_TOO_MANY_REQUESTS,
+                f"{active} of your evaluations are queued or running (limit {s.max_evaluations_per_tenant}, "
+                "max_evaluations_per_tenant): retry once one has ended, or cancel one",
+                headers={"Retry-After": str(s.busy_retry_after_s)},
+            )
+        evaluation_id = new_resource_id("eval")
+        record = EvaluationRecord(
+            evaluation_id=evaluation_id, tenant=tenant, spec=spec, status="queued", created_at=now(),
+            progress=EvaluationProgress(trials_total=spec.total_trials),
+        )  # fmt: skip
+        write_evaluation(ctx.store, record)
+        try:
+            ctx.store.put_json(
+                layout.tenant_marker_key(tenant, "evaluations", evaluation_id), {"evaluation_id": evaluation_id}
+            )
+            if spec.policy.kind == "bc":
+                ctx.store.put_json(bc_run_evaluations_prefix(spec.policy.id or "") + evaluation_id, {})
+            ctx.queue.submit_evaluation(evaluation_id)
+        except BaseException as exc:  # no evaluation without its marker and queue entry: end it, then answer 503
+            try:
+                update_evaluation(
+                    ctx.store, evaluation_id, status="failed", finished_at=now(), error=f"not queued: {exc}"
+                )
+            except (StorageError, ValidationError):
+                log.warning("evaluation %s: could not end the record of one never queued", evaluation_id, exc_info=True)
+            raise
+    return record
+
+
 @router.post(
     "",
     operation_id="create_evaluation",
     status_code=status.HTTP_202_ACCEPTED,
     summary="Evaluate a policy in closed loop",
-    responses=UNREADABLE_BODY,
+    responses={
+        **UNREADABLE_BODY,
+        429: {"model": ErrorMessage, "description": "too many of your evaluations are queued or running"},
+    },
 )
 def create_evaluation(spec: EvaluationSpec, tenant: TenantDep, ctx: ContextDep, response: Response) -> Evaluation:
     """Queue the evaluation; ``Location`` is its URL: poll it for progress and, once it has succeeded, the
@@ -100,17 +169,8 @@ def create_evaluation(spec: EvaluationSpec, tenant: TenantDep, ctx: ContextDep, 
     problem = _policy_problem(ctx, tenant, spec)
     if problem:
         raise JobRejectedError(("policy", "id"), problem, spec.policy.id)
-    evaluation_id = new_resource_id("eval")
-    record = EvaluationRecord(
-        evaluation_id=evaluation_id, tenant=tenant, spec=spec, status="queued", created_at=now(),
-        progress=EvaluationProgress(trials_total=spec.total_trials),
-    )  # fmt: skip
-    write_evaluation(ctx.store, record)
-    ctx.store.put_json(layout.tenant_marker_key(tenant, "evaluations", evaluation_id), {"evaluation_id": evaluation_id})
-    if spec.policy.kind == "bc":
-        ctx.store.put_json(bc_run_evaluations_prefix(spec.policy.id or "") + evaluation_id, {})
-    ctx.queue.submit_evaluation(evaluation_id)
-    response.headers["Location"] = f"/evaluations/{evaluation_id}"
+    record = _make(ctx, tenant, spec)
+    response.headers["Location"] = f"/evaluations/{record.evaluation_id}"
     return _view(record)
 
 
@@ -143,3 +203,32 @@ def get_evaluation(evaluation_id: EvaluationIdPath, tenant: TenantDep, ctx: Cont
     if record is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no evaluation {evaluation_id!r}")
     return _view(record)
+
+
+@router.post(
+    "/{evaluation_id}/cancel",
+    operation_id="cancel_evaluation",
+    summary="Cancel an evaluation",
+    responses={
+        404: {"model": ErrorMessage},
+        409: {"model": ErrorMessage, "description": "the evaluation has already ended"},
+    },
+)
+def cancel_evaluation(evaluation_id: EvaluationIdPath, tenant: TenantDep, ctx: ContextDep) -> Evaluation:
+    """A queued evaluation is taken off the queue and ends ``cancelled`` at once; a running one stops after
+    its current trial, when the worker writes ``cancelled`` with the trials done (one whose worker is gone
+    ends ``cancelled`` at once too). An ended evaluation is a 409."""
+    record = _owned(ctx, tenant, evaluation_id)
+    if record is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no evaluation {evaluation_id!r}")
+    if record.status not in ACTIVE_EVALUATION:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            f"evaluation {evaluation_id} has already ended ({record.status}): nothing to cancel",
+        )
+    ctx.queue.cancel_evaluation(evaluation_id)  # the flag first: whatever the record says next, the worker stops
+    latest = _owned(ctx, tenant, evaluation_id) or record
+    (alive,) = ctx.queue.alive([evaluation_task_id(evaluation_id)])
+    if latest.status == "queued" or (latest.status == "running" and not alive):
+        latest = update_evaluation(ctx.store, evaluation_id, status="cancelled", finished_at=now())
+    return _view(latest)
