@@ -39,7 +39,8 @@ def write_files(folder: str) -> None:
     server = ThreadingHTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     url = f"http://127.0.0.1:{server.server_port}/datasets/d/data.parquet"
-    listing = {"files": [{"path": "data.parquet", "size": len(PAYLOAD), "url": url,
+    listing = {"dataset_id": "d", "expires_at": "2030-01-01T00:00:00Z",
+               "files": [{"path": "data.parquet", "size": len(PAYLOAD), "url": url,
                           "sha256": hashlib.sha256(PAYLOAD).hexdigest()}]}  # fmt: skip
     api = httpx.Client(
         base_url="http://api", transport=httpx.MockTransport(lambda _: httpx.Response(200, json=listing))
