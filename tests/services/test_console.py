@@ -8,8 +8,9 @@ a screenshot under ``$DEXFACTORY_TEST_ARTIFACTS`` (default ``tests/artifacts/``)
 import importlib.util
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlparse
 
 import pytest
@@ -26,6 +27,9 @@ from services.local_stack import (
     worker_command,
 )
 from tests.services.conftest import KEYS, auth
+
+if TYPE_CHECKING:
+    from playwright.sync_api import Route
 
 CHROMIUM = Path(os.environ.get("DEXFACTORY_CHROMIUM", "/usr/bin/chromium"))
 ARTIFACTS = Path(os.environ.get("DEXFACTORY_TEST_ARTIFACTS", Path(__file__).resolve().parents[1] / "artifacts"))
@@ -97,6 +101,43 @@ def _browser_missing() -> str | None:
     return None
 
 
+def _canned() -> dict[str, dict[str, Any]]:
+    curve = [{"timesteps": t, "residual_success": r, "reference_success": 0.78} for t, r in ((0, 0.7), (2048, 0.8))]
+    policy = {
+        "policy_id": "pol-0123456789ab-01234567", "status": "succeeded", "spec": {"total_timesteps": 2048},
+        "created_at": "2026-12-18T10:00:00Z", "timesteps_done": 2048, "learning_curve": curve,
+        "evaluations": [{"timesteps": 2048, "residual": {"successes": 32, "n": 40, "success_rate": 0.8},
+                         "reference": {"successes": 31, "n": 40, "success_rate": 0.775}}],
+    }  # fmt: skip
+    bc_run = {
+        "run_id": "bc-0123456789ab-01234567", "status": "running", "progress": 0.5, "epochs_done": 2,
+        "samples_seen": 512, "spec": {"datasets": [{"id": "console-grasps", "weight": 1}]}, "evaluations": [],
+        "curves": [{"epoch": 1, "train_loss": 0.9, "val_loss": 1.0}, {"epoch": 2, "train_loss": 0.5, "val_loss": 0.7}],
+    }  # fmt: skip
+    evaluation = {
+        "evaluation_id": "eval-0123456789ab-01234567", "status": "succeeded",
+        "spec": {"policy": {"kind": "bc", "id": bc_run["run_id"]}, "domain": "heldout"},
+        "progress": {"trials_done": 20, "trials_total": 20},
+        "results": {
+            "objects": [{"name": "orange_box", "group": "ID", "successes": 15, "trials": 20, "table": "15/20",
+                         "reasons": {"slipped": 5}}],
+            "groups": {"ID": {"successes": 15, "trials": 20, "table": "15/20"}}, "domain": {},
+        },
+    }  # fmt: skip
+    return {
+        "policies": {"items": [policy], "next_cursor": None},
+        "bc-runs": {"items": [bc_run], "next_cursor": None},
+        "evaluations": {"items": [evaluation], "next_cursor": None},
+    }
+
+
+CANNED = _canned()
+
+
+def _answer(body: dict[str, Any]) -> "Callable[[Route], None]":
+    return lambda route: route.fulfill(json=body)
+
+
 @pytest.fixture
 def stack(settings: Settings, tmp_path: Path) -> Iterator[str]:
     """The API and one sim worker as processes over the real Redis and S3; the API's URL."""
@@ -140,6 +181,10 @@ def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
             expect(page.locator("#preview-state")).to_contain_text("Six draws", timeout=10_000)
             assert page.evaluate("document.querySelector('#preview-image').naturalWidth") > 0
 
+            page.get_by_label("Image width (px, even)").fill("63")  # H.264 needs even sizes: the server says so
+            page.get_by_role("button", name="Submit job").click()
+            expect(page.locator("#job-form-errors li")).to_contain_text("must be even")
+
             page.get_by_label("Trajectories (accepted demonstrations)").fill("2")
             page.get_by_label("Shard size").fill("2")
             page.get_by_label("Image width (px, even)").fill("64")
@@ -164,6 +209,21 @@ def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
             expect(page.locator("#episode-video[data-episode='1']")).to_have_count(1, timeout=10_000)
             assert page.evaluate("document.querySelector('#episode-video').videoWidth") == 64
             page.screenshot(path=str(ARTIFACTS / "console-dataset.png"), full_page=True)
+
+            # Policies, BC runs and evaluations: their records as the API answers them, canned (training
+            # one takes minutes), drawn as curves and tables.
+            for resource, items in CANNED.items():
+                page.route(f"{stack}/{resource}?limit=50", _answer(items))
+            page.get_by_role("link", name="Policies").click()
+            expect(page.locator("#policies-title")).to_be_focused()
+            expect(page.locator("#policies-list svg polyline")).to_have_count(2)
+            expect(page.locator("#policies-list table")).to_contain_text("31/40 (77.5%)")
+            page.get_by_role("link", name="BC runs").click()
+            expect(page.locator("#bc-runs-list svg polyline")).to_have_count(2)
+            page.get_by_role("link", name="Evaluations").click()
+            expect(page.locator("#evaluations-list table").first).to_contain_text("75.0%")
+            expect(page.locator("#evaluations-list")).to_contain_text("slipped ×5")
+            page.screenshot(path=str(ARTIFACTS / "console-evaluations.png"), full_page=True)
 
             phone = browser.new_page(viewport={"width": 390, "height": 844}, is_mobile=True)
             phone.goto(stack + "/#jobs")

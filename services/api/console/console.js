@@ -473,26 +473,29 @@ function successPlot(attempts) {
 // ------------------------------------------------------------------------------ curves and tables
 const COLOURS = ["#1f5fbf", "#b42318", "#1b7a3a", "#8a5a00", "#6b3fa0", "#0f7c86"];
 
-/** Lines of every numeric field of ``points`` against its step field (or the point's index). */
-function curvePlot(points, title) {
+/** Lines of ``keys`` of ``points`` against ``xKey`` (one y axis: give keys of one scale). */
+function curvePlot(points, xKey, wanted, title) {
   if (!points || !points.length) return h("p", { class: "muted" }, "No curve yet.");
-  const xKey = ["timesteps", "timestep", "step", "epoch"].find((k) => typeof points[0][k] === "number");
-  const keys = Object.keys(points[0]).filter((k) => k !== xKey && points.some((p) => typeof p[k] === "number"));
-  const xs = points.map((p, i) => (xKey ? p[xKey] : i));
+  const keys = wanted.filter((k) => points.some((p) => typeof p[k] === "number"));
+  if (!keys.length) return h("p", { class: "muted" }, "No curve yet.");
+  const xs = points.map((p, i) => (typeof p[xKey] === "number" ? p[xKey] : i));
   const W = 480, H = 220, L = 48, B = 30, R = 10, T = 10;
   const ys = keys.flatMap((k) => points.map((p) => p[k]).filter((v) => typeof v === "number" && Number.isFinite(v)));
   const [x0, x1] = [Math.min(...xs), Math.max(...xs)];
   let [y0, y1] = [Math.min(...ys), Math.max(...ys)];
   if (y0 === y1) { y0 -= 1; y1 += 1; }
   const fx = (v) => L + ((v - x0) / (x1 - x0 || 1)) * (W - L - R), fy = (v) => H - B - ((v - y0) / (y1 - y0)) * (H - B - T);
-  const svg = s("svg", { class: "plot", viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": `${title}: ${keys.join(", ")} against ${xKey || "index"}` });
+  const svg = s("svg", { class: "plot", viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": `${title}: ${keys.join(", ")} against ${xKey}` });
   svg.append(s("line", { x1: L, y1: H - B, x2: W - R, y2: H - B, stroke: "#888" }), s("line", { x1: L, y1: T, x2: L, y2: H - B, stroke: "#888" }),
     s("text", { x: L - 4, y: fy(y1) + 4, "text-anchor": "end" }, num(y1, 3)), s("text", { x: L - 4, y: fy(y0), "text-anchor": "end" }, num(y0, 3)),
     s("text", { x: L, y: H - B + 14 }, num(x0, 0)), s("text", { x: W - R, y: H - B + 14, "text-anchor": "end" }, num(x1, 0)),
-    s("text", { x: (L + W) / 2, y: H - 2, "text-anchor": "middle" }, xKey || "index"));
+    s("text", { x: (L + W) / 2, y: H - 2, "text-anchor": "middle" }, xKey));
   keys.forEach((k, i) => {
     const d = points.map((p, j) => (typeof p[k] === "number" ? `${fx(xs[j])},${fy(p[k])}` : null)).filter(Boolean).join(" ");
     svg.append(s("polyline", { points: d, fill: "none", stroke: COLOURS[i % COLOURS.length], "stroke-width": 1.8 }));
+    points.forEach((p, j) => {
+      if (typeof p[k] === "number") svg.append(s("circle", { cx: fx(xs[j]), cy: fy(p[k]), r: 2.2, fill: COLOURS[i % COLOURS.length] }));
+    });
   });
   return h("div", {}, svg, h("div", { class: "legend" }, ...keys.map((k, i) => h("span", { style: `--c:${COLOURS[i % COLOURS.length]}` }, k))));
 }
@@ -517,11 +520,16 @@ async function listInto(root, path, render, empty) {
 
 const policyCard = (p) => h("article", { class: "card" }, h("h3", {}, p.policy_id),
   h("dl", { class: "stats" }, h("dt", {}, "status"), h("dd", { class: `state state-${p.status}` }, p.status),
-    h("dt", {}, "timesteps"), h("dd", {}, `${p.timesteps_done} / ${p.spec.timesteps ?? "–"}`),
+    h("dt", {}, "timesteps"), h("dd", {}, `${p.timesteps_done} / ${p.spec.total_timesteps ?? "–"}`),
     h("dt", {}, "hand"), h("dd", {}, p.spec.scene?.hand ?? "–"), h("dt", {}, "created"), h("dd", {}, when(p.created_at))),
   p.error ? h("p", { class: "errors" }, p.error) : null,
-  h("h4", {}, "Learning curve"), curvePlot(p.learning_curve, "learning curve"),
-  h("h4", {}, "Evaluations"), recordTable(p.evaluations, "evaluations") || h("p", { class: "muted" }, "None yet."));
+  h("h4", {}, "Held-out success"), curvePlot(p.learning_curve, "timesteps", ["residual_success", "reference_success"], "held-out success"),
+  h("h4", {}, "Evaluations"),
+  recordTable((p.evaluations || []).map((e) => ({
+    timesteps: e.timesteps,
+    residual: e.residual ? `${e.residual.successes}/${e.residual.n} (${pct(e.residual.success_rate)})` : "–",
+    reference: e.reference ? `${e.reference.successes}/${e.reference.n} (${pct(e.reference.success_rate)})` : "–",
+  })), "evaluations during training") || h("p", { class: "muted" }, "None yet."));
 
 const bcCard = (r) => h("article", { class: "card" }, h("h3", {}, r.run_id),
   h("dl", { class: "stats" }, h("dt", {}, "status"), h("dd", { class: `state state-${r.status}` }, r.status),
@@ -530,7 +538,7 @@ const bcCard = (r) => h("article", { class: "card" }, h("h3", {}, r.run_id),
     h("dt", {}, "datasets"), h("dd", {}, (r.spec.datasets || []).map((d) => `${d.id} ×${d.weight}`).join(", ")),
     h("dt", {}, "evaluations"), h("dd", {}, (r.evaluations || []).join(", ") || "–")),
   r.error ? h("p", { class: "errors" }, r.error) : null,
-  h("h4", {}, "Loss curves"), curvePlot(r.curves, "loss curves"));
+  h("h4", {}, "Loss curves"), curvePlot(r.curves, "epoch", ["train_loss", "val_loss"], "loss curves"));
 
 function evaluationCard(e) {
   const res = e.results;
@@ -552,7 +560,7 @@ function currentView() {
   return VIEWS.includes(v) ? v : "new-job";
 }
 
-function route() {
+function route(event) {
   const view = currentView();
   const arg = decodeURIComponent(location.hash.slice(1).split("/").slice(1).join("/"));
   for (const section of document.querySelectorAll("[data-view]")) section.hidden = section.dataset.view !== view;
@@ -561,6 +569,9 @@ function route() {
     else a.removeAttribute("aria-current");
   }
   if (!key()) notice("Enter your API key above to use the console.");
+  if (event && event.type === "hashchange" && !location.hash.includes("/")) {
+    $(`[data-view="${view}"] h2`).focus(); // keyboard and screen-reader users land on the section they chose
+  }
   if (view === "jobs") refreshJobs();
   if (view === "datasets") refreshDatasets(arg || null);
   if (view === "policies") listInto($("#policies-list"), "/policies?limit=50", policyCard, "No policies yet.");
@@ -601,6 +612,7 @@ async function main() {
   window.addEventListener("hashchange", route);
   route();
   schedulePreview();
+  for (const h2 of document.querySelectorAll("[data-view] h2")) h2.tabIndex = -1;
   document.body.dataset.ready = "true";
 }
 
