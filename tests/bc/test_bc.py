@@ -102,10 +102,10 @@ def test_mixing_weights_set_each_datasets_share_whatever_its_size(store: LocalSt
 def test_chunks_repeat_the_last_action_and_validation_holds_out_whole_episodes() -> None:
     episodes = np.array([0, 0, 0, 1, 1], dtype=np.int64)
     np.testing.assert_array_equal(chunk_targets(episodes, 3), [[0, 1, 2], [1, 2, 2], [2, 2, 2], [3, 4, 4], [4, 4, 4]])
-    train, val = split_episodes(10, 0.2, np.random.default_rng(0))
+    train, val = split_episodes(np.arange(10), 0.2, np.random.default_rng(0))
     assert len(val) == 2 and len(train) == 8 and not set(train) & set(val)
-    assert len(split_episodes(2, 0.1, np.random.default_rng(0))[1]) == 1  # at least one held out ...
-    assert len(split_episodes(1, 0.5, np.random.default_rng(0))[1]) == 0  # ... never all
+    assert len(split_episodes(np.arange(2), 0.1, np.random.default_rng(0))[1]) == 1  # at least one held out ...
+    assert len(split_episodes(np.arange(1), 0.5, np.random.default_rng(0))[1]) == 0  # ... never all
 
 
 def test_init_from_starts_from_the_earlier_weights_and_refuses_another_model(

@@ -212,10 +212,18 @@ def chunk_targets(episode_index: NDArray[np.int64], chunk: int) -> NDArray[np.in
     return targets.astype(np.int64)
 
 
+def episode_indices(dataset: GraspDataset) -> NDArray[np.int64]:
+    """The dataset's episode indices as its frames name them, ascending: 0..n-1 for a generated dataset, any
+    distinct integers for an imported one."""
+    table = dataset.table([EPISODE_INDEX])
+    return np.unique(feature_values(table, dataset.schema[EPISODE_INDEX])[:, 0].astype(np.int64))
+
+
 def load_episodes(
     dataset: GraspDataset, episodes: NDArray[np.int64], inputs: Inputs, normalization: Normalization, chunk: int
 ) -> EpisodeArrays:
-    """Decode and gather the given episodes of ``dataset`` (each video decoded once)."""
+    """Decode and gather the given episodes of ``dataset`` (by their ``episode_index``; each video decoded
+    once)."""
     table = dataset.table([STATE, CONTACTS, ACTION, EPISODE_INDEX])
     ep = feature_values(table, dataset.schema[EPISODE_INDEX])[:, 0].astype(np.int64)
     order = np.argsort(ep, kind="stable")
@@ -230,11 +238,16 @@ def load_episodes(
             raise BCDataError(
                 f"dataset {dataset.manifest['dataset_id']!r} has no camera {inputs.camera!r} (it has {dataset.cameras})"
             )
+        # The reader finds an episode's video by its row in meta/episodes (sorted by episode_index), which is
+        # its episode_index only when the indices are 0..n-1.
+        row_of = {int(e): i for i, e in enumerate(dataset.episodes["episode_index"])}
         size = inputs.image_size
         images = np.empty((len(ep), size, size, 3), dtype=np.uint8)
         at = 0
         for e, n in zip(*np.unique(ep, return_counts=True), strict=True):
-            frames = resize_frames(dataset.episode_frames(int(e), inputs.camera), size)
+            if int(e) not in row_of:
+                raise BCDataError(f"episode {e}: frames in the data files but no row in meta/episodes")
+            frames = resize_frames(dataset.episode_frames(row_of[int(e)], inputs.camera), size)
             if len(frames) != n:
                 raise BCDataError(f"episode {e}: {len(frames)} video frames for {n} data rows")
             images[at : at + n] = frames
@@ -248,11 +261,16 @@ def load_episodes(
     )
 
 
-def split_episodes(n_episodes: int, fraction: float, rng: np.random.Generator) -> tuple[NDArray[np.int64], ...]:
-    """(train, validation) episode indices: ``round(fraction × n)`` episodes held out (at least one when the
-    fraction is positive and there are two or more episodes; never all)."""
+def split_episodes(
+    episodes: NDArray[np.int64], fraction: float, rng: np.random.Generator
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(train, validation) subsets of the episode indices ``episodes`` (whatever they are: an imported
+    dataset's need not be 0..n-1), each ascending: ``round(fraction × n)`` episodes held out (at least one
+    when the fraction is positive and there are two or more episodes; never all)."""
+    episodes = np.asarray(episodes, dtype=np.int64)
+    n_episodes = len(episodes)
     n_val = 0 if fraction <= 0 or n_episodes < 2 else min(max(1, round(fraction * n_episodes)), n_episodes - 1)
-    perm = rng.permutation(n_episodes).astype(np.int64)
+    perm = episodes[rng.permutation(n_episodes)]
     return np.sort(perm[n_val:]), np.sort(perm[:n_val])
 
 
@@ -378,7 +396,7 @@ def build_data(
     rng = np.random.default_rng([spec.seed, 1])
     parts = []
     for dataset, weight in datasets:
-        train_eps, val_eps = split_episodes(dataset.num_episodes, spec.optimisation.validation_fraction, rng)
+        train_eps, val_eps = split_episodes(episode_indices(dataset), spec.optimisation.validation_fraction, rng)
         chunk = spec.model.chunk
         train = load_episodes(dataset, train_eps, spec.inputs, normalization, chunk)
         val = load_episodes(dataset, val_eps, spec.inputs, normalization, chunk)
