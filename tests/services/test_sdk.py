@@ -27,11 +27,13 @@ from dexfactory_sdk import (
 )
 from dexfactory_sdk.errors import error_for
 from fastapi.testclient import TestClient
+from redis import Redis
 
 from services.local_stack import ProcessGroup, api_command, settings_env, sim_env, wait_until_listening, worker_command
 from tests.conftest import free_port
 from tests.services.conftest import KEYS, auth, job_body
 
+STACK_REDIS = "redis://127.0.0.1:6379/12"
 README = Path(__file__).resolve().parents[2] / "sdk/README.md"
 
 
@@ -119,9 +121,12 @@ def test_a_local_store_server_has_no_downloads(settings: Settings, tmp_path: Pat
 
 @pytest.fixture
 def stack(settings: Settings, tmp_path: Path) -> Iterator[str]:
-    """The API and one sim worker as processes; everything started is stopped (and checked stopped)."""
+    """The API and one sim worker as processes; everything started is stopped (and checked stopped). On a
+    Redis database of its own (12), so service tests that flush theirs (13) meanwhile cannot touch its queue."""
+    own = settings.model_copy(update={"redis_url": STACK_REDIS})
+    Redis.from_url(STACK_REDIS).flushdb()
     group = ProcessGroup(tmp_path / "state")
-    env = {**settings_env(settings), **sim_env()}
+    env = {**settings_env(own), **sim_env()}
     port = free_port()
     try:
         group.start("api", api_command(port), env)
@@ -130,6 +135,7 @@ def stack(settings: Settings, tmp_path: Path) -> Iterator[str]:
         yield f"http://127.0.0.1:{port}"
     finally:
         group.stop()
+        Redis.from_url(STACK_REDIS).flushdb()
         assert group.running() == []
 
 
