@@ -368,6 +368,10 @@ class AsyncClient:
     ) -> AsyncEvaluation:
         return await self._one(post("/evaluations", spec), AsyncEvaluation, timeout)
 
+    async def cancel_evaluation(self, evaluation_id: str, *, timeout: Timeout = None) -> AsyncEvaluation:
+        """A queued evaluation ends ``cancelled`` at once; a running one stops between trials (409 once ended)."""
+        return await self._one(post(f"/evaluations/{evaluation_id}/cancel"), AsyncEvaluation, timeout)
+
     async def get_evaluation(self, evaluation_id: str, *, timeout: Timeout = None) -> AsyncEvaluation:
         return await self._one(Call("GET", f"/evaluations/{evaluation_id}"), AsyncEvaluation, timeout)
 

@@ -346,6 +346,10 @@ class Client:
     def create_evaluation(self, spec: models.EvaluationSpec | dict[str, Any], *, timeout: Timeout = None) -> Evaluation:
         return self._one(post("/evaluations", spec), Evaluation, timeout)
 
+    def cancel_evaluation(self, evaluation_id: str, *, timeout: Timeout = None) -> Evaluation:
+        """A queued evaluation ends ``cancelled`` at once; a running one stops between trials (409 once ended)."""
+        return self._one(post(f"/evaluations/{evaluation_id}/cancel"), Evaluation, timeout)
+
     def get_evaluation(self, evaluation_id: str, *, timeout: Timeout = None) -> Evaluation:
         return self._one(Call("GET", f"/evaluations/{evaluation_id}"), Evaluation, timeout)
 

@@ -261,14 +261,15 @@ class Shape(ApiModel):
 
 
 class EvaluatedObject(ApiModel):
-    """One object of the evaluation: its shape, colour and density, and whether it is in the training
-    distribution (ID) or out of it (OOD)."""
+    """One object of the evaluation: its shape, colour, density (kg/m³) and sliding friction coefficient,
+    and whether it is in the training distribution (ID) or out of it (OOD)."""
 
     group: Literal["ID", "OOD"]
     name: str = Field(min_length=1, max_length=64, pattern="^[A-Za-z0-9_.-]+$")
     rgb: tuple[float, float, float]
     shape: Shape
     density_kg_m3: float = Field(default=150.0, le=5000.0, gt=0.0)
+    friction: float = Field(default=1.0, le=3.0, gt=0.0, description="object sliding friction (generation: 1.0)")
 
 
 class EvaluationProgress(ApiModel):

@@ -137,6 +137,9 @@ class Evaluation(_Sync, models.Evaluation):
     def refresh(self) -> Evaluation:
         return self._bound().get_evaluation(self.evaluation_id)
 
+    def cancel(self) -> Evaluation:
+        return self._bound().cancel_evaluation(self.evaluation_id)
+
     def wait(
         self,
         *,
@@ -250,6 +253,9 @@ class AsyncEvaluation(_Async, models.Evaluation):
 
     async def refresh(self) -> AsyncEvaluation:
         return await self._bound().get_evaluation(self.evaluation_id)
+
+    async def cancel(self) -> AsyncEvaluation:
+        return await self._bound().cancel_evaluation(self.evaluation_id)
 
     async def wait(
         self,

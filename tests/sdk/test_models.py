@@ -55,3 +55,18 @@ def test_importing_the_sdk_pulls_in_no_simulator_learner_or_factory() -> None:
     loaded = set(json.loads(done.stdout.replace("'", '"')))
     assert not loaded & {"dexfactory", "services", "mujoco", "torch", "numpy", "gymnasium", "stable_baselines3"}
     assert {"httpx", "pydantic"} <= loaded
+
+
+#: Operations of the contract the SDK answers under another name, or leaves to the browser console.
+RENAMED = {"list_dataset_files": "dataset_files", "get_health": "health", "get_readiness": "readiness"}
+CONSOLE_ONLY = {"get_metrics", "preview_shapes", "get_dataset_file", "list_dataset_attempts", "list_dataset_episodes"}
+
+
+def test_every_operation_of_the_contract_has_a_method_in_both_clients() -> None:
+    from dexfactory_sdk import AsyncClient, Client
+
+    document = json.loads((ROOT / "openapi/openapi.json").read_text())
+    operations = {op["operationId"] for path in document["paths"].values() for op in path.values()}
+    wanted = {RENAMED.get(o, o) for o in operations - CONSOLE_ONLY}
+    assert not {o for o in wanted if not hasattr(Client, o)}
+    assert not {o for o in wanted if not hasattr(AsyncClient, o)}
