@@ -6,6 +6,7 @@ a key, submits a small job through the form, sees it finish, opens its dataset a
 a screenshot under ``$DEXFACTORY_TEST_ARTIFACTS`` (default ``tests/artifacts/``)."""
 
 import importlib.util
+import io
 import os
 import re
 from collections.abc import Callable, Iterator
@@ -86,7 +87,13 @@ def test_preview_draws_the_posted_distribution(local_client: TestClient) -> None
 
 
 def test_dataset_routes_answer_404_for_what_is_not_there(local_client: TestClient) -> None:
-    for path in ("/datasets/nope/episodes", "/datasets/nope/attempts", "/datasets/nope/content/manifest.json"):
+    missing = (
+        "/datasets/nope/episodes",
+        "/datasets/nope/attempts",
+        "/datasets/nope/content/manifest.json",
+        "/evaluations/eval-0123456789ab-01234567/strips/0",
+    )
+    for path in missing:
         response = local_client.get(path, headers=auth())
         assert response.status_code == 404, path
     assert local_client.get("/datasets/nope/episodes").status_code == 401
@@ -120,7 +127,7 @@ def _canned() -> dict[str, dict[str, Any]]:
         "progress": {"trials_done": 20, "trials_total": 20},
         "results": {
             "objects": [{"name": "orange_box", "group": "ID", "successes": 15, "trials": 20, "table": "15/20",
-                         "reasons": {"slipped": 5}}],
+                         "reasons": {"slipped": 5}, "strip": "evaluations/strip.png"}],
             "groups": {"ID": {"successes": 15, "trials": 20, "table": "15/20"}}, "domain": {},
         },
     }  # fmt: skip
@@ -132,6 +139,14 @@ def _canned() -> dict[str, dict[str, Any]]:
 
 
 CANNED = _canned()
+
+
+def _png() -> bytes:
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.new("RGB", (96, 32), (200, 120, 40)).save(out, format="PNG")
+    return out.getvalue()
 
 
 def _answer(body: dict[str, Any]) -> "Callable[[Route], None]":
@@ -220,7 +235,10 @@ def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
             expect(page.locator("#policies-list table")).to_contain_text("31/40 (77.5%)")
             page.get_by_role("link", name="BC runs").click()
             expect(page.locator("#bc-runs-list svg polyline")).to_have_count(2)
+            strip = f"{stack}/evaluations/{CANNED['evaluations']['items'][0]['evaluation_id']}/strips/0"
+            page.route(strip, lambda route: route.fulfill(body=_png(), content_type="image/png"))
             page.get_by_role("link", name="Evaluations").click()
+            expect(page.get_by_alt_text("First and last frames of orange_box's first trials")).to_have_count(1)
             expect(page.locator("#evaluations-list table").first).to_contain_text("75.0%")
             expect(page.locator("#evaluations-list")).to_contain_text("slipped ×5")
             page.screenshot(path=str(ARTIFACTS / "console-evaluations.png"), full_page=True)

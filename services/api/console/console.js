@@ -551,7 +551,21 @@ function evaluationCard(e) {
       h("dt", {}, "domain"), h("dd", {}, e.spec.domain ?? "–"),
       h("dt", {}, "trials"), h("dd", {}, `${e.progress.trials_done} / ${e.progress.trials_total}`)),
     e.error ? h("p", { class: "errors" }, e.error) : null,
-    recordTable(groups, "successes per group"), recordTable(objects, "successes per object"));
+    recordTable(groups, "successes per group"), recordTable(objects, "successes per object"),
+    res ? stripImages(e.evaluation_id, res.objects) : null);
+}
+
+function stripImages(evaluationId, objects) {
+  const root = h("div", { class: "strips" });
+  objects.forEach(async (o, i) => {
+    if (!o.strip) return;
+    try {
+      const blob = await api(`/evaluations/${evaluationId}/strips/${i}`, { as: "blob" });
+      root.append(h("figure", {}, h("img", { src: URL.createObjectURL(blob), alt: `First and last frames of ${o.name}'s first trials` }),
+        h("figcaption", {}, o.name)));
+    } catch { /* no strip stored */ }
+  });
+  return root;
 }
 
 // ------------------------------------------------------------------------------------------ routing

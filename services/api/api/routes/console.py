@@ -17,6 +17,7 @@ from typing import Annotated, Any
 
 import numpy as np
 import pyarrow.parquet as pq
+from dexfactory.bc.evaluation_record import EVALUATION_ID, read_evaluation
 from dexfactory.datasets import layout
 from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import DATASET_ID
@@ -229,6 +230,34 @@ def list_dataset_attempts(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Con
                 continue
             attempts.extend({"job_id": job_id, **a} for a in record.get("attempts", []))
     return attempts
+
+
+@router.get(
+    "/evaluations/{evaluation_id}/strips/{object_index}",
+    operation_id="get_evaluation_strip",
+    tags=["evaluations"],
+    summary="An evaluated object's strip of frames",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}, "description": "a PNG"}, 404: {"model": ErrorMessage}},
+)
+def get_evaluation_strip(
+    evaluation_id: Annotated[str, PathParam(pattern=EVALUATION_ID, description="an evaluation id")],
+    object_index: Annotated[int, PathParam(ge=0, description="the object's index in results.objects")],
+    tenant: TenantDep,
+    ctx: ContextDep,
+) -> Response:
+    """The first and last frames of an object's first trials (``results.objects[i].strip``), as a PNG."""
+    record = read_evaluation(ctx.store, evaluation_id)
+    if record is None or record.tenant != tenant:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no evaluation {evaluation_id!r}")
+    objects = record.results.objects if record.results is not None else []
+    key = objects[object_index].strip if object_index < len(objects) else None
+    if key is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"evaluation {evaluation_id!r} has no strip {object_index}")
+    try:
+        return Response(content=ctx.store.get_bytes(key), media_type="image/png")
+    except ObjectNotFoundError:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"the strip of object {object_index} is gone") from None
 
 
 def _json_safe(row: dict[str, Any]) -> dict[str, Any]:
