@@ -35,6 +35,11 @@ from dexfactory.storage.local import LocalStore
 
 #: Vector features z-scored from the datasets' stats. Contacts are binary (0 or 1) and stay as they are.
 NORMALISED = (STATE, ACTION)
+#: The wrist quaternion's entries in ``observation.state`` (w, x, y, z), found by their names in ``info.json``.
+QUATERNION_NAMES = ("wrist_qw", "wrist_qx", "wrist_qy", "wrist_qz")
+#: ``Normalization.stats`` key of the quaternion's sign convention: ``start`` (its first entry in the state)
+#: and ``reference`` (the hemisphere of an episode's first quaternion).
+QUATERNION = "observation.state.wrist_quaternion"
 #: Smallest standard deviation a z-score divides by: a dimension that barely varies in the data (a joint at
 #: its limit) is not amplified beyond ×100 when it does vary at test time.
 MIN_STD = {STATE: 1e-2, ACTION: 1e-6}
@@ -139,6 +144,55 @@ def colour_jitter(images: torch.Tensor, augmentation: Augmentation, rng: np.rand
     return images.clamp(0.0, 1.0)
 
 
+# --------------------------------------------------------------------------- the wrist quaternion's sign
+def quaternion_start(dataset: GraspDataset) -> int | None:
+    """Where the wrist quaternion (``QUATERNION_NAMES``, in order) starts in the dataset's
+    ``observation.state``; None when its entries are not named so (an imported dataset's may be other)."""
+    names = list(dataset.schema[STATE].names or ())
+    for i in range(len(names) - len(QUATERNION_NAMES) + 1):
+        if tuple(names[i : i + len(QUATERNION_NAMES)]) == QUATERNION_NAMES:
+            return i
+    return None
+
+
+def align_quaternions(
+    q: NDArray[np.float32], episode_index: NDArray[np.int64], reference: NDArray[np.float32]
+) -> NDArray[np.float32]:
+    """Unit quaternions (N, 4) of frames grouped by episode in order, each sign chosen so that it is on the side
+    of the one before it (q_t · q_{t−1} ≥ 0), an episode's first on the side of ``reference``.
+
+    q and −q are one rotation; the simulator's conversion picks a sign by the largest component, so a
+    recorded quaternion jumps to its antipode when that changes, and a fixed rule (w ≥ 0) jumps wherever
+    w crosses 0 — as it does for a hand pointing down (a rotation of about 180°). The sign nearest the previous
+    step is continuous; ``BCPolicy`` applies the same rule step by step at act time."""
+    n = len(q)
+    if n == 0:
+        return q
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(episode_index) != 0]))
+    negative = np.empty(n, dtype=bool)
+    negative[1:] = np.einsum("ij,ij->i", q[1:], q[:-1]) < 0
+    negative[starts] = q[starts] @ reference < 0
+    flips = np.cumsum(negative)
+    before = flips[starts] - negative[starts]  # flips before each episode's first frame
+    parity = flips - np.repeat(before, np.diff(np.concatenate([starts, [n]])))
+    aligned: NDArray[np.float32] = np.where((parity % 2 == 1)[:, None], -q, q).astype(np.float32)
+    return aligned
+
+
+def reference_quaternion(parts: Sequence[tuple[NDArray[np.float32], float]]) -> NDArray[np.float32]:
+    """The mean orientation of the quaternions of each part, weighted by the part's weight (per part, not per
+    frame): the principal eigenvector of Σ w q qᵀ, which is the same for q and −q (Markley's average), sign
+    fixed so that its largest component is positive."""
+    scatter = np.zeros((4, 4))
+    for q, weight in parts:
+        if len(q):
+            scatter += weight * (q.T.astype(np.float64) @ q.astype(np.float64)) / len(q)
+    vector = np.linalg.eigh(scatter)[1][:, -1]
+    if vector[np.argmax(np.abs(vector))] < 0:
+        vector = -vector
+    return vector.astype(np.float32)
+
+
 # --------------------------------------------------------------------------- normalisation
 @dataclass(frozen=True)
 class Normalization:
@@ -157,6 +211,40 @@ class Normalization:
 
     def denormalise(self, key: str, z: NDArray[np.float32]) -> NDArray[np.float32]:
         return (z * self.std(key) + self.mean(key)).astype(np.float32)
+
+    @property
+    def quaternion(self) -> tuple[int, NDArray[np.float32]] | None:
+        """(start in the state, reference) of the wrist quaternion whose sign the policy's input aligns
+        (``align_quaternions``); None: the state is taken as recorded (an older checkpoint, or a dataset whose
+        state names no quaternion)."""
+        entry = self.stats.get(QUATERNION)
+        if entry is None:
+            return None
+        return int(entry["start"][0]), np.asarray(entry["reference"], dtype=np.float32)
+
+    def with_aligned_quaternions(
+        self, start: int, parts: Sequence[tuple[NDArray[np.float32], NDArray[np.int64], float]]
+    ) -> Normalization:
+        """These stats with the wrist quaternion's sign convention added and its entries' mean and standard
+        deviation those of the aligned quaternions (the datasets' ``stats.json`` has the recorded signs'):
+        ``parts`` are each dataset's raw states (frames grouped by episode), episode indices and weight."""
+        quats = [(state[:, start : start + 4], episodes, w) for state, episodes, w in parts]
+        reference = reference_quaternion([(q, w) for q, _, w in quats])
+        aligned = [(align_quaternions(q, episodes, reference).astype(np.float64), w) for q, episodes, w in quats]
+        total = sum(w for _, w in aligned)
+        mean = sum(q.mean(axis=0) * (w / total) for q, w in aligned)
+        second = sum((q**2).mean(axis=0) * (w / total) for q, w in aligned)
+        std = np.maximum(np.sqrt(np.maximum(np.asarray(second) - np.asarray(mean) ** 2, 0.0)), MIN_STD[STATE])
+        state_mean, state_std = list(self.stats[STATE]["mean"]), list(self.stats[STATE]["std"])
+        state_mean[start : start + 4] = np.asarray(mean).tolist()
+        state_std[start : start + 4] = std.tolist()
+        return Normalization(
+            {
+                **self.stats,
+                STATE: {"mean": state_mean, "std": state_std},
+                QUATERNION: {"start": [float(start)], "reference": reference.tolist()},
+            }
+        )
 
     @classmethod
     def combine(cls, parts: Sequence[tuple[dict[str, Any], float]]) -> Normalization:
@@ -252,9 +340,13 @@ def load_episodes(
                 raise BCDataError(f"episode {e}: {len(frames)} video frames for {n} data rows")
             images[at : at + n] = frames
             at += n
+    state = vectors[STATE]
+    if normalization.quaternion is not None:
+        start, reference = normalization.quaternion
+        state[:, start : start + 4] = align_quaternions(state[:, start : start + 4], ep, reference)
     return EpisodeArrays(
         images=images,
-        state=normalization.normalise(STATE, vectors[STATE]),
+        state=normalization.normalise(STATE, state),
         contacts=vectors[CONTACTS],
         actions=normalization.normalise(ACTION, vectors[ACTION]),
         targets=chunk_targets(ep, chunk),
@@ -374,6 +466,15 @@ class MixedBCData:
                 yield d, batch
 
 
+def raw_states(dataset: GraspDataset) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """Every frame's ``observation.state`` as recorded, grouped by episode in order, and its episode index."""
+    table = dataset.table([STATE, EPISODE_INDEX])
+    ep = feature_values(table, dataset.schema[EPISODE_INDEX])[:, 0].astype(np.int64)
+    order = np.argsort(ep, kind="stable")
+    state = feature_values(table, dataset.schema[STATE])[order].astype(np.float32)
+    return state, ep[order]
+
+
 def stats_of(dataset: GraspDataset) -> dict[str, Any]:
     """The dataset's ``meta/stats.json``, checked to hold the z-scored features."""
     path = Path(dataset.root) / layout.STATS_PATH
@@ -390,9 +491,14 @@ def build_data(
     normalization: Normalization | None = None,
 ) -> tuple[MixedBCData, Normalization]:
     """Decode every dataset of the mix once and split it by episode; ``normalization`` given (a fine-tuned
-    run keeps its parent's, so the weights mean what they meant), else combined from the datasets' stats."""
+    run keeps its parent's, so the weights mean what they meant, with its quaternion convention), else
+    combined from the datasets' stats, with the wrist quaternion's sign aligned (``align_quaternions``)."""
     if normalization is None:
         normalization = Normalization.combine([(stats_of(ds), w) for ds, w in datasets])
+        starts = {quaternion_start(ds) for ds, _ in datasets}
+        start = starts.pop() if len(starts) == 1 else None
+        if start is not None:  # every dataset names its wrist quaternion, in the same place
+            normalization = normalization.with_aligned_quaternions(start, [(*raw_states(ds), w) for ds, w in datasets])
     rng = np.random.default_rng([spec.seed, 1])
     parts = []
     for dataset, weight in datasets:

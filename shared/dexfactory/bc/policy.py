@@ -79,11 +79,32 @@ class BCPolicy:
     run_id: str = ""
     data_signature: dict[str, Any] | None = None  # the record's: the hand, fps and frame size it was trained on
 
+    #: The wrist quaternion of the previous step's input (its sign as aligned); None before an episode's first.
+    _quaternion: NDArray[np.float32] | None = field(default=None, init=False, repr=False)
+
     def __post_init__(self) -> None:
         self.net.eval()
 
     def reset(self) -> None:
-        """Start a new episode (the policy keeps no state between steps; kept for a temporal ensemble)."""
+        """Start a new episode: the next wrist quaternion is aligned with the reference again, as each
+        training episode's first is."""
+        self._quaternion = None
+
+    def policy_state(self, proprioception: NDArray[np.float32]) -> NDArray[np.float32]:
+        """The proprioception as the policy reads it, before z-scoring: the wrist quaternion's sign the one
+        nearest the previous step's (an episode's first: nearest the reference), as training aligned it
+        (``dexfactory.bc.data.align_quaternions``). Call once per step, in order."""
+        state = np.array(proprioception, dtype=np.float32)
+        convention = self.normalization.quaternion
+        if convention is None:
+            return state
+        start, reference = convention
+        q = state[start : start + 4]
+        side = reference if self._quaternion is None else self._quaternion
+        if float(q @ side) < 0:
+            state[start : start + 4] = -q
+        self._quaternion = state[start : start + 4].copy()
+        return state
 
     @torch.no_grad()
     def act(self, observation: GraspObservation) -> NDArray[np.float32]:
@@ -98,7 +119,7 @@ class BCPolicy:
                 )
             resized = resize_frames(np.asarray(frame, dtype=np.uint8)[None], inputs.image_size)
             images = to_model_images(center_crop(resized, inputs.crop))
-        state = self.normalization.normalise(STATE, np.asarray(observation.proprioception, np.float32))
+        state = self.normalization.normalise(STATE, self.policy_state(observation.proprioception))
         contacts = np.asarray(observation.contacts, np.float32)
         z = self.net(images, torch.from_numpy(state[None]), torch.from_numpy(contacts[None]))
         return self.normalization.denormalise(ACTION, z[0, 0].numpy())
