@@ -12,13 +12,15 @@ export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
 .PHONY: demo test lint pictures bench-sim clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml sdk/pyproject.toml
 	@command -v python3.11 >/dev/null || { echo "dexfactory needs Python 3.11"; exit 1; }
 	@bash deploy/system-packages.sh
 	python3.11 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	# torch first and exactly: the CPU build of this release is on local disk (other specs pull CUDA builds).
 	$(PY) -m pip install -q torch==2.13.0
+	# The SDK is its own light package (httpx, pydantic); "./sdk", as a bare "sdk" reads as an index name.
+	$(PY) -m pip install -q -e ./sdk
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
@@ -56,3 +58,4 @@ down:
 
 openapi: $(STAMP)
 	$(PY) -m services.api.export_openapi
+	$(PY) sdk/tools/generate_models.py
