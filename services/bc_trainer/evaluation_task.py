@@ -48,7 +48,8 @@ def run_evaluation(evaluation_id: str, store: ObjectStore | None = None, redis: 
     if record is None:
         raise LookupError(f"no evaluation {evaluation_id!r}")
     if record.status in ENDED:  # ended before this (re)try started
-        return _summary(record.results.model_dump(mode="json") if record.results is not None else None, record.status)
+        results = record.results.model_dump(mode="json") if record.results is not None else None
+        return _summary(results, record.status, record.progress.trials_done, record.progress.trials_total)
     own_redis = redis is None
     redis = redis if redis is not None else Redis.from_url(get_settings().redis_url)
     try:

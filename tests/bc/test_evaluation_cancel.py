@@ -81,7 +81,8 @@ def test_the_cancel_flag_stops_a_running_evaluation_between_trials(
     assert summary == {"status": "cancelled", "trials_done": 1, "trials_total": 3}
     assert not store.exists(f"evaluations/{EVALUATION}/strips/box.png")
     # A retry of the task (RQ delivering it again) leaves the ended record as it is.
-    assert task.run_evaluation(EVALUATION, store, redis_db)["status"] == "cancelled"
+    assert task.run_evaluation(EVALUATION, store, redis_db) == summary
+    assert read_evaluation(store, EVALUATION) == record
 
 
 def test_a_record_cancelled_by_the_api_stops_it_too(
