@@ -55,6 +55,7 @@ def _assets(html: str) -> list[str]:
 def test_pages_reference_only_local_assets(local_client: TestClient, page: str) -> None:
     response = local_client.get(page)
     assert response.status_code == 200 and response.headers["content-type"].startswith("text/html")
+    assert "default-src 'self'" in response.headers["content-security-policy"]  # the browser refuses the rest
     assets = _assets(response.text)
     assert assets, "the page loads no script or style at all?"
     for url in assets:
@@ -177,12 +178,14 @@ def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     foreign: list[str] = []
     page_errors: list[str] = []
+    refused: dict[str, str] = {}
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=["--no-sandbox", "--disable-gpu"])
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.on("request", lambda r: None if r.url.startswith((stack, "blob:", "data:")) else foreign.append(r.url))
             page.on("pageerror", lambda e: page_errors.append(str(e)))
+            page.on("requestfailed", lambda r: refused.update({r.url: r.failure or ""}))
             page.goto(stack + "/")
             expect(page.locator("body[data-ready=true]")).to_have_count(1)
             # The form shows the spec's defaults before anything is typed.
@@ -243,6 +246,12 @@ def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
             expect(page.locator("#evaluations-list")).to_contain_text("slipped ×5")
             page.screenshot(path=str(ARTIFACTS / "console-evaluations.png"), full_page=True)
 
+            # The API's docs render from local files alone (any other request lands in ``foreign``).
+            page.goto(stack + "/docs")
+            expect(page.locator(".swagger-ui .info .title")).to_contain_text("dexfactory", timeout=20_000)
+            page.goto(stack + "/redoc")
+            expect(page.locator("h1").first).to_contain_text("dexfactory", timeout=20_000)
+
             phone = browser.new_page(viewport={"width": 390, "height": 844}, is_mobile=True)
             phone.goto(stack + "/#jobs")
             phone.get_by_label("API key").fill(KEYS["alpha"])
@@ -253,5 +262,8 @@ def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
             phone.screenshot(path=str(ARTIFACTS / "console-phone.png"), full_page=True)
         finally:
             browser.close()
-    assert not foreign, f"the console fetched from elsewhere: {foreign}"
+    # What a page asks of elsewhere, the browser must refuse itself (the pages' Content-Security-Policy), not
+    # merely fail to reach: ReDoc's bundle asks for its vendor's logo.
+    allowed_out = {u for u in foreign if refused.get(u) in {"csp", "net::ERR_BLOCKED_BY_CSP"}}
+    assert set(foreign) == allowed_out, f"the console asked elsewhere for {foreign}: {refused}"
     assert not page_errors, page_errors

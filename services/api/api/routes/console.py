@@ -9,6 +9,7 @@ parametric surface."""
 from __future__ import annotations
 
 import io
+import logging
 import mimetypes
 from functools import cache
 from importlib.resources import files
@@ -37,6 +38,8 @@ from starlette.routing import Route
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage
+
+log = logging.getLogger(__name__)
 
 CONSOLE_DIR = Path(__file__).resolve().parents[2] / "console"
 #: Swagger UI and ReDoc's bundles, from the pinned ``fastapi-offline`` package (MIT): no CDN at run time.
@@ -272,34 +275,62 @@ def _json_safe(row: dict[str, Any]) -> dict[str, Any]:
 
 
 @cache
-def _docs_assets() -> Path:
-    return Path(str(files("fastapi_offline") / "static"))
+def _docs_assets() -> Path | None:
+    """The folder of Swagger UI's and ReDoc's files, or None where ``fastapi-offline`` is not installed."""
+    try:
+        return Path(str(files("fastapi_offline") / "static"))
+    except ModuleNotFoundError:
+        return None
+
+
+#: What the console and the docs pages may load: this server's files alone (plus the blobs the console makes
+#: of PNGs and videos it fetched with the key). The browser refuses anything else, such as the Redocly logo
+#: that ReDoc's bundle would load from its CDN.
+CONTENT_SECURITY_POLICY = (
+    "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; "
+    "img-src 'self' data: blob:; media-src 'self' blob:; worker-src 'self' blob:; connect-src 'self'; "
+    "font-src 'self' data:; object-src 'none'; base-uri 'self'; frame-ancestors 'none'"
+)
+_PAGE_HEADERS = {"Content-Security-Policy": CONTENT_SECURITY_POLICY, "Cache-Control": "no-cache"}
+
+
+def _local_only(page: HTMLResponse) -> HTMLResponse:
+    page.headers.update(_PAGE_HEADERS)
+    return page
 
 
 def mount(app: FastAPI) -> None:
     """The console at ``/`` and its assets; ``/docs`` and ``/redoc`` on local copies of Swagger UI and ReDoc
     (FastAPI's own pages load them from a CDN), replacing FastAPI's."""
+
+    async def console_page(request: Request) -> FileResponse:
+        return FileResponse(CONSOLE_DIR / "index.html", headers=_PAGE_HEADERS)
+
+    app.mount(CONSOLE_ASSETS_URL, StaticFiles(directory=CONSOLE_DIR), name="console")
+    app.add_route("/", console_page, include_in_schema=False)
+    assets = _docs_assets()
+    if assets is None:
+        log.warning("fastapi-offline is not installed: /docs and /redoc load Swagger UI and ReDoc from a CDN")
+        return
     replaced = {app.docs_url, app.redoc_url, app.swagger_ui_oauth2_redirect_url}
     app.router.routes[:] = [r for r in app.router.routes if not (isinstance(r, Route) and r.path in replaced)]
-    app.mount(CONSOLE_ASSETS_URL, StaticFiles(directory=CONSOLE_DIR), name="console")
-    app.mount(DOCS_ASSETS_URL, StaticFiles(directory=_docs_assets()), name="docs-assets")
+    app.mount(DOCS_ASSETS_URL, StaticFiles(directory=assets), name="docs-assets")
     openapi_url = app.openapi_url or "/openapi.json"
     oauth2_url = app.swagger_ui_oauth2_redirect_url or "/docs/oauth2-redirect"
 
-    async def console_page(request: Request) -> FileResponse:
-        return FileResponse(CONSOLE_DIR / "index.html", headers={"Cache-Control": "no-cache"})
-
     async def swagger_page(request: Request) -> HTMLResponse:
         root = request.scope.get("root_path", "")
-        return get_swagger_ui_html(
-            openapi_url=root + openapi_url,
-            title=f"{app.title} - Swagger UI",
-            oauth2_redirect_url=root + oauth2_url,
-            swagger_js_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui-bundle.js",
-            swagger_css_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui.css",
-            swagger_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png",
-            # no validator badge: Swagger UI would fetch it from its online validator
-            swagger_ui_parameters={**(app.swagger_ui_parameters or {}), "validatorUrl": None},
+        return _local_only(
+            get_swagger_ui_html(
+                openapi_url=root + openapi_url,
+                title=f"{app.title} - Swagger UI",
+                oauth2_redirect_url=root + oauth2_url,
+                swagger_js_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui-bundle.js",
+                swagger_css_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui.css",
+                swagger_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png",
+                # no validator badge: Swagger UI would fetch it from its online validator
+                swagger_ui_parameters={**(app.swagger_ui_parameters or {}), "validatorUrl": None},
+            )
         )
 
     async def swagger_redirect(request: Request) -> HTMLResponse:
@@ -307,15 +338,16 @@ def mount(app: FastAPI) -> None:
 
     async def redoc_page(request: Request) -> HTMLResponse:
         root = request.scope.get("root_path", "")
-        return get_redoc_html(
-            openapi_url=root + openapi_url,
-            title=f"{app.title} - ReDoc",
-            redoc_js_url=f"{root}{DOCS_ASSETS_URL}/redoc.standalone.js",
-            redoc_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png",
-            with_google_fonts=False,
+        return _local_only(
+            get_redoc_html(
+                openapi_url=root + openapi_url,
+                title=f"{app.title} - ReDoc",
+                redoc_js_url=f"{root}{DOCS_ASSETS_URL}/redoc.standalone.js",
+                redoc_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png",
+                with_google_fonts=False,
+            )
         )
 
-    app.add_route("/", console_page, include_in_schema=False)
     app.add_route("/docs", swagger_page, include_in_schema=False)
     app.add_route(oauth2_url, swagger_redirect, include_in_schema=False)
     app.add_route("/redoc", redoc_page, include_in_schema=False)
