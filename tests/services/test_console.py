@@ -201,7 +201,8 @@ def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
 
             page.get_by_label("Image width (px, even)").fill("63")  # H.264 needs even sizes: the server says so
             page.get_by_role("button", name="Submit job").click()
-            expect(page.locator("#job-form-errors li")).to_contain_text("must be even")
+            errors = page.locator("#job-form-errors li")
+            expect(errors).to_have_text("render width and height must be even (H.264 video)")
 
             page.get_by_label("Trajectories (accepted demonstrations)").fill("2")
             page.get_by_label("Shard size").fill("2")

@@ -74,7 +74,7 @@ function notice(message) {
 
 function errorText(err) {
   if (err instanceof ApiError && Array.isArray(err.detail)) {
-    return err.detail.map((d) => `${(d.loc || []).join(".")}: ${d.msg}`).join("; ");
+    return err.detail.map((d) => `${(d.loc || []).filter((x) => x !== "body").join(".")}: ${d.msg}`).join("; ");
   }
   return err.message || String(err);
 }
@@ -206,7 +206,11 @@ function showFormErrors(err) {
   const list = $("#job-form-errors");
   list.replaceChildren();
   if (err instanceof ApiError && Array.isArray(err.detail)) {
-    for (const d of err.detail) list.append(h("li", {}, `${(d.loc || []).filter((x) => x !== "body").join(".")}: ${d.msg}`));
+    for (const d of err.detail) {
+      const where = (d.loc || []).filter((x) => x !== "body").join(".");
+      const msg = String(d.msg).replace(/^Value error, /, "");
+      list.append(h("li", {}, where ? `${where}: ${msg}` : msg));
+    }
   } else if (err) {
     list.append(h("li", {}, errorText(err)));
   }
