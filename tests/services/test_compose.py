@@ -1,24 +1,112 @@
-"""deploy/docker-compose.yml parses and has the `make up` topology (docker cannot run here)."""
+"""compose.yaml parses and has the `make up` topology, deployed safely: no default secrets, ports on loopback
+unless opted in, healthchecks, a non-root image with the robot models baked in, pinned images, the bucket made
+once. Structure only: `make compose-smoke` (deploy/compose_smoke.sh) runs the stack for real."""
 
+import re
 from pathlib import Path
 
 import yaml
 
-COMPOSE = Path(__file__).resolve().parents[2] / "deploy" / "docker-compose.yml"
+ROOT = Path(__file__).resolve().parents[2]
+COMPOSE = ROOT / "compose.yaml"
+SMOKE = ROOT / "deploy" / "compose.smoke.yaml"
+DOCKERFILE = ROOT / "deploy" / "Dockerfile"
+FACTORY = ("api", "sim-worker", "rl-worker", "bc-worker")
+SECRETS = ("DEXFACTORY_API_KEYS", "DEXFACTORY_S3_ACCESS_KEY", "DEXFACTORY_S3_SECRET_KEY")
+
+
+def _services() -> dict:
+    return yaml.safe_load(COMPOSE.read_text())["services"]
 
 
 def test_compose_topology() -> None:
-    compose = yaml.safe_load(COMPOSE.read_text())
-    services = compose["services"]
-    assert set(services) == {"redis", "minio", "api", "sim-worker", "rl-worker", "bc-worker"}
+    services = _services()
+    assert set(services) == {"redis", "minio", "store-init", *FACTORY}
     assert services["sim-worker"]["deploy"]["replicas"] >= 1 and "container_name" not in services["sim-worker"]
     assert services["api"]["command"][:3] == ["uvicorn", "--factory", "services.api.main:create_app"]
     assert services["sim-worker"]["command"] == ["python", "-m", "services.sim_worker", "--queue", "sim"]
     assert services["rl-worker"]["command"] == ["python", "-m", "services.rl_trainer"]
     assert services["bc-worker"]["command"] == ["python", "-m", "services.bc_trainer"]
-    for name in ("api", "sim-worker", "rl-worker", "bc-worker"):
-        env = services[name]["environment"]
+    for name in (*FACTORY, "store-init"):
+        service = services[name]
+        assert service["build"] == {"context": ".", "dockerfile": "deploy/Dockerfile"}
+        env = service["environment"]
         assert env["DEXFACTORY_REDIS_URL"].startswith("redis://redis:")
         assert env["DEXFACTORY_S3_ENDPOINT"] == "minio:9000"
-        assert set(services[name]["depends_on"]) == {"redis", "minio"}
-    assert (COMPOSE.parent / "Dockerfile").is_file()
+    assert (ROOT / "deploy" / "Dockerfile").is_file()
+
+
+def test_no_default_secrets() -> None:
+    """Every secret is a required variable (`${VAR:?message}`): compose refuses to start without it."""
+    text = COMPOSE.read_text()
+    for var in SECRETS:
+        uses = re.findall(r"\$\{" + var + r"([^}]*)\}", text)
+        assert uses and all(use.startswith(":?") for use in uses), (var, uses)
+    assert "minioadmin" not in text and "change-me" not in text
+    services = _services()
+    for name in FACTORY:
+        env = services[name]["environment"]
+        assert env["DEXFACTORY_API_KEYS"].startswith("${DEXFACTORY_API_KEYS:?")
+    minio_env = services["minio"]["environment"]
+    assert minio_env["MINIO_ROOT_USER"].startswith("${DEXFACTORY_S3_ACCESS_KEY:?")
+    assert minio_env["MINIO_ROOT_PASSWORD"].startswith("${DEXFACTORY_S3_SECRET_KEY:?")
+
+
+def test_ports_on_loopback_unless_opted_in() -> None:
+    published = [port for service in _services().values() for port in service.get("ports", [])]
+    assert published, "the API and S3 are published"
+    for port in published:
+        assert isinstance(port, str) and port.startswith("${DEXFACTORY_BIND:-127.0.0.1}:"), port
+        assert len(port.split(":")) >= 3, port  # host address, host port, container port
+
+
+def test_healthchecks_and_startup_order() -> None:
+    services = _services()
+    one_shot = {"store-init"}
+    for name, service in services.items():
+        if name in one_shot:
+            assert "healthcheck" not in service and service.get("restart", "no") == "no"
+            continue
+        test = service["healthcheck"]["test"]
+        assert test[0] == "CMD" and len(test) > 1, name
+    for name in ("sim-worker", "rl-worker", "bc-worker"):
+        check = " ".join(services[name]["healthcheck"]["test"])
+        assert "Worker.all" in check and "gethostname" in check  # its RQ worker is registered in Redis
+    for name in FACTORY:
+        depends = services[name]["depends_on"]
+        assert depends["redis"] == {"condition": "service_healthy"}
+        assert depends["minio"] == {"condition": "service_healthy"}
+        # The bucket is made once, by store-init, before any worker starts: N workers never race to make it.
+        assert depends["store-init"] == {"condition": "service_completed_successfully"}
+    assert services["store-init"]["depends_on"]["minio"] == {"condition": "service_healthy"}
+    assert "open_store" in " ".join(services["store-init"]["command"])
+
+
+def test_pinned_images_and_no_mounts_of_the_models() -> None:
+    services = _services()
+    for name, service in services.items():
+        image = service["image"]
+        if name in ("redis", "minio"):
+            assert ":" in image and not image.endswith(":latest") and "$" not in image, image
+        else:
+            assert image.startswith("${DEXFACTORY_IMAGE:-dexfactory:") and "latest" not in image, image
+        for volume in service.get("volumes", []):
+            assert "menagerie" not in str(volume), (name, volume)
+    assert "latest" not in COMPOSE.read_text()
+
+
+def test_dockerfile_bakes_models_and_drops_root() -> None:
+    text = DOCKERFILE.read_text()
+    base = re.search(r"^ARG BASE_IMAGE=(\S+)$", text, re.M)
+    assert base and ":" in base.group(1) and not base.group(1).endswith(":latest")
+    assert "ENV MENAGERIE_ROOT=/opt/menagerie" in text and "/opt/menagerie/shadow_hand" in text
+    assert "mujoco_menagerie" in text  # the loader: baked from a local copy or downloaded at build time
+    users = re.findall(r"^USER (\S+)$", text, re.M)
+    assert users and users[-1].split(":")[0] not in ("root", "0"), "the containers run as a non-root user"
+
+
+def test_smoke_override_swaps_only_the_stand_ins() -> None:
+    smoke = yaml.safe_load(SMOKE.read_text())["services"]
+    assert set(smoke) == {"redis", "minio"}
+    assert smoke["minio"]["command"][0] == "moto_server"
+    assert "healthcheck" in smoke["minio"]
