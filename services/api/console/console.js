@@ -285,6 +285,9 @@ function jobRow(job) {
     : job.state === "succeeded"
       ? h("a", { href: `#datasets/${job.dataset_id}` }, "Open dataset")
       : null;
+  const errors = job.errors && job.errors.length
+    ? h("details", {}, h("summary", {}, `${job.errors.length} error${job.errors.length > 1 ? "s" : ""}`), h("pre", {}, job.errors.join("\n")))
+    : null;
   return h("tr", { "data-job": job.job_id, "data-state": job.state },
     h("td", {}, h("code", {}, job.job_id)),
     stateCell(job.state),
@@ -295,7 +298,7 @@ function jobRow(job) {
     h("td", {}, p.accepted),
     h("td", {}, pct(p.yield)),
     h("td", {}, job.state === "running" ? duration(p.eta_s) : "–"),
-    h("td", {}, cancel),
+    h("td", {}, cancel, errors),
   );
 }
 
