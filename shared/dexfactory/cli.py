@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 import typer
 from tqdm import tqdm
 
+from dexfactory import remote_cli
 from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.sim.hand import HAND_VARIANTS
 
@@ -22,6 +23,7 @@ app = typer.Typer(
     no_args_is_help=True,
     help="dexfactory: dexterous grasp demonstrations from superquadrics in MuJoCo.",
 )
+remote_cli.register(app)  # jobs, datasets, policies, bc-runs, evaluations: a running server, over the SDK
 
 
 def _check_hand(hand: str) -> str:
@@ -61,6 +63,17 @@ def pictures(
 
 @app.command()
 def demo(
+    ctx: typer.Context,
+    spec_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--spec",
+            exists=True,
+            dir_okay=False,
+            help="a GenerationSpec file (YAML or JSON, as for `jobs submit`): every field of a job; the options "
+            "below that are given override its fields, the others leave them as the file says",
+        ),
+    ] = None,
     count: Annotated[int, typer.Option(min=1, max=10_000, help="accepted trajectories to generate")] = 24,
     seed: Annotated[int, typer.Option(min=0, help="job seed: shapes, approaches, randomization")] = 0,
     out: Annotated[Path, typer.Option(help="object store folder (datasets/, jobs/, pictures/)")] = Path("data"),
@@ -72,7 +85,8 @@ def demo(
     append: Annotated[bool, typer.Option(help="add to an existing dataset of that id")] = False,
 ) -> None:
     """The main job on the embedded default: generate a dataset of successful grasps from the seed's
-    distributions into a local folder, then print a summary and write pictures."""
+    distributions into a local folder, then print a summary and write pictures. With --spec, the job a spec
+    file describes (the same file `dexfactory jobs submit` sends to a server), run here."""
     from dexfactory.datasets import DatasetTarget, GenerationSpec, layout
     from dexfactory.datasets import open as open_dataset
     from dexfactory.datasets.finalize import FinalizeError
@@ -81,15 +95,19 @@ def demo(
     from dexfactory.pictures import episode_contact_sheet, save, success_plot
     from dexfactory.storage import LocalStore
 
-    dataset_id = dataset or f"demo-n{count}-s{seed}"
-    try:
-        spec = GenerationSpec(
-            num_trajectories=count, seed=seed, shard_size=shard_size, keep_rejected=keep_rejected,
-            scene=SceneConfig(hand=hand), render=RenderConfig(width=size, height=size),
-            dataset=DatasetTarget(id=dataset_id, append=append),
-        )  # fmt: skip
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc)) from exc
+    if spec_file is not None:
+        spec = remote_cli.demo_spec(spec_file, ctx, count, seed, dataset, hand, size, shard_size, keep_rejected, append)
+        count, hand, dataset_id = spec.num_trajectories, spec.scene.hand, spec.dataset.id  # type: ignore[union-attr]
+    else:
+        dataset_id = dataset or f"demo-n{count}-s{seed}"
+        try:
+            spec = GenerationSpec(
+                num_trajectories=count, seed=seed, shard_size=shard_size, keep_rejected=keep_rejected,
+                scene=SceneConfig(hand=hand), render=RenderConfig(width=size, height=size),
+                dataset=DatasetTarget(id=dataset_id, append=append),
+            )  # fmt: skip
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc)) from exc
     store = LocalStore(out)
     policy = resolved(spec, "job-demo").policy
     policy_note = "reference skill (zero residual)" if policy == "reference" else f"residual policy {policy!r}"
