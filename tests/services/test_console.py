@@ -258,6 +258,11 @@ def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
             phone.get_by_label("API key").fill(KEYS["alpha"])
             phone.get_by_label("API key").press("Enter")  # the key form submits from the keyboard
             expect(phone.locator("#jobs-table tbody tr[data-job]")).to_have_count(1)
+            accepted = phone.locator("#jobs-table tbody tr[data-job] td[data-label=Accepted]")
+            expect(accepted).to_have_text("2")  # the job reads as a card: each value after its column's name
+            assert accepted.evaluate("td => getComputedStyle(td, '::before').content") == '"Accepted"'
+            box = accepted.bounding_box()
+            assert box is not None and box["x"] + box["width"] <= 390
             scroll = phone.evaluate("document.documentElement.scrollWidth")
             assert scroll <= 390, f"the page scrolls sideways on a phone ({scroll} px)"
             phone.screenshot(path=str(ARTIFACTS / "console-phone.png"), full_page=True)

@@ -288,7 +288,7 @@ function jobRow(job) {
   const errors = job.errors && job.errors.length
     ? h("details", {}, h("summary", {}, `${job.errors.length} error${job.errors.length > 1 ? "s" : ""}`), h("pre", {}, job.errors.join("\n")))
     : null;
-  return h("tr", { "data-job": job.job_id, "data-state": job.state },
+  const row = h("tr", { "data-job": job.job_id, "data-state": job.state },
     h("td", {}, h("code", {}, job.job_id)),
     stateCell(job.state),
     h("td", {}, job.dataset_id),
@@ -300,6 +300,10 @@ function jobRow(job) {
     h("td", {}, job.state === "running" ? duration(p.eta_s) : "–"),
     h("td", {}, cancel, errors),
   );
+  // Column names per cell: on a phone each row reads as a card of "name value" lines (console.css).
+  const names = [...document.querySelectorAll("#jobs-table thead th")].map((th) => th.textContent);
+  [...row.children].forEach((td, i) => { td.dataset.label = names[i] || ""; });
+  return row;
 }
 
 async function cancelJob(jobId) {
