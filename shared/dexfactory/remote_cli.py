@@ -325,7 +325,7 @@ def fields(pairs: Iterable[tuple[str, object]]) -> str:
 
 
 def when(value: Any) -> str:
-    return "" if value is None else value.strftime("%Y-%m-%d %H:%M:%S")
+    return "" if value is None else value.astimezone().strftime("%Y-%m-%d %H:%M:%S")  # local time
 
 
 def take(items: Iterable[Any], limit: int, every: bool) -> list[Any]:
