@@ -64,13 +64,14 @@ class ExitCode(IntEnum):
     FAILED = 13  # --wait saw the job / run / evaluation fail or be cancelled
     WAIT_TIMEOUT = 14  # --wait-timeout passed first
     DOWNLOAD = 15  # a dataset file could not be downloaded or failed its SHA-256 check
+    INTERRUPTED = 130  # Ctrl-C (as a shell reports SIGINT)
 
 
 EXIT_CODES_HELP = (
     "Exit codes: 0 ok, 1 other API error, 2 usage, 3 no API URL or key, 4 connection, 5 authentication (401/403), "
     "6 not found (404), 7 conflict (409), 8 invalid spec or request (422), 9 busy (429), 10 not supported (501), "
     "11 server error (5xx), 12 bad request (400), 13 waited-for run failed or cancelled, 14 wait timed out, "
-    "15 download failed."
+    "15 download failed, 130 interrupted."
 )
 
 URL_HINT = "set DEXFACTORY_API_URL or pass --api-url (`make up` serves http://127.0.0.1:8000)"
@@ -287,6 +288,8 @@ def connect(api_url: str | None, api_key: str | None, retries: int, as_json: boo
     try:
         with Client(url, api_key, retry=Retry(attempts=retries)) as client:
             yield client
+    except KeyboardInterrupt:
+        _fail(ExitCode.INTERRUPTED, "interrupted: what was submitted goes on on the server (see its `get`)")
     except DexfactoryError as exc:
         resource = getattr(exc, "resource", None)
         if as_json and isinstance(resource, BaseModel):
