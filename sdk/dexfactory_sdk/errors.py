@@ -98,7 +98,8 @@ class FieldError:
     def __str__(self) -> str:
         text = f"{self.field}: {self.msg}"
         allowed = self.allowed
-        if allowed and allowed not in self.msg and str(self.ctx.get("pattern", "")) not in self.msg:
+        pattern = self.ctx.get("pattern")
+        if allowed and allowed not in self.msg and (pattern is None or str(pattern) not in self.msg):
             text += f" (allowed: {allowed})"
         return text
 
