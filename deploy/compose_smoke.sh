@@ -71,6 +71,12 @@ cleanup() {
     kill -0 "$dockerd_pid" 2>/dev/null && { log "dockerd $dockerd_pid did not stop: killing it"; kill -KILL "$dockerd_pid"; }
     wait "$dockerd_pid" 2>/dev/null || true
   fi
+  # dockerd leaves its exec-root's netns bind mount behind: unmount what is under the smoke's folders.
+  local m
+  for m in $(awk -v run="$RUN" -v data="$CACHE/docker" 'index($2, run) == 1 || index($2, data) == 1 {print $2}' \
+      /proc/mounts | sort -r); do
+    umount "$m" 2>/dev/null || umount -l "$m" 2>/dev/null || true
+  done
   # Its containerd and shims ran under the exec-root; nothing may be left of them, nor a mount, nor a bridge.
   if pgrep -f -- "$RUN/" >/dev/null 2>&1; then log "processes left: $(pgrep -af -- "$RUN/" | head -5)"; leftover=1; fi
   if grep -qs -e "$CACHE/docker" -e "$RUN" /proc/mounts; then log "mounts left"; leftover=1; fi
@@ -106,7 +112,10 @@ fi
 
 # 2. The tools image (Redis, moto_server): an empty context.
 TOOLS=dexfactory-smoke-tools:bookworm
+# Behind a TLS-inspecting proxy pip trusts the host's CA bundle (build stages only; not in the final image).
+CA_BUNDLE=${PIP_CERT:-/etc/ssl/certs/ca-certificates.crt}
 mkdir -p "$RUN/tools-ctx"
+[[ -f $CA_BUNDLE ]] && cp "$CA_BUNDLE" "$RUN/tools-ctx/ca-certificates.crt"
 log "building $TOOLS"
 docker build -q --network host --build-arg "BASE_IMAGE=$BASE" -t "$TOOLS" -f "$REPO/deploy/smoke/Dockerfile.tools" \
   "$RUN/tools-ctx" >"$RUN/build-tools.log" 2>&1 || { tail -n 30 "$RUN/build-tools.log" >&2; die "tools image build failed"; }
@@ -128,6 +137,7 @@ cp -l "$WHEELS"/*.whl "$CTX/deploy/build-extras/wheels/" 2>/dev/null || cp "$WHE
 MENAGERIE=${MENAGERIE_ROOT:-$REPO/../shared/menagerie}
 [[ -d $MENAGERIE/shadow_hand ]] || die "no Menagerie copy at $MENAGERIE/shadow_hand (set MENAGERIE_ROOT)"
 cp -r "$MENAGERIE/shadow_hand" "$CTX/deploy/build-extras/menagerie/"
+[[ -f $CA_BUNDLE ]] && cp "$CA_BUNDLE" "$CTX/deploy/build-extras/ca-certificates.crt"
 IMAGE=dexfactory:smoke
 log "building $IMAGE (context $(du -sh "$CTX" | cut -f1))"
 docker build --network host --build-arg "BASE_IMAGE=$BASE" -t "$IMAGE" -f "$CTX/deploy/Dockerfile" "$CTX" \
@@ -176,12 +186,16 @@ log "all services healthy; submitting a job of $TRAJECTORIES trajectories in sha
 "$PY" "$REPO/deploy/compose_smoke_check.py" "http://127.0.0.1:$API_PORT" "$KEY" "$RUN/download" \
   --trajectories "$TRAJECTORIES" | tee "$RUN/check.json" || die "the job or its dataset check failed"
 
-# Every sim worker ran shards: RQ logs "sim: services.sim_worker.tasks.run_shard_task(...)" as it starts one.
+# Every sim worker ran shards: RQ logs "sim: <job> shard <i> (<job>-shard-<i>)" as it starts one.
 per_worker=()
 for id in $(docker ps -q --filter label=com.docker.compose.service=sim-worker); do
-  n=$(docker logs "$id" 2>&1 | grep -c 'sim: services.sim_worker.tasks.run_shard_task(' || true)
+  n=$(docker logs "$id" 2>&1 | grep -cE 'sim: \S+ shard [0-9]+ \(\S+-shard-[0-9]+\)$' || true)
   per_worker+=("$(docker inspect -f '{{.Name}}' "$id" | sed 's#^/##')=$n")
   ((n > 0)) || { log "shards per worker: ${per_worker[*]}"; die "a sim worker took no shard"; }
 done
 log "shards per sim worker: ${per_worker[*]}"
+# The bucket was created once (by store-init), not by each of the API and the six workers: moto logs each request.
+creates=$(docker logs "$(docker ps -q --filter label=com.docker.compose.service=minio)" 2>&1 | grep -c '"PUT /dexfactory HTTP' || true)
+((creates == 1)) || die "the bucket was created $creates times"
+log "bucket created once (by store-init)"
 log "check: $(cat "$RUN/check.json")"

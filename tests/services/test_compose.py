@@ -99,7 +99,7 @@ def test_dockerfile_bakes_models_and_drops_root() -> None:
     text = DOCKERFILE.read_text()
     base = re.search(r"^ARG BASE_IMAGE=(\S+)$", text, re.M)
     assert base and ":" in base.group(1) and not base.group(1).endswith(":latest")
-    assert "ENV MENAGERIE_ROOT=/opt/menagerie" in text and "/opt/menagerie/shadow_hand" in text
+    assert re.search(r"^ENV .*MENAGERIE_ROOT=/opt/menagerie\b", text, re.M) and "/opt/menagerie/shadow_hand" in text
     assert "mujoco_menagerie" in text  # the loader: baked from a local copy or downloaded at build time
     users = re.findall(r"^USER (\S+)$", text, re.M)
     assert users and users[-1].split(":")[0] not in ("root", "0"), "the containers run as a non-root user"
