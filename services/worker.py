@@ -5,6 +5,16 @@ An RQ ``SimpleWorker``: tasks run in the worker process itself rather than a for
 scenes, the OpenGL renderer and loaded policies stay warm from one shard to the next (a fork per task
 would rebuild them and cannot share a GL context safely). Beside its tasks every worker runs the jobs'
 recovery sweep on a thread (``dexfactory.jobs.lifecycle.Jobs.sweep``; one pass at a time over all workers).
+
+Stopping (SIGTERM, as ``make down`` and ``docker stop`` send): the worker takes no new task, and the running
+one ends at its next safe point rather than after the whole task: a shard after its current rollout, a
+training at its next step (``stopping()``), handing itself back (``hand_back()``): it goes back to the queue
+without using one of its retries, for another worker to run from the start. A second SIGTERM, or SIGKILL,
+ends the worker at once; what it ran is then recovered as for a killed worker.
+
+A training, BC run or evaluation (``RUN_TASKS``) is recorded while it runs: a marker in the store
+(``active-runs/<task id>``) and a key in Redis renewed with the heartbeat. The sweep fails the record of a
+run whose worker died (marker without a live key), so no record stays ``running`` forever.
 """
 
 from __future__ import annotations
@@ -14,13 +24,16 @@ import faulthandler
 import logging
 import signal
 import threading
+import time
 from collections.abc import Callable
+from types import FrameType
+from typing import Any, NoReturn
 
-from dexfactory.jobs.lifecycle import Jobs
+from dexfactory.jobs.lifecycle import RUN_ALIVE_TTL_S, RUN_TASKS, Jobs, run_alive_key, run_marker_key
 from dexfactory.jobs.queue import JobQueue
 from dexfactory.settings import get_settings
 from redis import Redis
-from rq import Queue, SimpleWorker
+from rq import Queue, SimpleWorker, get_current_job
 from rq.executions import Execution
 from rq.job import Job
 
@@ -33,6 +46,27 @@ HEARTBEAT_TTL_S = 10
 HEARTBEAT_INTERVAL_S = 3
 #: Seconds the command listener waits per poll: bounds how long a stopping worker waits for it.
 PUBSUB_POLL_S = 1.0
+
+_stopping = threading.Event()
+_handed_back: set[str] = set()
+
+
+class HandedBack(Exception):  # noqa: N818 - a signal, not an error
+    """Raised by a task that stops early because its worker is stopping: its job goes back to the queue."""
+
+
+def stopping() -> bool:
+    """Whether this worker was asked to stop (SIGTERM/SIGINT): a long task hands itself back at its next
+    safe point."""
+    return _stopping.is_set()
+
+
+def hand_back(why: str = "its worker is stopping") -> NoReturn:
+    """Give the running task back to its queue (without using one of its retries) and leave it."""
+    job = get_current_job()
+    if job is not None:
+        _handed_back.add(job.id)
+    raise HandedBack(why)
 
 
 class FactoryWorker(SimpleWorker):
@@ -49,22 +83,60 @@ class FactoryWorker(SimpleWorker):
     def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
         return HEARTBEAT_TTL_S
 
+    def request_stop(self, signum: int, frame: FrameType | None) -> None:
+        _stopping.set()  # before RQ's handler, which raises StopRequested when idle
+        super().request_stop(signum, frame)  # type: ignore[no-untyped-call]
+
     def perform_job(self, job: Job, queue: Queue, execution: Execution) -> bool:
+        store = _run_store(job)
+        if store is not None:
+            self._mark_run(store, job)
         stop = threading.Event()
         beats = threading.Thread(
-            target=self._beat_until, args=(stop, job, execution), name=f"heartbeat-{job.id}", daemon=True
-        )
+            target=self._beat_until, args=(stop, job, execution, store is not None), name=f"heartbeat-{job.id}",
+            daemon=True,
+        )  # fmt: skip
         beats.start()
         try:
             return super().perform_job(job, queue, execution)
         finally:
             stop.set()
             beats.join()
+            if store is not None:  # the task ended its record itself (or handed it back)
+                self._unmark_run(store, job)
 
-    def _beat_until(self, stop: threading.Event, job: Job, execution: Execution) -> None:
+    def handle_job_failure(
+        self, job: Job, queue: Queue, started_job_registry: Any = None, exc_string: str = "",
+        execution: Execution | None = None,
+    ) -> None:  # fmt: skip
+        if job.id in _handed_back:  # back on the queue for another worker, its retries as they were
+            _handed_back.discard(job.id)
+            job.retries_left = (job.retries_left or 0) + 1
+            job.retry_intervals = None
+            self.log.warning("Worker %s: stopping; job %s handed back to queue %s", self.name, job.id, queue.name)
+        super().handle_job_failure(job, queue, started_job_registry, exc_string, execution)
+
+    def _mark_run(self, store: Any, job: Job) -> None:
+        run_id = str(job.args[0]) if job.args else job.id
+        try:
+            self.connection.set(run_alive_key(job.id), self.name, ex=RUN_ALIVE_TTL_S)
+            store.put_json(run_marker_key(job.id), {"task": job.func_name, "id": run_id, "at": time.time()})
+        except Exception:  # the store or Redis failing: the task itself will say so
+            self.log.warning("Worker %s: could not mark run %s active", self.name, job.id, exc_info=True)
+
+    def _unmark_run(self, store: Any, job: Job) -> None:
+        try:
+            store.delete(run_marker_key(job.id))
+            self.connection.delete(run_alive_key(job.id))
+        except Exception:  # the sweep retires a leftover marker of an ended record
+            self.log.warning("Worker %s: could not clear run marker %s", self.name, job.id, exc_info=True)
+
+    def _beat_until(self, stop: threading.Event, job: Job, execution: Execution, run: bool = False) -> None:
         while not stop.wait(HEARTBEAT_INTERVAL_S):
             try:
                 self.maintain_heartbeats(job, execution)
+                if run:
+                    self.connection.set(run_alive_key(job.id), self.name, ex=RUN_ALIVE_TTL_S)
             except Exception:  # a Redis hiccup: the next beat (or the job itself) will tell
                 self.log.warning("Worker %s: heartbeat of job %s failed", self.name, job.id, exc_info=True)
 
@@ -76,6 +148,19 @@ class FactoryWorker(SimpleWorker):
         self.pubsub_thread = self.pubsub.run_in_thread(  # type: ignore[assignment]
             sleep_time=PUBSUB_POLL_S, daemon=True, exception_handler=self._pubsub_exception_handler
         )
+
+
+_run_stores: dict[str, Any] = {}
+
+
+def _run_store(job: Job) -> Any:
+    """The object store a run task's marker goes to (None for other tasks: shards and finalize steps)."""
+    if job.func_name not in RUN_TASKS:
+        return None
+    settings = get_settings()
+    if settings.store_uri not in _run_stores:
+        _run_stores[settings.store_uri] = settings.open_store()
+    return _run_stores[settings.store_uri]
 
 
 def _sweep_until(jobs: Jobs, stop: threading.Event) -> None:

@@ -36,6 +36,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 ProgressFn = Callable[[int, int, dict[str, Any]], None]  # (timesteps done, total, latest evaluation)
 
 
+class TrainingInterrupted(RuntimeError):  # noqa: N818 - a stop asked for, not an error
+    """Training stopped early because ``should_stop`` said so (its worker is stopping); the record is
+    ``queued`` again, for another try from the start."""
+
+
 class _EvalAndCheckpoint(BaseCallback):
     def __init__(self, trainer: ResidualTrainer) -> None:
         super().__init__()
@@ -63,6 +68,9 @@ class _EvalAndCheckpoint(BaseCallback):
                 self.logger.record(f"episode/{name}", float(np.mean(values[-50:])))
         t = self.num_timesteps
         self.trainer.report(t)
+        if self.trainer.should_stop is not None and self.trainer.should_stop():
+            self.trainer.interrupted = True
+            return False
         if t - self.last_eval >= self.trainer.spec.eval_every_timesteps:
             self.last_eval = t
             self.trainer.evaluate_and_save(self.model, t, self._episode_terms)
@@ -80,9 +88,12 @@ class ResidualTrainer:
         store: ObjectStore,
         progress: ProgressFn | None = None,
         log_dir: Path | None = None,
+        should_stop: Callable[[], bool] | None = None,
     ) -> None:
         self.spec, self.policy_id, self.store, self.progress = spec, policy_id, store, progress
         self.log_dir = log_dir
+        self.should_stop = should_stop
+        self.interrupted = False
         self.cases = eval_cases(spec)
         self.eval_sim = GraspSimulation(sim_config(spec))
         self.curve: list[dict[str, Any]] = []
@@ -180,14 +191,18 @@ class ResidualTrainer:
             )
             callback = _EvalAndCheckpoint(self)
             model.learn(total_timesteps=spec.total_timesteps, callback=callback, tb_log_name=self.policy_id)
+            if self.interrupted:
+                self._record(status="queued", error=None)
+                raise TrainingInterrupted(f"training of {self.policy_id} stopped at {model.num_timesteps} timesteps")
             if not self.curve or self.curve[-1]["timesteps"] != model.num_timesteps:
                 self.evaluate_and_save(model, model.num_timesteps, callback._episode_terms)
             self.report(model.num_timesteps, force=True)
         except BaseException as exc:
-            self._record(status="failed", error=f"{type(exc).__name__}: {exc}")
+            if not isinstance(exc, TrainingInterrupted):
+                self._record(status="failed", error=f"{type(exc).__name__}: {exc}")
             raise
         finally:
-            env.close()
+            env.close()  # the environments' subprocesses end here
         assert self.best is not None
         self._upload_logs()
         return self._record(
@@ -233,6 +248,7 @@ def train(
     store: ObjectStore,
     progress: ProgressFn | None = None,
     log_dir: Path | None = None,
+    should_stop: Callable[[], bool] | None = None,
 ) -> PolicyRecord:
-    """Train a residual policy and return its final record."""
-    return ResidualTrainer(spec, policy_id, store, progress, log_dir).train()
+    """Train a residual policy and return its final record (``TrainingInterrupted`` once ``should_stop``)."""
+    return ResidualTrainer(spec, policy_id, store, progress, log_dir, should_stop).train()

@@ -2,7 +2,8 @@
 
 The API enqueues ``services.rl_trainer.worker.train_policy`` by its dotted path, so it never imports torch.
 Its worker is ``python -m services.rl_trainer`` (what ``make up`` and deploy/docker-compose.yml run): it
-renews the job's heartbeat while training runs.
+renews the job's heartbeat while training runs. A worker asked to stop (SIGTERM) stops PPO at its next step,
+closes the environments' subprocesses and hands the training back to the queue (its record ``queued``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from dexfactory.rl.policy_record import update_policy_record
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.settings import get_settings
 
-from services.rl_trainer.trainer import train
+from services.rl_trainer.trainer import TrainingInterrupted, train
+from services.worker import hand_back, stopping
 
 
 def train_policy(policy_id: str, spec: dict[str, Any]) -> dict[str, Any]:
@@ -35,6 +37,9 @@ def train_policy(policy_id: str, spec: dict[str, Any]) -> dict[str, Any]:
             job.meta["progress"] = {"timesteps": done, "total": total, **latest}
             job.save_meta()  # type: ignore[no-untyped-call]
 
-    with tempfile.TemporaryDirectory(prefix="dexfactory-tb-") as logs:
-        record = train(training, policy_id, store, progress=progress, log_dir=Path(logs))
+    try:
+        with tempfile.TemporaryDirectory(prefix="dexfactory-tb-") as logs:
+            record = train(training, policy_id, store, progress=progress, log_dir=Path(logs), should_stop=stopping)
+    except TrainingInterrupted as exc:
+        hand_back(str(exc))
     return record.model_dump(mode="json", include={"policy_id", "status", "checkpoint", "best", "train_wall_s"})

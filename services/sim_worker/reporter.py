@@ -1,13 +1,24 @@
-"""The progress callback a sim worker gives each shard it runs: the shard's live state in Redis."""
+"""The progress callback a sim worker gives each shard it runs: the shard's live state in Redis.
+
+Progress is best effort: while Redis is unreachable (restarting, failing over) the shard goes on and its
+state is written again after the next rollout; its outputs and record go to the object store, the truth.
+After each rollout the shard stops if its job was cancelled, or hands itself back to the queue if its
+worker is stopping (SIGTERM)."""
 
 from __future__ import annotations
 
+import logging
 import time
 from typing import Any
 
 from dexfactory.datasets.shard import ShardProgress
 from dexfactory.jobs.progress import ShardState, cancel_key, shards_key
 from redis import Redis
+from redis.exceptions import RedisError
+
+from services.worker import hand_back, stopping
+
+log = logging.getLogger(__name__)
 
 
 class JobCancelledError(RuntimeError):
@@ -20,7 +31,11 @@ class ShardReporter:
 
     def __init__(self, redis: Redis, job_id: str, shard_index: int, target: int, ttl_s: int) -> None:
         self.redis, self.job_id, self.shard_index, self.ttl_s = redis, job_id, shard_index, ttl_s
-        previous = self.redis.hget(shards_key(job_id), str(shard_index))
+        try:
+            previous = self.redis.hget(shards_key(job_id), str(shard_index))
+        except RedisError:
+            log.warning("job %s shard %d: Redis unreachable; starting without its earlier state", job_id, shard_index)
+            previous = None
         t = time.time()
         if previous is None:
             self.state = ShardState(target=target, started_at=t, updated_at=t)
@@ -35,12 +50,19 @@ class ShardReporter:
         pipe.hset(shards_key(self.job_id), str(self.shard_index), self.state.model_dump_json())
         pipe.expire(shards_key(self.job_id), self.ttl_s)
         pipe.exists(cancel_key(self.job_id))
-        *_, cancelled = pipe.execute()
+        try:
+            *_, cancelled = pipe.execute()
+        except RedisError:  # progress waits for the next rollout; the cancel flag is read then too
+            log.warning("job %s shard %d: Redis unreachable; progress not written", self.job_id, self.shard_index)
+            cancelled = False
         if cancelled and self.state.status == "running":
             raise JobCancelledError(f"job {self.job_id} was cancelled")
 
     def __call__(self, progress: ShardProgress) -> None:
         self._write(attempted=progress.attempted, accepted=progress.accepted)
+        if stopping():  # after this rollout; another worker reruns the shard from its start
+            self._write(attempted=0, accepted=0)
+            hand_back(f"job {self.job_id} shard {self.shard_index}: the worker is stopping")
 
     def finished(self, record: dict[str, Any]) -> None:
         self._write(status="done", attempted=record["attempted"], accepted=record["accepted"])

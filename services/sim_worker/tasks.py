@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 from dexfactory.datasets import layout
@@ -11,10 +12,14 @@ from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.spec import rejected_dataset_id
 from dexfactory.jobs.locks import renewed_lock
 from dexfactory.jobs.record import TERMINAL_STATES, JobRecord, JobResult, load_job
+from redis.exceptions import RedisError
 from rq import get_current_job
 
 from services.sim_worker.context import worker_context
 from services.sim_worker.reporter import JobCancelledError, ShardReporter
+from services.worker import HandedBack
+
+log = logging.getLogger(__name__)
 
 #: Seconds the per-dataset finalize lock lives without renewal: a killed finalize frees it this soon.
 DATASET_LOCK_S = 30
@@ -48,17 +53,27 @@ def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
     except JobCancelledError:
         reporter.stopped()
         return _skipped(record, shard_index, "job cancelled")
+    except HandedBack:
+        raise
     except Exception as exc:
         reporter.failed(exc)
         raise
     reporter.finished(shard)
-    ctx.jobs.queue.shard_done(record, shard_index)
+    _shard_done(record, shard_index)
     return {"shard_index": shard_index, "accepted": shard["accepted"], "attempted": shard["attempted"]}
 
 
 def _skipped(record: JobRecord, shard_index: int, why: str) -> dict[str, Any]:
-    worker_context().jobs.queue.shard_done(record, shard_index)  # it no longer counts against the limits
+    _shard_done(record, shard_index)  # it no longer counts against the limits
     return {"shard_index": shard_index, "skipped": why}
+
+
+def _shard_done(record: JobRecord, shard_index: int) -> None:
+    """Take the shard off the backpressure books; with Redis unreachable, the job's end takes it off."""
+    try:
+        worker_context().jobs.queue.shard_done(record, shard_index)
+    except RedisError:
+        log.warning("job %s shard %d: done, but Redis is unreachable to say so", record.job_id, shard_index)
 
 
 def finalize_task(job_id: str) -> dict[str, Any]:

@@ -52,7 +52,7 @@ def finish_shard(s3_store: S3Store, job_id: str, index: int) -> None:
 
 def test_a_healthy_job_is_left_alone(client: TestClient, jobs: Jobs, redis_db: Redis) -> None:
     job_id = create(client)
-    assert sweep(jobs) == {"resubmitted": 0, "failed": 0, "retired": 0}
+    assert sweep(jobs) == {"resubmitted": 0, "failed": 0, "retired": 0, "runs_failed": 0}
     assert queued_shards(redis_db) == [shard_task_id(job_id, i) for i in range(3)]
 
 
@@ -173,7 +173,7 @@ def test_a_cancel_whose_queue_cleanup_fails_still_ends_the_job(
     monkeypatch.setattr(jobs.queue, "cancel", redis_down)
     assert client.post(f"/jobs/{job_id}/cancel", headers=auth()).json()["state"] == "cancelled"
     assert jobs.queue.pending_shards("alpha") == (0, 0)
-    assert sweep(jobs) == {"resubmitted": 0, "failed": 0, "retired": 0}
+    assert sweep(jobs) == {"resubmitted": 0, "failed": 0, "retired": 0, "runs_failed": 0}
     assert s3_store.get_json(layout.job_record_key(job_id))["state"] == "cancelled"
 
 
@@ -211,5 +211,65 @@ def test_the_sweep_leaves_a_job_whose_finalize_just_ended_it_alone(
     record = jobs.get("alpha", job_id)
     jobs.fail(record, ["ended by its finalize step"])
     Job.fetch(finalize_task_id(job_id), connection=redis_db).set_status(JobStatus.FINISHED)
-    assert sweep(jobs) == {"resubmitted": 0, "failed": 0, "retired": 0}
+    assert sweep(jobs) == {"resubmitted": 0, "failed": 0, "retired": 0, "runs_failed": 0}
     assert jobs.queue.pending_shards("alpha") == (0, 0) and not redis_db.keys("*recoveries*")
+
+
+def _policy_running(s3_store: S3Store, policy_id: str) -> None:
+    from dexfactory.rl.policy_record import update_policy_record
+    from dexfactory.rl.spec import TrainingSpec
+
+    spec = TrainingSpec().model_dump(mode="json")
+    update_policy_record(s3_store, policy_id, status="running", spec=spec, tenant="alpha")
+
+
+def test_a_training_whose_worker_died_is_failed_not_left_running(
+    jobs: Jobs, s3_store: S3Store, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run marker (written by the worker running a training) whose liveness key its heartbeat no longer
+    renews: the sweep fails the record with a clear error, once, and retires the marker. A run whose key is
+    renewed, or whose record ended on its own, is left alone."""
+    from dexfactory.jobs.lifecycle import run_alive_key, run_marker_key
+    from dexfactory.jobs.queue import TRAIN_TASK, train_task_id
+    from dexfactory.rl.policy_record import read_policy_record
+
+    monkeypatch.setattr(lifecycle, "RUN_RECHECK_S", 0.05)
+    for policy_id in ("pol-dead", "pol-alive", "pol-ended"):
+        _policy_running(s3_store, policy_id)
+        marker = {"task": TRAIN_TASK, "id": policy_id, "at": time.time() - 60}
+        s3_store.put_json(run_marker_key(train_task_id(policy_id)), marker)
+    redis_db.set(run_alive_key(train_task_id("pol-alive")), b"worker-1", ex=10)
+    from dexfactory.rl.policy_record import update_policy_record
+
+    update_policy_record(s3_store, "pol-ended", status="succeeded")
+    assert sweep(jobs)["runs_failed"] == 1
+    dead = read_policy_record(s3_store, "pol-dead")
+    assert dead is not None and dead.status == "failed" and dead.finished_at is not None
+    assert dead.error is not None and "was lost (killed or crashed)" in dead.error and "submit it again" in dead.error
+    assert read_policy_record(s3_store, "pol-alive").status == "running"  # type: ignore[union-attr]
+    assert read_policy_record(s3_store, "pol-ended").status == "succeeded"  # type: ignore[union-attr]
+    assert sorted(s3_store.list(lifecycle.ACTIVE_RUNS)) == [run_marker_key(train_task_id("pol-alive"))]
+    assert sweep(jobs)["runs_failed"] == 0
+
+
+def test_a_flushed_redis_is_not_taken_for_a_dead_trainer(
+    jobs: Jobs, s3_store: S3Store, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The liveness key is gone (Redis flushed) but the worker's next heartbeat writes it again before the
+    second look: the training goes on, its record untouched."""
+    from dexfactory.jobs.lifecycle import run_alive_key, run_marker_key
+    from dexfactory.jobs.queue import TRAIN_TASK, train_task_id
+    from dexfactory.rl.policy_record import read_policy_record
+
+    _policy_running(s3_store, "pol-busy")
+    task = train_task_id("pol-busy")
+    s3_store.put_json(run_marker_key(task), {"task": TRAIN_TASK, "id": "pol-busy", "at": time.time() - 60})
+    real_sleep = time.sleep
+
+    def heartbeat_meanwhile(seconds: float) -> None:
+        redis_db.set(run_alive_key(task), b"worker-1", ex=10)
+        real_sleep(0.01)
+
+    monkeypatch.setattr(lifecycle.time, "sleep", heartbeat_meanwhile)
+    assert sweep(jobs)["runs_failed"] == 0
+    assert read_policy_record(s3_store, "pol-busy").status == "running"  # type: ignore[union-attr]

@@ -8,7 +8,11 @@
 - ``sweep`` (a thread of every worker): the store is the truth and Redis may be lost, so every active job
   (a marker under ``active-jobs/``) whose finalize step is missing, or ended without ending the job, gets
   what is missing enqueued again; a killed worker's job is handed back to its queue by RQ's own
-  abandoned-job cleanup, run here every pass.
+  abandoned-job cleanup, run here every pass. Trainings, BC runs and evaluations (``RUN_TASKS``) have a
+  marker under ``active-runs/`` while a worker runs them and a Redis key that worker renews with its
+  heartbeat: a marker whose key has lapsed (looked at twice, ``RUN_RECHECK_S`` apart, so a Redis flush the
+  next heartbeat repairs is not taken for a death) means its worker died, and its record, if still queued or
+  running, is failed with that said.
 """
 
 from __future__ import annotations
@@ -16,7 +20,9 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from typing import Any
 
 from redis import Redis
@@ -28,7 +34,7 @@ from dexfactory.datasets.spec import AUTO_POLICY, DatasetTarget, GenerationSpec,
 from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.locks import renewed_lock, transition_lock
 from dexfactory.jobs.progress import ShardState, progress_from_store, read_shard_states, shard_errors, summarize
-from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue
+from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, FINALIZE_ENDED, TRAIN_TASK, JobQueue
 from dexfactory.jobs.record import (
     TERMINAL_STATES,
     JobNotFoundError,
@@ -42,7 +48,7 @@ from dexfactory.jobs.record import (
     resource_age_s,
     save_job,
 )
-from dexfactory.rl.policy_record import REFERENCE, default_policy_for, read_policy_record
+from dexfactory.rl.policy_record import REFERENCE, default_policy_for, read_policy_record, tenant_policy
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
@@ -53,6 +59,23 @@ log = logging.getLogger(__name__)
 SWEEP_GRACE_S = 60.0
 SWEEP_LOCK = "dexfactory:lock:sweep"
 SWEEP_DUE = "dexfactory:sweep:recent"  # set for an interval after each pass: one pass per interval
+#: Markers of the trainings, BC runs and evaluations a worker is running now (``active-runs/<task id>``).
+ACTIVE_RUNS = "active-runs/"
+#: The tasks recorded that way: what their record is called.
+RUN_TASKS = {TRAIN_TASK: "policy training", BC_TASK: "BC run", EVALUATION_TASK: "evaluation"}
+#: Seconds a run's liveness key lasts; its worker renews it with every heartbeat (every 3 s).
+RUN_ALIVE_TTL_S = 10
+#: Seconds between the two looks that find a run's liveness key missing before its record is failed, and
+#: the least age of a marker the sweep judges (its worker sets the key just before writing it).
+RUN_RECHECK_S = 5.0
+
+
+def run_marker_key(task_id: str) -> str:
+    return f"{ACTIVE_RUNS}{task_id}"
+
+
+def run_alive_key(task_id: str) -> str:
+    return f"dexfactory:run:{task_id}:alive"
 
 
 class JobRejectedError(ValueError):
@@ -216,8 +239,8 @@ class Jobs:
 
     def _policy_problem(self, tenant: str, spec: GenerationSpec) -> str | None:
         """Why the spec's policy cannot generate this job for this tenant (None: it can)."""
-        record = read_policy_record(self.store, spec.policy)
-        if record is None or record.tenant not in {None, tenant}:
+        record = tenant_policy(self.store, spec.policy, tenant)  # the tenant's own, or the shipped default
+        if record is None:
             return f"no policy {spec.policy!r}; use 'reference', 'auto' or the id of a trained policy"
         if record.status != "succeeded" or record.checkpoint is None:
             return f"policy {spec.policy!r} is {record.status!r}, not ready to generate with"
@@ -299,15 +322,19 @@ class Jobs:
     def sweep(self) -> dict[str, int]:
         """One recovery pass, unless another process made one within the sweep interval or is making one
         now. Returns what it did."""
-        done = {"resubmitted": 0, "failed": 0, "retired": 0}
+        done = {"resubmitted": 0, "failed": 0, "retired": 0, "runs_failed": 0}
         interval_ms = max(1, round(self.settings.sweep_interval_s * 1000))
         if not self.redis.set(SWEEP_DUE, b"1", nx=True, px=interval_ms):
             return done
         with renewed_lock(self.redis, SWEEP_LOCK, 30, wait_s=0) as held:
             if not held:  # a longer pass of another process is still running
                 return done
-            for queue in (self.queue.sim, self.queue.rl):  # a dead worker's job: retried, or failed if out of tries
+            for queue in (self.queue.sim, self.queue.rl, self.queue.bc):  # a dead worker's job: retried or failed
                 StartedJobRegistry(queue=queue).cleanup()
+            try:
+                done["runs_failed"] = self._recover_runs()
+            except Exception:  # the store failing: the next pass tries again
+                log.exception("recovering trainings failed; the next pass tries again")
             for key in self.store.list(layout.ACTIVE_JOBS):
                 job_id = key.removeprefix(layout.ACTIVE_JOBS)
                 try:
@@ -320,6 +347,64 @@ class Jobs:
         if any(done.values()):
             log.warning("sweep: %s", done)
         return done
+
+    def _recover_runs(self) -> int:
+        """Fail the records of the runs whose worker died (see the module's docstring); returns how many."""
+        markers: dict[str, dict[str, Any]] = {}
+        for key in self.store.list(ACTIVE_RUNS):
+            task_id = key.removeprefix(ACTIVE_RUNS)
+            try:
+                markers[task_id] = self.store.get_json(key)
+            except ObjectNotFoundError:  # its run just ended
+                continue
+        stale = [t for t, m in markers.items() if time.time() - float(m.get("at", 0)) >= RUN_RECHECK_S]
+        dead = [t for t in stale if not self.redis.exists(run_alive_key(t))]
+        if not dead:
+            return 0
+        time.sleep(RUN_RECHECK_S)  # a flushed Redis gets its keys back with the next heartbeats
+        failed = 0
+        for task_id in dead:
+            if self.redis.exists(run_alive_key(task_id)) or not self.store.exists(run_marker_key(task_id)):
+                continue
+            marker = markers[task_id]
+            try:
+                failed += self._fail_lost_run(str(marker.get("task")), str(marker.get("id")), float(marker["at"]))
+            except Exception:
+                log.exception("failing the lost run %s failed; the next pass tries again", task_id)
+                continue
+            self.store.delete(run_marker_key(task_id))
+        return failed
+
+    def _fail_lost_run(self, task: str, run_id: str, started: float) -> int:
+        """End a lost run's record ``failed`` if it is still queued or running; 1 if it did."""
+        from dexfactory.bc.evaluation_record import read_evaluation, update_evaluation
+        from dexfactory.bc.record import read_bc_run, update_bc_run
+        from dexfactory.rl.policy_record import update_policy_record
+
+        what = RUN_TASKS.get(task)
+        if what is None:
+            return 0
+        readers: dict[str, Callable[[], Any]] = {
+            TRAIN_TASK: lambda: read_policy_record(self.store, run_id),
+            BC_TASK: lambda: read_bc_run(self.store, run_id),
+            EVALUATION_TASK: lambda: read_evaluation(self.store, run_id),
+        }
+        writers: dict[str, Callable[..., Any]] = {
+            TRAIN_TASK: lambda **f: update_policy_record(self.store, run_id, **f),
+            BC_TASK: lambda **f: update_bc_run(self.store, run_id, **f),
+            EVALUATION_TASK: lambda **f: update_evaluation(self.store, run_id, **f),
+        }
+        record = readers[task]()
+        if record is None or record.status not in {"queued", "running"}:
+            return 0
+        since = datetime.fromtimestamp(started, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+        error = (
+            f"the worker running this {what} (since {since}) was lost (killed or crashed) before it ended; "
+            "nothing runs it any more: submit it again"
+        )
+        writers[task](status="failed", error=error, finished_at=datetime.now(UTC))
+        log.warning("sweep: %s %s failed: its worker was lost", what, run_id)
+        return 1
 
     def _recover(self, job_id: str) -> str | None:
         with transition_lock(self.redis, job_id):

@@ -2,11 +2,19 @@
 
 Objects over 16 MiB go up in multipart parts. Presigned URLs are signed for the *public* endpoint (what
 a browser or a laptop reaches), which may differ from the endpoint the services use inside the network.
+
+An endpoint that is briefly unreachable (restarting, a network blip) or answers 5xx is retried with
+exponential backoff for up to ``RETRY_BUDGET_S`` seconds (every operation here is idempotent: puts replace
+whole objects, deletes and copies can be repeated), then the call fails with ``StorageError``. A missing
+object or a refused request (4xx) is never retried.
 """
 
 from __future__ import annotations
 
 import io
+import logging
+import random
+import time
 from collections.abc import Iterator
 from datetime import timedelta
 from pathlib import Path
@@ -17,6 +25,23 @@ from pydantic import BaseModel, ConfigDict, Field
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, StorageError, check_key
 
 PART_SIZE = 16 * 1024 * 1024
+#: Seconds an operation keeps retrying an unreachable or failing (5xx) endpoint before it gives up.
+RETRY_BUDGET_S = 45.0
+#: First and longest wait between two tries (doubling from the first, with jitter).
+RETRY_FIRST_S = 0.25
+RETRY_MAX_S = 5.0
+#: Seconds to connect, and to wait for each read, before a try counts as failed (minio's own: 5 minutes,
+#: which would let a hung endpoint stall a worker that long).
+CONNECT_TIMEOUT_S = 10.0
+READ_TIMEOUT_S = 120.0
+#: S3 error codes that mean "try again" (the server is busy or failing), not "this request is wrong".
+RETRYABLE_CODES = frozenset({"InternalError", "ServiceUnavailable", "SlowDown", "RequestTimeout", "OperationAborted"})
+
+log = logging.getLogger(__name__)
+
+
+class _RetryableError(Exception):
+    """A try that may succeed if repeated: the endpoint unreachable, or a 5xx."""
 
 
 class S3Settings(BaseModel):
@@ -48,6 +73,7 @@ class S3Store(ObjectStore):
             secret_key=settings.secret_key,
             secure=settings.secure,
             region=settings.region,
+            http_client=_http_client(),
         )
         public = settings.public_endpoint or settings.endpoint
         secure = settings.secure if settings.public_secure is None else settings.public_secure
@@ -71,7 +97,31 @@ class S3Store(ObjectStore):
         return f"{self.prefix}/{key}" if self.prefix else key
 
     def _call(self, fn: Any, *args: Any, key: str | None = None, **kwargs: Any) -> Any:
-        from minio.error import S3Error
+        """``fn(*args, **kwargs)``, retried with backoff while the endpoint is unreachable or failing, for
+        up to ``RETRY_BUDGET_S``; S3's errors become ``ObjectNotFoundError`` / ``StorageError``."""
+        deadline = time.monotonic() + RETRY_BUDGET_S
+        wait = RETRY_FIRST_S
+        tries = 0
+        while True:
+            tries += 1
+            try:
+                return self._try(fn, *args, key=key, **kwargs)
+            except _RetryableError as retryable:
+                cause = retryable.__cause__
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise StorageError(
+                        f"S3 endpoint {self.settings.endpoint} failing on {key or self.settings.bucket!r} after "
+                        f"{tries} tries over {RETRY_BUDGET_S:g} s: {cause}"
+                    ) from cause
+                pause = min(wait * random.uniform(0.5, 1.0), left)
+                log.warning("S3 %s on %r failed (%s); try %d again in %.2f s", getattr(fn, "__name__", "call"),
+                            key, cause, tries + 1, pause)  # fmt: skip
+                time.sleep(pause)
+                wait = min(wait * 2, RETRY_MAX_S)
+
+    def _try(self, fn: Any, *args: Any, key: str | None = None, **kwargs: Any) -> Any:
+        from minio.error import InvalidResponseError, S3Error, ServerError
         from urllib3.exceptions import HTTPError
 
         try:
@@ -79,21 +129,25 @@ class S3Store(ObjectStore):
         except S3Error as exc:
             if exc.code in {"NoSuchKey", "NoSuchObject"}:
                 raise ObjectNotFoundError(f"no object {key!r} in {self.uri}") from None
+            if exc.code in RETRYABLE_CODES or _status(exc) >= 500:
+                raise _RetryableError() from exc
             raise StorageError(f"S3 error on {key or self.settings.bucket!r}: {exc.code}: {exc.message}") from exc
+        except (ServerError, InvalidResponseError) as exc:  # a 5xx (or a proxy's page) without S3's XML body
+            if isinstance(exc, ServerError) or _status(exc) >= 500:
+                raise _RetryableError() from exc
+            raise StorageError(f"S3 error on {key or self.settings.bucket!r}: {exc}") from exc
         except (HTTPError, OSError) as exc:
-            raise StorageError(f"cannot reach S3 endpoint {self.settings.endpoint}: {exc}") from exc
+            raise _RetryableError() from exc
 
     def put_bytes(self, key: str, data: bytes, content_type: str = "application/octet-stream") -> None:
-        self._call(
-            self._client.put_object,
-            self.settings.bucket,
-            self._name(key),
-            io.BytesIO(data),
-            len(data),
-            content_type=content_type,
-            part_size=PART_SIZE,
-            key=key,
-        )
+        name = self._name(key)
+
+        def put() -> None:  # a fresh stream for every try
+            self._client.put_object(
+                self.settings.bucket, name, io.BytesIO(data), len(data), content_type=content_type, part_size=PART_SIZE
+            )
+
+        self._call(put, key=key)
 
     def put_file(self, key: str, path: Path, content_type: str = "application/octet-stream") -> None:
         self._call(
@@ -164,3 +218,28 @@ class S3Store(ObjectStore):
             raise ObjectNotFoundError(f"no object {key!r} in {self.uri}")
         url: str = self._signer.presigned_get_object(self.settings.bucket, self._name(key), expires=expires)
         return url
+
+
+def _status(exc: Exception) -> int:
+    """The HTTP status of a minio error, 0 when it has none."""
+    response = getattr(exc, "response", None)
+    status = getattr(response, "status", None)
+    if status is None:
+        status = getattr(exc, "_code", 0)
+    return int(status) if isinstance(status, int) else 0
+
+
+def _http_client() -> Any:
+    """minio's connection pool with bounded timeouts (and its own quick retries of a failed connection)."""
+    import os
+
+    import certifi
+    import urllib3
+
+    return urllib3.PoolManager(
+        timeout=urllib3.Timeout(connect=CONNECT_TIMEOUT_S, read=READ_TIMEOUT_S),
+        maxsize=10,
+        cert_reqs="CERT_REQUIRED",
+        ca_certs=os.environ.get("SSL_CERT_FILE") or certifi.where(),
+        retries=urllib3.Retry(total=5, backoff_factor=0.2, status_forcelist=[500, 502, 503, 504]),
+    )
