@@ -1,15 +1,18 @@
 """The API's connections, made once per app: settings, Redis, the object store (opened on first use, so the
-app starts and ``/readyz`` can say what is wrong while the store is down), the queues and the metrics."""
+app starts and ``/readyz`` can say what is wrong while the store is down), the queues, the metrics and the
+API keys' digests."""
 
 from __future__ import annotations
 
 import threading
 from functools import cached_property
+from urllib.parse import urlparse
 
 from dexfactory.jobs.lifecycle import Jobs
 from dexfactory.jobs.queue import JobQueue
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectStore
+from dexfactory.storage.s3 import S3Store
 from redis import Redis
 
 from services.api.metrics import ApiMetrics
@@ -23,6 +26,8 @@ class ServiceContext:
         self.metrics = ApiMetrics(self.queue)
         self._store = store
         self._lock = threading.Lock()
+        #: (SHA-256 digest of a key, its tenant): what a presented key's digest is compared with.
+        self.api_key_digests = [(bytes.fromhex(h.removeprefix("sha256:")), t) for h, t in settings.api_keys.items()]
 
     @property
     def store(self) -> ObjectStore:
@@ -34,6 +39,17 @@ class ServiceContext:
     @cached_property
     def jobs(self) -> Jobs:
         return Jobs(self.redis, self.store, self.queue, self.settings)
+
+    @cached_property
+    def presigner(self) -> ObjectStore:
+        """The store presigned URLs are signed by: with ``s3_presign_*`` credentials (read-only, scoped to the
+        bucket) where they are set, else the store itself."""
+        s = self.settings
+        if s.s3_presign_access_key is None or urlparse(s.store_uri).scheme != "s3":
+            return self.store
+        secret = s.s3_presign_secret_key.get_secret_value() if s.s3_presign_secret_key is not None else ""
+        scoped = s.s3_settings().model_copy(update={"access_key": s.s3_presign_access_key, "secret_key": secret})
+        return S3Store(scoped, create_bucket=False)
 
     def close(self) -> None:
         self.redis.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -24,6 +25,8 @@ from services.api.api.routes import bc_runs, console, datasets, evaluations, hea
 from services.api.context import ServiceContext
 from services.api.metrics import MetricsMiddleware
 from services.api.models import ErrorMessage
+
+log = logging.getLogger(__name__)
 
 DESCRIPTION = """Generate datasets of successful, camera-annotated dexterous grasps (MuJoCo Shadow Hand,
 superquadric objects) and train the residual policies that generate them.
@@ -107,7 +110,9 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
 
     @app.exception_handler(StorageError)
     async def storage_unavailable(request: Request, exc: StorageError) -> JSONResponse:
-        return JSONResponse({"detail": f"object store unavailable: {exc}"}, status.HTTP_503_SERVICE_UNAVAILABLE)
+        # What failed where goes to the log; the client hears only that it is worth retrying.
+        log.error("%s %s: object store unavailable", request.method, request.url.path, exc_info=exc)
+        return JSONResponse({"detail": "object store unavailable; retry later"}, status.HTTP_503_SERVICE_UNAVAILABLE)
 
     @app.exception_handler(LockError)
     async def job_busy(request: Request, exc: LockError) -> JSONResponse:
@@ -116,7 +121,8 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
 
     @app.exception_handler(RedisError)
     async def redis_unavailable(request: Request, exc: RedisError) -> JSONResponse:
-        return JSONResponse({"detail": f"queue (Redis) unavailable: {exc}"}, status.HTTP_503_SERVICE_UNAVAILABLE)
+        log.error("%s %s: Redis unavailable", request.method, request.url.path, exc_info=exc)
+        return JSONResponse({"detail": "queue (Redis) unavailable; retry later"}, status.HTTP_503_SERVICE_UNAVAILABLE)
 
     for route in app.routes:  # operation ids are set per route; this catches a route that forgot one
         if isinstance(route, APIRoute) and not route.operation_id:

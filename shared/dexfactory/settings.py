@@ -4,11 +4,14 @@ The API, the sim workers and the rl worker all read the same settings, so they a
 the Redis instance and the limits. ``get_settings()`` is cached per process; tests build ``Settings(...)``
 directly and pass it to the app factory.
 
-API keys map a Bearer token to a tenant: ``DEXFACTORY_API_KEYS='{"<token>": "<tenant>"}'`` (JSON).
+API keys map a Bearer token to a tenant: ``DEXFACTORY_API_KEYS='{"<key>": "<tenant>"}'`` (JSON), each key
+given in clear or as ``sha256:<64 hex>`` of its UTF-8 bytes. Clear keys are hashed as the settings load: only
+the hashes are kept (and passed on to child processes), and several keys may name one tenant (rotation).
 """
 
 from __future__ import annotations
 
+import hashlib
 import re
 from functools import lru_cache
 from urllib.parse import urlparse
@@ -22,12 +25,21 @@ from dexfactory.storage.uri import open_store
 
 #: Tenant names become object-key segments (datasets/<tenant>/<dataset_id>/…), so they are key-safe.
 TENANT_PATTERN = r"^[a-z0-9][a-z0-9_\-]{0,62}$"
+#: An API key as settings keep it: the SHA-256 of the key's UTF-8 bytes.
+API_KEY_HASH = re.compile(r"^sha256:[0-9a-f]{64}$")
+
+
+def hash_api_key(key: str) -> str:
+    """``sha256:<hex>`` of a clear API key: the form settings keep and ``DEXFACTORY_API_KEYS`` may give."""
+    return "sha256:" + hashlib.sha256(key.encode()).hexdigest()
 
 
 class Settings(BaseSettings):
     """Where the factory keeps things and how much one request may ask for."""
 
-    model_config = SettingsConfigDict(env_prefix="DEXFACTORY_", env_file=".env", extra="ignore", frozen=True)
+    model_config = SettingsConfigDict(
+        env_prefix="DEXFACTORY_", env_file=".env", extra="ignore", frozen=True, hide_input_in_errors=True
+    )  # no input in errors: a bad value must not print the keys beside it
 
     store_uri: str = Field(".dexfactory/store", description="local folder, file:///path or s3://bucket/prefix")
     s3_endpoint: str | None = Field(None, description="host:port of the S3 server (s3:// store URIs)")
@@ -37,7 +49,17 @@ class Settings(BaseSettings):
     s3_region: str = "us-east-1"
     s3_public_endpoint: str | None = Field(None, description="host:port presigned URLs are signed for")
     redis_url: str = "redis://127.0.0.1:6379/0"
-    api_keys: dict[str, str] = Field(default_factory=dict, description="Bearer token → tenant")
+    api_keys: dict[str, str] = Field(
+        default_factory=dict,
+        repr=False,
+        description="'sha256:<hex>' of each API key → tenant (clear keys hashed at load)",
+    )
+    metrics_token: SecretStr | None = Field(None, description="Bearer token GET /metrics needs; none: /metrics is off")
+    s3_presign_access_key: str | None = Field(
+        None,
+        description="credentials presigned URLs are signed with (read-only, scoped to the bucket); none: the store's",
+    )
+    s3_presign_secret_key: SecretStr | None = None
     max_trajectories: int = Field(100_000, ge=1, description="per job (a spec allows at most 100,000)")
     max_shards_per_job: int = Field(2_000, ge=1, description="bounds the queue entries one POST /jobs makes")
     shard_retries: int = Field(2, ge=0, le=20, description="RQ retries of a failed shard")
@@ -57,7 +79,7 @@ class Settings(BaseSettings):
         2_000, ge=1, description="POST /evaluations refuses more trials in all (objects × trials_per_object)"
     )
     evaluation_timeout_s: int = Field(24 * 3_600, ge=60, description="RQ's limit on one closed-loop evaluation")
-    presign_expiry_s: int = Field(3_600, ge=60, le=7 * 24 * 3_600)
+    presign_expiry_s: int = Field(900, ge=60, le=12 * 3_600, description="lifetime of a presigned URL (at most 12 h)")
     idempotency_ttl_s: int = Field(24 * 3_600, ge=60, description="how long an Idempotency-Key names its job")
     progress_ttl_s: int = Field(7 * 24 * 3_600, ge=60, description="how long Redis keeps a job's live progress")
     max_pending_shards_per_tenant: int = Field(
@@ -74,6 +96,20 @@ class Settings(BaseSettings):
     import_max_files: int = Field(2_000, ge=1, description="most files one POST /datasets/import copies")
     import_max_bytes: int = Field(2 * 1024**3, ge=1, description="most bytes one POST /datasets/import copies")
     max_recoveries: int = Field(2, ge=0, le=20, description="resubmissions of a job whose finalize step was lost")
+
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _hashed_keys(cls, keys: object) -> object:
+        """Clear keys become their hashes before anything else sees them; hashes stay as they are."""
+        if not isinstance(keys, dict):
+            return keys
+        hashed: dict[object, object] = {}
+        for key, tenant in keys.items():
+            clear = key.get_secret_value() if isinstance(key, SecretStr) else key
+            if not isinstance(clear, str) or not clear.strip():
+                raise ValueError("an API key must be a non-empty string")
+            hashed[clear if API_KEY_HASH.match(clear) else hash_api_key(clear)] = tenant
+        return hashed
 
     @field_validator("api_keys")
     @classmethod

@@ -12,6 +12,7 @@ from dexfactory.rl.spec import TrainingSpec
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
+from pydantic import SecretStr
 from redis import Redis
 from rq import Queue
 from rq.job import Job, JobStatus
@@ -171,16 +172,20 @@ def test_policies_are_queued_for_the_rl_worker(client: TestClient, s3_store: S3S
     assert refused.status_code == 422 and "queued" in refused.json()["detail"][0]["msg"]
 
 
-def test_health_readiness_and_metrics(client: TestClient) -> None:
+def test_health_readiness_and_metrics(settings: Any) -> None:
+    from services.api.main import create_app
+
+    client = TestClient(create_app(settings.model_copy(update={"metrics_token": SecretStr("m-token")})))
+    metrics = {"Authorization": "Bearer m-token"}
     assert client.get("/healthz").json() == {"status": "ok"}
     assert client.get("/readyz").json() == {"status": "ready", "checks": {"redis": "ok", "store": "ok"}}
     job = create(client)
-    text = client.get("/metrics").text
+    text = client.get("/metrics", headers=metrics).text
     assert 'dexfactory_http_requests_total{method="POST",route="/jobs",status="202"} 1.0' in text
     assert "dexfactory_jobs_created_total 1.0" in text
     assert 'dexfactory_queue_depth{queue="sim"} 2.0' in text
     client.post(f"/jobs/{job['job_id']}/cancel", headers=auth())
-    assert "dexfactory_jobs_cancelled_total 1.0" in client.get("/metrics").text
+    assert "dexfactory_jobs_cancelled_total 1.0" in client.get("/metrics", headers=metrics).text
 
 
 def test_readiness_reports_a_dead_redis(settings: Any, s3_store: S3Store) -> None:
@@ -190,9 +195,11 @@ def test_readiness_reports_a_dead_redis(settings: Any, s3_store: S3Store) -> Non
     with TestClient(create_app(dead)) as client:
         response = client.get("/readyz")
         assert response.status_code == 503
-        assert response.json()["checks"]["store"] == "ok" and "Connection" in response.json()["checks"]["redis"]
+        assert response.json()["checks"] == {"redis": "unavailable", "store": "ok"}  # no host, no exception
         unavailable = client.post("/jobs", json=job_body(), headers=auth())
-        assert unavailable.status_code == 503 and "Redis" in unavailable.json()["detail"]
+        assert (
+            unavailable.status_code == 503 and unavailable.json()["detail"] == "queue (Redis) unavailable; retry later"
+        )
 
 
 def test_a_failed_post_leaves_its_idempotency_key_free_and_no_queue_entries(

@@ -129,13 +129,12 @@ def test_an_s3_source_is_read_with_the_servers_credentials(
 ) -> None:
     from services.api.main import create_app
 
+    incoming = S3Store(s3_store.settings.model_copy(update={"prefix": "incoming"}))  # beside the factory's prefix
     for path in generated.rglob("*"):
         if path.is_file() and path.name != layout.MANIFEST_PATH:
-            s3_store.put_file(f"incoming/demos/{path.relative_to(generated).as_posix()}", path)
+            incoming.put_file(f"demos/{path.relative_to(generated).as_posix()}", path)
     limited = settings.model_copy(update={"import_max_files": 3})
-    source = f"s3://{s3_store.settings.bucket}/{s3_store.settings.prefix.strip('/')}/incoming/demos".replace(
-        "//incoming", "/incoming"
-    )
+    source = f"s3://{s3_store.settings.bucket}/incoming/demos"
     with TestClient(create_app(limited)) as small:
         assert "import_max_files" in messages(post(small, source))
     with TestClient(create_app(settings)) as client:

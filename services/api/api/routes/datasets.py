@@ -5,6 +5,7 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 from datetime import timedelta
 from typing import Annotated, Any
+from urllib.parse import urlparse
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.importer import (
@@ -117,11 +118,12 @@ def list_dataset_files(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Contex
     with ThreadPoolExecutor(max_workers=PRESIGN_THREADS) as pool:
         urls = list(
             pool.map(
-                lambda path: ctx.store.presign_get(prefix + path, expires, check_exists=False), [p for p, _ in listed]
+                lambda path: ctx.presigner.presign_get(prefix + path, expires, check_exists=False),
+                [p for p, _ in listed],
             )
         )
         manifest_size = pool.submit(ctx.store.size, manifest_key)
-        manifest_url = pool.submit(ctx.store.presign_get, manifest_key, expires)
+        manifest_url = pool.submit(ctx.presigner.presign_get, manifest_key, expires)
         files = [
             DatasetFile(path=path, size=info["size"], sha256=info["sha256"], url=url)
             for (path, info), url in zip(listed, urls, strict=True)
@@ -135,6 +137,17 @@ def _rejected(loc: tuple[str, str], messages: list[str], value: object) -> Reque
     return RequestValidationError([{"loc": loc, "msg": m, "type": "value_error", "input": value} for m in messages])
 
 
+def _in_factory_store(ctx: ServiceContext, bucket: str, prefix: str) -> bool:
+    """Whether an s3:// source overlaps the factory's own store (inside its prefix, or above it)."""
+    store = urlparse(ctx.settings.store_uri)
+    if store.scheme != "s3" or bucket != store.netloc:
+        return False
+    ours = [p for p in store.path.split("/") if p]
+    theirs = [p for p in prefix.split("/") if p not in ("", ".")]
+    n = min(len(ours), len(theirs))
+    return ".." in theirs or ours[:n] == theirs[:n]
+
+
 def _source_store(ctx: ServiceContext, source: str) -> ObjectStore:
     """The store an import's ``source`` names: a folder under the import root, or an S3 prefix read with
     the server's S3 endpoint and credentials."""
@@ -143,6 +156,9 @@ def _source_store(ctx: ServiceContext, source: str) -> ObjectStore:
     if not ctx.settings.s3_endpoint:
         raise DatasetImportError(["s3:// sources need the server's S3 endpoint (DEXFACTORY_S3_ENDPOINT)"])
     bucket, _, prefix = source.removeprefix("s3://").partition("/")
+    if _in_factory_store(ctx, bucket, prefix):  # read with the server's credentials: no tenant may copy the
+        # factory's own objects (another tenant's datasets, its checkpoints) into its datasets
+        raise DatasetImportError([f"source {source}: the factory's own store cannot be imported from"])
     s3 = ctx.settings.s3_settings().model_copy(update={"bucket": bucket, "prefix": prefix.strip("/")})
     try:
         return S3Store(s3, create_bucket=False)

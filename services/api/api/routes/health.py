@@ -1,13 +1,21 @@
-"""Liveness, readiness (Redis and the object store reachable) and Prometheus metrics; no API key needed."""
+"""Liveness and readiness (Redis and the object store reachable), no API key needed; Prometheus metrics
+behind their own token (off while ``metrics_token`` is unset).
+
+Readiness says only ``ok`` or ``unavailable`` per dependency: which host failed and why goes to the server's
+log, not to whoever can reach the port."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response, status
+import logging
+
+from fastapi import APIRouter, Depends, Response, status
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from services.api.api.deps import ContextDep
-from services.api.models import Health, Readiness
+from services.api.api.deps import ContextDep, metrics_auth
+from services.api.models import ErrorMessage, Health, Readiness
+
+log = logging.getLogger(__name__)
 
 router = APIRouter(tags=["health"])
 
@@ -29,13 +37,15 @@ def readyz(ctx: ContextDep) -> Response:
     try:
         ctx.redis.ping()
         checks["redis"] = "ok"
-    except Exception as exc:
-        checks["redis"] = f"{type(exc).__name__}: {exc}"
+    except Exception:
+        log.warning("readyz: Redis unreachable", exc_info=True)
+        checks["redis"] = "unavailable"
     try:
         ctx.store.exists("readyz")  # a round trip; the answer does not matter
         checks["store"] = "ok"
-    except Exception as exc:
-        checks["store"] = f"{type(exc).__name__}: {exc}"
+    except Exception:
+        log.warning("readyz: object store unreachable", exc_info=True)
+        checks["store"] = "unavailable"
     ready = all(v == "ok" for v in checks.values())
     body = Readiness(status="ready" if ready else "unavailable", checks=checks)
     return JSONResponse(
@@ -48,7 +58,12 @@ def readyz(ctx: ContextDep) -> Response:
     operation_id="get_metrics",
     summary="Prometheus metrics",
     response_class=Response,
-    responses={200: {"content": {CONTENT_TYPE_LATEST.split(";")[0]: {"schema": {"type": "string"}}}}},
+    responses={
+        200: {"content": {CONTENT_TYPE_LATEST.split(";")[0]: {"schema": {"type": "string"}}}},
+        401: {"model": ErrorMessage, "description": "without the metrics token"},
+        404: {"model": ErrorMessage, "description": "metrics are off (no metrics_token set)"},
+    },
+    dependencies=[Depends(metrics_auth)],
 )
 def metrics(ctx: ContextDep) -> Response:
     return Response(generate_latest(ctx.metrics.registry), media_type=CONTENT_TYPE_LATEST)
