@@ -69,6 +69,9 @@ class Settings(BaseSettings):
     bc_timeout_s: int = Field(
         7 * 24 * 3_600, ge=60, description="RQ's limit on one BC run (a run's own max_wall_s stops it sooner)"
     )
+    bc_max_decoded_gb: float = Field(
+        16.0, gt=0.0, description="POST /bc-runs refuses a mix whose decoded frames would take more memory (GB)"
+    )
     max_bc_runs_per_tenant: int = Field(
         2, ge=1, description="POST /bc-runs answers 429 while a tenant has this many BC runs queued or running"
     )

@@ -89,6 +89,24 @@ def test_every_dataset_must_be_the_tenants(client: TestClient, s3_store: S3Store
     assert create(client, "beta", datasets=[{"id": "demos"}])["status"] == "queued"
 
 
+def test_a_mix_too_large_to_decode_is_refused_naming_the_limit(settings: Settings, s3_store: S3Store) -> None:
+    from services.api.main import create_app
+
+    prefix = layout.dataset_prefix(layout.tenant_dataset_id("alpha", "big"))
+    s3_store.put_json(prefix + "manifest.json", {"info": {"total_frames": 200_000}})  # 4,650 episodes of 43
+    with TestClient(create_app(settings.model_copy(update={"bc_max_decoded_gb": 4.0}))) as small:
+        response = small.post("/bc-runs", json=body("big"), headers=auth())
+        assert response.status_code == 422
+        [error] = response.json()["detail"]
+        assert error["loc"] == ["body", "datasets"]
+        assert "200,000 frames decoded at 96 px take 5.5 GB" in error["msg"] and "bc_max_decoded_gb (4)" in error["msg"]
+        # At 64 px the same mix takes 2.5 GB and is accepted.
+        assert (
+            small.post("/bc-runs", json=body("big", inputs={"image_size": 64, "crop": 56}), headers=auth()).status_code
+            == 202
+        )
+
+
 @pytest.mark.parametrize(
     ("case", "message"),
     [

@@ -99,4 +99,10 @@ class BCRunSpec(_Spec):
         return self
 
 
+def decoded_bytes(frames: int, inputs: Inputs) -> int:
+    """Memory the decoded training frames take (``dexfactory.bc.data`` holds every frame of the mix as uint8
+    at ``inputs.image_size``), bytes; 0 without the image."""
+    return frames * inputs.image_size**2 * 3 if inputs.image else 0
+
+
 BCRunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]

@@ -21,7 +21,7 @@ from dexfactory.bc.record import (
     read_bc_run,
     update_bc_run,
 )
-from dexfactory.bc.spec import BC_RUN_ID, BCRunSpec, BCRunStatus
+from dexfactory.bc.spec import BC_RUN_ID, BCRunSpec, BCRunStatus, decoded_bytes
 from dexfactory.datasets import layout
 from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import spec_json_digest
@@ -77,10 +77,22 @@ def _rejected(loc: tuple[str | int, ...], message: str, value: object) -> Reques
 
 
 def _check(ctx: ServiceContext, tenant: str, spec: BCRunSpec) -> None:
-    """What only the server can check: every dataset is the tenant's, and ``init_from`` can be continued."""
+    """What only the server can check: every dataset is the tenant's, the decoded mix fits the worker's
+    memory bound, and ``init_from`` can be continued."""
+    frames = 0
     for i, mix in enumerate(spec.datasets):
-        if load_manifest(ctx.store, layout.tenant_dataset_id(tenant, mix.id)) is None:
+        manifest = load_manifest(ctx.store, layout.tenant_dataset_id(tenant, mix.id))
+        if manifest is None:
             raise _rejected(("body", "datasets", i, "id"), f"no dataset {mix.id!r}: name one of GET /datasets", mix.id)
+        frames += int(manifest.get("info", {}).get("total_frames", 0))
+    need_gb, limit_gb = decoded_bytes(frames, spec.inputs) / 1e9, ctx.settings.bc_max_decoded_gb
+    if need_gb > limit_gb:
+        raise _rejected(
+            ("body", "datasets"),
+            f"the mix's {frames:,} frames decoded at {spec.inputs.image_size} px take {need_gb:.1f} GB, more than "
+            f"the server's bc_max_decoded_gb ({limit_gb:g}): lower inputs.image_size or train on fewer datasets",
+            [m.id for m in spec.datasets],
+        )
     problem = init_from_problem(_owned(ctx, tenant, spec.init_from) if spec.init_from else None, spec, tenant)
     if problem:
         raise _rejected(("body", "init_from"), problem, spec.init_from)
