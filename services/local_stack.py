@@ -21,9 +21,11 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 from urllib.parse import urlparse
 
 from dexfactory.settings import Settings
@@ -287,6 +289,200 @@ def up(workers: int, api_port: int, s3_port: int, redis_url: str, state_dir: Pat
     print(f"  {key}")
     print(f"  curl -H 'Authorization: Bearer {key}' http://127.0.0.1:{api_port}/jobs")
     print(f"logs in {group.logs}; stop with `make down`")
+
+
+class TcpProxy:
+    """A TCP forwarder on loopback that can be switched off and on: in front of the S3 endpoint it makes the
+    endpoint unreachable (new connections refused, open ones reset) without losing what the endpoint holds
+    (moto_server keeps its objects in memory). For fault tests and ``bench/faults.py``."""
+
+    def __init__(self, upstream_port: int, port: int | None = None, host: str = "127.0.0.1") -> None:
+        self.host, self.upstream_port = host, upstream_port
+        self.port = port or free_port(host)
+        self._lock = threading.Lock()
+        self._conns: set[socket.socket] = set()
+        self._listener: socket.socket | None = None
+        self.up()
+
+    def up(self) -> None:
+        with self._lock:
+            if self._listener is not None:
+                return
+            listener = socket.socket()
+            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            listener.bind((self.host, self.port))
+            listener.listen(64)
+            self._listener = listener
+        threading.Thread(target=self._accept, args=(listener,), name="proxy-accept", daemon=True).start()
+
+    def down(self) -> None:
+        """Refuse new connections and reset the open ones, until ``up``."""
+        with self._lock:
+            listener, self._listener = self._listener, None
+            conns, self._conns = self._conns, set()
+        if listener is not None:
+            with contextlib.suppress(OSError):
+                listener.shutdown(socket.SHUT_RDWR)
+            listener.close()
+        for conn in conns:
+            with contextlib.suppress(OSError):
+                conn.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
+                conn.close()
+
+    def close(self) -> None:
+        self.down()
+
+    def _accept(self, listener: socket.socket) -> None:
+        while True:
+            try:
+                client, _ = listener.accept()
+            except OSError:  # switched off
+                return
+            try:
+                upstream = socket.create_connection((self.host, self.upstream_port), timeout=5)
+                upstream.settimeout(None)
+            except OSError:
+                client.close()
+                continue
+            with self._lock:
+                if self._listener is not listener:
+                    client.close()
+                    upstream.close()
+                    return
+                self._conns |= {client, upstream}
+            for a, b in ((client, upstream), (upstream, client)):
+                threading.Thread(target=self._pump, args=(a, b), name="proxy-pump", daemon=True).start()
+
+    def _pump(self, source: socket.socket, sink: socket.socket) -> None:
+        try:
+            while data := source.recv(65536):
+                sink.sendall(data)
+        except OSError:
+            pass
+        finally:
+            for conn in (source, sink):
+                with contextlib.suppress(OSError):
+                    conn.shutdown(socket.SHUT_RDWR)
+            with self._lock:
+                self._conns -= {source, sink}
+
+
+def descendants(pids: set[int]) -> set[int]:
+    """Every live process whose parent chain leads to one of ``pids`` (``pids`` not included)."""
+    parents: dict[int, int] = {}
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit() and (fields := _stat(int(proc.name))) is not None and fields[0] != "Z":
+            parents[int(proc.name)] = int(fields[1])
+    found: set[int] = set()
+    frontier = set(pids)
+    while frontier:
+        frontier = {pid for pid, parent in parents.items() if parent in frontier and pid not in found}
+        found |= frontier
+    return found
+
+
+class FaultStack:
+    """The stack as ``up`` starts it (Redis, moto S3, the API, sim workers, an rl and a bc worker), each a
+    process group, on ports of its own and a Redis server of its own (so it can be killed and restarted
+    without touching anyone else's), with the S3 endpoint behind a ``TcpProxy`` that can be switched off.
+    Services can be killed, stopped and started again by name. For fault tests and ``bench/faults.py``."""
+
+    def __init__(
+        self, state_dir: Path, *, workers: int = 2, rl_worker: bool = False, bc_worker: bool = False,
+        **settings: Any,
+    ) -> None:  # fmt: skip
+        self.group = ProcessGroup(state_dir)
+        self.redis_port, self.s3_port, self.api_port = free_port(), free_port(), free_port()
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.argv: dict[str, tuple[list[str], dict[str, str]]] = {}
+        self.seen: set[int] = set()  # every pid a service of this stack had, for the check that none survives
+        self.key = "dxf-fault-" + secrets.token_urlsafe(12)
+        self.tenant = DEV_TENANT
+        self._start("redis", self._redis_argv(), {})
+        wait_until_listening(self.redis_port)
+        self._start("s3", moto_command(self.s3_port), {})
+        wait_until_listening(self.s3_port)
+        self.proxy = TcpProxy(self.s3_port)
+        self.settings = Settings(
+            **{
+                "store_uri": "s3://dexfactory/factory",
+                "s3_endpoint": f"127.0.0.1:{self.proxy.port}",
+                "redis_url": f"redis://127.0.0.1:{self.redis_port}/0",
+                "api_keys": {self.key: self.tenant},
+                "sweep_interval_s": 1.0,
+                **settings,
+            }
+        )
+        self.env = {**settings_env(self.settings), **sim_env()}
+        self._start("api", api_command(self.api_port), self.env)
+        for i in range(workers):
+            self._start(f"sim-worker-{i}", worker_command("sim"), self.env)
+        if rl_worker:
+            self._start("rl-worker", rl_worker_command(), self.env)
+        if bc_worker:
+            self._start("bc-worker", bc_worker_command(), self.env)
+        wait_until_listening(self.api_port)
+
+    @property
+    def api_url(self) -> str:
+        return f"http://127.0.0.1:{self.api_port}"
+
+    def direct_store(self) -> Any:
+        """The stack's object store, reached without the proxy (whatever the proxy's state)."""
+        from dexfactory.storage import S3Settings, S3Store
+
+        return S3Store(S3Settings(endpoint=f"127.0.0.1:{self.s3_port}", bucket="dexfactory", prefix="factory"))
+
+    def _redis_argv(self) -> list[str]:
+        server = shutil.which("redis-server") or "redis-server"
+        return [server, "--port", str(self.redis_port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no"]
+
+    def _start(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
+        proc = self.group.start(name, argv, env)
+        self.procs[name], self.argv[name] = proc, (argv, env)
+        self.seen.add(proc.pid)
+        return proc
+
+    def start(self, name: str) -> subprocess.Popen[bytes]:
+        """Start a service again with its command line and environment (after ``kill``)."""
+        argv, env = self.argv[name]
+        proc = self._start(name, argv, env)
+        if name == "redis":
+            wait_until_listening(self.redis_port)
+        elif name == "api":
+            wait_until_listening(self.api_port)
+        return proc
+
+    def kill(self, name: str, sig: signal.Signals = signal.SIGKILL, wait_s: float = 30.0) -> float:
+        """Send ``sig`` to the service's process group and wait for its process to end; returns seconds
+        until it ended."""
+        proc = self.procs[name]
+        self.track()
+        t0 = time.monotonic()
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+        proc.wait(timeout=wait_s)
+        return time.monotonic() - t0
+
+    def pid_of(self, name: str) -> int:
+        return self.procs[name].pid
+
+    def track(self) -> None:
+        """Note every process the services have now (their children included)."""
+        groups = _process_groups()
+        for proc in self.procs.values():
+            self.seen |= groups.get(proc.pid, set()) | descendants({proc.pid})
+
+    def stop(self, timeout_s: float = 15.0) -> list[Stopped]:
+        self.track()
+        try:
+            return self.group.stop(timeout_s)
+        finally:
+            self.proxy.close()
+
+    def survivors(self) -> set[int]:
+        """Processes this stack ever had that are still alive (after ``stop``: none)."""
+        return {pid for pid in self.seen if (fields := _stat(pid)) is not None and fields[0] != "Z"}
 
 
 def down(state_dir: Path = STATE_DIR, timeout_s: float = 15.0) -> None:

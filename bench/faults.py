@@ -1,0 +1,465 @@
+"""Fault benchmark: the factory's jobs and trainings through crashes and outages, with nothing lost.
+
+    python bench/faults.py [--kill-trials 10] [--trajectories 8] [--shard-size 2] [--size 64] [--seed 7]
+                           [--only sim_kill,sigterm,s3,redis,api,rl,bc,down]
+
+Starts the stack as ``make up`` does (``services.local_stack.FaultStack``: its own redis-server and moto S3
+endpoint, the S3 endpoint behind a proxy that can be switched off, the API, two sim workers, an rl and a bc
+worker, each a process group), runs one fault-free job (the reference), then the same job (same spec and
+seed, another dataset id) under each fault:
+
+- ``sim_kill``: a sim worker SIGKILLed mid-shard at a random moment (``--kill-trials`` times), then started
+  again as a supervisor would; the recovery time is from the kill until the killed shard runs again;
+- ``sigterm``: a sim worker SIGTERMed mid-shard: it must hand the shard back after its current rollout and
+  exit (seconds, not the shard's length), the shard rerun elsewhere;
+- ``s3``: the S3 endpoint unreachable for 10 s mid-shard (connections refused and reset);
+- ``redis``: Redis killed and started again empty (restarted and flushed) mid-job;
+- ``api``: the API SIGKILLed and started again mid-job: its progress and result as before;
+- ``rl`` / ``bc``: the rl (PPO, with its environment subprocesses) and the bc worker SIGKILLed mid-training:
+  the run must be marked failed within 60 s, not left running;
+- ``down``: ``make down``'s stop while a training runs: no process of the stack (PPO's included) survives.
+
+Each job must succeed with exactly the requested episodes, none twice (episode slots unique), and its
+``data/`` parquet and ``videos/`` files byte-identical (SHA-256) to the reference. Prints a line per trial,
+then one JSON line: the figures below, ``faults`` (every trial's details) and ``params``. Other sections
+(schemathesis, tenant isolation) add their keys to the same line: append a function to ``SECTIONS``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import random
+import signal
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+from dexfactory.datasets import open as open_dataset
+from dexfactory_sdk import Client
+from redis import Redis
+from rq import Worker
+
+from services.local_stack import FaultStack, descendants
+
+TERMINAL = {"succeeded", "failed", "cancelled"}
+S3_OUTAGE_S = 10.0
+RUN_FAIL_LIMIT_S = 60.0
+
+
+def log(message: str) -> None:
+    print(f"[faults {time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+
+class Bench:
+    def __init__(self, args: argparse.Namespace, stack: FaultStack, tmp: Path) -> None:
+        self.args, self.stack, self.tmp = args, stack, tmp
+        self.http = httpx.Client(base_url=stack.api_url, timeout=60, headers={"Authorization": f"Bearer {stack.key}"})
+        self.redis = Redis.from_url(stack.settings.redis_url)
+        self.reference: dict[str, str] = {}
+        self.trials: list[dict[str, Any]] = []
+        self.jobs = 0
+        self.rng = random.Random(args.seed)
+        self.shard_s = 20.0  # estimated from the reference run
+
+    # -- a job and its dataset --------------------------------------------------------------------------
+    def body(self, dataset_id: str) -> dict[str, Any]:
+        a = self.args
+        return {
+            "num_trajectories": a.trajectories,
+            "shard_size": a.shard_size,
+            "seed": a.seed,
+            "render": {"width": a.size, "height": a.size},
+            "dataset": {"id": dataset_id},
+        }
+
+    def submit(self, dataset_id: str) -> str:
+        for _ in range(60):
+            try:
+                response = self.http.post("/jobs", json=self.body(dataset_id))
+            except httpx.HTTPError:
+                time.sleep(1)
+                continue
+            if response.status_code == 202:
+                self.jobs += 1
+                job_id: str = response.json()["job_id"]
+                return job_id
+            time.sleep(1)
+        raise RuntimeError(f"POST /jobs for {dataset_id} kept failing: {response.status_code} {response.text}")
+
+    def job(self, job_id: str) -> dict[str, Any]:
+        for _ in range(120):
+            try:
+                response = self.http.get(f"/jobs/{job_id}")
+                if response.status_code == 200:
+                    job: dict[str, Any] = response.json()
+                    return job
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.5)  # the API restarting, or the store unreachable
+        raise RuntimeError(f"GET /jobs/{job_id} kept failing")
+
+    def wait_done(self, job_id: str, timeout_s: float = 900) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            job = self.job(job_id)
+            if job["state"] in TERMINAL:
+                return job
+            time.sleep(0.5)
+        raise TimeoutError(f"job {job_id} not done after {timeout_s} s: {job['progress']}")
+
+    def shard_states(self, job_id: str) -> dict[int, dict[str, Any]]:
+        try:
+            raw = self.redis.hgetall(f"dexfactory:job:{job_id}:shards")
+        except Exception:
+            return {}
+        return {int(k): json.loads(v) for k, v in raw.items()}  # type: ignore[union-attr]
+
+    def busy_worker(self, job_id: str, timeout_s: float = 300) -> tuple[str, int]:
+        """A sim worker of the stack running one of the job's shards: (service name, shard index)."""
+        names = {self.stack.pid_of(n): n for n in self.stack.procs if n.startswith("sim-worker")}
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            busy = []
+            for worker in Worker.all(connection=self.redis):
+                current = worker.get_current_job_id()
+                ours = current and current.startswith(f"{job_id}-shard-") and worker.pid in names
+                if ours and self.stack.procs[names[worker.pid]].poll() is None:
+                    busy.append((names[worker.pid], int(str(current).rsplit("-", 1)[1])))
+            if busy:
+                return self.rng.choice(sorted(busy))
+            if self.job(job_id)["state"] in TERMINAL:
+                break
+            time.sleep(0.1)
+        raise TimeoutError(f"no worker ran a shard of {job_id}")
+
+    def check(self, name: str, job_id: str, dataset_id: str, started: float, **details: Any) -> dict[str, Any]:
+        """Wait for the job; compare its dataset with the reference; record the trial."""
+        job = self.wait_done(job_id)
+        asked = self.args.trajectories
+        trial: dict[str, Any] = {"fault": name, "job_id": job_id, "state": job["state"], **details}
+        if job["state"] == "succeeded":
+            files, episodes, slots = self.dataset(dataset_id)
+            trial["episodes"] = episodes
+            trial["lost"] = max(0, asked - slots)
+            trial["duplicated"] = episodes - slots
+            if self.reference:
+                trial["identical"] = files == self.reference
+                if not trial["identical"]:
+                    trial["differing_files"] = sorted(
+                        k for k in files.keys() | self.reference.keys() if files.get(k) != self.reference.get(k)
+                    )
+        else:
+            trial.update(episodes=0, lost=asked, duplicated=0, identical=False, errors=job["errors"])
+        trial["job_s"] = round(time.monotonic() - started, 1)
+        self.trials.append(trial)
+        log(json.dumps(trial))
+        return trial
+
+    def dataset(self, dataset_id: str) -> tuple[dict[str, str], int, int]:
+        """SHA-256 of the dataset's data/ and videos/ files, its episodes, and its distinct episode slots."""
+        sdk = Client(self.stack.api_url, self.stack.key)
+        folder = sdk.download_dataset(dataset_id, self.tmp / dataset_id)
+        files = {
+            p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for sub in ("data", "videos")
+            for p in sorted((folder / sub).rglob("*"))
+            if p.is_file()
+        }
+        episodes = open_dataset(folder).episodes
+        return files, len(episodes), int(episodes["slot"].nunique())
+
+    # -- the faults ---------------------------------------------------------------------------------------
+    def run_reference(self) -> None:
+        started = time.monotonic()
+        job_id = self.submit("reference")
+        job = self.wait_done(job_id)
+        assert job["state"] == "succeeded", job["errors"]
+        self.reference, episodes, slots = self.dataset("reference")
+        took = time.monotonic() - started
+        # A warm shard's length (the reference's first shards also warmed the workers up): a second job.
+        warm_id = self.submit("warm")
+        self.wait_done(warm_id)
+        states = [s for s in self.shard_states(warm_id).values() if s["status"] == "done"]
+        self.shard_s = statistics.median(s["updated_at"] - s["started_at"] for s in states)
+        log(f"reference: {episodes} episodes ({slots} slots), {len(self.reference)} data/video files, {took:.0f} s; "
+            f"a warm shard takes {self.shard_s:.1f} s")  # fmt: skip
+
+    def sim_kill(self, trial: int, attempt: int = 0) -> None:
+        dataset_id = f"kill-{trial}" + (f"-{attempt}" if attempt else "")
+        started = time.monotonic()
+        job_id = self.submit(dataset_id)
+        self.busy_worker(job_id)
+        time.sleep(self.rng.uniform(0.05, 0.95) * self.shard_s)  # a random moment of the shard
+        try:
+            name, shard = self.busy_worker(job_id, timeout_s=0.5)  # whoever runs a shard now
+        except TimeoutError:
+            self.wait_done(job_id)
+            log(f"kill {trial}: no shard was running any more; the trial again with another job")
+            return self.sim_kill(trial, attempt + 1)
+        tries = self.shard_states(job_id).get(shard, {}).get("tries", 0)
+        self.stack.kill(name)
+        killed = time.monotonic()
+        self.stack.start(name)  # as a supervisor (compose's restart policy) would
+        recovered = None
+        while time.monotonic() - killed < 300:
+            state = self.shard_states(job_id).get(shard, {})
+            if state.get("tries", 0) > tries or state.get("status") == "done":
+                recovered = time.monotonic() - killed
+                break
+            time.sleep(0.1)
+        self.check("sim_worker_sigkill", job_id, dataset_id, started, shard=shard,
+                   recovery_s=None if recovered is None else round(recovered, 2))  # fmt: skip
+
+    def sigterm(self) -> None:
+        dataset_id = "sigterm"
+        started = time.monotonic()
+        job_id = self.submit(dataset_id)
+        name, shard = self.busy_worker(job_id)
+        time.sleep(0.3 * self.shard_s)
+        name, shard = self.busy_worker(job_id)
+        tries = self.shard_states(job_id).get(shard, {}).get("tries", 0)
+        exit_s = self.stack.kill(name, signal.SIGTERM, wait_s=120)
+        code = self.stack.procs[name].returncode
+        self.stack.start(name)
+        t0 = time.monotonic()
+        rerun = None
+        while time.monotonic() - t0 < 300:
+            if self.shard_states(job_id).get(shard, {}).get("tries", 0) > tries:
+                rerun = time.monotonic() - t0
+                break
+            time.sleep(0.1)
+        self.check("sim_worker_sigterm", job_id, dataset_id, started, shard=shard, exit_s=round(exit_s, 2),
+                   exit_code=code, rerun_after_restart_s=None if rerun is None else round(rerun, 2))  # fmt: skip
+
+    def s3_outage(self) -> None:
+        dataset_id = "s3-outage"
+        started = time.monotonic()
+        job_id = self.submit(dataset_id)
+        self.busy_worker(job_id)
+        time.sleep(0.3 * self.shard_s)
+        self.stack.proxy.down()
+        time.sleep(S3_OUTAGE_S)
+        self.stack.proxy.up()
+        self.check("s3_outage_10s", job_id, dataset_id, started, outage_s=S3_OUTAGE_S)
+
+    def redis_restart(self) -> None:
+        dataset_id = "redis-restart"
+        started = time.monotonic()
+        job_id = self.submit(dataset_id)
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline:  # mid-job: a shard done, others still to run
+            states = self.shard_states(job_id)
+            if any(s["status"] == "done" for s in states.values()):
+                break
+            time.sleep(0.2)
+        self.stack.kill("redis")
+        time.sleep(1.0)
+        self.stack.start("redis")  # empty: --save "" and no AOF
+        self.redis = Redis.from_url(self.stack.settings.redis_url)
+        self.check("redis_restart_flush", job_id, dataset_id, started, flushed=self.redis.dbsize() < 5)
+
+    def api_restart(self) -> None:
+        dataset_id = "api-restart"
+        started = time.monotonic()
+        job_id = self.submit(dataset_id)
+        deadline = time.monotonic() + 600
+        before: dict[str, Any] = {}
+        while time.monotonic() < deadline:
+            before = self.job(job_id)["progress"]
+            if before["shards_done"] >= 1:
+                break
+            time.sleep(0.2)
+        self.stack.kill("api")
+        time.sleep(1.0)
+        self.stack.start("api")
+        after = self.job(job_id)["progress"]
+        intact = all(after[k] >= before[k] for k in ("shards_done", "accepted", "attempted", "target"))
+        trial = self.check("api_restart", job_id, dataset_id, started, progress_intact=intact)
+        final = self.job(job_id)
+        self.stack.kill("api")
+        self.stack.start("api")
+        trial["result_intact"] = self.job(job_id) == final
+
+    def run_kill(self, kind: str) -> None:
+        """A training (rl) or BC run (bc) SIGKILLed mid-run: failed within RUN_FAIL_LIMIT_S?"""
+        worker = f"{kind}-worker"
+        if kind == "rl":
+            body: dict[str, Any] = {"total_timesteps": 200_000, "n_envs": 2, "eval_every_timesteps": 100_000,
+                                    "eval_shapes": 2, "ppo": {"n_steps": 64, "batch_size": 64}}  # fmt: skip
+            created = self.http.post("/policies", json=body)
+            route, id_field = "/policies", "policy_id"
+        else:
+            body = {
+                "datasets": [{"id": "reference"}],
+                "inputs": {"image_size": 32, "crop": 28},
+                "model": {"encoder_channels": [8, 16], "keypoints": 8, "hidden": [32]},
+                "optimisation": {"batch_size": 4, "epochs": 500, "validation_fraction": 0.0},
+            }
+            created = self.http.post("/bc-runs", json=body)
+            route, id_field = "/bc-runs", "run_id"
+        assert created.status_code == 202, created.text
+        run_id = created.json()[id_field]
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            status = self.http.get(f"{route}/{run_id}").json()["status"]
+            children = descendants({self.stack.pid_of(worker)})
+            if status == "running" and (kind != "rl" or children):
+                break
+            time.sleep(0.5)
+        time.sleep(3.0)
+        self.stack.track()
+        children = descendants({self.stack.pid_of(worker)})
+        self.stack.kill(worker)
+        killed = time.monotonic()
+        self.stack.start(worker)
+        failed_after = None
+        record: dict[str, Any] = {}
+        while time.monotonic() - killed < 2 * RUN_FAIL_LIMIT_S:
+            record = self.http.get(f"{route}/{run_id}").json()
+            if record["status"] != "running":
+                failed_after = time.monotonic() - killed
+                break
+            time.sleep(0.5)
+        trial = {
+            "fault": f"{kind}_worker_sigkill", "run_id": run_id, "status": record.get("status"),
+            "error": record.get("error"), "marked_failed_s": None if failed_after is None else round(failed_after, 1),
+            "subprocesses_at_kill": len(children), "subprocesses_left": len(self.alive(children)),
+        }  # fmt: skip
+        trial["ok"] = (
+            trial["status"] == "failed" and failed_after is not None and failed_after <= RUN_FAIL_LIMIT_S
+            and not trial["subprocesses_left"]
+        )  # fmt: skip
+        self.trials.append(trial)
+        log(json.dumps(trial))
+
+    @staticmethod
+    def alive(pids: set[int]) -> set[int]:
+        out = set()
+        for pid in pids:
+            try:
+                state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                continue
+            if state != "Z":
+                out.add(pid)
+        return out
+
+    def down_during_training(self) -> dict[str, Any]:
+        """Stop the stack (``make down``'s stop) while a PPO training runs: nothing may survive."""
+        body = {"total_timesteps": 200_000, "n_envs": 2, "eval_every_timesteps": 100_000, "eval_shapes": 2,
+                "ppo": {"n_steps": 64, "batch_size": 64}}  # fmt: skip
+        created = self.http.post("/policies", json=body)
+        policy_id = created.json()["policy_id"]
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            children = descendants({self.stack.pid_of("rl-worker")})
+            if self.http.get(f"/policies/{policy_id}").json()["status"] == "running" and children:
+                break
+            time.sleep(0.5)
+        time.sleep(2.0)
+        ppo = descendants({self.stack.pid_of("rl-worker")})
+        t0 = time.monotonic()
+        stopped = self.stack.stop()
+        took = time.monotonic() - t0
+        trial = {
+            "fault": "down_during_training", "down_s": round(took, 1), "ppo_subprocesses": len(ppo),
+            "sigkilled": {s.name: len(s.killed) for s in stopped if s.killed},
+            "survivors": sorted(self.stack.survivors()),
+        }  # fmt: skip
+        trial["ok"] = not trial["survivors"]
+        self.trials.append(trial)
+        log(json.dumps(trial))
+        return trial
+
+
+def fault_section(args: argparse.Namespace) -> dict[str, Any]:
+    """The faults' figures (``SECTIONS``' first)."""
+    only = set(args.only.split(",")) if args.only else None
+
+    def wanted(name: str) -> bool:
+        return only is None or name in only
+
+    with tempfile.TemporaryDirectory(prefix="dexfactory-faults-") as tmp:
+        stack = FaultStack(Path(tmp) / "state", workers=2, rl_worker=True, bc_worker=True)
+        bench = Bench(args, stack, Path(tmp))
+        try:
+            bench.run_reference()
+            if wanted("sim_kill"):
+                for i in range(args.kill_trials):
+                    bench.sim_kill(i)
+            steps: list[tuple[str, Callable[[], Any]]] = [
+                ("sigterm", bench.sigterm), ("s3", bench.s3_outage), ("redis", bench.redis_restart),
+                ("api", bench.api_restart), ("rl", lambda: bench.run_kill("rl")), ("bc", lambda: bench.run_kill("bc")),
+            ]  # fmt: skip
+            for name, step in steps:
+                if wanted(name):
+                    step()
+            if wanted("down"):
+                bench.down_during_training()
+        finally:
+            stack.stop()
+            bench.http.close()
+    return summarize(bench, args)
+
+
+def summarize(bench: Bench, args: argparse.Namespace) -> dict[str, Any]:
+    jobs = [t for t in bench.trials if "job_id" in t]
+    runs = [t for t in bench.trials if t["fault"].endswith("_worker_sigkill") and "run_id" in t]
+    recovery = [t["recovery_s"] for t in jobs if t["fault"] == "sim_worker_sigkill" and t.get("recovery_s") is not None]
+    trials: dict[str, int] = {}
+    for t in bench.trials:
+        trials[t["fault"]] = trials.get(t["fault"], 0) + 1
+    down = [t for t in bench.trials if t["fault"] == "down_during_training"]
+    return {
+        "trials": trials,
+        "jobs_submitted": bench.jobs,
+        "jobs_completed": 2 + sum(t["state"] == "succeeded" for t in jobs),  # the reference and warm-up runs too
+        "jobs_faulted": len(jobs),
+        "episodes_requested": args.trajectories * len(jobs),
+        "episodes_lost": sum(t["lost"] for t in jobs),
+        "episodes_duplicated": sum(t["duplicated"] for t in jobs),
+        "datasets_identical": sum(bool(t.get("identical")) for t in jobs),
+        "datasets_compared": len(jobs),
+        "median_recovery_s_after_worker_kill": round(statistics.median(recovery), 2) if recovery else None,
+        "max_recovery_s_after_worker_kill": max(recovery) if recovery else None,
+        "runs_killed": len(runs),
+        "runs_marked_failed_within_60s": sum(bool(t["ok"]) for t in runs),
+        "processes_left_after_down": sum(len(t["survivors"]) for t in down) if down else None,
+        "faults": bench.trials,
+    }
+
+
+#: Functions of the arguments, each returning figures for the final JSON line (merged in order).
+SECTIONS: list[Callable[[argparse.Namespace], dict[str, Any]]] = [fault_section]
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--kill-trials", type=int, default=10, help="SIGKILLs of a sim worker mid-shard")
+    parser.add_argument("--trajectories", type=int, default=8)
+    parser.add_argument("--shard-size", type=int, default=2)
+    parser.add_argument("--size", type=int, default=64, help="image width and height")
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--only", default="", help="comma-separated faults (default: all)")
+    args = parser.parse_args(argv)
+    started = time.monotonic()
+    result: dict[str, Any] = {"bench": "faults"}
+    for section in SECTIONS:
+        result.update(section(args))
+    result["wall_s"] = round(time.monotonic() - started, 1)
+    result["params"] = {
+        "kill_trials": args.kill_trials, "trajectories": args.trajectories, "shard_size": args.shard_size,
+        "image_size": args.size, "seed": args.seed, "only": args.only or "all", "s3_outage_s": S3_OUTAGE_S,
+    }  # fmt: skip
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
