@@ -151,9 +151,11 @@ class BCRunList(ApiModel):
 class Choice(ApiModel):
     """One of ``values``, with optional ``weights`` (normalised)."""
 
-    values: list[float] = Field(min_length=1)
+    values: list[float] = Field(min_length=1, max_length=1000)
     kind: Literal["choice"] = "choice"
-    weights: list[float] | None = None
+    weights: Annotated[list[Annotated[float, Field(ge=0.0)]], Field(min_length=1, max_length=1000)] | None = Field(
+        default=None, description="one per value, >= 0, summing to more than 0"
+    )
 
 
 class Constant(ApiModel):
@@ -320,27 +322,27 @@ class RandomizationConfig(ApiModel):
     chance an object stands on its a3 axis instead of lying on its side. Colour and texture draws pick
     from a palette / a set of procedural textures; light and camera jitters are offsets from nominal."""
 
-    camera_position_jitter_m: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    camera_position_jitter_m: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 0.02, "kind": "uniform", "low": -0.02}), validate_default=True
     )
-    camera_rotation_jitter_deg: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    camera_rotation_jitter_deg: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 2.0, "kind": "uniform", "low": -2.0}), validate_default=True
     )
-    light_intensity_scale: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    light_intensity_scale: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 1.2, "kind": "uniform", "low": 0.6}), validate_default=True
     )
-    light_position_jitter_m: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    light_position_jitter_m: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 0.3, "kind": "uniform", "low": -0.3}), validate_default=True
     )
     object_colour: bool = True
     object_texture: bool = True
-    object_x_m: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    object_x_m: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 0.03, "kind": "uniform", "low": -0.03}), validate_default=True
     )
-    object_y_m: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    object_y_m: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 0.03, "kind": "uniform", "low": -0.03}), validate_default=True
     )
-    object_yaw_deg: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    object_yaw_deg: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 180.0, "kind": "uniform", "low": -180.0}), validate_default=True
     )
     standing_prob: float = Field(default=0.0, ge=0.0, le=1.0)
@@ -415,13 +417,13 @@ class SkillDistribution(ApiModel):
 
     Defaults are the seed's top-down grasps: elevation 80° ± 10°."""
 
-    azimuth_deg: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    azimuth_deg: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 180.0, "kind": "uniform", "low": -180.0}), validate_default=True
     )
-    elevation_deg: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    elevation_deg: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 90.0, "kind": "uniform", "low": 70.0}), validate_default=True
     )
-    standoff_m: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    standoff_m: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"kind": "constant", "value": 0.12}), validate_default=True
     )
 
@@ -483,19 +485,19 @@ class EvaluationList(ApiModel):
 class ObjectDistribution(ApiModel):
     """p(φ): one distribution per superquadric parameter. Semi-axes in metres. Defaults are the seed's."""
 
-    a1: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    a1: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 0.05, "kind": "uniform", "low": 0.02}), validate_default=True
     )
-    a2: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    a2: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 0.05, "kind": "uniform", "low": 0.02}), validate_default=True
     )
-    a3: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    a3: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 0.1, "kind": "uniform", "low": 0.05}), validate_default=True
     )
-    eps1: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    eps1: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 2.0, "kind": "uniform", "low": 0.1}), validate_default=True
     )
-    eps2: Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")] = Field(
+    eps2: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 2.0, "kind": "uniform", "low": 0.1}), validate_default=True
     )
 
@@ -503,7 +505,9 @@ class ObjectDistribution(ApiModel):
 class RenderConfig(ApiModel):
     """Camera images recorded per control step. Shadows are off by default: on the CPU they cost ~30x."""
 
-    cameras: list[str] = Field(default=cast(Any, ["left"]), validate_default=True, min_length=1)
+    cameras: list[Literal["left", "right", "overview", "closeup"]] = Field(
+        default=cast(Any, ["left"]), validate_default=True, min_length=1, max_length=4
+    )
     enabled: bool = True
     height: int = Field(default=128, ge=16, le=1024)
     shadows: bool = False
@@ -735,7 +739,9 @@ class PPOParams(ApiModel):
     )
     n_epochs: int = Field(default=10, ge=1, le=100)
     n_steps: int = Field(default=1024, ge=16, le=65536)
-    net_arch: list[int] = Field(default=cast(Any, [256, 256]), validate_default=True, min_length=1, max_length=6)
+    net_arch: list[Annotated[int, Field(ge=1, le=4096)]] = Field(
+        default=cast(Any, [256, 256]), validate_default=True, min_length=1, max_length=6
+    )
 
 
 class ResidualBounds(ApiModel):

@@ -11,18 +11,22 @@ from typing import Any
 from dexfactory import __version__
 from dexfactory.jobs.idempotency import KeyBusyError, KeyReusedError
 from dexfactory.jobs.lifecycle import FactoryBusyError, JobConflictError, JobRejectedError
+from dexfactory.jobs.quota import QuotaExceededError
 from dexfactory.jobs.record import JobNotFoundError
 from dexfactory.settings import Settings, get_settings
 from dexfactory.storage.base import ObjectStore, StorageError
 from fastapi import FastAPI, Request, status
 from fastapi.encoders import jsonable_encoder
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from fastapi.routing import APIRoute
 from redis.exceptions import LockError, RedisError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services.api.api.routes import bc_runs, console, datasets, evaluations, health, jobs, policies
 from services.api.context import ServiceContext
+from services.api.limits import BodyLimitMiddleware, allowed_methods
 from services.api.metrics import MetricsMiddleware
 from services.api.models import ErrorMessage
 
@@ -71,6 +75,15 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
     console.mount(app)  # the web console at /, and /docs and /redoc without a CDN
     app.include_router(health.router)
     app.add_middleware(MetricsMiddleware, metrics=context.metrics)
+    app.add_middleware(BodyLimitMiddleware, max_body_bytes=context.settings.max_body_bytes)  # outermost: 413 first
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        if exc.status_code == status.HTTP_405_METHOD_NOT_ALLOWED:  # Allow: every method of the path, not one route's
+            methods = allowed_methods(app.openapi()["paths"], request.url.path)
+            if methods is not None:
+                exc = StarletteHTTPException(exc.status_code, exc.detail, headers={"Allow": ", ".join(methods)})
+        return await http_exception_handler(request, exc)
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -100,7 +113,8 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
         return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
 
     @app.exception_handler(FactoryBusyError)
-    async def factory_busy(request: Request, exc: FactoryBusyError) -> JSONResponse:
+    @app.exception_handler(QuotaExceededError)
+    async def factory_busy(request: Request, exc: FactoryBusyError | QuotaExceededError) -> JSONResponse:
         headers = {"Retry-After": str(exc.retry_after_s)}
         return JSONResponse({"detail": str(exc)}, status.HTTP_429_TOO_MANY_REQUESTS, headers=headers)
 

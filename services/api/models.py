@@ -23,7 +23,8 @@ class ErrorMessage(BaseModel):
 
 #: Documented on every operation with a JSON body.
 UNREADABLE_BODY: dict[int | str, dict[str, Any]] = {
-    400: {"model": ErrorMessage, "description": "the body is not readable JSON"}
+    400: {"model": ErrorMessage, "description": "the body is not readable JSON"},
+    413: {"model": ErrorMessage, "description": "the body is larger than the server's max_body_bytes"},
 }
 
 

@@ -6,6 +6,8 @@ specs and manifests unchanged.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dexfactory.distributions import Constant, Distribution, Uniform
@@ -14,6 +16,7 @@ from dexfactory.skill.timing import SkillTiming
 
 #: The scene's cameras (``dexfactory.sim.scene`` builds them).
 CAMERA_NAMES = ("left", "right", "overview", "closeup")
+CameraName = Literal["left", "right", "overview", "closeup"]
 
 
 class _Config(BaseModel):
@@ -36,7 +39,7 @@ class RenderConfig(_Config):
     enabled: bool = True
     width: int = Field(128, ge=16, le=1024)
     height: int = Field(128, ge=16, le=1024)
-    cameras: tuple[str, ...] = Field(("left",), min_length=1)
+    cameras: tuple[CameraName, ...] = Field(("left",), min_length=1, max_length=len(CAMERA_NAMES))
     shadows: bool = False
 
     @model_validator(mode="after")

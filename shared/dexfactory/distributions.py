@@ -1,21 +1,25 @@
 """Typed one-dimensional distributions and the seed's p(z) and p(φ).
 
 Each field of the skill parameters z and the shape φ has its own distribution, chosen by a ``kind``
-discriminator so job specs read as JSON: ``{"kind": "uniform", "low": 70, "high": 90}``.
+discriminator so job specs read as JSON: ``{"kind": "uniform", "low": 70, "high": 90}``. ``kind`` may be left out:
+the fields tell (``value``: constant, ``values``: choice, ``mean``/``std``: normal, ``low``/``high``: uniform),
+as the schema says (each kind has its own required fields and no others, so one body matches one kind).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
 from dexfactory.geometry.superquadric import EPS_MAX, ShapeParams
 from dexfactory.skill.params import SkillParams
 
+#: Most values (and weights) one ``Choice`` may list: bounds the size of one request.
+MAX_CHOICES = 1_000
 #: Smallest exponent of the seed's shape distribution (ε ~ U[ε_min, 2]); below ≈0.1 the meshes are boxes.
 EPS_MIN = 0.1
 
@@ -93,8 +97,10 @@ class Choice(_Dist):
     """One of ``values``, with optional ``weights`` (normalised)."""
 
     kind: Literal["choice"] = "choice"
-    values: list[float] = Field(min_length=1)
-    weights: list[float] | None = None
+    values: list[float] = Field(min_length=1, max_length=MAX_CHOICES)
+    weights: list[Annotated[float, Field(ge=0.0)]] | None = Field(
+        None, min_length=1, max_length=MAX_CHOICES, description="one per value, >= 0, summing to more than 0"
+    )
 
     @model_validator(mode="after")
     def _weights(self) -> Choice:
@@ -116,7 +122,32 @@ class Choice(_Dist):
         return min(self.values), max(self.values)
 
 
-Distribution = Annotated[Constant | Uniform | Normal | Choice, Field(discriminator="kind")]
+#: The field that tells each kind apart when ``kind`` is left out (checked in this order).
+_KIND_FIELDS = (("value", "constant"), ("values", "choice"), ("weights", "choice"), ("mean", "normal"),
+                ("std", "normal"), ("clip_low", "normal"), ("clip_high", "normal"), ("low", "uniform"),
+                ("high", "uniform"))  # fmt: skip
+
+
+def _kind(value: Any) -> str | None:
+    """The distribution's kind: its ``kind``, else what its fields say (None: neither; a 422 then)."""
+    if not isinstance(value, dict):
+        return getattr(value, "kind", None)
+    if "kind" in value:
+        return value["kind"] if isinstance(value["kind"], str) else None
+    return next((kind for name, kind in _KIND_FIELDS if name in value), None)
+
+
+Distribution = Annotated[
+    Annotated[Constant, Tag("constant")]
+    | Annotated[Uniform, Tag("uniform")]
+    | Annotated[Normal, Tag("normal")]
+    | Annotated[Choice, Tag("choice")],
+    Discriminator(
+        _kind,
+        custom_error_type="distribution_kind",
+        custom_error_message="a distribution needs a 'kind' (constant, uniform, normal or choice) or its fields",
+    ),
+]
 
 
 def _check_support(name: str, dist: Distribution, low: float, high: float, low_open: bool = False) -> None:

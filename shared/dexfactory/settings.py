@@ -90,6 +90,33 @@ class Settings(BaseSettings):
     )
     max_pending_shards: int = Field(10_000, ge=1, description="the same limit over all tenants")
     busy_retry_after_s: int = Field(30, ge=1, description="the Retry-After of a 429")
+    # What one request may cost (a 422 naming the limit) and what one tenant may hold at once (a 429).
+    max_body_bytes: int = Field(1024**2, ge=1024, description="request bodies larger than this are a 413")
+    max_attempts_per_job: int = Field(
+        1_000_000,
+        ge=1,
+        description="POST /jobs refuses more attempts in all (num_trajectories × max_attempts_per_trajectory)",
+    )
+    max_training_timesteps: int = Field(5_000_000, ge=64, description="POST /policies refuses a longer training")
+    max_training_envs: int = Field(8, ge=1, description="POST /policies refuses more parallel environments (n_envs)")
+    max_training_eval_episodes: int = Field(
+        20_000, ge=1, description="POST /policies refuses more evaluation episodes in all (evaluations × eval_shapes)"
+    )
+    max_active_jobs_per_tenant: int = Field(
+        20, ge=1, description="POST /jobs answers 429 while a tenant has this many jobs queued or running"
+    )
+    max_pending_trajectories_per_tenant: int = Field(
+        200_000, ge=1, description="POST /jobs answers 429 past this many of a tenant's trajectories not yet done"
+    )
+    max_trainings_per_tenant: int = Field(
+        2, ge=1, description="POST /policies answers 429 while a tenant has this many trainings queued or running"
+    )
+    tenant_shard_concurrency: int = Field(
+        8,
+        ge=1,
+        description="at most this many of one tenant's shards are on the sim queue or running at once (the "
+        "rest wait their turn, so other tenants' shards interleave): about the number of sim workers",
+    )
     sweep_interval_s: float = Field(
         5.0, gt=0.0, description="seconds between the workers' recovery sweeps (lost Redis, killed workers)"
     )

@@ -6,7 +6,7 @@ import hashlib
 import math
 import re
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
 
 from dexfactory.config import RandomizationConfig, RenderConfig, SceneConfig, SimConfig, SuccessConfig
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
@@ -31,7 +31,7 @@ class DatasetTarget(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     id: str = Field(pattern=DATASET_ID, description="dataset id: lower-case letters, digits, '_' and '-'")
-    append: bool = False
+    append: StrictBool = False
 
     @field_validator("id")
     @classmethod
@@ -74,7 +74,7 @@ class GenerationSpec(BaseModel):
     seed: int = Field(0, ge=0, le=2**63 - 1)
     shard_size: int = Field(8, ge=1, le=1000)
     max_attempts_per_trajectory: int = Field(8, ge=1, le=100)
-    keep_rejected: bool = False
+    keep_rejected: StrictBool = False
     dataset: DatasetTarget | None = Field(
         None, description="where the episodes go; none: a new dataset named after the job, when it is submitted"
     )

@@ -35,6 +35,7 @@ from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.locks import renewed_lock, transition_lock
 from dexfactory.jobs.progress import ShardState, progress_from_store, read_shard_states, shard_errors, summarize
 from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, FINALIZE_ENDED, TRAIN_TASK, JobQueue
+from dexfactory.jobs.quota import Quota, check_quotas
 from dexfactory.jobs.record import (
     TERMINAL_STATES,
     JobNotFoundError,
@@ -56,7 +57,7 @@ log = logging.getLogger(__name__)
 
 #: Seconds after which a job with no finalize step queued counts as abandoned by its POST (which has long
 #: timed out by then): the sweep takes it up.
-SWEEP_GRACE_S = 60.0
+SWEEP_GRACE_S = 15.0
 SWEEP_LOCK = "dexfactory:lock:sweep"
 SWEEP_DUE = "dexfactory:sweep:recent"  # set for an interval after each pass: one pass per interval
 #: Markers of the trainings, BC runs and evaluations a worker is running now (``active-runs/<task id>``).
@@ -210,6 +211,15 @@ class Jobs:
                 f"{-(-spec.num_trajectories // s.max_shards_per_job)}",
                 spec.shard_size,
             )
+        attempts = spec.num_trajectories * spec.max_attempts_per_trajectory
+        if attempts > s.max_attempts_per_job:
+            raise JobRejectedError(
+                ("max_attempts_per_trajectory",),
+                f"{spec.num_trajectories} trajectories × {spec.max_attempts_per_trajectory} attempts each make "
+                f"{attempts} attempts; this server allows at most {s.max_attempts_per_job} per job "
+                "(max_attempts_per_job): ask for fewer trajectories or attempts",
+                spec.max_attempts_per_trajectory,
+            )
         if spec.policy != REFERENCE:
             problem = self._policy_problem(tenant, spec)
             if problem:
@@ -220,6 +230,16 @@ class Jobs:
                 f"dataset {spec.target.id!r} already exists; set dataset.append=true to add to it, or pick another id"
             )
         self._check_backlog(tenant, spec.num_shards)  # last: a request that cannot succeed is told so at once
+        check_quotas(
+            [
+                Quota("jobs are queued or running", "max_active_jobs_per_tenant", s.max_active_jobs_per_tenant,
+                      lambda: self.queue.active_jobs(tenant)),
+                Quota("trajectories are still pending", "max_pending_trajectories_per_tenant",
+                      s.max_pending_trajectories_per_tenant, lambda: self.queue.pending_trajectories(tenant),
+                      adding=spec.num_trajectories, advice="retry later, or ask for fewer trajectories"),
+            ],
+            s.busy_retry_after_s,
+        )  # fmt: skip
         return spec
 
     def _check_backlog(self, tenant: str, shards: int) -> None:

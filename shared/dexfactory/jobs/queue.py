@@ -5,7 +5,15 @@ Tasks are enqueued by dotted path, so the API never imports the simulator or tor
 the job id, so cancelling or inspecting needs nothing but the job record. The finalize job depends on the
 shards with ``allow_failure``: it runs once every shard has succeeded or used up its retries, and it is the
 one place that decides whether the job succeeded. Beside RQ's keys, a set per tenant (and one for all)
-holds the shards not yet done: what ``POST /jobs``'s backpressure counts.
+holds the shards not yet done, a hash per tenant their trajectories, and a set per tenant its jobs not yet
+ended: what ``POST /jobs``'s backpressure and quotas count.
+
+Fair scheduling: every shard carries RQ's rate limit keyed by its tenant (``RateLimit``): at most
+``tenant_shard_concurrency`` of one tenant's shards are on the queue or running; the rest wait in RQ's
+rate-limited set and move onto the queue, oldest first, as the tenant's earlier shards end (RQ's worker
+frees the slot; its maintenance frees the slot of a killed one). So a tenant's 100,000-trajectory job holds
+a bounded stretch of the FIFO ``sim`` queue, and another tenant's shards queue right behind that stretch
+instead of behind the whole job: the tenants' shards interleave.
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ from redis import Redis
 from rq import Queue, Retry
 from rq.exceptions import NoSuchJobError
 from rq.job import Dependency, Job, JobStatus
+from rq.rate_limit import RateLimit
 
 from dexfactory.jobs.progress import mark_cancelled
 from dexfactory.jobs.record import JobRecord
@@ -30,7 +39,7 @@ TRAIN_TASK = "services.rl_trainer.worker.train_policy"
 BC_TASK = "services.bc_trainer.worker.train_bc_run"
 EVALUATION_TASK = "services.bc_trainer.evaluation_task.run_evaluation"
 #: RQ states of a job that has not started: cancelling removes these from the queue.
-PENDING = frozenset({JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED})
+PENDING = frozenset({JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED, JobStatus.RATE_LIMITED})
 #: RQ states of a finalize job that has ended (whether or not it ended its job's record).
 FINALIZE_ENDED = frozenset({JobStatus.FINISHED, JobStatus.FAILED, JobStatus.STOPPED, JobStatus.CANCELED})
 ALL_PENDING_SHARDS = "dexfactory:pending-shards"
@@ -38,6 +47,21 @@ ALL_PENDING_SHARDS = "dexfactory:pending-shards"
 
 def tenant_pending_shards(tenant: str) -> str:
     return f"{ALL_PENDING_SHARDS}:{tenant}"
+
+
+def tenant_pending_trajectories(tenant: str) -> str:
+    """Hash: pending shard id → its trajectories (the shard's target)."""
+    return f"dexfactory:pending-trajectories:{tenant}"
+
+
+def tenant_active_jobs(tenant: str) -> str:
+    """Set: the tenant's jobs queued and not yet ended."""
+    return f"dexfactory:active-jobs:{tenant}"
+
+
+def tenant_rate_limit_key(tenant: str) -> str:
+    """The RQ rate-limit key every shard of the tenant's jobs shares (fair scheduling)."""
+    return f"tenant:{tenant}"
 
 
 def shard_task_id(job_id: str, shard_index: int) -> str:
@@ -89,15 +113,17 @@ class JobQueue:
         todo = [i for i in range(record.spec.num_shards) if i not in skip_shards]
         finalize = finalize_task_id(job_id)
         known = {j.id: j for j in Job.fetch_many([*ids, finalize], connection=self.redis) if j is not None}
-        batch = [
-            Queue.prepare_data(
+        fair = RateLimit(tenant_rate_limit_key(record.tenant), s.tenant_shard_concurrency)
+        shards = [
+            self.sim.create_job(
                 SHARD_TASK, args=(job_id, i), job_id=ids[i], timeout=s.shard_timeout_s,
-                retry=Retry(max=s.shard_retries) if s.shard_retries else None,
+                retry=Retry(max=s.shard_retries) if s.shard_retries else None, rate_limit=fair,
                 description=f"{job_id} shard {i}", result_ttl=s.progress_ttl_s, failure_ttl=s.progress_ttl_s,
             )
             for i in todo
             if ids[i] not in known
         ]  # fmt: skip
+        batch = []
         if finalize not in known or known[finalize].get_status() in FINALIZE_ENDED:
             batch.append(
                 Queue.prepare_data(
@@ -109,10 +135,16 @@ class JobQueue:
             )  # fmt: skip
         pending = [ids[i] for i in todo]
         with self.redis.pipeline(transaction=False) as pipe:
+            pipe.sadd(tenant_active_jobs(record.tenant), job_id)
             if pending:
                 pipe.sadd(tenant_pending_shards(record.tenant), *pending)
                 pipe.sadd(ALL_PENDING_SHARDS, *pending)
+                targets = {ids[i]: record.spec.shard_target(i) for i in todo}
+                pipe.hset(tenant_pending_trajectories(record.tenant), mapping=targets)  # type: ignore[arg-type]
             pipe.execute()
+        # Rate-limited jobs are enqueued one by one (RQ fills the tenant's free slots in a script each time).
+        for shard in shards:
+            self.sim.enqueue_job(shard)
         # RQ sets up the finalize job's dependencies with WATCH/MULTI, so a shard that has already finished
         # or failed by then counts as met.
         self.sim.enqueue_many(batch)
@@ -123,6 +155,7 @@ class JobQueue:
         with self.redis.pipeline(transaction=False) as pipe:
             pipe.srem(tenant_pending_shards(record.tenant), shard)
             pipe.srem(ALL_PENDING_SHARDS, shard)
+            pipe.hdel(tenant_pending_trajectories(record.tenant), shard)
             pipe.execute()
 
     def pending_shards(self, tenant: str) -> tuple[int, int]:
@@ -133,12 +166,22 @@ class JobQueue:
             mine, everyone = pipe.execute()
         return int(mine), int(everyone)
 
+    def pending_trajectories(self, tenant: str) -> int:
+        """The tenant's trajectories in shards not yet done."""
+        return sum(int(v) for v in self.redis.hvals(tenant_pending_trajectories(tenant)))
+
+    def active_jobs(self, tenant: str) -> int:
+        """The tenant's jobs queued and not yet ended."""
+        return int(self.redis.scard(tenant_active_jobs(tenant)))
+
     def forget(self, record: JobRecord) -> None:
-        """The job has ended: none of its shards is pending any more."""
+        """The job has ended: none of its shards is pending any more, and it no longer counts as active."""
         ids = [shard_task_id(record.job_id, i) for i in range(record.spec.num_shards)]
         with self.redis.pipeline(transaction=False) as pipe:
             pipe.srem(tenant_pending_shards(record.tenant), *ids)
             pipe.srem(ALL_PENDING_SHARDS, *ids)
+            pipe.hdel(tenant_pending_trajectories(record.tenant), *ids)
+            pipe.srem(tenant_active_jobs(record.tenant), record.job_id)
             pipe.execute()
 
     def finalize_status(self, job_id: str) -> JobStatus | None:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
 from dexfactory.config import RandomizationConfig, SceneConfig, SuccessConfig
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
@@ -12,6 +12,8 @@ from dexfactory.skill.params import ResidualBounds
 from dexfactory.skill.timing import SkillTiming
 
 MAX_TIMESTEPS = 50_000_000
+#: Widest hidden layer of the policy and value MLPs.
+MAX_LAYER_WIDTH = 4096
 
 
 class PPOParams(BaseModel):
@@ -34,7 +36,9 @@ class PPOParams(BaseModel):
     clip_range: float = Field(0.2, gt=0.0, le=1.0)
     ent_coef: float = Field(0.0, ge=0.0, le=1.0)
     log_std_init: float = Field(-1.6, ge=-5.0, le=1.0)
-    net_arch: tuple[int, ...] = Field((256, 256), min_length=1, max_length=6)
+    net_arch: tuple[Annotated[int, Field(ge=1, le=MAX_LAYER_WIDTH)], ...] = Field(
+        (256, 256), min_length=1, max_length=6
+    )
 
 
 class HardEpisodeReplay(BaseModel):
@@ -101,6 +105,6 @@ class TrainingSpec(BaseModel):
     eval_seed: int = Field(12345, ge=0)
     replay: HardEpisodeReplay = HardEpisodeReplay()
     reward: RewardWeights = RewardWeights()
-    shape_in_observation: bool = Field(
+    shape_in_observation: StrictBool = Field(
         False, description="the policy also observes the object's shape φ (privileged: the simulator knows it)"
     )

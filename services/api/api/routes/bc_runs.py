@@ -26,14 +26,13 @@ from dexfactory.datasets import layout
 from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import spec_json_digest
 from dexfactory.jobs.idempotency import IdempotencyKeys
-from dexfactory.jobs.locks import renewed_lock
 from dexfactory.jobs.queue import bc_task_id
+from dexfactory.jobs.quota import Quota, tenant_quota
 from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.storage.base import StorageError
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
-from redis.exceptions import LockError
 
 from services.api.api.deps import ContextDep, IdempotencyKeyHeader, TenantDep
 from services.api.context import ServiceContext
@@ -48,8 +47,6 @@ BCRunIdPath = Annotated[str, Path(pattern=BC_RUN_ID, description="a BC run id, a
 
 #: A run in one of these states counts against the tenant's limit and can be cancelled.
 ACTIVE: frozenset[BCRunStatus] = frozenset({"queued", "running"})
-#: Seconds the per-tenant creation lock lives (renewed while held) and how long a POST waits for it.
-CREATE_LOCK_S = 30
 
 
 def _owned(ctx: ServiceContext, tenant: str, run_id: str) -> BCRunRecord | None:
@@ -114,17 +111,11 @@ def _make(ctx: ServiceContext, tenant: str, run_id: str, spec: BCRunSpec) -> BCR
     POSTs cannot both take the last place."""
     _check(ctx, tenant, spec)
     s = ctx.settings
-    with renewed_lock(ctx.redis, f"dexfactory:lock:bc-runs:{tenant}", CREATE_LOCK_S, wait_s=CREATE_LOCK_S) as held:
-        if not held:
-            raise LockError(f"tenant {tenant}: another POST /bc-runs held the lock for {CREATE_LOCK_S} s")
-        active = _active_runs(ctx, tenant)
-        if active >= s.max_bc_runs_per_tenant:
-            raise HTTPException(
-                status.HTTP_429_TOO_MANY_REQUESTS,
-                f"{active} of your BC runs are queued or running (limit {s.max_bc_runs_per_tenant}, "
-                "max_bc_runs_per_tenant): retry once one has ended, or cancel one",
-                headers={"Retry-After": str(s.busy_retry_after_s)},
-            )
+    quota = Quota(
+        "BC runs are queued or running", "max_bc_runs_per_tenant", s.max_bc_runs_per_tenant,
+        lambda: _active_runs(ctx, tenant),
+    )  # fmt: skip
+    with tenant_quota(ctx.redis, "bc-runs", tenant, [quota], s.busy_retry_after_s):
         record = BCRunRecord(run_id=run_id, tenant=tenant, status="queued", spec=spec, created_at=now())
         ctx.store.put_json(bc_run_key(run_id), record.model_dump(mode="json"))
         try:

@@ -31,15 +31,14 @@ from dexfactory.bc.evaluation_record import (
 from dexfactory.bc.record import bc_run_evaluations_prefix, read_bc_run
 from dexfactory.datasets import layout
 from dexfactory.jobs.lifecycle import JobRejectedError
-from dexfactory.jobs.locks import renewed_lock
 from dexfactory.jobs.queue import evaluation_task_id
+from dexfactory.jobs.quota import Quota, tenant_quota
 from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.rl.policy_record import read_policy_record
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage.base import StorageError
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 from pydantic import ValidationError
-from redis.exceptions import LockError
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.context import ServiceContext
@@ -49,9 +48,6 @@ from services.api.pagination import page
 log = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/evaluations", tags=["evaluations"], responses={401: {"model": ErrorMessage}})
-
-#: Seconds the per-tenant creation lock lives (renewed while held) and how long a POST waits for it.
-CREATE_LOCK_S = 30
 
 EvaluationIdPath = Annotated[
     str, Path(pattern=EVALUATION_ID, description="an evaluation id, as POST /evaluations returned it")
@@ -109,18 +105,11 @@ def _make(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> EvaluationR
     """Count, write the record and the markers, enqueue: under the tenant's creation lock, so two POSTs
     cannot both take the last place."""
     s = ctx.settings
-    lock = f"dexfactory:lock:evaluations:{tenant}"
-    with renewed_lock(ctx.redis, lock, CREATE_LOCK_S, wait_s=CREATE_LOCK_S) as held:
-        if not held:
-            raise LockError(f"tenant {tenant}: another POST /evaluations held the lock for {CREATE_LOCK_S} s")
-        active = _active_evaluations(ctx, tenant)
-        if active >= s.max_evaluations_per_tenant:
-            raise HTTPException(
-                status.HTTP_429_TOO_MANY_REQUESTS,
-                f"{active} of your evaluations are queued or running (limit {s.max_evaluations_per_tenant}, "
-                "max_evaluations_per_tenant): retry once one has ended, or cancel one",
-                headers={"Retry-After": str(s.busy_retry_after_s)},
-            )
+    quota = Quota(
+        "evaluations are queued or running", "max_evaluations_per_tenant", s.max_evaluations_per_tenant,
+        lambda: _active_evaluations(ctx, tenant),
+    )  # fmt: skip
+    with tenant_quota(ctx.redis, "evaluations", tenant, [quota], s.busy_retry_after_s):
         evaluation_id = new_resource_id("eval")
         record = EvaluationRecord(
             evaluation_id=evaluation_id, tenant=tenant, spec=spec, status="queued", created_at=now(),

@@ -47,7 +47,10 @@ def job_view(jobs: Jobs, record: JobRecord, *, fresh: bool = False) -> Job:
     responses={
         **UNREADABLE_BODY,
         409: {"model": ErrorMessage, "description": "the dataset exists (and append is false)"},
-        429: {"model": ErrorMessage, "description": "too many shards pending; retry after Retry-After seconds"},
+        429: {
+            "model": ErrorMessage,
+            "description": "too many of your jobs, trajectories or shards pending; retry after Retry-After seconds",
+        },
     },
 )
 def create_job(

@@ -10,11 +10,14 @@ from __future__ import annotations
 from typing import Annotated
 
 from dexfactory.datasets import layout
+from dexfactory.jobs.queue import train_task_id
+from dexfactory.jobs.quota import Quota, tenant_quota
 from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.rl.policy_record import PolicyRecord, policy_record_key
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.storage.base import ObjectNotFoundError
 from fastapi import APIRouter, HTTPException, Path, Query, status
+from fastapi.exceptions import RequestValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.context import ServiceContext
@@ -35,6 +38,52 @@ def _owned_record(ctx: ServiceContext, tenant: str, policy_id: str) -> PolicyRec
     return record if record.tenant == tenant else None
 
 
+#: A training in one of these states counts against the tenant's limit.
+ACTIVE = frozenset({"queued", "running"})
+
+
+def _rejected(field: str, message: str, value: object) -> RequestValidationError:
+    """A 422 shaped like pydantic's own errors (``services.api.main`` renders it)."""
+    return RequestValidationError([{"loc": ("body", field), "msg": message, "type": "value_error", "input": value}])
+
+
+def _check_cost(ctx: ServiceContext, spec: TrainingSpec) -> None:
+    """What one training may cost on this server: its steps, its parallel environments, its evaluations."""
+    s = ctx.settings
+    if spec.total_timesteps > s.max_training_timesteps:
+        raise _rejected(
+            "total_timesteps",
+            f"total_timesteps must be at most {s.max_training_timesteps} on this server (max_training_timesteps), "
+            f"got {spec.total_timesteps}",
+            spec.total_timesteps,
+        )
+    if spec.n_envs > s.max_training_envs:
+        raise _rejected(
+            "n_envs", f"n_envs must be at most {s.max_training_envs} on this server (max_training_envs)", spec.n_envs
+        )
+    episodes = (spec.total_timesteps // spec.eval_every_timesteps + 1) * spec.eval_shapes
+    if episodes > s.max_training_eval_episodes:
+        raise _rejected(
+            "eval_shapes",
+            f"{spec.total_timesteps // spec.eval_every_timesteps + 1} evaluations (one every "
+            f"{spec.eval_every_timesteps} of {spec.total_timesteps} timesteps, and a last one) × {spec.eval_shapes} "
+            f"shapes make {episodes} evaluation episodes; this server allows at most "
+            f"{s.max_training_eval_episodes} (max_training_eval_episodes): evaluate less often or on fewer shapes",
+            spec.eval_shapes,
+        )
+
+
+def _active_trainings(ctx: ServiceContext, tenant: str) -> int:
+    """The tenant's trainings that are queued or running: by their records, less those whose RQ job has
+    ended or is gone without ending the record (a lost trainer must not hold a place forever)."""
+    candidates = []
+    for key in ctx.store.list(layout.tenant_prefix(tenant, "policies")):
+        record = _owned_record(ctx, tenant, key.rsplit("/", 1)[-1])
+        if record is not None and record.status in ACTIVE:
+            candidates.append(train_task_id(record.policy_id))
+    return sum(ctx.queue.alive(candidates))
+
+
 def _view(record: PolicyRecord) -> Policy:
     return Policy.model_validate(record.model_dump(include=set(Policy.model_fields)))
 
@@ -44,15 +93,29 @@ def _view(record: PolicyRecord) -> Policy:
     operation_id="create_policy",
     status_code=status.HTTP_202_ACCEPTED,
     summary="Train a policy",
-    responses=UNREADABLE_BODY,
+    responses={
+        **UNREADABLE_BODY,
+        429: {"model": ErrorMessage, "description": "too many of your trainings are queued or running"},
+    },
 )
 def create_policy(spec: TrainingSpec, tenant: TenantDep, ctx: ContextDep) -> Policy:
-    """Queue residual PPO training; generate with the policy (a job's ``policy``) once it has succeeded."""
-    policy_id = new_resource_id("pol")
-    record = PolicyRecord(policy_id=policy_id, tenant=tenant, status="queued", spec=spec, created_at=now())
-    ctx.store.put_json(policy_record_key(policy_id), record.model_dump(mode="json"))
-    ctx.store.put_json(layout.tenant_marker_key(tenant, "policies", policy_id), {"policy_id": policy_id})
-    ctx.queue.submit_training(policy_id, spec.model_dump(mode="json"))
+    """Queue residual PPO training; generate with the policy (a job's ``policy``) once it has succeeded.
+
+    A training costs at most ``max_training_timesteps`` steps, ``max_training_envs`` environments and
+    ``max_training_eval_episodes`` evaluation episodes (a 422 names the limit); a tenant has at most
+    ``max_trainings_per_tenant`` trainings queued or running (429 with ``Retry-After``)."""
+    _check_cost(ctx, spec)
+    s = ctx.settings
+    quota = Quota(
+        "trainings are queued or running", "max_trainings_per_tenant", s.max_trainings_per_tenant,
+        lambda: _active_trainings(ctx, tenant),
+    )  # fmt: skip
+    with tenant_quota(ctx.redis, "policies", tenant, [quota], s.busy_retry_after_s):
+        policy_id = new_resource_id("pol")
+        record = PolicyRecord(policy_id=policy_id, tenant=tenant, status="queued", spec=spec, created_at=now())
+        ctx.store.put_json(policy_record_key(policy_id), record.model_dump(mode="json"))
+        ctx.store.put_json(layout.tenant_marker_key(tenant, "policies", policy_id), {"policy_id": policy_id})
+        ctx.queue.submit_training(policy_id, spec.model_dump(mode="json"))
     ctx.metrics.policies_created.inc()
     return _view(record)
 
