@@ -71,7 +71,9 @@ def test_the_route_table_is_read() -> None:
     assert len(PROTECTED) >= 20
 
 
-@pytest.mark.parametrize(("method", "path", "names"), PROTECTED, ids=[_id(m, p) for m, p, _ in PROTECTED])
+@pytest.mark.parametrize(
+    ("method", "path", "names"), PROTECTED, ids=[f"{i:02d}-{_id(m, p)}" for i, (m, p, _) in enumerate(PROTECTED)]
+)
 def test_no_key_or_a_wrong_key_is_401(client: TestClient, method: str, path: str, names: list[str]) -> None:
     url = concrete(path, names)
     missing = client.request(method, url, json=job_body())

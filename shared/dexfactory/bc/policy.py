@@ -46,12 +46,16 @@ def read_checkpoint(store: ObjectStore, run_id: str, tenant: str) -> tuple[BCRun
         raise BCPolicyError(f"no BC run {run_id!r} of tenant {tenant!r}")
     if record.status != "succeeded" or record.checkpoint is None:
         raise BCPolicyError(f"BC run {run_id!r} is {record.status!r}: only a succeeded run has a policy")
+    if record.checkpoint.key != checkpoint_key(run_id):  # only the file the trainer writes for this run
+        raise BCPolicyError(
+            f"BC run {run_id!r}: its record names a checkpoint outside the run ({record.checkpoint.key!r})"
+        )
     data = store.get_bytes(record.checkpoint.key)
     digest = hashlib.sha256(data).hexdigest()
     if digest != record.checkpoint.sha256:
         raise BCPolicyError(
             f"BC run {run_id!r}: the checkpoint's SHA-256 ({digest[:12]}…) is not the record's "
-            f"({record.checkpoint.sha256[:12]}…); it was replaced or damaged"
+            f"({record.checkpoint.sha256[:12]}…); it was replaced or damaged, and is not loaded"
         )
     payload: dict[str, Any] = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     if payload.get("format") != CHECKPOINT_FORMAT:

@@ -2,13 +2,20 @@
 
 Keys: ``policies/<policy_id>/policy.json`` (the record, ``dexfactory.rl.policy_record``) and
 ``policies/<policy_id>/checkpoints/<timesteps>.zip`` (SB3 PPO archives). The shipped default checkpoint
-lives in the repository (``checkpoints/default``) and answers to the id ``default`` when the store has none
-of that name.
+lives in the repository (``checkpoints/default``) and answers to the id ``default``.
+
+An SB3 archive is a pickle: loading one runs code. So a checkpoint is unpickled only from bytes whose SHA-256
+is the one the policy's record gives (the record the rl trainer wrote when it saved the file; the shipped
+default's own ``policy.json``), read from the key that record names under ``policies/<policy_id>/checkpoints/``
+— never from another key, and never from a cached file without hashing it again.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -29,6 +36,11 @@ from dexfactory.storage.base import ObjectStore, sha256_file
 
 class PolicyNotFoundError(LookupError):
     """No policy of that id (or it has not finished training)."""
+
+
+class CheckpointIntegrityError(PolicyNotFoundError):
+    """A checkpoint that is not what its record names (other bytes, or a key outside its policy's folder): it
+    is not unpickled."""
 
 
 def checkpoint_key(policy_id: str, timesteps: int) -> str:
@@ -57,17 +69,42 @@ def _cache_dir() -> Path:
     return cache_root() / "policies"
 
 
+def _checked_key(policy_id: str, record: PolicyRecord) -> str:
+    """The record's checkpoint key, once it is one the trainer writes for this policy."""
+    assert record.checkpoint is not None
+    key = record.checkpoint.key
+    if not re.fullmatch(rf"policies/{re.escape(policy_id)}/checkpoints/[0-9]{{10}}\.zip", key):
+        raise CheckpointIntegrityError(
+            f"policy {policy_id!r}: its record names a checkpoint outside the policy ({key!r})"
+        )
+    return key
+
+
+def _mismatch(policy_id: str, digest: str, expected: str) -> CheckpointIntegrityError:
+    return CheckpointIntegrityError(
+        f"policy {policy_id!r}: the checkpoint's SHA-256 ({digest[:12]}…) is not its record's ({expected[:12]}…); "
+        "it was replaced or damaged, and is not loaded"
+    )
+
+
 def fetch_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[Path, PolicyRecord]:
-    """Local path of a policy's final checkpoint (downloaded once, cached by SHA-256) and its record."""
+    """Local path of a policy's final checkpoint (downloaded once, cached by SHA-256, checked against the
+    record) and its record. ``CheckpointIntegrityError`` when the bytes are not the record's."""
     record = read_policy_record(store, policy_id)
     if record is None:
         raise PolicyNotFoundError(f"no policy {policy_id!r}; use 'reference' or the id of a trained policy")
     if record.status != "succeeded" or record.checkpoint is None:
         raise PolicyNotFoundError(f"policy {policy_id!r} is {record.status!r}, not ready to generate with")
-    if policy_id == DEFAULT_POLICY_ID:  # the shipped one: its file is in the repository
-        return SHIPPED_DEFAULT / "model.zip", record
     sha = record.checkpoint.sha256
+    if policy_id == DEFAULT_POLICY_ID:  # the shipped one: its file is in the repository, its hash in policy.json
+        local = SHIPPED_DEFAULT / "model.zip"
+        if (digest := sha256_file(local)) != sha:
+            raise _mismatch(policy_id, digest, sha)
+        return local, record
+    key = _checked_key(policy_id, record)
     local = _cache_dir() / f"{sha}.zip"
+    if local.is_file() and sha256_file(local) != sha:  # a damaged cache entry: fetch it again
+        local.unlink(missing_ok=True)
     if not local.is_file():
         assert store is not None
         local.parent.mkdir(parents=True, exist_ok=True)
@@ -76,13 +113,24 @@ def fetch_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[Path, P
         os.close(fd)
         tmp = Path(name)
         try:
-            store.get_file(record.checkpoint.key, tmp)
-            if sha256_file(tmp) != sha:
-                raise PolicyNotFoundError(f"policy {policy_id!r}: checkpoint does not match its SHA-256")
+            store.get_file(key, tmp)
+            if (digest := sha256_file(tmp)) != sha:
+                raise _mismatch(policy_id, digest, sha)
             os.replace(tmp, local)
         finally:
             tmp.unlink(missing_ok=True)
     return local, record
+
+
+def verified_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[bytes, PolicyRecord]:
+    """The checkpoint's bytes, hashed once more after reading (what is unpickled is what was checked), and
+    its record."""
+    path, record = fetch_checkpoint(store, policy_id)
+    assert record.checkpoint is not None
+    data = path.read_bytes()
+    if (digest := hashlib.sha256(data).hexdigest()) != record.checkpoint.sha256:
+        raise _mismatch(policy_id, digest, record.checkpoint.sha256)
+    return data, record
 
 
 def load_policy(store: ObjectStore | None, policy_id: str) -> SB3ResidualPolicy | None:
@@ -91,5 +139,5 @@ def load_policy(store: ObjectStore | None, policy_id: str) -> SB3ResidualPolicy 
         return None
     from stable_baselines3 import PPO
 
-    path, record = fetch_checkpoint(store, policy_id)
-    return SB3ResidualPolicy(PPO.load(path, device="cpu"), policy_id, record.spec)
+    data, record = verified_checkpoint(store, policy_id)
+    return SB3ResidualPolicy(PPO.load(io.BytesIO(data), device="cpu"), policy_id, record.spec)

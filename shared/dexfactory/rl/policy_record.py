@@ -2,12 +2,15 @@
 
 The API writes it ``queued`` (with its tenant); the rl trainer updates it as training runs (status, learning
 curve, evaluations, the best checkpoint). The shipped default (``checkpoints/default`` in the repository)
-answers to the id ``default`` when the store has no record of that name.
+answers to the id ``default``. A service resolves a tenant's policy with ``tenant_policy``: the tenant's own,
+or the shipped default; a record without an owner is nobody's there (it is what the local, tenant-less
+commands train).
 """
 
 from __future__ import annotations
 
 import json
+import re
 import time
 from datetime import datetime
 from pathlib import Path
@@ -23,6 +26,9 @@ from dexfactory.storage.records import read_record, update_record
 REFERENCE = "reference"
 DEFAULT_POLICY_ID = "default"
 SHIPPED_DEFAULT = Path(__file__).resolve().parents[3] / "checkpoints" / DEFAULT_POLICY_ID
+
+#: Ids that can name a record in the store: one key segment (no '/', not '.' or '..').
+_RECORD_ID = re.compile(r"^(?!\.{1,2}$)[A-Za-z0-9_.\-]{1,128}$")
 
 PolicyStatus = Literal["queued", "running", "succeeded", "failed"]
 
@@ -87,7 +93,19 @@ def read_policy_record(store: ObjectStore | None, policy_id: str) -> PolicyRecor
     """A policy's record: ``default`` is the shipped one, any other id the store's; None when there is none."""
     if policy_id == DEFAULT_POLICY_ID:
         return shipped_record()
-    return None if store is None else read_record(store, policy_record_key(policy_id), PolicyRecord)
+    if store is None or not _RECORD_ID.match(policy_id):
+        return None
+    return read_record(store, policy_record_key(policy_id), PolicyRecord)
+
+
+def tenant_policy(store: ObjectStore | None, policy_id: str, tenant: str) -> PolicyRecord | None:
+    """The policy ``policy_id`` as ``tenant`` may use it: the shipped default (everyone's) or a record the
+    tenant owns; None otherwise — missing, another tenant's, or a record without an owner alike, so the
+    answer says nothing of which."""
+    record = read_policy_record(store, policy_id)
+    if record is None:
+        return None
+    return record if policy_id == DEFAULT_POLICY_ID or record.tenant == tenant else None
 
 
 def shipped_record() -> PolicyRecord | None:

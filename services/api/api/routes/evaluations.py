@@ -34,7 +34,7 @@ from dexfactory.jobs.lifecycle import JobRejectedError
 from dexfactory.jobs.queue import evaluation_task_id
 from dexfactory.jobs.quota import Quota, tenant_quota
 from dexfactory.jobs.record import new_resource_id, now
-from dexfactory.rl.policy_record import read_policy_record
+from dexfactory.rl.policy_record import tenant_policy
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage.base import StorageError
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
@@ -81,8 +81,8 @@ def _policy_problem(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> s
             return f"BC run {ref.id!r} is {run.status!r}, not a trained policy yet"
         problem = bc_mismatch(run.data_signature, spec.hand)
         return f"BC run {ref.id!r} cannot be evaluated here: {problem}" if problem else None
-    record = read_policy_record(ctx.store, ref.id or "")
-    if record is None or record.tenant not in {None, tenant}:
+    record = tenant_policy(ctx.store, ref.id or "", tenant)  # the tenant's own, or the shipped default
+    if record is None:
         return f"no policy {ref.id!r}; give 'default' or the id of one of your residual policies"
     if record.status != "succeeded" or record.checkpoint is None:
         return f"policy {ref.id!r} is {record.status!r}, not a trained policy yet"
