@@ -29,7 +29,7 @@ from dexfactory.bc.spec import Augmentation, BCRunSpec, Inputs
 from dexfactory.datasets import layout
 from dexfactory.datasets.arrow import feature_values
 from dexfactory.datasets.features import ACTION, CONTACTS, EPISODE_INDEX, STATE
-from dexfactory.datasets.reader import DatasetError, GraspDataset, cache_root
+from dexfactory.datasets.reader import DatasetError, GraspDataset, cache_root, confined
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, sha256_file
 from dexfactory.storage.local import LocalStore
 
@@ -66,10 +66,14 @@ def open_store_dataset(store: ObjectStore, store_dataset_id: str) -> tuple[Grasp
     if isinstance(store, LocalStore):
         root = store.path(prefix.rstrip("/"))
     else:
-        root = cache_root() / "bc" / store_dataset_id / digest[:16]
+        try:
+            root = confined(cache_root(), f"bc/{store_dataset_id}/{digest[:16]}")
+            targets = {key: confined(root, key) for key in json.loads(manifest_bytes)["files"]}
+        except DatasetError as exc:
+            raise BCDataError(f"dataset {store_dataset_id!r}: {exc}") from None
         if not (root / layout.MANIFEST_PATH).exists():
             for key, meta in json.loads(manifest_bytes)["files"].items():
-                target = root / key
+                target = targets[key]
                 if not (target.exists() and sha256_file(target) == meta["sha256"]):
                     store.get_file(prefix + key, target)
                     if sha256_file(target) != meta["sha256"]:

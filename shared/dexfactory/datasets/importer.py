@@ -24,7 +24,7 @@ import pyarrow.parquet as pq
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.manifest import load_manifest, write_dataset_marker
-from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, StorageError
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, StorageError, check_key
 
 #: The frame features BC reads from the data files, and what each one is.
 REQUIRED_FEATURES = {
@@ -95,6 +95,10 @@ def _listing(source: ObjectStore, limits: ImportLimits) -> dict[str, int]:
     for key in source.list(""):
         if not key.startswith(COPIED):
             continue
+        try:  # copied to <dataset prefix>/<key>: a key with '..' (or worse) would leave the tenant's prefix
+            check_key(key)
+        except ValueError:
+            raise DatasetImportError([f"{key!r}: not a plain relative object key; rename it"]) from None
         if len(sizes) >= limits.max_files:
             raise DatasetImportError(
                 [f"the source has more than {limits.max_files} files (the import_max_files limit): split it"]

@@ -22,7 +22,7 @@ import pyarrow.parquet as pq
 from dexfactory.datasets import layout, video
 from dexfactory.datasets.arrow import feature_values
 from dexfactory.datasets.features import EpisodeSchema
-from dexfactory.storage.base import sha256_file
+from dexfactory.storage.base import check_key, sha256_file
 
 
 class DatasetError(ValueError):
@@ -31,6 +31,20 @@ class DatasetError(ValueError):
 
 def cache_root() -> Path:
     return Path(os.environ.get("DEXFACTORY_CACHE", Path.home() / ".cache" / "dexfactory"))
+
+
+def confined(root: Path, key: str) -> Path:
+    """``root / key`` for a key a manifest (or a URI) names, refused unless it stays inside ``root``: an
+    object key (``/``-separated names, no ``.`` or ``..``, nothing absolute), and no symlink out once
+    resolved. As the SDK's download confines server paths to its target folder."""
+    try:
+        check_key(key)
+    except ValueError:
+        raise DatasetError(f"refusing the path {key!r}: not a relative path inside the dataset") from None
+    path = root / key
+    if not path.resolve().is_relative_to(root.resolve()):
+        raise DatasetError(f"refusing the path {key!r}: it leads outside {root}")
+    return path
 
 
 def _fetch_s3(uri: str) -> Path:
@@ -46,10 +60,11 @@ def _fetch_s3(uri: str) -> Path:
     key_prefix = f"datasets/{dataset_rel.strip('/')}/"
     manifest = store.get_bytes(key_prefix + layout.MANIFEST_PATH)
     digest = hashlib.sha256(manifest).hexdigest()[:16]
-    local = cache_root() / parsed.netloc / store_prefix.strip("/") / dataset_rel.strip("/") / digest
+    where = "/".join(p for p in (parsed.netloc, store_prefix.strip("/"), dataset_rel.strip("/"), digest) if p)
+    local = confined(cache_root(), where)
     if not (local / layout.MANIFEST_PATH).exists():
         for key, meta in json.loads(manifest)["files"].items():
-            target = local / key
+            target = confined(local, key)
             if target.exists() and sha256_file(target) == meta["sha256"]:
                 continue
             store.get_file(key_prefix + key, target)
