@@ -119,7 +119,7 @@ class Bench:
             raw = self.redis.hgetall(f"dexfactory:job:{job_id}:shards")
         except Exception:
             return {}
-        return {int(k): json.loads(v) for k, v in raw.items()}  # type: ignore[union-attr]
+        return {int(k): json.loads(v) for k, v in raw.items()}
 
     def busy_worker(self, job_id: str, timeout_s: float = 300) -> tuple[str, int]:
         """A sim worker of the stack running one of the job's shards: (service name, shard index)."""
@@ -128,10 +128,10 @@ class Bench:
         while time.monotonic() < deadline:
             busy = []
             for worker in Worker.all(connection=self.redis):
-                current = worker.get_current_job_id()
-                ours = current and current.startswith(f"{job_id}-shard-") and worker.pid in names
-                if ours and self.stack.procs[names[worker.pid]].poll() is None:
-                    busy.append((names[worker.pid], int(str(current).rsplit("-", 1)[1])))
+                current, pid = worker.get_current_job_id(), worker.pid or 0
+                ours = current and current.startswith(f"{job_id}-shard-") and pid in names
+                if ours and self.stack.procs[names[pid]].poll() is None:
+                    busy.append((names[pid], int(str(current).rsplit("-", 1)[1])))
             if busy:
                 return self.rng.choice(sorted(busy))
             if self.job(job_id)["state"] in TERMINAL:

@@ -33,6 +33,8 @@ from dexfactory.settings import Settings
 REPO_ROOT = Path(__file__).resolve().parents[1]
 STATE_DIR = REPO_ROOT / ".dexfactory"
 DEV_TENANT = "dev"
+#: Services the others use: ``down`` stops them last.
+INFRASTRUCTURE = frozenset({"s3", "redis"})
 
 
 def settings_env(settings: Settings) -> dict[str, str]:
@@ -141,9 +143,19 @@ class ProcessGroup:
         return sorted(path.stem for path, entry in self._entries().items() if _members(entry, groups))
 
     def stop(self, timeout_s: float = 15.0) -> list[Stopped]:
-        """SIGTERM every recorded service's process group (workers finish their rollout), SIGKILL the groups
-        that still have processes after ``timeout_s``, and forget the pid files. Returns what was stopped."""
+        """SIGTERM every recorded service's process group (workers finish their rollout or hand their task
+        back), SIGKILL the groups that still have processes after ``timeout_s``, and forget the pid files.
+        The services that use the others go first, then what they use (``INFRASTRUCTURE``: the S3 endpoint
+        and Redis), so a stopping worker can still hand its task back. Returns what was stopped."""
         entries = self._entries()
+        infrastructure = {p: e for p, e in entries.items() if p.stem in INFRASTRUCTURE}
+        users = {p: e for p, e in entries.items() if p not in infrastructure}
+        stopped = [*self._stop(users, timeout_s), *self._stop(infrastructure, timeout_s)]
+        for path in entries:
+            path.unlink()
+        return stopped
+
+    def _stop(self, entries: dict[Path, dict[str, object]], timeout_s: float) -> list[Stopped]:
         groups = _process_groups()
         seen = {path: _members(entry, groups) for path, entry in entries.items()}
         seen = {path: pids for path, pids in seen.items() if pids}
@@ -154,8 +166,6 @@ class ProcessGroup:
         for path in left:
             _signal_group(entries[path], signal.SIGKILL)
         self._wait_gone(entries, seen, timeout_s=5.0)
-        for path in entries:
-            path.unlink()
         return [
             Stopped(path.stem, int(str(entries[path]["pid"])), tuple(sorted(pids)), tuple(sorted(left.get(path, ()))))
             for path, pids in seen.items()

@@ -230,14 +230,14 @@ def test_an_rl_worker_killed_mid_training_fails_the_run_within_a_minute(
 
 def test_down_during_a_training_leaves_no_process_behind(make_stack: Callable[..., FaultStack]) -> None:
     """``make down``'s stop while PPO trains: the rl worker stops PPO at its next step, closes its
-    environments and exits on SIGTERM (no SIGKILL needed), and not one process of the stack is left."""
-    stack = make_stack(workers=0, rl_worker=True)
-    store = stack.direct_store()
+    environments and hands the training back (S3 and Redis are stopped after the workers, so it can), all
+    within SIGTERM's grace: no group needs SIGKILL, and not one process the stack had is left."""
+    stack = make_stack(workers=1, rl_worker=True)
     with api(stack) as client:
-        policy_id, children = running_training(client, stack)
-    exit_s = stack.kill("rl-worker", signal.SIGTERM, wait_s=30)  # what down sends each group first
-    assert exit_s < 15 and stack.procs["rl-worker"].returncode == 0  # within down's grace: no SIGKILL
-    assert not any(Path(f"/proc/{pid}").exists() for pid in children)  # PPO's subprocesses ended with it
-    assert store.get_json(f"policies/{policy_id}/policy.json")["status"] == "queued"  # handed back
-    stack.stop()
+        _, children = running_training(client, stack)
+    stopped = {s.name: s for s in stack.stop()}  # ProcessGroup.stop: what `make down` runs
+    assert {name: s.killed for name, s in stopped.items() if s.killed} == {}
+    assert children <= set(stopped["rl-worker"].pids)
     assert stack.survivors() == set()
+    log = (stack.group.logs / "rl-worker.log").read_text()
+    assert "handed back to queue rl" in log
