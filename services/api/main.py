@@ -20,7 +20,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
-from fastapi.routing import APIRoute
+from fastapi.routing import APIRoute, iter_route_contexts
 from redis.exceptions import LockError, RedisError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -138,7 +138,8 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
         log.error("%s %s: Redis unavailable", request.method, request.url.path, exc_info=exc)
         return JSONResponse({"detail": "queue (Redis) unavailable; retry later"}, status.HTTP_503_SERVICE_UNAVAILABLE)
 
-    for route in app.routes:  # operation ids are set per route; this catches a route that forgot one
+    for included in iter_route_contexts(app.routes):  # operation ids are set per route: one that forgot one
+        route = included.original_route  # (included routers' routes are reached through their contexts)
         if isinstance(route, APIRoute) and not route.operation_id:
             raise RuntimeError(f"route {route.path} has no operation_id")
     return app

@@ -176,6 +176,41 @@ def test_unavailable_dependencies_name_no_host(settings: Settings, caplog: pytes
     assert "127.0.0.1:1" in caplog.text  # the details are in the server's log
 
 
+def test_a_run_that_could_not_be_queued_names_no_host(
+    client: TestClient, s3_store: S3Store, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from redis.exceptions import ConnectionError as RedisConnectionError
+
+    def down(*args: Any) -> None:
+        raise RedisConnectionError("Error 111 connecting to 10.9.8.7:6379. Connection refused.")
+
+    ctx = client.app.state.context  # type: ignore[attr-defined]
+    monkeypatch.setattr(ctx.queue, "submit_bc", down)
+    monkeypatch.setattr(ctx.queue, "submit_evaluation", down)
+    s3_store.put_json(layout.dataset_prefix(layout.tenant_dataset_id("alpha", "grasps")) + "manifest.json", {})
+    evaluation = {
+        "policy": {"kind": "reference"},
+        "trials_per_object": 1,
+        "objects": [
+            {
+                "name": "box",
+                "group": "ID",
+                "shape": {"a1": 0.045, "a2": 0.02, "a3": 0.05, "eps1": 0.1, "eps2": 0.1},
+                "rgb": [1.0, 0.5, 0.05],
+                "density_kg_m3": 400,
+            }
+        ],
+    }
+    for path, body, key in (("/bc-runs", {"datasets": [{"id": "grasps"}]}, "bc-runs"),
+                            ("/evaluations", evaluation, "evaluations")):  # fmt: skip
+        response = client.post(path, json=body, headers=auth())
+        assert response.status_code == 503 and "10.9.8.7" not in response.text, response.text
+        (record_key,) = [k for k in s3_store.list(f"{key}/") if k.endswith(".json")]
+        record = s3_store.get_json(record_key)
+        assert record["status"] == "failed" and record["error"].startswith("not queued: the queue")
+        assert "10.9.8.7" not in json.dumps(record)
+
+
 def test_presigned_urls_expire_soon_and_may_be_signed_by_other_credentials(
     client: TestClient, settings: Settings, s3_store: S3Store
 ) -> None:

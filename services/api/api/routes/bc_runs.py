@@ -45,6 +45,8 @@ router = APIRouter(prefix="/bc-runs", tags=["bc-runs"], responses={401: {"model"
 
 BCRunIdPath = Annotated[str, Path(pattern=BC_RUN_ID, description="a BC run id, as POST /bc-runs returned it")]
 
+#: What the record of a run that could not be queued says (its tenant reads it: no hosts, no exception text).
+NOT_QUEUED = "not queued: the queue or the object store was unavailable; submit it again"
 #: A run in one of these states counts against the tenant's limit and can be cancelled.
 ACTIVE: frozenset[BCRunStatus] = frozenset({"queued", "running"})
 
@@ -121,9 +123,10 @@ def _make(ctx: ServiceContext, tenant: str, run_id: str, spec: BCRunSpec) -> BCR
         try:
             ctx.store.put_json(layout.tenant_marker_key(tenant, "bc-runs", run_id), {"run_id": run_id})
             ctx.queue.submit_bc(run_id)
-        except BaseException as exc:  # no run without its marker and queue entry: end it, then answer 503
+        except BaseException:  # no run without its marker and queue entry: end it, then answer 503
+            log.error("BC run %s: not queued", run_id, exc_info=True)  # what failed where: the log, not the record
             try:
-                update_bc_run(ctx.store, run_id, status="failed", finished_at=now(), error=f"not queued: {exc}")
+                update_bc_run(ctx.store, run_id, status="failed", finished_at=now(), error=NOT_QUEUED)
             except (StorageError, ValidationError):
                 log.warning("BC run %s: could not end the record of a run never queued", run_id, exc_info=True)
             raise

@@ -49,6 +49,9 @@ log = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/evaluations", tags=["evaluations"], responses={401: {"model": ErrorMessage}})
 
+#: What the record of an evaluation that could not be queued says (its tenant reads it: no hosts, no exception).
+NOT_QUEUED = "not queued: the queue or the object store was unavailable; submit it again"
+
 EvaluationIdPath = Annotated[
     str, Path(pattern=EVALUATION_ID, description="an evaluation id, as POST /evaluations returned it")
 ]
@@ -123,11 +126,10 @@ def _make(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> EvaluationR
             if spec.policy.kind == "bc":
                 ctx.store.put_json(bc_run_evaluations_prefix(spec.policy.id or "") + evaluation_id, {})
             ctx.queue.submit_evaluation(evaluation_id)
-        except BaseException as exc:  # no evaluation without its marker and queue entry: end it, then answer 503
+        except BaseException:  # no evaluation without its marker and queue entry: end it, then answer 503
+            log.error("evaluation %s: not queued", evaluation_id, exc_info=True)  # details: the log, not the record
             try:
-                update_evaluation(
-                    ctx.store, evaluation_id, status="failed", finished_at=now(), error=f"not queued: {exc}"
-                )
+                update_evaluation(ctx.store, evaluation_id, status="failed", finished_at=now(), error=NOT_QUEUED)
             except (StorageError, ValidationError):
                 log.warning("evaluation %s: could not end the record of one never queued", evaluation_id, exc_info=True)
             raise
