@@ -53,6 +53,10 @@ def fuzz_settings(s3_endpoint: str, imports: Path) -> Settings:
         api_keys={key: tenant for tenant, key in KEYS.items()},
         max_trajectories=64,
         max_shards_per_job=8,
+        max_attempts_per_job=64 * 8,
+        max_training_timesteps=20_000,
+        max_training_envs=2,
+        max_training_eval_episodes=200,
         max_evaluation_trials=50,
         import_root=str(imports),
     )

@@ -134,3 +134,105 @@ def test_training_spec_is_validated(client: TestClient) -> None:
     response = client.post("/policies", json={"total_timesteps": 1, "ppo": {"learning_rate": 0}}, headers=auth())
     assert one_error(response, "total_timesteps")["type"] == "greater_than_equal"
     assert one_error(response, "ppo", "learning_rate")["type"] == "greater_than"
+
+
+# -- hostile and careless input: sizes, bounds, costs, the schema's own promises --------------------------
+
+
+def test_a_body_over_the_limit_is_413_by_its_length_or_as_it_streams(settings: Any) -> None:
+    from services.api.main import create_app
+
+    with TestClient(create_app(settings.model_copy(update={"max_body_bytes": 4096}))) as small:
+        padded = json.dumps({**job_body(), "task": "x" * 5000}).encode()
+        response = small.post("/jobs", content=padded, headers={**auth(), "content-type": "application/json"})
+        assert response.status_code == 413
+        assert "4096 bytes (max_body_bytes)" in response.json()["detail"]
+
+        def chunks() -> Any:  # no Content-Length: counted as it arrives
+            yield b'{"task": "'
+            for _ in range(10):
+                yield b"x" * 1024
+            yield b'"}'
+
+        streamed = small.post("/jobs", content=chunks(), headers={**auth(), "content-type": "application/json"})
+        assert streamed.status_code == 413
+        assert small.post("/jobs", json=job_body(), headers=auth()).status_code == 202  # a normal body passes
+
+
+@pytest.mark.parametrize(
+    ("body", "loc"),
+    [
+        ({"skill_distribution": {"azimuth_deg": {"kind": "choice", "values": [0.0] * 1001}}}, "values"),
+        ({"skill_distribution": {"azimuth_deg": {"kind": "choice", "values": [0.0], "weights": [-1.0]}}}, "weights"),
+        ({"render": {"width": 64, "height": 64, "cameras": ["left"] * 5}}, "cameras"),
+        ({"render": {"width": 64, "height": 64, "cameras": ["nope"]}}, "cameras"),
+        ({"dataset": {"id": "grasps", "append": 0}}, "append"),
+        ({"keep_rejected": "yes"}, "keep_rejected"),
+    ],
+)
+def test_lists_are_bounded_and_bools_are_bools(client: TestClient, body: dict[str, Any], loc: str) -> None:
+    response = client.post("/jobs", json={**job_body(), **body}, headers=auth())
+    one_error(response, loc)
+
+
+def test_net_arch_is_bounded_in_length_and_width(client: TestClient) -> None:
+    for net_arch, loc in (([64] * 7, "net_arch"), ([10**6], "net_arch")):
+        one_error(client.post("/policies", json={"ppo": {"net_arch": net_arch}}, headers=auth()), "ppo", loc)
+
+
+def test_a_job_s_attempts_are_bounded_naming_the_limit(settings: Any) -> None:
+    from services.api.main import create_app
+
+    with TestClient(create_app(settings.model_copy(update={"max_attempts_per_job": 1000}))) as strict:
+        body = job_body(num_trajectories=200, shard_size=10, max_attempts_per_trajectory=8)
+        error = one_error(strict.post("/jobs", json=body, headers=auth()), "max_attempts_per_trajectory")
+        assert "200 trajectories × 8 attempts each make 1600 attempts" in error["msg"]
+        assert "max_attempts_per_job" in error["msg"]
+        body["max_attempts_per_trajectory"] = 5
+        assert strict.post("/jobs", json=body, headers=auth()).status_code == 202
+
+
+@pytest.mark.parametrize(
+    ("spec", "loc", "named"),
+    [
+        ({"total_timesteps": 2_000_000}, "total_timesteps", "max_training_timesteps"),
+        ({"n_envs": 8}, "n_envs", "max_training_envs"),
+        ({"total_timesteps": 100_000, "eval_every_timesteps": 1000, "eval_shapes": 50}, "eval_shapes",
+         "max_training_eval_episodes"),
+    ],
+)  # fmt: skip
+def test_a_training_s_cost_is_bounded_naming_the_limit(
+    settings: Any, spec: dict[str, Any], loc: str, named: str
+) -> None:
+    from services.api.main import create_app
+
+    limits = {"max_training_timesteps": 1_000_000, "max_training_envs": 4, "max_training_eval_episodes": 1000}
+    with TestClient(create_app(settings.model_copy(update=limits))) as strict:
+        error = one_error(strict.post("/policies", json=spec, headers=auth()), loc)
+        assert named in error["msg"]
+
+
+def test_a_distribution_s_kind_may_be_left_out_as_the_schema_says(client: TestClient) -> None:
+    skill = {"elevation_deg": {"low": 70, "high": 80}, "standoff_m": {"value": 0.1}, "azimuth_deg": {"values": [0, 90]}}
+    response = client.post("/jobs", json=job_body(skill_distribution=skill), headers=auth())
+    assert response.status_code == 202, response.text
+    kinds = {k: v["kind"] for k, v in response.json()["spec"]["skill_distribution"].items()}
+    assert kinds == {"elevation_deg": "uniform", "standoff_m": "constant", "azimuth_deg": "choice"}
+    for bad in ({}, {"value": 0.1, "low": 0.0}, {"kind": "triangular", "low": 0, "high": 1}):
+        response = client.post("/jobs", json=job_body(skill_distribution={"standoff_m": bad}), headers=auth())
+        assert response.status_code == 422, (bad, response.text)
+    schema = client.get("/openapi.json").json()["components"]["schemas"]
+    for kind in ("Constant", "Uniform", "Normal", "Choice"):  # each kind's own fields, and no others
+        assert schema[kind]["additionalProperties"] is False
+        assert "kind" not in schema[kind].get("required", [])
+
+
+def test_a_405_s_allow_lists_every_method_of_the_path(client: TestClient) -> None:
+    for method, path, allowed in (
+        ("OPTIONS", "/jobs", "GET, POST"),
+        ("DELETE", "/policies", "GET, POST"),
+        ("PUT", "/datasets/import", "POST"),
+        ("DELETE", "/datasets/grasps", "GET"),
+    ):
+        response = client.request(method, path, headers=auth())
+        assert response.status_code == 405 and response.headers["allow"] == allowed, (method, path)
