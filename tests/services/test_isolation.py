@@ -205,6 +205,8 @@ def list_case(kind: str) -> Callable[[World], None]:
                 "evaluation": "/evaluations"}[kind]  # fmt: skip
         beta = w.client.get(path, headers=auth("beta"))
         assert beta.status_code == 200 and beta.json()["items"] == []
+        after = w.client.get(path, params={"cursor": w.ids[kind]}, headers=auth("beta"))  # a cursor of alpha's id
+        assert after.status_code == 200 and after.json()["items"] == [], after.text
         alpha = w.client.get(path, headers=auth("alpha"))
         assert alpha.status_code == 200 and w.ids[kind] in alpha.text
         if kind == "policy":
@@ -225,6 +227,12 @@ def create_job_case(w: World) -> None:
     before = w.manifest()
     append = w.client.post("/jobs", json=job_body(dataset={"id": "grasps", "append": True}), headers=auth("beta"))
     assert append.status_code == 202 and w.manifest() == before
+    # An Idempotency-Key is the tenant's own: the same key and body from beta is beta's new job, not alpha's.
+    key = {"Idempotency-Key": "same-key"}
+    mine = w.client.post("/jobs", json=job_body(dataset={"id": "k"}), headers={**auth("alpha"), **key})
+    theirs = w.client.post("/jobs", json=job_body(dataset={"id": "k"}), headers={**auth("beta"), **key})
+    assert mine.status_code == theirs.status_code == 202 and "Idempotent-Replayed" not in theirs.headers
+    assert theirs.json()["job_id"] != mine.json()["job_id"]
 
 
 def create_evaluation_case(w: World) -> None:
