@@ -43,8 +43,8 @@ def settings_env(settings: Settings) -> dict[str, str]:
     for name, value in settings.model_dump().items():
         if value is None:
             continue
-        if name == "s3_secret_key":
-            value = settings.s3_secret_key.get_secret_value()
+        if hasattr(value, "get_secret_value"):  # SecretStr: the S3 secrets, the metrics token
+            value = value.get_secret_value()
         env[f"DEXFACTORY_{name.upper()}"] = json.dumps(value) if isinstance(value, dict) else str(value)
     return env
 
