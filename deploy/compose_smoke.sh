@@ -65,6 +65,8 @@ cleanup() {
     [[ -n $ids ]] && docker rm -f $ids >/dev/null 2>&1 || true
     docker network prune -f >/dev/null 2>&1 || true
     docker volume prune -f >/dev/null 2>&1 || true
+    # The cache keeps the current images and their layers, not the ones earlier builds left untagged.
+    docker image prune -f >/dev/null 2>&1 || true
     [[ -n $(docker ps -aq 2>/dev/null) ]] && { log "containers left"; leftover=1; }
     kill -TERM "$dockerd_pid" 2>/dev/null || true
     for _ in $(seq 60); do kill -0 "$dockerd_pid" 2>/dev/null || break; sleep 0.5; done
