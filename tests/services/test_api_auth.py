@@ -105,7 +105,9 @@ def test_metrics_take_their_own_token(settings: Settings) -> None:
         assert client.get("/metrics", headers={"Authorization": "Bearer scrape-mE"}).status_code == 401
         scraped = client.get("/metrics", headers={"Authorization": "Bearer scrape-me"})
         assert scraped.status_code == 200 and "dexfactory_http_requests_total" in scraped.text
-    assert "scrape-me" not in repr(settings.model_copy(update={"metrics_token": SecretStr("scrape-me")}))
+    with_token = settings.model_copy(update={"metrics_token": SecretStr("scrape-me")})
+    assert "scrape-me" not in repr(with_token)
+    assert settings_env(with_token)["DEXFACTORY_METRICS_TOKEN"] == "scrape-me"  # what `make up` hands a child
 
 
 def test_keys_are_kept_hashed_never_in_clear(settings: Settings) -> None:
