@@ -9,7 +9,9 @@ worker, each a process group), runs one fault-free job (the reference), then the
 seed, another dataset id) under each fault:
 
 - ``sim_kill``: a sim worker SIGKILLed mid-shard at a random moment (``--kill-trials`` times), then started
-  again as a supervisor would; the recovery time is from the kill until the killed shard runs again;
+  again as a supervisor would; the recovery time is from the kill until the killed shard is back on the
+  queue (its heartbeat lapsed and a sweep handed it back), the rerun time until it runs again (it waits
+  behind the job's other shards, and for a worker);
 - ``sigterm``: a sim worker SIGTERMed mid-shard: it must hand the shard back after its current rollout and
   exit (seconds, not the shard's length), the shard rerun elsewhere;
 - ``s3``: the S3 endpoint unreachable for 10 s mid-shard (connections refused and reset);
@@ -45,6 +47,7 @@ from dexfactory.datasets import open as open_dataset
 from dexfactory_sdk import Client
 from redis import Redis
 from rq import Worker
+from rq.job import Job, JobStatus
 
 from services.local_stack import FaultStack, descendants
 
@@ -63,6 +66,8 @@ class Bench:
         self.http = httpx.Client(base_url=stack.api_url, timeout=60, headers={"Authorization": f"Bearer {stack.key}"})
         self.redis = Redis.from_url(stack.settings.redis_url)
         self.reference: dict[str, str] = {}
+        self.reference_meta: dict[str, str] = {}
+        self.meta_differing: set[str] = set()
         self.trials: list[dict[str, Any]] = []
         self.jobs = 0
         self.rng = random.Random(args.seed)
@@ -163,15 +168,22 @@ class Bench:
         return trial
 
     def dataset(self, dataset_id: str) -> tuple[dict[str, str], int, int]:
-        """SHA-256 of the dataset's data/ and videos/ files, its episodes, and its distinct episode slots."""
+        """SHA-256 of the dataset's data/ and videos/ files, its episodes, and its distinct episode slots.
+        (The other files are compared too, for the record: ``meta_differing``.)"""
         sdk = Client(self.stack.api_url, self.stack.key)
         folder = sdk.download_dataset(dataset_id, self.tmp / dataset_id)
-        files = {
+        every = {
             p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for sub in ("data", "videos")
-            for p in sorted((folder / sub).rglob("*"))
+            for p in sorted(folder.rglob("*"))
             if p.is_file()
         }
+        files = {k: v for k, v in every.items() if k.startswith(("data/", "videos/"))}
+        meta = {k: v for k, v in every.items() if k not in files}
+        if not self.reference_meta:
+            self.reference_meta = meta
+        else:
+            self.meta_differing |= {k for k in meta.keys() | self.reference_meta.keys()
+                                    if meta.get(k) != self.reference_meta.get(k)}  # fmt: skip
         episodes = open_dataset(folder).episodes
         return files, len(episodes), int(episodes["slot"].nunique())
 
@@ -204,18 +216,22 @@ class Bench:
             log(f"kill {trial}: no shard was running any more; the trial again with another job")
             return self.sim_kill(trial, attempt + 1)
         tries = self.shard_states(job_id).get(shard, {}).get("tries", 0)
+        task = Job.fetch(f"{job_id}-shard-{shard:05d}", connection=self.redis)
         self.stack.kill(name)
         killed = time.monotonic()
         self.stack.start(name)  # as a supervisor (compose's restart policy) would
-        recovered = None
+        requeued = rerun = None
         while time.monotonic() - killed < 300:
+            if requeued is None and task.get_status(refresh=True) != JobStatus.STARTED:
+                requeued = time.monotonic() - killed  # handed back to the queue (or failed)
             state = self.shard_states(job_id).get(shard, {})
             if state.get("tries", 0) > tries or state.get("status") == "done":
-                recovered = time.monotonic() - killed
+                rerun = time.monotonic() - killed
                 break
             time.sleep(0.1)
         self.check("sim_worker_sigkill", job_id, dataset_id, started, shard=shard,
-                   recovery_s=None if recovered is None else round(recovered, 2))  # fmt: skip
+                   recovery_s=None if requeued is None else round(requeued, 2),
+                   rerun_s=None if rerun is None else round(rerun, 2))  # fmt: skip
 
     def sigterm(self) -> None:
         dataset_id = "sigterm"
@@ -412,7 +428,9 @@ def fault_section(args: argparse.Namespace) -> dict[str, Any]:
 def summarize(bench: Bench, args: argparse.Namespace) -> dict[str, Any]:
     jobs = [t for t in bench.trials if "job_id" in t]
     runs = [t for t in bench.trials if t["fault"].endswith("_worker_sigkill") and "run_id" in t]
-    recovery = [t["recovery_s"] for t in jobs if t["fault"] == "sim_worker_sigkill" and t.get("recovery_s") is not None]
+    kills = [t for t in jobs if t["fault"] == "sim_worker_sigkill"]
+    recovery = [t["recovery_s"] for t in kills if t.get("recovery_s") is not None]
+    rerun = [t["rerun_s"] for t in kills if t.get("rerun_s") is not None]
     trials: dict[str, int] = {}
     for t in bench.trials:
         trials[t["fault"]] = trials.get(t["fault"], 0) + 1
@@ -429,9 +447,12 @@ def summarize(bench: Bench, args: argparse.Namespace) -> dict[str, Any]:
         "datasets_compared": len(jobs),
         "median_recovery_s_after_worker_kill": round(statistics.median(recovery), 2) if recovery else None,
         "max_recovery_s_after_worker_kill": max(recovery) if recovery else None,
+        "median_rerun_s_after_worker_kill": round(statistics.median(rerun), 2) if rerun else None,
         "runs_killed": len(runs),
         "runs_marked_failed_within_60s": sum(bool(t["ok"]) for t in runs),
         "processes_left_after_down": sum(len(t["survivors"]) for t in down) if down else None,
+        "groups_sigkilled_by_down": sum(len(t["sigkilled"]) for t in down) if down else None,
+        "meta_files_differing": sorted(bench.meta_differing),
         "faults": bench.trials,
     }
 

@@ -113,6 +113,7 @@ class FactoryWorker(SimpleWorker):
             _handed_back.discard(job.id)
             job.retries_left = (job.retries_left or 0) + 1
             job.retry_intervals = None
+            job.enqueue_at_front_on_retry = True  # next in line: it was running
             self.log.warning("Worker %s: stopping; job %s handed back to queue %s", self.name, job.id, queue.name)
         super().handle_job_failure(job, queue, started_job_registry, exc_string, execution)
 

@@ -86,13 +86,13 @@ def finished(client: httpx.Client, job_id: str) -> dict[str, Any]:
     return job
 
 
-def assert_exact(stack: FaultStack, job: dict[str, Any], dataset_id: str, tmp_path: Path) -> None:
-    """The job succeeded with exactly its episodes, each slot once."""
+def assert_exact(stack: FaultStack, job: dict[str, Any], dataset_id: str, tmp_path: Path, n: int = 4) -> None:
+    """The job succeeded with exactly its ``n`` episodes, each slot once."""
     assert job["state"] == "succeeded", job["errors"]
-    assert (job["result"]["accepted"], job["result"]["dataset_episodes"]) == (4, 4)
+    assert (job["result"]["accepted"], job["result"]["dataset_episodes"]) == (n, n)
     folder = Client(stack.api_url, stack.key).download_dataset(dataset_id, tmp_path / dataset_id)
     episodes = open_dataset(folder).episodes
-    assert len(episodes) == 4 and episodes["slot"].is_unique
+    assert len(episodes) == n and episodes["slot"].is_unique
 
 
 def busy_shard(stack: FaultStack, job_id: str, timeout_s: float = 120) -> tuple[str, str]:
@@ -148,7 +148,7 @@ def test_sigterm_hands_the_shard_back_after_its_rollout(make_stack: Callable[...
     stack = make_stack(workers=1)
     redis = Redis.from_url(stack.settings.redis_url)
     with api(stack) as client:
-        job_id = submit(client, "sigterm")
+        job_id = submit(client, "sigterm", num_trajectories=2)
         name, shard = busy_shard(stack, job_id)
         retries = Job.fetch(shard, connection=redis).retries_left
         exit_s = stack.kill(name, signal.SIGTERM, wait_s=60)
@@ -157,7 +157,7 @@ def test_sigterm_hands_the_shard_back_after_its_rollout(make_stack: Callable[...
         assert handed_back.get_status() == "queued" and handed_back.retries_left == retries
         assert shard in Queue("sim", connection=redis).job_ids
         stack.start(name)
-        assert_exact(stack, finished(client, job_id), "sigterm", tmp_path)
+        assert_exact(stack, finished(client, job_id), "sigterm", tmp_path, n=2)
 
 
 def test_redis_restarted_empty_mid_job(make_stack: Callable[..., FaultStack], tmp_path: Path) -> None:
@@ -170,12 +170,7 @@ def test_redis_restarted_empty_mid_job(make_stack: Callable[..., FaultStack], tm
         stack.kill("redis")
         time.sleep(1.0)
         stack.start("redis")
-        job = finished(client, job_id)
-        assert job["state"] == "succeeded", job["errors"]
-        assert (job["result"]["accepted"], job["result"]["dataset_episodes"]) == (6, 6)
-        folder = Client(stack.api_url, stack.key).download_dataset("redis-restart", tmp_path / "r")
-        episodes = open_dataset(folder).episodes
-        assert len(episodes) == 6 and episodes["slot"].is_unique
+        assert_exact(stack, finished(client, job_id), "redis-restart", tmp_path, n=6)
         assert all(stack.procs[n].poll() is None for n in ("sim-worker-0", "sim-worker-1"))  # none crashed
 
 
