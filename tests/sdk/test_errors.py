@@ -8,7 +8,6 @@ def test_a_bound_is_named_unless_the_message_already_says_it() -> None:
         {"loc": ["body", "num_trajectories"], "msg": "Input should be greater than or equal to 1", "ctx": {"ge": 1}}
     )
     assert str(low) == "num_trajectories: Input should be greater than or equal to 1 (allowed: ≥ 1)"
-    pattern = FieldError.parse(
-        {"loc": ["body", "dataset", "id"], "msg": "String should match pattern '^[a-z]+$'", "ctx": {"pattern": "^[a-z]+$"}}
-    )
+    message = "String should match pattern '^[a-z]+$'"
+    pattern = FieldError.parse({"loc": ["body", "dataset", "id"], "msg": message, "ctx": {"pattern": "^[a-z]+$"}})
     assert str(pattern) == "dataset.id: String should match pattern '^[a-z]+$'"
