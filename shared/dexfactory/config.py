@@ -20,7 +20,9 @@ CameraName = Literal["left", "right", "overview", "closeup"]
 
 
 class _Config(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    # strict: a value of the wrong JSON type is refused, not coerced (true is not 1, 0 is not false), as the
+    # schema says; tuples still come from JSON arrays (Field(strict=False) on them)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
 
 class SceneConfig(_Config):
@@ -39,7 +41,7 @@ class RenderConfig(_Config):
     enabled: bool = True
     width: int = Field(128, ge=16, le=1024)
     height: int = Field(128, ge=16, le=1024)
-    cameras: tuple[CameraName, ...] = Field(("left",), min_length=1, max_length=len(CAMERA_NAMES))
+    cameras: tuple[CameraName, ...] = Field(("left",), min_length=1, max_length=len(CAMERA_NAMES), strict=False)
     shadows: bool = False
 
     @model_validator(mode="after")

@@ -25,7 +25,7 @@ EPS_MIN = 0.1
 
 
 class _Dist(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)  # no coercion
 
 
 class Constant(_Dist):

@@ -28,7 +28,7 @@ AUTO_POLICY = "auto"
 class DatasetTarget(BaseModel):
     """Where the episodes go: a new dataset, or appended to an existing one (``append=True``)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     id: str = Field(pattern=DATASET_ID, description="dataset id: lower-case letters, digits, '_' and '-'")
     append: StrictBool = False
@@ -60,7 +60,7 @@ class GenerationSpec(BaseModel):
     :param keep_rejected: also store rejected episodes, flagged, for people who study failures.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)  # no coercion
 
     skill_distribution: SkillDistribution = SkillDistribution()
     object_distribution: ObjectDistribution = ObjectDistribution()

@@ -22,7 +22,7 @@ class PPOParams(BaseModel):
     batch 256, lr 3e-4 (constant unless ``lr_schedule`` says otherwise), and a small initial action noise
     (std e^-1.6 ≈ 0.2 of the bounds)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
     learning_rate: float = Field(3e-4, gt=0.0, le=1.0)
     lr_schedule: Literal["constant", "linear"] = Field(
@@ -37,7 +37,7 @@ class PPOParams(BaseModel):
     ent_coef: float = Field(0.0, ge=0.0, le=1.0)
     log_std_init: float = Field(-1.6, ge=-5.0, le=1.0)
     net_arch: tuple[Annotated[int, Field(ge=1, le=MAX_LAYER_WIDTH)], ...] = Field(
-        (256, 256), min_length=1, max_length=6
+        (256, 256), min_length=1, max_length=6, strict=False
     )
 
 
@@ -47,7 +47,7 @@ class HardEpisodeReplay(BaseModel):
     probability ``prob`` spends the steps where the residual is needed. A replayed case leaves the buffer once
     it succeeds. Evaluation always uses fresh draws from p(φ) and p(z)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     prob: float = Field(0.5, ge=0.0, le=1.0)
     buffer_size: int = Field(256, ge=1, le=100_000)
@@ -64,11 +64,11 @@ class RewardWeights(BaseModel):
     :param success: bonus on the last step when the success filter accepts the episode.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
     dist: float = Field(2.0, ge=0.0, le=100.0)
     force: float = Field(0.2, ge=0.0, le=100.0)
-    force_band_n: tuple[float, float] = (0.2, 20.0)
+    force_band_n: tuple[float, float] = Field((0.2, 20.0), strict=False)
     pick: float = Field(1.0, ge=0.0, le=100.0)
     pick_height_m: float = Field(0.03, ge=0.0, le=1.0)
     success: float = Field(5.0, ge=0.0, le=1000.0)
@@ -84,7 +84,7 @@ class RewardWeights(BaseModel):
 class TrainingSpec(BaseModel):
     """Train a residual policy π_θ with PPO on privileged state over the reference grasp skill."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
     skill_distribution: SkillDistribution = SkillDistribution()
     object_distribution: ObjectDistribution = ObjectDistribution()

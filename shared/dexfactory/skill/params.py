@@ -58,7 +58,7 @@ class ResidualBounds(BaseModel):
     """Largest residual per component: wrist position (m), wrist rotation (rad, rotation vector in the
     wrist frame), finger actuator targets (rad)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     wrist_position_m: float = Field(0.02, ge=0.0, le=0.1)
     wrist_rotation_rad: float = Field(0.2, ge=0.0, le=1.0)
