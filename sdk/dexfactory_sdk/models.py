@@ -255,11 +255,11 @@ class EstimateSpread(ApiModel):
 class Shape(ApiModel):
     """φ: superquadric semi-axes (metres) and exponents, in ``ShapeParams.BOUNDS``."""
 
-    a1: float
-    a2: float
-    a3: float
-    eps1: float
-    eps2: float
+    a1: float = Field(le=1.0, gt=0.0)
+    a2: float = Field(le=1.0, gt=0.0)
+    a3: float = Field(le=1.0, gt=0.0)
+    eps1: float = Field(le=2.0, gt=0.0)
+    eps2: float = Field(le=2.0, gt=0.0)
 
 
 class EvaluatedObject(ApiModel):
@@ -268,7 +268,11 @@ class EvaluatedObject(ApiModel):
 
     group: Literal["ID", "OOD"]
     name: str = Field(min_length=1, max_length=64, pattern="^[A-Za-z0-9_.-]+$")
-    rgb: tuple[float, float, float]
+    rgb: tuple[
+        Annotated[float, Field(ge=0.0, le=1.0)],
+        Annotated[float, Field(ge=0.0, le=1.0)],
+        Annotated[float, Field(ge=0.0, le=1.0)],
+    ]
     shape: Shape
     density_kg_m3: float = Field(default=150.0, le=5000.0, gt=0.0)
     friction: float = Field(default=1.0, le=3.0, gt=0.0, description="object sliding friction (generation: 1.0)")

@@ -8,13 +8,13 @@ without importing the simulator; ``dexfactory.bc.evaluation`` runs them.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from dexfactory.bc.domains import DomainName, VisualDomain
 from dexfactory.distributions import SkillDistribution
-from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.geometry.superquadric import EPS_MAX, SEMI_AXIS_MAX_M, ShapeParams
 from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage.base import ObjectStore
@@ -55,11 +55,12 @@ class PolicyRef(_Spec):
 class Shape(_Spec):
     """φ: superquadric semi-axes (metres) and exponents, in ``ShapeParams.BOUNDS``."""
 
-    a1: float
-    a2: float
-    a3: float
-    eps1: float
-    eps2: float
+    # the bounds in the schema too (the validator below says them in words): a schema-valid shape is valid
+    a1: float = Field(gt=0.0, le=SEMI_AXIS_MAX_M)
+    a2: float = Field(gt=0.0, le=SEMI_AXIS_MAX_M)
+    a3: float = Field(gt=0.0, le=SEMI_AXIS_MAX_M)
+    eps1: float = Field(gt=0.0, le=EPS_MAX)
+    eps2: float = Field(gt=0.0, le=EPS_MAX)
 
     @model_validator(mode="after")
     def _in_bounds(self) -> Shape:
@@ -73,6 +74,10 @@ class Shape(_Spec):
         return ShapeParams(self.a1, self.a2, self.a3, self.eps1, self.eps2)
 
 
+#: A colour channel.
+UnitFloat = Annotated[float, Field(ge=0.0, le=1.0)]
+
+
 class EvaluatedObject(_Spec):
     """One object of the evaluation: its shape, colour, density (kg/m³) and sliding friction coefficient,
     and whether it is in the training distribution (ID) or out of it (OOD)."""
@@ -80,7 +85,7 @@ class EvaluatedObject(_Spec):
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
     group: Group
     shape: Shape
-    rgb: tuple[float, float, float]
+    rgb: tuple[UnitFloat, UnitFloat, UnitFloat]
     density_kg_m3: float = Field(150.0, gt=0.0, le=5000.0)
     friction: float = Field(1.0, gt=0.0, le=3.0, description="object sliding friction (generation: 1.0)")
 
