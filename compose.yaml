@@ -20,18 +20,19 @@ x-factory-env: &factory-env
 
 # A worker is healthy while its RQ worker is registered in Redis: RQ keeps the key alive with the worker's
 # heartbeat (renewed by a thread while a job runs, see services/worker.py) and removes it when the worker stops.
+# Redis alone, no factory imports: the check stays well inside its timeout on a loaded machine.
 x-worker-healthcheck: &worker-healthcheck
   test:
     - CMD
     - python
     - -c
-    - "import socket, sys; from redis import Redis; from rq import Worker; from dexfactory.settings import get_settings;
-      me = socket.gethostname();
-      sys.exit(0 if any(w.hostname == me for w in Worker.all(connection=Redis.from_url(get_settings().redis_url))) else 1)"
+    - "import os, socket, sys, redis;
+      r = redis.Redis.from_url(os.environ['DEXFACTORY_REDIS_URL']); me = socket.gethostname().encode();
+      sys.exit(0 if any(r.hget(k, 'hostname') == me for k in r.smembers('rq:workers')) else 1)"
   interval: 15s
-  timeout: 10s
+  timeout: 30s
   retries: 4
-  start_period: 120s  # imports and the warm-up (scenes, renderer) before the worker registers
+  start_period: 300s  # imports and the warm-up (scenes, renderer) before the worker registers
 
 x-factory-image: &factory-image
   build:

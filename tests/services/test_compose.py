@@ -71,7 +71,7 @@ def test_healthchecks_and_startup_order() -> None:
         assert test[0] == "CMD" and len(test) > 1, name
     for name in ("sim-worker", "rl-worker", "bc-worker"):
         check = " ".join(services[name]["healthcheck"]["test"])
-        assert "Worker.all" in check and "gethostname" in check  # its RQ worker is registered in Redis
+        assert "rq:workers" in check and "gethostname" in check  # its RQ worker is registered in Redis
     for name in FACTORY:
         depends = services[name]["depends_on"]
         assert depends["redis"] == {"condition": "service_healthy"}
