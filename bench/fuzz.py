@@ -1,8 +1,8 @@
 """Schemathesis against the running API: every check, every phase (examples, coverage, fuzzing, stateful).
 
 Starts the API as a process (uvicorn, as ``make up`` runs it) on a Redis DB of its own (flushed before and
-after) and a local-folder store in a temporary directory, and no worker: what the fuzzer queues only sits on
-the queue, and the server's limits are set low so nothing it accepts would be heavy work anyway. Runs
+after), an S3 endpoint of its own (moto_server, in memory) and no worker: what the fuzzer queues only sits on
+the queue (bounded by the per-tenant quotas) and is flushed with the DB. Runs
 ``schemathesis run --checks all --phases examples,coverage,fuzzing,stateful`` with two tenants' keys (the
 second one for ``object_level_authorization``) and reads its JSON report.
 
@@ -44,20 +44,13 @@ def _free_port() -> int:
 
 
 def fuzz_settings(s3_endpoint: str, imports: Path) -> Settings:
-    """Low limits: a job the fuzzer gets accepted is at most 64 trajectories in 8 shards, a training a few
-    thousand steps; the quotas are the defaults, so 429s (documented) come up too."""
+    """The server's own limits (the schema's bounds are written for them): no worker runs, so nothing the
+    fuzzer gets accepted is ever simulated or trained; the quotas bound what it can leave on the queues."""
     return Settings(
         store_uri="s3://fuzz/factory",
         s3_endpoint=s3_endpoint,
         redis_url=FUZZ_DB,
         api_keys={key: tenant for tenant, key in KEYS.items()},
-        max_trajectories=64,
-        max_shards_per_job=8,
-        max_attempts_per_job=64 * 8,
-        max_training_timesteps=20_000,
-        max_training_envs=2,
-        max_training_eval_episodes=200,
-        max_evaluation_trials=50,
         import_root=str(imports),
     )
 

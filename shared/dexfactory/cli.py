@@ -103,7 +103,7 @@ def demo(
         try:
             spec = GenerationSpec(
                 num_trajectories=count, seed=seed, shard_size=shard_size, keep_rejected=keep_rejected,
-                scene=SceneConfig(hand=hand), render=RenderConfig(width=size, height=size),
+                scene=SceneConfig.model_validate({"hand": hand}), render=RenderConfig(width=size, height=size),
                 dataset=DatasetTarget(id=dataset_id, append=append),
             )  # fmt: skip
         except ValueError as exc:
@@ -192,7 +192,7 @@ def train_residual(
         seed=seed,
         eval_every_timesteps=eval_every,
         eval_shapes=eval_shapes,
-        scene=SceneConfig(hand=hand),
+        scene=SceneConfig.model_validate({"hand": hand}),  # a str from the command line, checked here
         replay=HardEpisodeReplay(prob=hard_replay),
         ppo=PPOParams(lr_schedule=lr_schedule),
         bounds=ResidualBounds(wrist_position_m=wrist_residual_cm / 100),
