@@ -43,6 +43,8 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pyarrow as pa
+import pyarrow.parquet as pq
 from dexfactory.datasets import open as open_dataset
 from dexfactory_sdk import Client
 from redis import Redis
@@ -68,6 +70,8 @@ class Bench:
         self.reference: dict[str, str] = {}
         self.reference_meta: dict[str, str] = {}
         self.meta_differing: set[str] = set()
+        self.reference_episodes: pa.Table | None = None
+        self.episode_metadata_identical = 0  # our per-episode metadata, but for its job_id column
         self.trials: list[dict[str, Any]] = []
         self.jobs = 0
         self.rng = random.Random(args.seed)
@@ -178,6 +182,12 @@ class Bench:
             if p.is_file()
         }
         files = {k: v for k, v in every.items() if k.startswith(("data/", "videos/"))}
+        ours = pq.read_table(folder / "meta" / "dexfactory" / "episodes-000.parquet")
+        ours = ours.drop_columns([c for c in ("job_id",) if c in ours.column_names])
+        if self.reference_episodes is None:
+            self.reference_episodes = ours
+        else:
+            self.episode_metadata_identical += int(ours.equals(self.reference_episodes))
         meta = {k: v for k, v in every.items() if k not in files}
         if not self.reference_meta:
             self.reference_meta = meta
@@ -322,12 +332,10 @@ class Bench:
             route, id_field = "/bc-runs", "run_id"
         assert created.status_code == 202, created.text
         run_id = created.json()[id_field]
+        if kind == "rl":
+            self.wait_training(run_id)
         deadline = time.monotonic() + 300
-        while time.monotonic() < deadline:
-            status = self.http.get(f"{route}/{run_id}").json()["status"]
-            children = descendants({self.stack.pid_of(worker)})
-            if status == "running" and (kind != "rl" or children):
-                break
+        while self.http.get(f"{route}/{run_id}").json()["status"] != "running" and time.monotonic() < deadline:
             time.sleep(0.5)
         time.sleep(3.0)
         self.stack.track()
@@ -355,6 +363,20 @@ class Bench:
         self.trials.append(trial)
         log(json.dumps(trial))
 
+    def wait_training(self, policy_id: str, timeout_s: float = 300) -> None:
+        """Until PPO runs its steps (its environments' subprocesses started, timesteps counted)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            children = descendants({self.stack.pid_of("rl-worker")})
+            try:
+                meta = Job.fetch(f"{policy_id}-train", connection=self.redis).get_meta(refresh=True)
+            except Exception:
+                meta = {}
+            if children and meta.get("progress", {}).get("timesteps", 0) > 0:
+                return
+            time.sleep(0.5)
+        raise TimeoutError(f"training {policy_id} did not start")
+
     @staticmethod
     def alive(pids: set[int]) -> set[int]:
         out = set()
@@ -373,13 +395,7 @@ class Bench:
                 "ppo": {"n_steps": 64, "batch_size": 64}}  # fmt: skip
         created = self.http.post("/policies", json=body)
         policy_id = created.json()["policy_id"]
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline:
-            children = descendants({self.stack.pid_of("rl-worker")})
-            if self.http.get(f"/policies/{policy_id}").json()["status"] == "running" and children:
-                break
-            time.sleep(0.5)
-        time.sleep(2.0)
+        self.wait_training(policy_id)
         ppo = descendants({self.stack.pid_of("rl-worker")})
         t0 = time.monotonic()
         stopped = self.stack.stop()
@@ -452,7 +468,8 @@ def summarize(bench: Bench, args: argparse.Namespace) -> dict[str, Any]:
         "runs_marked_failed_within_60s": sum(bool(t["ok"]) for t in runs),
         "processes_left_after_down": sum(len(t["survivors"]) for t in down) if down else None,
         "groups_sigkilled_by_down": sum(len(t["sigkilled"]) for t in down) if down else None,
-        "meta_files_differing": sorted(bench.meta_differing),
+        "meta_files_differing": sorted(bench.meta_differing),  # what names the job: its id, finalized_at
+        "episode_metadata_identical_but_job_id": bench.episode_metadata_identical,
         "faults": bench.trials,
     }
 

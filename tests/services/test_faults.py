@@ -193,14 +193,16 @@ def test_the_api_restarted_mid_job_keeps_progress_and_result(
 
 
 def running_training(client: httpx.Client, stack: FaultStack, timeout_s: float = 120) -> tuple[str, set[int]]:
-    """A PPO training, once it runs with its environment subprocesses: (policy id, those processes)."""
+    """A PPO training, once it steps its environments' subprocesses: (policy id, those processes)."""
     created = client.post("/policies", json=TRAINING)
     assert created.status_code == 202, created.text
     policy_id: str = created.json()["policy_id"]
+    redis = Redis.from_url(stack.settings.redis_url)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         children = descendants({stack.pid_of("rl-worker")})
-        if get(client, f"/policies/{policy_id}")["status"] == "running" and len(children) >= 2:
+        meta = Job.fetch(f"{policy_id}-train", connection=redis).get_meta(refresh=True)
+        if len(children) >= 2 and meta.get("progress", {}).get("timesteps", 0) > 0:  # PPO steps
             stack.track()
             return policy_id, children
         time.sleep(0.3)
