@@ -43,6 +43,8 @@ PENDING = frozenset({JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED, 
 #: RQ states of a finalize job that has ended (whether or not it ended its job's record).
 FINALIZE_ENDED = frozenset({JobStatus.FINISHED, JobStatus.FAILED, JobStatus.STOPPED, JobStatus.CANCELED})
 ALL_PENDING_SHARDS = "dexfactory:pending-shards"
+#: Shards written to Redis per pipeline when a job is submitted.
+ENQUEUE_BATCH = 500
 
 
 def tenant_pending_shards(tenant: str) -> str:
@@ -142,9 +144,14 @@ class JobQueue:
                 targets = {ids[i]: record.spec.shard_target(i) for i in todo}
                 pipe.hset(tenant_pending_trajectories(record.tenant), mapping=targets)  # type: ignore[arg-type]
             pipe.execute()
-        # Rate-limited jobs are enqueued one by one (RQ fills the tenant's free slots in a script each time).
-        for shard in shards:
-            self.sim.enqueue_job(shard)
+        # Rate-limited: each shard is saved as waiting and RQ's script fills the tenant's free places, in
+        # pipelines of a few hundred (RQ's public enqueue_job would take two round trips per shard).
+        for start in range(0, len(shards), ENQUEUE_BATCH):
+            with self.redis.pipeline() as pipe:
+                pipe.sadd(self.sim.redis_queues_keys, self.sim.key)
+                for shard in shards[start : start + ENQUEUE_BATCH]:
+                    self.sim._enqueue_rate_limited_job(shard, pipeline=pipe)
+                pipe.execute()
         # RQ sets up the finalize job's dependencies with WATCH/MULTI, so a shard that has already finished
         # or failed by then counts as met.
         self.sim.enqueue_many(batch)
