@@ -64,10 +64,12 @@ class VisionBCModel(ApiModel):
     core), concatenated with the low-dimensional inputs, then an MLP. Nothing downloads weights."""
 
     chunk: int = Field(default=1, ge=1, le=64, description="actions predicted per step (action chunking); 1: none")
-    encoder_channels: list[int] = Field(
+    encoder_channels: list[Annotated[int, Field(ge=1, le=1024)]] = Field(
         default=cast(Any, [32, 64, 128]), validate_default=True, min_length=1, max_length=6
     )
-    hidden: list[int] = Field(default=cast(Any, [256, 256]), validate_default=True, min_length=1, max_length=6)
+    hidden: list[Annotated[int, Field(ge=1, le=4096)]] = Field(
+        default=cast(Any, [256, 256]), validate_default=True, min_length=1, max_length=6
+    )
     keypoints: int = Field(default=32, ge=4, le=256, description="spatial-softmax keypoints")
 
 

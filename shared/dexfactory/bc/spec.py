@@ -7,7 +7,7 @@ targets (``dexfactory.sim.observation``), optionally as a chunk of future action
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -60,9 +60,11 @@ class VisionBCModel(_Spec):
     """A ResNet-style image encoder trained from scratch with a spatial-softmax head (robomimic's visual
     core), concatenated with the low-dimensional inputs, then an MLP. Nothing downloads weights."""
 
-    encoder_channels: tuple[int, ...] = Field((32, 64, 128), min_length=1, max_length=6)
+    encoder_channels: tuple[Annotated[int, Field(ge=1, le=1024)], ...] = Field(
+        (32, 64, 128), min_length=1, max_length=6
+    )
     keypoints: int = Field(32, ge=4, le=256, description="spatial-softmax keypoints")
-    hidden: tuple[int, ...] = Field((256, 256), min_length=1, max_length=6)
+    hidden: tuple[Annotated[int, Field(ge=1, le=4096)], ...] = Field((256, 256), min_length=1, max_length=6)
     chunk: int = Field(1, ge=1, le=64, description="actions predicted per step (action chunking); 1: none")
 
 
