@@ -59,7 +59,7 @@ MAX_CONTENT_BYTES = 256 * 2**20
 class ShapePreviewRequest(BaseModel):
     """Shapes to draw: ``count`` draws of p(φ) with ``seed``."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # no coercion: the schema's types, as the specs
 
     object_distribution: ObjectDistribution = ObjectDistribution()
     count: int = Field(6, ge=1, le=MAX_PREVIEW_SHAPES)
