@@ -405,7 +405,7 @@ class FaultStack:
         self.redis_port, self.s3_port, self.api_port = free_port(), free_port(), free_port()
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.argv: dict[str, tuple[list[str], dict[str, str]]] = {}
-        self.seen: set[int] = set()  # every pid a service of this stack had, for the check that none survives
+        self.seen: dict[int, str | None] = {}  # every process a service had (pid: start time): none may survive
         self.key = "dxf-fault-" + secrets.token_urlsafe(12)
         self.tenant = DEV_TENANT
         self._start("redis", self._redis_argv(), {})
@@ -450,8 +450,12 @@ class FaultStack:
     def _start(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
         proc = self.group.start(name, argv, env)
         self.procs[name], self.argv[name] = proc, (argv, env)
-        self.seen.add(proc.pid)
+        self._see({proc.pid})
         return proc
+
+    def _see(self, pids: set[int]) -> None:
+        for pid in pids - self.seen.keys():
+            self.seen[pid] = _start_time(pid)
 
     def start(self, name: str) -> subprocess.Popen[bytes]:
         """Start a service again with its command line and environment (after ``kill``)."""
@@ -481,7 +485,7 @@ class FaultStack:
         """Note every process the services have now (their children included)."""
         groups = _process_groups()
         for proc in self.procs.values():
-            self.seen |= groups.get(proc.pid, set()) | descendants({proc.pid})
+            self._see(groups.get(proc.pid, set()) | descendants({proc.pid}))
 
     def stop(self, timeout_s: float = 15.0) -> list[Stopped]:
         self.track()
@@ -491,8 +495,13 @@ class FaultStack:
             self.proxy.close()
 
     def survivors(self) -> set[int]:
-        """Processes this stack ever had that are still alive (after ``stop``: none)."""
-        return {pid for pid in self.seen if (fields := _stat(pid)) is not None and fields[0] != "Z"}
+        """Processes this stack ever had that are still alive (after ``stop``: none). A pid the kernel has
+        given to another process since (another start time) is not one of them."""
+        return {
+            pid
+            for pid, started in self.seen.items()
+            if (fields := _stat(pid)) is not None and fields[0] != "Z" and fields[19] == started
+        }
 
 
 def down(state_dir: Path = STATE_DIR, timeout_s: float = 15.0) -> None:
