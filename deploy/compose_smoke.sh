@@ -14,7 +14,7 @@
 #   5. tears everything down on exit, whatever happened: containers, networks and volumes, then the daemon;
 #      it fails if a container, a network interface, a mount or a process of that daemon is left.
 # Environment: DEXFACTORY_SMOKE_CACHE (default /var/cache/dexfactory-compose-smoke; remove it to start cold),
-# SMOKE_TRAJECTORIES (default 6), SMOKE_KEEP_LOGS=DIR (copy the logs there).
+# SMOKE_TRAJECTORIES (default 6), SMOKE_HEALTH_TIMEOUT_S (default 900), SMOKE_KEEP_LOGS=DIR (copy the logs there).
 set -euo pipefail
 start_s=$(date +%s)
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -165,7 +165,7 @@ log "docker-compose up --scale sim-worker=$SIM_WORKERS (API on 127.0.0.1:$API_PO
 [[ $(docker ps -aq --filter "label=com.docker.compose.service=store-init" --filter "exited=0" | wc -l) -eq 1 ]] \
   || die "store-init did not exit 0"
 services=(redis minio api sim-worker rl-worker bc-worker)
-deadline=$(($(date +%s) + 420))
+deadline=$(($(date +%s) + ${SMOKE_HEALTH_TIMEOUT_S:-900}))  # a loaded 2-core machine took 6.5 min
 while :; do
   unhealthy=()
   for svc in "${services[@]}"; do
@@ -177,7 +177,7 @@ while :; do
     done
   done
   ((${#unhealthy[@]} == 0)) && break
-  (($(date +%s) > deadline)) && die "not healthy after 7 min: ${unhealthy[*]}"
+  (($(date +%s) > deadline)) && die "not healthy after ${SMOKE_HEALTH_TIMEOUT_S:-900} s: ${unhealthy[*]}"
   sleep 5
 done
 [[ $(docker ps -q --filter label=com.docker.compose.service=sim-worker | wc -l) -eq $SIM_WORKERS ]] \
