@@ -1,5 +1,5 @@
 # The factory in containers: the same topology as `make up` (which runs it as local processes).
-#   deploy/gen-env.sh > deploy/compose.env      # random API key and S3 credentials (or set the variables yourself)
+#   KEY=$(deploy/gen-env.sh)    # writes deploy/compose.env (random API key and S3 credentials); prints the key
 #   docker compose --env-file deploy/compose.env up -d --build --scale sim-worker=4
 # (Debian's docker-compose 1.29: `docker-compose --env-file deploy/compose.env -f compose.yaml up -d ...`.)
 # Nothing has a default secret: compose refuses to start until DEXFACTORY_API_KEYS, DEXFACTORY_S3_ACCESS_KEY and
