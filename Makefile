@@ -59,3 +59,10 @@ down:
 openapi: $(STAMP)
 	$(PY) -m services.api.export_openapi
 	$(PY) sdk/tools/generate_models.py
+
+.PHONY: compose-smoke
+# compose.yaml run for real (as root): its own dockerd, a debootstrapped base image, 3 sim workers, one job, a
+# full teardown. Not part of `make test`; images are cached in DEXFACTORY_SMOKE_CACHE
+# (default /var/cache/dexfactory-compose-smoke).
+compose-smoke: $(STAMP)
+	bash deploy/compose_smoke.sh

@@ -1,7 +1,7 @@
 """The ``rl`` queue's job: train a residual policy named by the API (``POST /policies``).
 
 The API enqueues ``services.rl_trainer.worker.train_policy`` by its dotted path, so it never imports torch.
-Its worker is ``python -m services.rl_trainer`` (what ``make up`` and deploy/docker-compose.yml run): it
+Its worker is ``python -m services.rl_trainer`` (what ``make up`` and compose.yaml run): it
 renews the job's heartbeat while training runs. A worker asked to stop (SIGTERM) stops PPO at its next step,
 closes the environments' subprocesses and hands the training back to the queue (its record ``queued``).
 """
