@@ -98,3 +98,21 @@ def test_cancel_takes_rate_limited_shards_off_too(redis: Redis) -> None:
     queue.forget(record)
     assert queue.active_jobs("alpha") == 0
     assert queue.pending_trajectories("alpha") == 0
+
+
+def flaky_shard(job_id: str, shard_index: int) -> None:
+    """Fails the first try of every shard, then records it."""
+    redis = Redis.from_url(REDIS_URL)
+    if redis.incr(f"test:fair:tries:{job_id}:{shard_index}") == 1:
+        raise RuntimeError("first try fails")
+    redis.rpush(RAN, f"{job_id} shard {shard_index}")
+
+
+def test_a_retried_shard_keeps_its_tenant_s_places_flowing(redis: Redis, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A failed try frees its place and goes back to the waiting set: with one place, every shard still runs."""
+    monkeypatch.setattr(queue_module, "SHARD_TASK", f"{__name__}.flaky_shard")
+    queue = JobQueue(redis, Settings(redis_url=REDIS_URL, tenant_shard_concurrency=1, shard_retries=1))
+    queue.submit(_record("job-a", "alpha", trajectories=5_000, shard_size=1000))  # 5 shards
+    SimpleWorker([queue.sim], connection=redis).work(burst=True)
+    ran = [entry.decode() for entry in redis.lrange(RAN, 0, -1)]
+    assert sorted(ran[:-1]) == sorted(f"job-a shard {i}" for i in range(5)) and ran[-1] == "job-a finalize"
