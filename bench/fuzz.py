@@ -141,6 +141,17 @@ def _read_report(data: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def fuzz_section(args: argparse.Namespace) -> dict[str, Any]:
+    """``bench/faults.py``'s section (append it to its ``SECTIONS``): the schemathesis figures of its line.
+    Reads ``args.fuzz_max_examples`` and ``args.fuzz_seed`` when the caller's parser has them."""
+    summary = run_fuzz(getattr(args, "fuzz_max_examples", 5), getattr(args, "fuzz_seed", 0))
+    return {
+        "schemathesis_cases": summary["cases"],
+        "schemathesis_failures": summary["failures"],
+        "schemathesis_failed_checks": summary.get("failed_checks", {}),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--max-examples", type=int, default=40, help="schemathesis cases per operation and phase")
