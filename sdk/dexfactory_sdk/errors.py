@@ -98,8 +98,9 @@ class FieldError:
     def __str__(self) -> str:
         text = f"{self.field}: {self.msg}"
         allowed = self.allowed
-        pattern = self.ctx.get("pattern")
-        if allowed and allowed not in self.msg and (pattern is None or str(pattern) not in self.msg):
+        # Pydantic's messages usually state the bound already ("less than or equal to 100000"): add it only
+        # when the message does not name its value.
+        if allowed and not any(str(v) in self.msg for v in self.ctx.values()):
             text += f" (allowed: {allowed})"
         return text
 

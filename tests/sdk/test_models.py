@@ -59,7 +59,10 @@ def test_importing_the_sdk_pulls_in_no_simulator_learner_or_factory() -> None:
 
 #: Operations of the contract the SDK answers under another name, or leaves to the browser console.
 RENAMED = {"list_dataset_files": "dataset_files", "get_health": "health", "get_readiness": "readiness"}
-CONSOLE_ONLY = {"get_metrics", "preview_shapes", "get_dataset_file", "list_dataset_attempts", "list_dataset_episodes"}
+CONSOLE_ONLY = {
+    "get_metrics", "preview_shapes", "get_dataset_file", "list_dataset_attempts", "list_dataset_episodes",
+    "get_evaluation_strip",
+}  # fmt: skip
 
 
 def test_every_operation_of_the_contract_has_a_method_in_both_clients() -> None:
