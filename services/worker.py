@@ -22,7 +22,9 @@ from __future__ import annotations
 import argparse
 import faulthandler
 import logging
+import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -199,3 +201,9 @@ def main(queue: str, warm_up: Callable[[], None], argv: list[str] | None = None)
         worker.work(burst=args.burst, logging_level="INFO")
     finally:
         stop.set()
+    # Stopped cleanly, everything written: skip the interpreter's teardown of the simulator, renderer and
+    # torch (seconds on a loaded machine, which would eat into `make down`'s SIGTERM grace).
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
