@@ -10,7 +10,7 @@ export MENAGERIE_ROOT ?= $(abspath ../shared/menagerie)
 endif
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: demo test lint pictures bench-sim clean
+.PHONY: demo test test-faults lint pictures bench-sim clean
 
 $(STAMP): pyproject.toml sdk/pyproject.toml
 	@command -v python3.11 >/dev/null || { echo "dexfactory needs Python 3.11"; exit 1; }
@@ -38,6 +38,10 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	$(VENV)/bin/pytest -q $(ARGS)
+
+# The stack through crashes and outages (tests/services/test_faults.py; several minutes): not in `make test`.
+test-faults: $(STAMP)
+	$(VENV)/bin/pytest -q -m faults tests/services/test_faults.py
 
 bench-sim: $(STAMP)
 	$(PY) bench/sim.py $(ARGS)

@@ -23,7 +23,7 @@ from rq.job import Job
 
 from services.local_stack import FaultStack, TcpProxy, descendants
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.faults  # minutes each: not in the default suite (make test-faults)
 
 JOB = {"num_trajectories": 4, "shard_size": 2, "seed": 3, "render": {"width": 48, "height": 48}}
 #: A PPO training that runs for minutes (two environment subprocesses) unless stopped.
