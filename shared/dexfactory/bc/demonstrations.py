@@ -21,7 +21,7 @@ from dexfactory.bc.evaluation_record import EvaluatedObject, EvaluationSpec
 from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets.finalize import finalize_job
-from dexfactory.datasets.shard import ShardEpisodes, episode_metadata, write_shard
+from dexfactory.datasets.shard import ShardEpisodes, attempt_record, episode_metadata, write_shard
 from dexfactory.distributions import Constant, ObjectDistribution
 from dexfactory.geometry.transforms import quat_from_matrix
 from dexfactory.sim.grasp_task import GraspObservation, GraspTask
@@ -139,11 +139,7 @@ def record_demonstrations(
     )  # fmt: skip
     job_id = f"demos-{dataset_id}"
     meta = [episode_metadata(ep, slot, 0, True, policy_id) for slot, ep in enumerate(kept)]
-    attempts = [
-        {"slot": k, "attempt": 0, "shape": ep.shape.to_dict(), "skill": ep.skill.to_dict(), "seed": ep.seed,
-         "success": ep.success, "reason": ep.verdict.reason}
-        for k, ep in enumerate(driver.episodes)
-    ]  # fmt: skip
+    attempts = [attempt_record(ep, k, 0) for k, ep in enumerate(driver.episodes)]
     write_shard(generation, job_id, ShardEpisodes(0, count, kept, meta, attempts), store)
     manifest = finalize_job(generation, job_id, store)
     return Demonstrations(manifest, attempted=len(driver.episodes), accepted=sum(e.success for e in driver.episodes))

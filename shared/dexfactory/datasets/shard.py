@@ -80,6 +80,12 @@ def episode_metadata(ep: Episode, slot: int, attempt: int, accepted: bool, polic
     }
 
 
+def attempt_record(ep: Episode, slot: int, attempt: int) -> dict[str, Any]:
+    """One attempt as the shard record lists it, kept or not: what was tried and the filter's verdict."""
+    return {"slot": slot, "attempt": attempt, "shape": ep.shape.to_dict(), "skill": ep.skill.to_dict(),
+            "seed": ep.seed, "success": ep.success, "reason": ep.verdict.reason}  # fmt: skip
+
+
 def _table(kept: list[Episode], schema: EpisodeSchema, fps: int) -> pa.Table:
     lengths = [ep.length for ep in kept]
     frame_index = np.concatenate([np.arange(n) for n in lengths]).astype(np.int64)
@@ -151,9 +157,7 @@ def generate_shard(
             z = spec.skill_distribution.sample(rng, 1)[0]
             ep_seed = int(rng.integers(0, 2**31 - 1))
             ep = rollout(sim, shape, z, ep_seed, grasp_skill=skill, renderer=renderer)
-            out.attempts.append({"slot": slot, "attempt": attempt, "shape": shape.to_dict(), "skill": z.to_dict(),
-                                 "seed": ep_seed,
-                                 "success": ep.success, "reason": ep.verdict.reason})  # fmt: skip
+            out.attempts.append(attempt_record(ep, slot, attempt))
             if ep.success or spec.keep_rejected:
                 out.kept.append(ep)
                 out.meta.append(episode_metadata(ep, slot, attempt, ep.success, spec.policy))
