@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from dexfactory.distributions import Constant, Distribution, Uniform
+from dexfactory.distributions import Constant, Distribution, Uniform, check_support
 from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.timing import SkillTiming
 
@@ -25,14 +25,46 @@ class _Config(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
 
+class WristMotionConfig(_Config):
+    """How the arm moves the wrist toward each commanded pose within a control step
+    (``dexfactory.sim.wrist_motion``): the target is updated ``update_hz`` times a second, its speed and
+    acceleration limited. The defaults are well inside what a UR10e's tool can do (1 m/s; the arm's joints
+    reach about 3 rad/s) and above what the reference skill asks (≤ 0.2 m/s), so they bound the residual's
+    and the shake's motion, not the skill's."""
+
+    update_hz: float = Field(100.0, ge=10.0, le=1000.0)
+    speed_m_s: float = Field(0.5, gt=0.0, le=2.0)
+    accel_m_s2: float = Field(4.0, gt=0.0, le=50.0)
+    angular_speed_rad_s: float = Field(2.0, gt=0.0, le=10.0)
+    angular_accel_rad_s2: float = Field(20.0, gt=0.0, le=200.0)
+
+
 class SceneConfig(_Config):
-    """Physical scene. Physics runs at 1 / timestep_s (500 Hz by default)."""
+    """Physical scene. Physics runs at 1 / timestep_s (500 Hz by default).
+
+    ``object_density_kg_m3`` is drawn per episode (a number is a constant): the default spans packaged goods,
+    300–1,000 kg/m³ (a cereal box to a can of food). ``object_friction`` acts between the object and the
+    hand, ``table_friction`` between the object (or the hand) and the table.
+    """
 
     hand: HandVariant = "shadow_hand"
     timestep_s: float = Field(0.002, ge=0.0001, le=0.01)
-    object_density_kg_m3: float = Field(150.0, gt=0.0, le=5000.0)
+    object_density_kg_m3: Distribution = Uniform(low=300.0, high=1000.0)
     object_friction: float = Field(1.0, gt=0.0, le=3.0)
     table_friction: float = Field(0.8, gt=0.0, le=3.0)
+    wrist_motion: WristMotionConfig = WristMotionConfig()
+
+    @field_validator("object_density_kg_m3", mode="before")
+    @classmethod
+    def _number_is_constant(cls, value: object) -> object:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return {"kind": "constant", "value": float(value)}
+        return value
+
+    @model_validator(mode="after")
+    def _density_in_range(self) -> SceneConfig:
+        check_support("object_density_kg_m3", self.object_density_kg_m3, 0.0, 5000.0, low_open=True)
+        return self
 
 
 class RenderConfig(_Config):
@@ -91,13 +123,26 @@ class RandomizationConfig(_Config):
         )
 
 
+class ShakeConfig(_Config):
+    """The shake after the hold: the wrist circles in the vertical plane through its x axis (world frame),
+    ``amplitude_m`` at ``frequency_hz`` for ``duration_s`` — briskly, as a robot carrying the object would
+    move. An object held only by penetration or a marginal pinch falls out or slips. Not recorded."""
+
+    enabled: bool = True
+    amplitude_m: float = Field(0.02, ge=0.0, le=0.1)
+    frequency_hz: float = Field(2.0, gt=0.0, le=10.0)
+    duration_s: float = Field(1.0, gt=0.0, le=5.0)
+
+
 class SuccessConfig(_Config):
     """The episode filter: lifted at least ``lift_height_m`` above its resting height and held for
-    ``hold_s`` seconds while moving less than ``max_slip_m`` relative to the palm."""
+    ``hold_s`` seconds, moving less than ``max_slip_m`` relative to the palm from the start of the lift to
+    the end of the hold, and then through the shake (``shake``) still lifted and within ``max_slip_m``."""
 
     lift_height_m: float = Field(0.05, gt=0.0)
     hold_s: float = Field(0.5, ge=0.0)
     max_slip_m: float = Field(0.02, gt=0.0)
+    shake: ShakeConfig = ShakeConfig()
 
 
 class SimConfig(_Config):

@@ -150,7 +150,7 @@ Distribution = Annotated[
 ]
 
 
-def _check_support(name: str, dist: Distribution, low: float, high: float, low_open: bool = False) -> None:
+def check_support(name: str, dist: Distribution, low: float, high: float, low_open: bool = False) -> None:
     lo, hi = dist.support
     bad_low = lo <= low if low_open else lo < low
     if bad_low or hi > high:
@@ -173,7 +173,7 @@ class ObjectDistribution(_Dist):
     @model_validator(mode="after")
     def _in_range(self) -> ObjectDistribution:
         for name, (low, high) in ShapeParams.BOUNDS.items():  # lower bounds excluded
-            _check_support(name, getattr(self, name), low, high, low_open=True)
+            check_support(name, getattr(self, name), low, high, low_open=True)
         return self
 
     def sample(self, rng: np.random.Generator, n: int) -> list[ShapeParams]:
@@ -194,7 +194,7 @@ class SkillDistribution(_Dist):
     @model_validator(mode="after")
     def _in_range(self) -> SkillDistribution:
         for name, (low, high) in SkillParams.BOUNDS.items():
-            _check_support(name, getattr(self, name), low, high)
+            check_support(name, getattr(self, name), low, high)
         return self
 
     def sample(self, rng: np.random.Generator, n: int) -> list[SkillParams]:

@@ -7,7 +7,7 @@ from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.sim.grasp_task import GraspObservation, GraspTask
 from dexfactory.sim.rollout import rollout
 from dexfactory.sim.simulation import GraspSimulation
-from dexfactory.sim.success_filter import success_filter
+from dexfactory.sim.success_filter import judge_shake, success_filter
 from dexfactory.skill.grasp_skill import apply_residual
 from dexfactory.skill.params import ResidualBounds, SkillParams
 from dexfactory.skill.reference_trajectory import HandPose
@@ -40,7 +40,11 @@ def test_hooks_run_a_reference_episode_the_success_filter_judges(
     assert task.t == len(trajectory) == len(task.lift_m) == len(task.object_in_palm_m)
     assert verdict.success is lifted, verdict
     config = task.sim.config
-    assert verdict == success_filter(task.lift_m, task.object_in_palm_m, config.timing.control_hz, config.success)
+    hold = success_filter(
+        task.lift_m, task.object_in_palm_m, config.timing.control_hz, config.success, lift_start=trajectory.lift_start
+    )
+    assert verdict == (judge_shake(hold, task.shake(), config.success) if hold.success else hold)
+    assert task.t == len(trajectory)  # the shake is not a step of the episode
     # The rollout recorder drives the same task: same measurements, same verdict.
     episode = rollout(GraspSimulation(NO_RENDER), shape, skill, seed)
     assert episode.verdict == verdict

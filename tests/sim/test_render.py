@@ -6,9 +6,7 @@ from dexfactory.sim.scene import SceneCache
 
 
 def _scene(cache: SceneCache, shape: ShapeParams):  # type: ignore[no-untyped-def]
-    scene = cache.get(
-        shape, "shadow_hand", timestep_s=0.002, density_kg_m3=150.0, object_friction=1.0, table_friction=0.8
-    )
+    scene = cache.get(shape, "shadow_hand", timestep_s=0.002, object_friction=1.0, table_friction=0.8)
     mujoco.mj_forward(scene.model, scene.data)
     return scene
 

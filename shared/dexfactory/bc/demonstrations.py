@@ -132,7 +132,9 @@ def record_demonstrations(
         skill_distribution=spec.skill_distribution,
         object_distribution=ObjectDistribution(**{k: Constant(value=v) for k, v in shape.to_dict().items()}),
         num_trajectories=count, shard_size=count, policy=policy_id, seed=spec.seed,
-        scene=SceneConfig(hand=spec.hand, object_density_kg_m3=obj.density_kg_m3, object_friction=obj.friction),
+        scene=SceneConfig(
+            hand=spec.hand, object_density_kg_m3=Constant(value=obj.density_kg_m3), object_friction=obj.friction
+        ),
         render=RenderConfig(width=image_size, height=image_size, cameras=(camera,)),
         randomization=resolve_domain(spec.domain).randomization,
         dataset=DatasetTarget(id=dataset_id), task=DEMONSTRATOR_TASK,

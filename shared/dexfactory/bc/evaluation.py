@@ -43,6 +43,7 @@ from dexfactory.bc.evaluation_record import (
     success_table,
 )
 from dexfactory.config import RenderConfig, SceneConfig, SimConfig
+from dexfactory.distributions import Constant
 from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy
 from dexfactory.rl.policy_record import training_mismatch
 from dexfactory.sim.grasp_task import GraspObservation, GraspTask
@@ -51,7 +52,7 @@ from dexfactory.sim.randomization import apply_appearance
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.scene import OBJECT_MATERIALS, SceneCache
 from dexfactory.sim.simulation import GraspSimulation
-from dexfactory.sim.success_filter import SuccessVerdict, success_filter
+from dexfactory.sim.success_filter import SuccessVerdict
 from dexfactory.skill.grasp_skill import GraspSkill
 from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.params import ResidualBounds, SkillParams
@@ -277,7 +278,7 @@ def evaluate(
         for obj in spec.objects:
             config = SimConfig(
                 scene=SceneConfig(
-                    hand=spec.hand, object_density_kg_m3=obj.density_kg_m3, object_friction=obj.friction
+                    hand=spec.hand, object_density_kg_m3=Constant(value=obj.density_kg_m3), object_friction=obj.friction
                 ),
                 render=RenderConfig(
                     enabled=driver.renders_each_step, width=size, height=size, cameras=(driver.camera,),
@@ -357,10 +358,9 @@ def _verdict(task: GraspTask) -> SuccessVerdict:
     """The success filter on the episode up to each step from ξ's end to the horizon: the first that passes
     (a slower lift gets its hold window; a grasp generation would keep is not undone by holding on), else the
     verdict at the horizon."""
-    config = task.sim.config
-    lift, in_palm = task.lift_m, task.object_in_palm_m
-    for end in range(min(len(task.trajectory), len(lift)), len(lift) + 1):
-        verdict = success_filter(lift[:end], in_palm[:end], config.timing.control_hz, config.success)
+    steps = len(task.lift_m)
+    for end in range(min(len(task.trajectory), steps), steps + 1):
+        verdict = task.verdict(end)
         if verdict.success:
             return verdict
     return task.verdict()

@@ -258,9 +258,11 @@ EPISODE_METADATA: dict[str, str] = {
     "randomization.light_offset_m": "position offset of the main light from nominal (x, y, z), m",
     "randomization.camera_offset_m": "position offset of every camera from nominal (x, y, z), m",
     "randomization.camera_rotation_deg": "rotation of every camera about its x, y, z axes from nominal, degrees",
-    "verdict.success": "lifted and held",
+    "randomization.object_density_kg_m3": "the object's density, kg/m³ (its mass and inertia follow)",
+    "verdict.success": "lifted, held and kept through the shake",
     "verdict.lift_height_m": "lowest object height above its resting height over the hold window, m",
-    "verdict.slip_m": "largest object displacement in the palm frame over the hold window, m",
+    "verdict.slip_m": "largest object displacement in the palm frame from the lift's start to the hold's end, m",
+    "verdict.shake_slip_m": "largest object displacement in the palm frame during the shake after the hold, m",
     "verdict.held_s": "how long at the end of the episode the object stayed lifted, s",
     "verdict.reason": "'ok', or what failed",
 }

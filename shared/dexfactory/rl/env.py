@@ -4,8 +4,9 @@ Each reset samples z ~ p(z) and φ ~ p(φ), or replays a recently failed pair (`
 the scene (compiled models are cached: a reset is milliseconds) and plans the reference trajectory. The
 observation is the privileged state; the action is the normalised residual in [−1, 1]^k, scaled by the bounds
 into wrist position (m), wrist rotation (rad) and finger target (rad) displacements. An episode is the
-reference skill's length (43 steps at 10 Hz). The reward is ``dexfactory.rl.reward`` of the task's
-measurement after each step, weighted by ``TrainingSpec.reward``.
+reference skill's length (43 steps at 10 Hz); its last step's verdict includes the shake. The reward is
+``dexfactory.rl.reward`` of the task's measurement and the residual's change after each step, weighted by
+``TrainingSpec.reward``.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._hard: list[tuple[ShapeParams, SkillParams]] = []  # failed cases to replay, oldest first
         self._case: tuple[ShapeParams, SkillParams] | None = None
         self._replayed = False
+        self._previous_action = np.zeros(n_action)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -61,15 +63,19 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         episode_seed = int(options.get("episode_seed", rng.integers(0, 2**31 - 1)))
         self.task.reset(shape, skill, episode_seed)
         self._case = (shape, skill)
+        self._previous_action = np.zeros(self.action_space.shape or ())
         info = {"shape": shape, "skill": skill, "episode_seed": episode_seed, "replayed": self._replayed}
         return self._observe(), info
 
     def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         task = self.task
-        measurement = task.step(task.command(np.asarray(action, dtype=np.float64)))
+        residual = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        measurement = task.step(task.command(residual))
         terminated = task.done
         verdict = task.verdict() if terminated else None
-        terms = reward_terms(measurement, None if verdict is None else verdict.success, self.training.reward)
+        success = None if verdict is None else verdict.success
+        terms = reward_terms(measurement, success, self.training.reward, residual, self._previous_action)
+        self._previous_action = residual
         info: dict[str, Any] = {"reward_terms": terms, "lift_m": measurement.lift_m}
         if verdict is not None:
             info["is_success"] = verdict.success

@@ -54,7 +54,7 @@ class HardEpisodeReplay(BaseModel):
 
 
 class RewardWeights(BaseModel):
-    """Weights of the reward r = r_dist + r_force + r_pick (``dexfactory.rl.reward``).
+    """Weights of the reward r = r_dist + r_force + r_pick + r_smooth (``dexfactory.rl.reward``).
 
     :param dist: weight of the mean fingertip-to-contact-point distance (per metre).
     :param force: reward for each fingertip whose contact force is in the stable band, averaged.
@@ -62,6 +62,8 @@ class RewardWeights(BaseModel):
     :param pick: per-step bonus while the object is above ``pick_height_m``.
     :param pick_height_m: object height above its resting height that earns ``pick``, metres.
     :param success: bonus on the last step when the success filter accepts the episode.
+    :param action_rate: penalty per step on the mean squared change of the normalised residual since the
+        previous step (zero before the first), so the residual — and the demonstrations — move smoothly.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
@@ -72,6 +74,7 @@ class RewardWeights(BaseModel):
     pick: float = Field(1.0, ge=0.0, le=100.0)
     pick_height_m: float = Field(0.03, ge=0.0, le=1.0)
     success: float = Field(5.0, ge=0.0, le=1000.0)
+    action_rate: float = Field(0.25, ge=0.0, le=100.0)
 
     @model_validator(mode="after")
     def _ordered_band(self) -> RewardWeights:
@@ -89,7 +92,9 @@ class TrainingSpec(BaseModel):
     skill_distribution: SkillDistribution = SkillDistribution()
     object_distribution: ObjectDistribution = ObjectDistribution()
     scene: SceneConfig = SceneConfig()
-    randomization: RandomizationConfig = RandomizationConfig.off()
+    randomization: RandomizationConfig = Field(
+        RandomizationConfig(), description="the generation jobs' own by default: train where the data is made"
+    )
     timing: SkillTiming = SkillTiming()
     success: SuccessConfig = SuccessConfig()
     bounds: ResidualBounds = ResidualBounds()

@@ -8,7 +8,8 @@ task, so they share the step order, the measurements and the success filter's ve
 - ``command``: the hand pose for this control step: ξ_t displaced by a normalised residual Δ, if any.
 - ``step``: hold a commanded pose for one control period, then ``measure``.
 - ``measure``: what the success filter and the reward read (lift, object in the palm, contacts).
-- ``verdict``: the success filter's verdict on the measurements so far, with its reason.
+- ``verdict``: the success filter's verdict on the measurements so far, with its reason; once the episode
+  is done and the hold passed, after the shake (``shake``: run once, not recorded).
 
 A caller with its own controller needs no loop of its own: ``run`` observes, asks the controller for the
 command, steps, and judges. A vision (BC) policy outputs the observable action â_t (6-D wrist displacement
@@ -31,7 +32,7 @@ from dexfactory.geometry.transforms import matrix_from_rotvec, rotvec_from_matri
 from dexfactory.sim.observation import privileged_state, proprioception
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.simulation import ContactReading, GraspSimulation
-from dexfactory.sim.success_filter import SuccessVerdict, success_filter
+from dexfactory.sim.success_filter import ShakeMeasurement, SuccessVerdict, judge_shake, success_filter
 from dexfactory.skill.grasp_skill import apply_residual
 from dexfactory.skill.params import ResidualBounds, SkillParams
 from dexfactory.skill.reference_trajectory import HandPose, ReferenceTrajectory
@@ -102,6 +103,8 @@ class GraspTask:
         self._lift: list[float] = []
         self._in_palm: list[FloatArray] = []
         self._reading: ContactReading | None = None
+        self._last_command: HandPose | None = None
+        self._shake: ShakeMeasurement | None = None
 
     # ------------------------------------------------------------------ hooks
     def reset(self, shape: ShapeParams, skill: SkillParams, seed: int) -> ReferenceTrajectory:
@@ -109,6 +112,7 @@ class GraspTask:
         trajectory = self.sim.reset(shape, skill, np.random.default_rng(seed))
         self._lift, self._in_palm = [], []
         self._reading = None
+        self._last_command, self._shake = None, None
         return trajectory
 
     def observe(self) -> GraspObservation:
@@ -147,6 +151,7 @@ class GraspTask:
         """Hold the commanded pose for one control period; the measurement after it joins the episode's."""
         self.sim.step(command)
         self._reading = None
+        self._last_command = command
         measurement = self.measure()
         self._lift.append(measurement.lift_m)
         self._in_palm.append(measurement.object_in_palm_m)
@@ -164,11 +169,43 @@ class GraspTask:
             contact_force_n=self._contacts().force,
         )
 
-    def verdict(self) -> SuccessVerdict:
-        """The success filter's verdict on the steps so far (lifted and held without slipping)."""
-        return success_filter(
-            self.lift_m, self.object_in_palm_m, self.sim.config.timing.control_hz, self.sim.config.success
+    def verdict(self, end: int | None = None) -> SuccessVerdict:
+        """The success filter's verdict on the steps so far (or the first ``end``): lifted and held without
+        slipping from the start of the lift; once the episode is done, also through the shake."""
+        config = self.sim.config.success
+        verdict = success_filter(
+            self.lift_m[:end],
+            self.object_in_palm_m[:end],
+            self.sim.config.timing.control_hz,
+            config,
+            lift_start=self.trajectory.lift_start,
         )
+        if not verdict.success or not config.shake.enabled or not self.done:
+            return verdict
+        return judge_shake(verdict, self.shake(), config)
+
+    def shake(self) -> ShakeMeasurement:
+        """Shake the hand after the episode (once; later calls return the same measurement): the last
+        commanded pose, its wrist circling in the vertical x–z plane (``SuccessConfig.shake``)."""
+        if self._shake is None:
+            shake = self.sim.config.success.shake
+            hz = self.sim.config.timing.control_hz
+            last = self._last_command or self.trajectory(self.t)
+            before = self.measure().object_in_palm_m
+            omega = 2.0 * np.pi * shake.frequency_hz
+            lift, in_palm = [], []
+            t = self.sim.t  # the shake is after the episode, not steps of it
+            for k in range(1, max(1, round(shake.duration_s * hz)) + 1):
+                phase = omega * k / hz
+                offset = shake.amplitude_m * np.array([np.sin(phase), 0.0, 1.0 - np.cos(phase)])
+                self.sim.step(HandPose(R=last.R, p=last.p + offset, q=last.q))
+                self._reading = None
+                m = self.measure()
+                lift.append(m.lift_m)
+                in_palm.append(m.object_in_palm_m)
+            self.sim.t = t
+            self._shake = ShakeMeasurement(np.asarray(lift), np.asarray(in_palm), before)
+        return self._shake
 
     # ------------------------------------------------------------------ driving and the observable action
     def run(self, controller: Controller) -> SuccessVerdict:

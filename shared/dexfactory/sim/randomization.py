@@ -1,5 +1,8 @@
 """Domain randomization: one draw per episode, applied to the compiled model and the initial state.
 
+The object's density is drawn here too (from ``SceneConfig``): it is physics, but like the rest of a draw
+it is written into the compiled model per episode.
+
 A draw is plain data (recorded in each episode's metadata), so a dataset says exactly what every episode
 saw. Nothing here recompiles: colours, materials, lights and cameras are model arrays.
 """
@@ -14,8 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dexfactory.config import RandomizationConfig
+from dexfactory.distributions import Distribution
 from dexfactory.geometry.transforms import quat_from_matrix, rot_x, rot_y, rot_z
-from dexfactory.sim.scene import NOMINAL_OBJECT_RGBA, NOMINAL_TABLE_RGBA, Scene
+from dexfactory.sim.scene import NOMINAL_OBJECT_RGBA, NOMINAL_TABLE_RGBA, REFERENCE_DENSITY_KG_M3, Scene
 
 FloatArray = NDArray[np.float64]
 
@@ -35,6 +39,7 @@ class RandomizationDraw:
     light_offset_m: tuple[float, float, float]
     camera_offset_m: tuple[float, float, float]
     camera_rotation_deg: tuple[float, float, float]
+    object_density_kg_m3: float
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -50,8 +55,9 @@ def _one(dist: object, rng: np.random.Generator) -> float:
     return float(dist.sample(rng, 1)[0])  # type: ignore[attr-defined]
 
 
-def draw(config: RandomizationConfig, rng: np.random.Generator) -> RandomizationDraw:
-    """Sample one episode's randomization. The order of draws is fixed, so a seed reproduces it."""
+def draw(config: RandomizationConfig, density_kg_m3: Distribution, rng: np.random.Generator) -> RandomizationDraw:
+    """Sample one episode's randomization and the object's density (``SceneConfig.object_density_kg_m3``).
+    The order of draws is fixed, so a seed reproduces it."""
     x, y, yaw = _one(config.object_x_m, rng), _one(config.object_y_m, rng), _one(config.object_yaw_deg, rng)
     standing = bool(rng.uniform() < config.standing_prob)
     hsv = rng.uniform([0.0, 0.35, 0.35], [1.0, 0.95, 1.0])
@@ -63,6 +69,7 @@ def draw(config: RandomizationConfig, rng: np.random.Generator) -> Randomization
     light_offset = tuple(_one(config.light_position_jitter_m, rng) for _ in range(3))
     cam_offset = tuple(_one(config.camera_position_jitter_m, rng) for _ in range(3))
     cam_rot = tuple(_one(config.camera_rotation_jitter_deg, rng) for _ in range(3))
+    density = _one(density_kg_m3, rng)
     return RandomizationDraw(
         object_x_m=x,
         object_y_m=y,
@@ -75,6 +82,7 @@ def draw(config: RandomizationConfig, rng: np.random.Generator) -> Randomization
         light_offset_m=light_offset,  # type: ignore[arg-type]
         camera_offset_m=cam_offset,  # type: ignore[arg-type]
         camera_rotation_deg=cam_rot,  # type: ignore[arg-type]
+        object_density_kg_m3=density,
     )
 
 
@@ -105,6 +113,14 @@ def apply_appearance(scene: Scene, d: RandomizationDraw) -> None:
         q = np.zeros(4)
         mujoco.mju_mulQuat(q, scene.nominal_cam_quat[cam], jitter)
         m.cam_quat[cam] = q
+
+
+def apply_physics(scene: Scene, d: RandomizationDraw) -> None:
+    """Write the draw's object density into the model: mass and inertia scale with it (uniform density)."""
+    scale = d.object_density_kg_m3 / REFERENCE_DENSITY_KG_M3
+    body = scene.index.object_body
+    scene.model.body_mass[body] = scene.nominal_object_mass_kg * scale
+    scene.model.body_inertia[body] = scene.nominal_object_inertia * scale
 
 
 def place_object(scene: Scene, data: mujoco.MjData, d: RandomizationDraw) -> None:

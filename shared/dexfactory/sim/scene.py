@@ -38,6 +38,8 @@ OBJECT_MATERIALS = ("object_plain", "object_checker", "object_noise")
 HAND_PREFIX = "hand/"  # names of the attached Menagerie hand
 HIDDEN_POS_M = np.array([0.0, 0.0, 0.6])  # where the wrist waits at compile time
 WELD_SOLREF = (0.01, 1.0)
+#: The object is compiled at this density; each episode scales its mass and inertia to the drawn one.
+REFERENCE_DENSITY_KG_M3 = 1000.0
 
 
 def _camera_poses() -> dict[str, tuple[FloatArray, FloatArray]]:
@@ -61,12 +63,16 @@ def build_spec(
     hand: str,
     *,
     timestep_s: float,
-    density_kg_m3: float,
     object_friction: float,
     table_friction: float,
     visual_lod: bool = True,
 ) -> mujoco.MjSpec:
-    """The scene as an MjSpec (not compiled)."""
+    """The scene as an MjSpec (not compiled), the object at ``REFERENCE_DENSITY_KG_M3``.
+
+    The table has the higher contact priority, so its friction (and contact dimension) is the one of every
+    contact on it: ``table_friction`` is the object–table friction. The object's priority over the hand makes
+    ``object_friction`` the hand–object friction.
+    """
     spec = mujoco.MjSpec()
     spec.modelname = "dexfactory_grasp"
     spec.option.timestep = timestep_s
@@ -152,6 +158,8 @@ def build_spec(
         size=[hx, hy, hz],
         pos=[0, 0, -hz],
         material="table",
+        condim=6,
+        priority=2,
         friction=[table_friction, 0.005, 0.0001],
     )
     for name, (eye, R) in CAMERA_POSES.items():
@@ -165,7 +173,7 @@ def build_spec(
         name="object",
         type=mujoco.mjtGeom.mjGEOM_MESH,
         meshname="object_mesh",
-        density=density_kg_m3,
+        density=REFERENCE_DENSITY_KG_M3,
         material="object_plain",
         condim=6,
         priority=1,
@@ -299,6 +307,8 @@ class Scene:
     nominal_cam_quat: FloatArray
     nominal_light_pos: FloatArray
     nominal_light_diffuse: FloatArray
+    nominal_object_mass_kg: float
+    nominal_object_inertia: FloatArray  # principal moments at REFERENCE_DENSITY_KG_M3, kg·m²
     data: mujoco.MjData = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -320,11 +330,10 @@ class SceneCache:
         hand: str,
         *,
         timestep_s: float,
-        density_kg_m3: float,
         object_friction: float,
         table_friction: float,
     ) -> Scene:
-        key = (shape, hand, timestep_s, density_kg_m3, object_friction, table_friction)
+        key = (shape, hand, timestep_s, object_friction, table_friction)
         scene = self._scenes.get(key)
         if scene is not None:
             self.hits += 1
@@ -334,11 +343,11 @@ class SceneCache:
             shape,
             hand,
             timestep_s=timestep_s,
-            density_kg_m3=density_kg_m3,
             object_friction=object_friction,
             table_friction=table_friction,
         )
         model = spec.compile()
+        body = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object"))
         scene = Scene(
             shape=shape,
             model=model,
@@ -347,5 +356,7 @@ class SceneCache:
             nominal_cam_quat=model.cam_quat.copy(),
             nominal_light_pos=model.light_pos.copy(),
             nominal_light_diffuse=model.light_diffuse.copy(),
+            nominal_object_mass_kg=float(model.body_mass[body]),
+            nominal_object_inertia=model.body_inertia[body].copy(),
         )
         return self._scenes.put(key, scene)

@@ -21,6 +21,7 @@ from dexfactory.geometry.transforms import matrix_from_quat, quat_from_matrix
 from dexfactory.sim import randomization
 from dexfactory.sim.randomization import RandomizationDraw
 from dexfactory.sim.scene import HIDDEN_POS_M, Scene, SceneCache
+from dexfactory.sim.wrist_motion import WristMotion
 from dexfactory.skill.params import SkillParams
 from dexfactory.skill.reference_trajectory import (
     DEFAULT_PLAN,
@@ -73,6 +74,8 @@ class GraspSimulation:
         self.rest_height_m = 0.0
         self.contact_points_object: FloatArray = np.zeros((0, 3))
         self._force6 = np.zeros(6)
+        #: The wrist target as the arm moves it (the mocap body follows it).
+        self.wrist = WristMotion(self.config.scene.wrist_motion)
 
     # ------------------------------------------------------------------ episode lifecycle
     def load(self, shape: ShapeParams) -> Scene:
@@ -81,7 +84,6 @@ class GraspSimulation:
             shape,
             sc.hand,
             timestep_s=sc.timestep_s,
-            density_kg_m3=sc.object_density_kg_m3,
             object_friction=sc.object_friction,
             table_friction=sc.table_friction,
         )
@@ -95,7 +97,8 @@ class GraspSimulation:
         m, d, idx = scene.model, self.data, scene.index
         assert d is not None
         mujoco.mj_resetData(m, d)
-        self.draw = randomization.draw(self.config.randomization, rng)
+        self.draw = randomization.draw(self.config.randomization, self.config.scene.object_density_kg_m3, rng)
+        randomization.apply_physics(scene, self.draw)
         randomization.apply_appearance(scene, self.draw)
         randomization.place_object(scene, d, self.draw)
         hand = idx.hand
@@ -121,11 +124,20 @@ class GraspSimulation:
         return self.trajectory
 
     def step(self, command: HandPose) -> None:
-        """Hold the commanded hand pose for one control period (``config.substeps`` physics steps)."""
+        """Move toward the commanded hand pose for one control period (``config.substeps`` physics steps):
+        finger targets at once, the wrist target along the arm's limited motion (``wrist_motion``)."""
         assert self.scene is not None and self.data is not None
-        self._set_wrist(command.R, command.p, teleport=False)
+        m, d = self.scene.model, self.data
         self._set_fingers(command.q, teleport=False)
-        mujoco.mj_step(self.scene.model, self.data, nstep=self.config.substeps)
+        period = self.config.substeps
+        chunk = max(1, min(period, round(1.0 / (self.config.scene.wrist_motion.update_hz * m.opt.timestep))))
+        done = 0
+        while done < period:
+            n = min(chunk, period - done)
+            self.wrist.advance(command.R, command.p, n * m.opt.timestep, (period - done) * m.opt.timestep)
+            self._set_wrist(self.wrist.R, self.wrist.p, teleport=False)
+            mujoco.mj_step(m, d, nstep=n)
+            done += n
         self.t += 1
 
     @property
@@ -212,6 +224,7 @@ class GraspSimulation:
         d.mocap_pos[idx.mocap] = p
         d.mocap_quat[idx.mocap] = q
         if teleport:
+            self.wrist.reset(R, p)
             d.qpos[idx.wrist_qpos : idx.wrist_qpos + 3] = p
             d.qpos[idx.wrist_qpos + 3 : idx.wrist_qpos + 7] = q
             d.qvel[idx.wrist_dof : idx.wrist_dof + 6] = 0.0

@@ -158,6 +158,11 @@ class ReferenceTrajectory:
     def __len__(self) -> int:
         return self.n_steps
 
+    @property
+    def lift_start(self) -> int:
+        """The first control step of the lift."""
+        return self.phase_steps[0] + self.phase_steps[1]
+
     def __call__(self, t: int) -> HandPose:
         """ξ_t; clamps t to the last step."""
         return self._poses[min(max(t, 0), self.n_steps - 1)]
