@@ -8,8 +8,8 @@ fingers, lifts, and holds.
 
 The grasp pose follows what worked for this hand on superquadrics in the team's trials: the
 palm's normal along the approach, the object's long horizontal axis across the palm (so fingers and thumb
-close over its short side), the object offset toward the wrist and toward the thumb, the palm pressed
-slightly into the object's top, and the thumb pre-rotated under the palm before contact.
+close over its short side), the object offset toward the wrist and toward the thumb, the palm brought
+to the object's top, and the thumb pre-rotated under the palm before contact.
 """
 
 from __future__ import annotations
@@ -41,7 +41,8 @@ class GraspPlanParams:
         the fingers, curling down just past the knuckles, meet the far side of small and large objects.
     :param thumb_offset_m: object centre toward the thumb (−y of the wrist frame).
     :param site_depth_m: grasp site beyond the object's top along the approach (negative: into it); the
-        palm surface is ≈2.3 cm behind the site, so −3.3 cm presses the palm ≈1 cm into the top.
+        palm surface is ≈2.3 cm behind the site, so −2.3 cm brings the palm to the top without pressing
+        into it (the earlier −3.3 cm commanded it 1 cm in, a force only the weld's stiffness bounded).
     :param preshape: finger actuator targets before contact (fingers open, thumb rotated under the palm).
     :param closed: finger actuator targets when closed. The actuators are weak (force ±1): targets past
         the object's surface keep the fingers pressing.
@@ -50,7 +51,7 @@ class GraspPlanParams:
     wrist_offset_m: float = 0.0
     wrist_offset_per_width: float = 0.6
     thumb_offset_m: float = 0.03
-    site_depth_m: float = -0.033
+    site_depth_m: float = -0.023
     preshape: tuple[tuple[str, float], ...] = (
         ("rh_A_THJ5", -0.5), ("rh_A_THJ4", 1.2), ("rh_A_THJ3", 0.0), ("rh_A_THJ2", 0.0), ("rh_A_THJ1", 0.0),
         ("rh_A_FFJ4", 0.0), ("rh_A_FFJ3", 0.1), ("rh_A_FFJ0", 0.2),
