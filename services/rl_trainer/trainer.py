@@ -50,12 +50,12 @@ class _EvalAndCheckpoint(BaseCallback):
         self._running: list[dict[str, float]] = []
 
     def _on_training_start(self) -> None:
-        self._running = [dict.fromkeys(("r_dist", "r_force", "r_pick"), 0.0) for _ in range(self.training_env.num_envs)]
+        self._running = [{} for _ in range(self.training_env.num_envs)]  # reward term -> sum over the episode
 
     def _on_step(self) -> bool:
         for k, (info, done) in enumerate(zip(self.locals["infos"], self.locals["dones"], strict=True)):
             for name, value in info.get("reward_terms", {}).items():
-                self._running[k][name] += value
+                self._running[k][name] = self._running[k].get(name, 0.0) + value
             if done:
                 for name, value in self._running[k].items():
                     self._episode_terms.setdefault(name, []).append(value)
