@@ -1,13 +1,17 @@
 """Residual RL benchmark: train (or load) a residual policy and compare it with the reference skill on the
-same held-out shapes and seeds.
+same fresh shapes, approaches and seeds, under the conditions generation jobs run in.
 
-    python bench/rl.py [--timesteps N] [--max-minutes M] [--seed S] [--eval-shapes 200]
-    python bench/rl.py --eval-only [--checkpoint PATH] [--eval-shapes 200]
+    python bench/rl.py [--hand shadow_hand] [--timesteps N] [--max-minutes M] [--seed S] [--eval-shapes 200]
+    python bench/rl.py --eval-only [--hand shadow_lite] [--checkpoint PATH] [--eval-shapes 200]
+        [--randomization generation|off] [--eval-seed K]
 
-Training follows the shipped default's recipe (the spec in ``checkpoints/default/policy.json``: the same PPO
-settings, bounds, replay, budget and held-out set), with the options above overriding it. ``--eval-only``
-evaluates the shipped default checkpoint or the one named. ``train_wall_s`` is the wall time until the
-evaluated (best) checkpoint. Writes a learning-curve PNG (training) and prints, last, one JSON line.
+Training follows the recipe of the hand's shipped policy (the spec in its ``policy.json``: the same PPO
+settings, bounds, replay, budget), with the options above overriding it. ``--eval-only`` evaluates the
+hand's shipped checkpoint or the one named. The final figure is measured on ``--eval-seed`` (by default a
+test seed that no training run's checkpoint selection uses), with the jobs' own physics and success filter
+and, unless ``--randomization off`` (the old, centred view), the jobs' domain randomization.
+``train_wall_s`` is the wall time until the evaluated (best) checkpoint. Writes a learning-curve PNG
+(training) and prints, last, one JSON line.
 """
 
 from __future__ import annotations
@@ -18,19 +22,24 @@ import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything
 import argparse
 import collections
 import json
+import re
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from dexfactory.config import RandomizationConfig, SceneConfig, SuccessConfig
 from dexfactory.rl.checkpoints import SB3ResidualPolicy
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import eval_cases, evaluate
-from dexfactory.rl.policy_record import SHIPPED_DEFAULT, shipped_record
+from dexfactory.rl.policy_record import SHIPPED_POLICIES, default_policy_for, shipped_record
 from dexfactory.rl.spec import TrainingSpec
+from dexfactory.sim.hand import HAND_VARIANTS
+from dexfactory.skill.timing import SkillTiming
 
-#: Held-out evaluation uses a seed no training run uses.
-BENCH_EVAL_SEED = 2026
+#: The final figure's shapes, approaches and seeds: a test seed no checkpoint selection uses (training selects
+#: on ``TrainingSpec.eval_seed``; the bench's earlier seed, 2026, accepted four recipes and is spent).
+TEST_SEED = 20261219
 
 
 def env_steps_per_s(n_envs: int, steps: int = 600) -> float:
@@ -55,7 +64,8 @@ def env_steps_per_s(n_envs: int, steps: int = 600) -> float:
 
 def failure_summary(outcomes: list[dict[str, object]]) -> dict[str, object]:
     fails = [o for o in outcomes if not o["success"]]
-    reasons = collections.Counter(str(o["reason"]).split(" (")[0] for o in fails)
+    # "slipped 2.3 cm in the palm" and "slipped 3.1 cm in the palm" are one reason
+    reasons = collections.Counter(re.sub(r"\d+(\.\d+)?", "#", str(o["reason"]).split(" (")[0]) for o in fails)
     eps1 = [o["shape"]["eps1"] for o in fails]  # type: ignore[index]
     thin = sum(min(o["shape"]["a1"], o["shape"]["a2"]) < 0.025 for o in fails)  # type: ignore[index]
     return {
@@ -66,11 +76,37 @@ def failure_summary(outcomes: list[dict[str, object]]) -> dict[str, object]:
     }
 
 
+def shipped_policy_id(hand: str) -> str:
+    """The shipped policy a job of this hand would get, else the one trained for it (even if it lost)."""
+    chosen = default_policy_for(hand, SkillTiming())
+    if chosen in SHIPPED_POLICIES:
+        return chosen
+    for policy_id in SHIPPED_POLICIES:
+        record = shipped_record(policy_id)
+        if record is not None and record.spec.scene.hand == hand:
+            return policy_id
+    raise SystemExit(f"no shipped policy for the {hand}")
+
+
+def generation_conditions(spec: TrainingSpec, randomization: str) -> TrainingSpec:
+    """The spec with the jobs' physics and success filter of its hand, and their randomization (or none)."""
+    return spec.model_copy(
+        update={
+            "scene": SceneConfig(hand=spec.scene.hand),
+            "success": SuccessConfig(),
+            "randomization": RandomizationConfig() if randomization == "generation" else RandomizationConfig.off(),
+        }
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--eval-only", action="store_true")
-    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_DEFAULT / "model.zip")
+    parser.add_argument("--hand", choices=HAND_VARIANTS, default="shadow_hand")
+    parser.add_argument("--checkpoint", type=Path, help="default: the hand's shipped checkpoint")
     parser.add_argument("--eval-shapes", type=int, default=200)
+    parser.add_argument("--eval-seed", type=int, default=TEST_SEED)
+    parser.add_argument("--randomization", choices=("generation", "off"), default="generation")
     parser.add_argument("--timesteps", type=int, help="PPO steps (default: the recipe's)")
     parser.add_argument("--max-minutes", type=float, help="wall-time budget (default: the recipe's)")
     parser.add_argument("--n-envs", type=int, default=2)
@@ -79,24 +115,28 @@ def main() -> None:
     args = parser.parse_args()
     from stable_baselines3 import PPO
 
-    result: dict[str, object] = {}
-    shipped = shipped_record()
+    result: dict[str, object] = {"hand": args.hand, "randomization": args.randomization, "eval_seed": args.eval_seed}
+    shipped_id = shipped_policy_id(args.hand)
+    shipped = shipped_record(shipped_id)
     if shipped is None:
-        raise SystemExit(f"no complete shipped default in {SHIPPED_DEFAULT}: its recipe is what this bench trains by")
+        raise SystemExit(
+            f"no complete shipped policy in {SHIPPED_POLICIES[shipped_id]}: its recipe is what this bench uses"
+        )
+    checkpoint = args.checkpoint or SHIPPED_POLICIES[shipped_id] / "model.zip"
     recipe = shipped.spec
-    overrides: dict[str, object] = {"n_envs": args.n_envs, "seed": args.seed}
+    overrides: dict[str, object] = {"n_envs": args.n_envs, "seed": args.seed, "scene": SceneConfig(hand=args.hand)}
     if args.timesteps is not None:
         overrides["total_timesteps"] = args.timesteps
     if args.max_minutes is not None:
         overrides["max_wall_s"] = args.max_minutes * 60
     train_spec = TrainingSpec.model_validate({**recipe.model_dump(), **overrides})
     if args.eval_only:
-        if not args.checkpoint.is_file():
+        if not checkpoint.is_file():
             raise SystemExit(
-                f"no checkpoint at {args.checkpoint}; train one (dexfactory train-residual) or pass --checkpoint"
+                f"no checkpoint at {checkpoint}; train one (dexfactory train-residual) or pass --checkpoint"
             )
-        model = PPO.load(args.checkpoint, device="cpu")
-        record_path = args.checkpoint.with_name("policy.json")
+        model = PPO.load(checkpoint, device="cpu")
+        record_path = checkpoint.with_name("policy.json")
         if record_path.is_file():
             record = json.loads(record_path.read_text())
             result["train_timesteps"] = record.get("checkpoint", {}).get("timesteps")
@@ -122,10 +162,13 @@ def main() -> None:
         assert record.checkpoint is not None
         model = PPO.load(store.root / record.checkpoint.key, device="cpu")
 
-    cases = eval_cases(train_spec, n=args.eval_shapes, seed=BENCH_EVAL_SEED)
-    print(f"evaluating on {len(cases)} held-out shapes (reference, then residual) ...", flush=True)
-    reference = evaluate(None, cases, train_spec)
-    residual = evaluate(SB3ResidualPolicy(model, "bench", train_spec), cases, train_spec)
+    if args.eval_seed == train_spec.eval_seed:
+        raise SystemExit(f"--eval-seed {args.eval_seed} is the seed training selects checkpoints on; pick another")
+    eval_spec = generation_conditions(train_spec, args.randomization)
+    cases = eval_cases(eval_spec, n=args.eval_shapes, seed=args.eval_seed)
+    print(f"evaluating on {len(cases)} fresh shapes (reference, then residual) ...", flush=True)
+    reference = evaluate(None, cases, eval_spec)
+    residual = evaluate(SB3ResidualPolicy(model, "bench", train_spec), cases, eval_spec)
     lost = [r["success"] and not f["success"] for r, f in zip(reference["outcomes"], residual["outcomes"], strict=True)]
     fixed = [
         f["success"] and not r["success"] for r, f in zip(reference["outcomes"], residual["outcomes"], strict=True)
@@ -134,6 +177,7 @@ def main() -> None:
         "eval_shapes": len(cases),
         "reference_success_rate": reference["success_rate"],
         "residual_success_rate": residual["success_rate"],
+        "residual_minus_reference_points": 100 * (residual["success_rate"] - reference["success_rate"]),
         "fixed_by_residual": int(sum(fixed)), "lost_by_residual": int(sum(lost)),
         "residual_failures": failure_summary(residual["outcomes"]),
         "reference_failures": failure_summary(reference["outcomes"]),

@@ -520,14 +520,47 @@ class RenderConfig(ApiModel):
     width: int = Field(default=128, ge=16, le=1024)
 
 
+class WristMotionConfig(ApiModel):
+    """How the arm moves the wrist toward each commanded pose within a control step
+    (``dexfactory.sim.wrist_motion``): the target is updated ``update_hz`` times a second, its speed and
+    acceleration limited. The defaults are well inside what a UR10e's tool can do (1 m/s; the arm's joints
+    reach about 3 rad/s) and above what the reference skill asks (≤ 0.2 m/s), so they bound the residual's
+    and the shake's motion, not the skill's."""
+
+    accel_m_s2: float = Field(default=4.0, le=50.0, gt=0.0)
+    angular_accel_rad_s2: float = Field(default=20.0, le=200.0, gt=0.0)
+    angular_speed_rad_s: float = Field(default=2.0, le=10.0, gt=0.0)
+    speed_m_s: float = Field(default=0.5, le=2.0, gt=0.0)
+    update_hz: float = Field(default=100.0, ge=10.0, le=1000.0)
+
+
 class SceneConfig(ApiModel):
-    """Physical scene. Physics runs at 1 / timestep_s (500 Hz by default)."""
+    """Physical scene. Physics runs at 1 / timestep_s (500 Hz by default).
+
+    ``object_density_kg_m3`` is drawn per episode (a number is a constant): the default spans packaged goods,
+    300–1,000 kg/m³ (a cereal box to a can of food). ``object_friction`` acts between the object and the
+    hand, ``table_friction`` between the object (or the hand) and the table."""
 
     hand: Literal["shadow_hand", "shadow_lite"] = "shadow_hand"
-    object_density_kg_m3: float = Field(default=150.0, le=5000.0, gt=0.0)
+    object_density_kg_m3: Constant | Uniform | Normal | Choice = Field(
+        default=cast(Any, {"high": 1000.0, "kind": "uniform", "low": 300.0}), validate_default=True
+    )
     object_friction: float = Field(default=1.0, le=3.0, gt=0.0)
     table_friction: float = Field(default=0.8, le=3.0, gt=0.0)
     timestep_s: float = Field(default=0.002, ge=0.0001, le=0.01)
+    wrist_motion: WristMotionConfig = Field(
+        default=cast(
+            Any,
+            {
+                "accel_m_s2": 4.0,
+                "angular_accel_rad_s2": 20.0,
+                "angular_speed_rad_s": 2.0,
+                "speed_m_s": 0.5,
+                "update_hz": 100.0,
+            },
+        ),
+        validate_default=True,
+    )
 
 
 class SkillTiming(ApiModel):
@@ -541,13 +574,29 @@ class SkillTiming(ApiModel):
     lift_s: float = Field(default=1.0, le=10.0, gt=0.0)
 
 
+class ShakeConfig(ApiModel):
+    """The shake after the hold: the wrist circles in the vertical plane through its x axis (world frame),
+    ``amplitude_m`` at ``frequency_hz`` for ``duration_s`` — briskly, as a robot carrying the object would
+    move. An object held only by penetration or a marginal pinch falls out or slips. Not recorded."""
+
+    amplitude_m: float = Field(default=0.02, ge=0.0, le=0.1)
+    duration_s: float = Field(default=1.0, le=5.0, gt=0.0)
+    enabled: bool = True
+    frequency_hz: float = Field(default=2.0, le=10.0, gt=0.0)
+
+
 class SuccessConfig(ApiModel):
     """The episode filter: lifted at least ``lift_height_m`` above its resting height and held for
-    ``hold_s`` seconds while moving less than ``max_slip_m`` relative to the palm."""
+    ``hold_s`` seconds, moving less than ``max_slip_m`` relative to the palm from the start of the lift to
+    the end of the hold, and then through the shake (``shake``) still lifted and within ``max_slip_m``."""
 
     hold_s: float = Field(default=0.5, ge=0.0)
     lift_height_m: float = Field(default=0.05, gt=0.0)
     max_slip_m: float = Field(default=0.02, gt=0.0)
+    shake: ShakeConfig = Field(
+        default=cast(Any, {"amplitude_m": 0.02, "duration_s": 1.0, "enabled": True, "frequency_hz": 2.0}),
+        validate_default=True,
+    )
 
 
 class GenerationSpec(ApiModel):
@@ -608,10 +657,17 @@ class GenerationSpec(ApiModel):
             Any,
             {
                 "hand": "shadow_hand",
-                "object_density_kg_m3": 150.0,
+                "object_density_kg_m3": {"high": 1000.0, "kind": "uniform", "low": 300.0},
                 "object_friction": 1.0,
                 "table_friction": 0.8,
                 "timestep_s": 0.002,
+                "wrist_motion": {
+                    "accel_m_s2": 4.0,
+                    "angular_accel_rad_s2": 20.0,
+                    "angular_speed_rad_s": 2.0,
+                    "speed_m_s": 0.5,
+                    "update_hz": 100.0,
+                },
             },
         ),
         validate_default=True,
@@ -630,7 +686,16 @@ class GenerationSpec(ApiModel):
         validate_default=True,
     )
     success: SuccessConfig = Field(
-        default=cast(Any, {"hold_s": 0.5, "lift_height_m": 0.05, "max_slip_m": 0.02}), validate_default=True
+        default=cast(
+            Any,
+            {
+                "hold_s": 0.5,
+                "lift_height_m": 0.05,
+                "max_slip_m": 0.02,
+                "shake": {"amplitude_m": 0.02, "duration_s": 1.0, "enabled": True, "frequency_hz": 2.0},
+            },
+        ),
+        validate_default=True,
     )
     task: str = Field(default="Grasp the object on the table and lift it.", min_length=1, max_length=500)
     timing: SkillTiming = Field(
@@ -760,15 +825,18 @@ class ResidualBounds(ApiModel):
 
 
 class RewardWeights(ApiModel):
-    """Weights of the reward r = r_dist + r_force + r_pick (``dexfactory.rl.reward``).
+    """Weights of the reward r = r_dist + r_force + r_pick + r_smooth (``dexfactory.rl.reward``).
 
     :param dist: weight of the mean fingertip-to-contact-point distance (per metre).
     :param force: reward for each fingertip whose contact force is in the stable band, averaged.
     :param force_band_n: the stable band of fingertip force magnitudes, newtons (low, high).
     :param pick: per-step bonus while the object is above ``pick_height_m``.
     :param pick_height_m: object height above its resting height that earns ``pick``, metres.
-    :param success: bonus on the last step when the success filter accepts the episode."""
+    :param success: bonus on the last step when the success filter accepts the episode.
+    :param action_rate: penalty per step on the mean squared change of the normalised residual since the
+        previous step (zero before the first), so the residual — and the demonstrations — move smoothly."""
 
+    action_rate: float = Field(default=0.25, ge=0.0, le=100.0)
     dist: float = Field(default=2.0, ge=0.0, le=100.0)
     force: float = Field(default=0.2, ge=0.0, le=100.0)
     force_band_n: tuple[float, float] = Field(default=cast(Any, [0.2, 20.0]), validate_default=True)
@@ -827,26 +895,28 @@ class TrainingSpec(ApiModel):
         default=cast(
             Any,
             {
-                "camera_position_jitter_m": {"kind": "constant", "value": 0.0},
-                "camera_rotation_jitter_deg": {"kind": "constant", "value": 0.0},
-                "light_intensity_scale": {"kind": "constant", "value": 1.0},
-                "light_position_jitter_m": {"kind": "constant", "value": 0.0},
-                "object_colour": False,
-                "object_texture": False,
-                "object_x_m": {"kind": "constant", "value": 0.0},
-                "object_y_m": {"kind": "constant", "value": 0.0},
-                "object_yaw_deg": {"kind": "constant", "value": 0.0},
+                "camera_position_jitter_m": {"high": 0.02, "kind": "uniform", "low": -0.02},
+                "camera_rotation_jitter_deg": {"high": 2.0, "kind": "uniform", "low": -2.0},
+                "light_intensity_scale": {"high": 1.2, "kind": "uniform", "low": 0.6},
+                "light_position_jitter_m": {"high": 0.3, "kind": "uniform", "low": -0.3},
+                "object_colour": True,
+                "object_texture": True,
+                "object_x_m": {"high": 0.03, "kind": "uniform", "low": -0.03},
+                "object_y_m": {"high": 0.03, "kind": "uniform", "low": -0.03},
+                "object_yaw_deg": {"high": 180.0, "kind": "uniform", "low": -180.0},
                 "standing_prob": 0.0,
-                "table_colour": False,
+                "table_colour": True,
             },
         ),
         validate_default=True,
+        description="the generation jobs' own by default: train where the data is made",
     )
     replay: HardEpisodeReplay = Field(default=cast(Any, {"buffer_size": 256, "prob": 0.5}), validate_default=True)
     reward: RewardWeights = Field(
         default=cast(
             Any,
             {
+                "action_rate": 0.25,
                 "dist": 2.0,
                 "force": 0.2,
                 "force_band_n": [0.2, 20.0],
@@ -862,10 +932,17 @@ class TrainingSpec(ApiModel):
             Any,
             {
                 "hand": "shadow_hand",
-                "object_density_kg_m3": 150.0,
+                "object_density_kg_m3": {"high": 1000.0, "kind": "uniform", "low": 300.0},
                 "object_friction": 1.0,
                 "table_friction": 0.8,
                 "timestep_s": 0.002,
+                "wrist_motion": {
+                    "accel_m_s2": 4.0,
+                    "angular_accel_rad_s2": 20.0,
+                    "angular_speed_rad_s": 2.0,
+                    "speed_m_s": 0.5,
+                    "update_hz": 100.0,
+                },
             },
         ),
         validate_default=True,
@@ -886,7 +963,16 @@ class TrainingSpec(ApiModel):
         validate_default=True,
     )
     success: SuccessConfig = Field(
-        default=cast(Any, {"hold_s": 0.5, "lift_height_m": 0.05, "max_slip_m": 0.02}), validate_default=True
+        default=cast(
+            Any,
+            {
+                "hold_s": 0.5,
+                "lift_height_m": 0.05,
+                "max_slip_m": 0.02,
+                "shake": {"amplitude_m": 0.02, "duration_s": 1.0, "enabled": True, "frequency_hz": 2.0},
+            },
+        ),
+        validate_default=True,
     )
     timing: SkillTiming = Field(
         default=cast(
@@ -1013,6 +1099,7 @@ __all__ = [
     "ResidualBounds",
     "RewardWeights",
     "SceneConfig",
+    "ShakeConfig",
     "Shape",
     "ShapePreviewRequest",
     "SkillDistribution",
@@ -1024,4 +1111,5 @@ __all__ = [
     "ValidationError",
     "VisionBCModel",
     "VisualDomain",
+    "WristMotionConfig",
 ]

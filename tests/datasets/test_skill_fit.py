@@ -14,12 +14,13 @@ from dexfactory.jobs.embedded import run_job
 from dexfactory.storage import LocalStore
 from typer.testing import CliRunner
 
-TRUE_ELEVATION, TRUE_AZIMUTH = 60.0, 30.0
+TRUE_ELEVATION, TRUE_AZIMUTH = 75.0, 30.0
 
 
 @pytest.fixture(scope="module")
 def known(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """12 accepted episodes, elevation ~ N(60, 5), azimuth ~ N(30, 10), reference policy, 32 px."""
+    """12 accepted episodes, elevation ~ N(75, 5), azimuth ~ N(30, 10), reference policy, 32 px (the reference
+    skill grasps steep approaches best: few retries)."""
     store = LocalStore(tmp_path_factory.mktemp("store"))
     spec = GenerationSpec(
         num_trajectories=12,
@@ -29,7 +30,7 @@ def known(tmp_path_factory: pytest.TempPathFactory) -> Path:
         policy="reference",
         dataset=DatasetTarget(id="known"),
         skill_distribution={
-            "elevation_deg": {"kind": "normal", "mean": TRUE_ELEVATION, "std": 5, "clip_low": 45, "clip_high": 75},
+            "elevation_deg": {"kind": "normal", "mean": TRUE_ELEVATION, "std": 5, "clip_low": 62, "clip_high": 88},
             "azimuth_deg": {"kind": "normal", "mean": TRUE_AZIMUTH, "std": 10, "clip_low": 0, "clip_high": 60},
         },
     )

@@ -15,7 +15,7 @@ from dexfactory.bc import policy as bc_policy
 from dexfactory.bc.record import bc_run_key
 from dexfactory.rl import checkpoints
 from dexfactory.rl.checkpoints import CheckpointIntegrityError, checkpoint_key, fetch_checkpoint, load_policy
-from dexfactory.rl.policy_record import SHIPPED_DEFAULT, policy_record_key, shipped_record
+from dexfactory.rl.policy_record import SHIPPED_POLICIES, policy_record_key, shipped_record
 from dexfactory.storage import LocalStore
 
 POLICY = "pol-0123456789ab-01234567"
@@ -54,7 +54,7 @@ def trained_policy(store: LocalStore, tenant: str = "alpha") -> bytes:
     writes (the key it saves under and the SHA-256 of what it saved)."""
     shipped = shipped_record()
     assert shipped is not None and shipped.checkpoint is not None
-    data = (SHIPPED_DEFAULT / "model.zip").read_bytes()
+    data = (SHIPPED_POLICIES["default"] / "model.zip").read_bytes()
     key = checkpoint_key(POLICY, 240_000)
     store.put_bytes(key, data)
     record = shipped.model_copy(
@@ -130,9 +130,9 @@ def test_a_damaged_shipped_default_is_refused(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, unpickled: list[Any]
 ) -> None:
     damaged = tmp_path / "default"
-    shutil.copytree(SHIPPED_DEFAULT, damaged)
+    shutil.copytree(SHIPPED_POLICIES["default"], damaged)
     (damaged / "model.zip").write_bytes(tamper((damaged / "model.zip").read_bytes()))
-    monkeypatch.setattr(checkpoints, "SHIPPED_DEFAULT", damaged)
+    monkeypatch.setitem(SHIPPED_POLICIES, "default", damaged)
     with pytest.raises(CheckpointIntegrityError, match="'default'"):
         load_policy(None, "default")
     assert unpickled == []

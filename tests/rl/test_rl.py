@@ -73,6 +73,7 @@ def test_reward_weights_default_to_the_spec_and_validate() -> None:
     assert TrainingSpec().reward == RewardWeights()
     assert RewardWeights().model_dump() == {
         "dist": 2.0, "force": 0.2, "force_band_n": (0.2, 20.0), "pick": 1.0, "pick_height_m": 0.03, "success": 5.0,
+        "action_rate": 0.25,
     }  # fmt: skip
     with pytest.raises(ValueError, match="force_band_n"):
         RewardWeights(force_band_n=(5.0, 1.0))
@@ -91,6 +92,20 @@ def test_the_env_pays_the_weights_of_its_training_spec() -> None:
         rewards.append(reward)
     assert rewards[:-1] == [0.0] * (len(rewards) - 1)
     assert rewards[-1] == (7.0 if info["is_success"] else 0.0)
+
+
+def test_the_action_rate_penalty_charges_each_change_of_the_residual() -> None:
+    """Only the action-rate weight: a steady residual costs nothing after its first step, a swinging one
+    pays w · mean((a_t − a_{t−1})²) every step."""
+    env = GraspResidualEnv(TrainingSpec(reward=RewardWeights(dist=0.0, force=0.0, pick=0.0, success=0.0)))
+    n = env.action_space.shape[0]  # type: ignore[index]
+    env.reset(seed=1)
+    steady = [env.step(np.full(n, 0.5, np.float32))[1] for _ in range(3)]
+    assert steady == [pytest.approx(-0.25 * 0.25), 0.0, 0.0]
+    swinging = [env.step(np.full(n, sign, np.float32))[1] for sign in (-0.5, 0.5, -0.5)]
+    assert swinging == [pytest.approx(-0.25 * 1.0)] * 3
+    env.reset(seed=2)  # a new episode starts from a zero residual again
+    assert env.step(np.full(n, 2.0, np.float32))[1] == pytest.approx(-0.25 * 1.0)  # clipped to 1 first
 
 
 def test_reward_follows_the_episode() -> None:
@@ -154,10 +169,10 @@ def test_failed_cases_are_replayed_until_they_succeed() -> None:
     from dexfactory.skill.params import SkillParams
 
     env = GraspResidualEnv(TrainingSpec(replay=HardEpisodeReplay(prob=1.0)))
-    # A flat, wide shape the reference skill does not lift (from the shipped checkpoint's evaluation).
-    hard = ShapeParams(0.0317, 0.0345, 0.0504, 1.039, 1.382)
-    skill = SkillParams(elevation_deg=71.13, azimuth_deg=-7.47)
-    env.reset(seed=0, options={"shape": hard, "skill": skill, "episode_seed": 1049283240})
+    # A wide, pointed shape the reference skill does not lift (found on fresh draws from p(φ) and p(z)).
+    hard = ShapeParams(0.0329, 0.0347, 0.0582, 1.42, 1.67)
+    skill = SkillParams(elevation_deg=71.25, azimuth_deg=49.08)
+    env.reset(seed=0, options={"shape": hard, "skill": skill, "episode_seed": 653911074})
     done, info = False, {}
     while not done:
         _, _, done, _, info = env.step(np.zeros(env.action_space.shape, np.float32))

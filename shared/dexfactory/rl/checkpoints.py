@@ -1,12 +1,12 @@
 """Residual-policy checkpoints in the object store, fetched and cached locally by content hash.
 
 Keys: ``policies/<policy_id>/policy.json`` (the record, ``dexfactory.rl.policy_record``) and
-``policies/<policy_id>/checkpoints/<timesteps>.zip`` (SB3 PPO archives). The shipped default checkpoint
-lives in the repository (``checkpoints/default``) and answers to the id ``default``.
+``policies/<policy_id>/checkpoints/<timesteps>.zip`` (SB3 PPO archives). The shipped checkpoints live in the
+repository (``policy_record.SHIPPED_POLICIES``: ``default`` for the Shadow Hand, ``default-lite`` for the Lite).
 
 An SB3 archive is a pickle: loading one runs code. So a checkpoint is unpickled only from bytes whose SHA-256
 is the one the policy's record gives (the record the rl trainer wrote when it saved the file; the shipped
-default's own ``policy.json``), read from the key that record names under ``policies/<policy_id>/checkpoints/``
+ones' own ``policy.json``), read from the key that record names under ``policies/<policy_id>/checkpoints/``
 — never from another key, and never from a cached file without hashing it again.
 """
 
@@ -24,9 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dexfactory.rl.policy_record import (
-    DEFAULT_POLICY_ID,
     REFERENCE,
-    SHIPPED_DEFAULT,
+    SHIPPED_POLICIES,
     PolicyRecord,
     read_policy_record,
 )
@@ -96,8 +95,8 @@ def fetch_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[Path, P
     if record.status != "succeeded" or record.checkpoint is None:
         raise PolicyNotFoundError(f"policy {policy_id!r} is {record.status!r}, not ready to generate with")
     sha = record.checkpoint.sha256
-    if policy_id == DEFAULT_POLICY_ID:  # the shipped one: its file is in the repository, its hash in policy.json
-        local = SHIPPED_DEFAULT / "model.zip"
+    if policy_id in SHIPPED_POLICIES:  # a shipped one: its file is in the repository, its hash in policy.json
+        local = SHIPPED_POLICIES[policy_id] / "model.zip"
         if (digest := sha256_file(local)) != sha:
             raise _mismatch(policy_id, digest, sha)
         return local, record

@@ -1,8 +1,10 @@
 """The policy record: what a residual policy is, ``policies/<policy_id>/policy.json`` in the object store.
 
 The API writes it ``queued`` (with its tenant); the rl trainer updates it as training runs (status, learning
-curve, evaluations, the best checkpoint). The shipped default (``checkpoints/default`` in the repository)
-answers to the id ``default``. A service resolves a tenant's policy with ``tenant_policy``: the tenant's own,
+curve, evaluations, the best checkpoint). The shipped residuals live in the repository, one per hand
+(``SHIPPED_POLICIES``): ``checkpoints/default`` (the five-finger Shadow Hand) answers to the id ``default``,
+``checkpoints/default-lite`` (the four-finger Lite) to ``default-lite``; a job that asks for ``auto`` gets
+the one for its hand. A service resolves a tenant's policy with ``tenant_policy``: the tenant's own,
 or the shipped default; a record without an owner is nobody's there (it is what the local, tenant-less
 commands train).
 """
@@ -25,7 +27,13 @@ from dexfactory.storage.records import read_record, update_record
 
 REFERENCE = "reference"
 DEFAULT_POLICY_ID = "default"
-SHIPPED_DEFAULT = Path(__file__).resolve().parents[3] / "checkpoints" / DEFAULT_POLICY_ID
+_CHECKPOINTS = Path(__file__).resolve().parents[3] / "checkpoints"
+#: The shipped residual policies: id → folder (model.zip, policy.json, learning_curve.png), one per hand.
+SHIPPED_POLICIES: dict[str, Path] = {
+    DEFAULT_POLICY_ID: _CHECKPOINTS / DEFAULT_POLICY_ID,
+    "default-lite": _CHECKPOINTS / "default-lite",
+}
+SHIPPED_DEFAULT = SHIPPED_POLICIES[DEFAULT_POLICY_ID]
 
 #: Ids that can name a record in the store: one key segment (no '/', not '.' or '..').
 _RECORD_ID = re.compile(r"^(?!\.{1,2}$)[A-Za-z0-9_.\-]{1,128}$")
@@ -90,52 +98,54 @@ def policy_record_key(policy_id: str) -> str:
 
 
 def read_policy_record(store: ObjectStore | None, policy_id: str) -> PolicyRecord | None:
-    """A policy's record: ``default`` is the shipped one, any other id the store's; None when there is none."""
-    if policy_id == DEFAULT_POLICY_ID:
-        return shipped_record()
+    """A policy's record: a shipped id's is the repository's, any other id the store's; None when there is
+    none."""
+    if policy_id in SHIPPED_POLICIES:
+        return shipped_record(policy_id)
     if store is None or not _RECORD_ID.match(policy_id):
         return None
     return read_record(store, policy_record_key(policy_id), PolicyRecord)
 
 
 def tenant_policy(store: ObjectStore | None, policy_id: str, tenant: str) -> PolicyRecord | None:
-    """The policy ``policy_id`` as ``tenant`` may use it: the shipped default (everyone's) or a record the
-    tenant owns; None otherwise — missing, another tenant's, or a record without an owner alike, so the
-    answer says nothing of which."""
+    """The policy ``policy_id`` as ``tenant`` may use it: a shipped one (everyone's) or a record the tenant
+    owns; None otherwise — missing, another tenant's, or a record without an owner alike, so the answer says
+    nothing of which."""
     record = read_policy_record(store, policy_id)
     if record is None:
         return None
-    return record if policy_id == DEFAULT_POLICY_ID or record.tenant == tenant else None
+    return record if policy_id in SHIPPED_POLICIES or record.tenant == tenant else None
 
 
-def shipped_record() -> PolicyRecord | None:
-    """The shipped default's record, or None when the repository has no complete default. Parsed once per
+def shipped_record(policy_id: str = DEFAULT_POLICY_ID) -> PolicyRecord | None:
+    """A shipped policy's record, or None when the repository has no complete copy of it. Parsed once per
     file version; the files are looked at at most once a second."""
-    global _shipped
+    folder = SHIPPED_POLICIES[policy_id]
     now = time.monotonic()
-    if now - _shipped[0] > 1.0:
-        record, model = SHIPPED_DEFAULT / "policy.json", SHIPPED_DEFAULT / "model.zip"
+    checked, version, parsed = _shipped.get(policy_id, (-1e9, None, None))
+    if now - checked > 1.0:
+        record, model = folder / "policy.json", folder / "model.zip"
         try:
-            version = (record.stat().st_mtime_ns, record.stat().st_size, model.stat().st_size)
+            current = (record.stat().st_mtime_ns, record.stat().st_size, model.stat().st_size)
         except FileNotFoundError:
-            version = None
-        parsed = _shipped[2] if version == _shipped[1] else None
-        if version is not None and parsed is None:
-            parsed = PolicyRecord.model_validate(json.loads(record.read_text()))
-        _shipped = (now, version, parsed)
-    return _shipped[2]
+            current = None
+        if current != version:
+            parsed = None if current is None else PolicyRecord.model_validate(json.loads(record.read_text()))
+        _shipped[policy_id] = (now, current, parsed)
+    return parsed
 
 
-_shipped: tuple[float, tuple[int, int, int] | None, PolicyRecord | None] = (-1e9, None, None)
+_shipped: dict[str, tuple[float, tuple[int, int, int] | None, PolicyRecord | None]] = {}
 
 
 def default_policy_for(hand: str, timing: SkillTiming) -> str:
-    """The policy a job that asks for ``auto`` gets: the shipped default when it serves this hand and
-    timing and beat the reference skill in its recorded evaluation, else the reference skill."""
-    shipped = shipped_record()
-    if shipped is None or not shipped.beats_reference() or shipped.mismatch(hand, timing):
-        return REFERENCE
-    return DEFAULT_POLICY_ID
+    """The policy a job that asks for ``auto`` gets: the shipped residual for this hand, when it serves the
+    job's skill timing and beat the reference skill in its recorded evaluation; else the reference skill."""
+    for policy_id in SHIPPED_POLICIES:
+        shipped = shipped_record(policy_id)
+        if shipped is not None and shipped.beats_reference() and shipped.mismatch(hand, timing) is None:
+            return policy_id
+    return REFERENCE
 
 
 def update_policy_record(store: ObjectStore, policy_id: str, /, **fields: Any) -> PolicyRecord:

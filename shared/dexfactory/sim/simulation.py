@@ -129,16 +129,22 @@ class GraspSimulation:
         assert self.scene is not None and self.data is not None
         m, d = self.scene.model, self.data
         self._set_fingers(command.q, teleport=False)
-        period = self.config.substeps
-        chunk = max(1, min(period, round(1.0 / (self.config.scene.wrist_motion.update_hz * m.opt.timestep))))
-        done = 0
-        while done < period:
-            n = min(chunk, period - done)
-            self.wrist.advance(command.R, command.p, n * m.opt.timestep, (period - done) * m.opt.timestep)
+        left = self.config.substeps
+        for n in self.wrist_updates():
+            self.wrist.advance(command.R, command.p, n * m.opt.timestep, left * m.opt.timestep)
             self._set_wrist(self.wrist.R, self.wrist.p, teleport=False)
             mujoco.mj_step(m, d, nstep=n)
-            done += n
+            left -= n
         self.t += 1
+
+    def wrist_updates(self) -> list[int]:
+        """Physics steps between the wrist target's updates over one control period (they sum to
+        ``config.substeps``)."""
+        period = self.config.substeps
+        chunk = max(
+            1, min(period, round(1.0 / (self.config.scene.wrist_motion.update_hz * self.config.scene.timestep_s)))
+        )
+        return [chunk] * (period // chunk) + ([period % chunk] if period % chunk else [])
 
     @property
     def done(self) -> bool:
