@@ -44,7 +44,7 @@ def test_demonstrations_are_the_successful_trials_as_an_importable_dataset(tmp_p
     assert len(frames) == round(6.0 * 10)  # the trial's horizon (6 s at 10 Hz), not ξ's 43 steps
     # The physics the demonstrations used is the object's, recorded in the dataset's spec.
     scene = demos.manifest["jobs"][0]["spec"]["scene"]
-    assert (scene["object_density_kg_m3"], scene["object_friction"]) == (300, 0.8)
+    assert (scene["object_density_kg_m3"], scene["object_friction"]) == ({"kind": "constant", "value": 300.0}, 0.8)
 
 
 def test_the_noise_changes_the_actions_and_a_seed_repeats_them() -> None:

@@ -262,6 +262,17 @@ def test_a_trained_policy_is_checked_by_its_record_alone(client: TestClient, s3_
     assert lite.status_code == 422 and "trained for the shadow_hand" in lite.json()["detail"][0]["msg"]
 
 
+def test_each_hand_gets_its_shipped_residual_and_not_the_others(client: TestClient) -> None:
+    """The Lite's shipped checkpoint serves a Lite job that asks for auto; a five-finger job cannot name it."""
+    assert create(client, scene={"hand": "shadow_lite"})["spec"]["policy"] == "default-lite"
+    assert create(client, policy="default-lite", scene={"hand": "shadow_lite"})["spec"]["policy"] == "default-lite"
+    assert create(client)["spec"]["policy"] == "default"
+    five = client.post("/jobs", json=job_body(policy="default-lite"), headers=auth())
+    assert five.status_code == 422 and "trained for the shadow_lite" in five.json()["detail"][0]["msg"]
+    lite = client.post("/jobs", json=job_body(policy="default", scene={"hand": "shadow_lite"}), headers=auth())
+    assert lite.status_code == 422 and "trained for the shadow_hand" in lite.json()["detail"][0]["msg"]
+
+
 def test_polling_a_job_shows_its_end(client: TestClient, s3_store: S3Store) -> None:
     from dexfactory.jobs.record import JobRecord, JobState, save_job
 

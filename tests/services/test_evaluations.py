@@ -73,6 +73,8 @@ def test_the_policy_must_exist_be_the_tenants_and_be_trained(client: TestClient,
     assert post({"kind": "residual", "id": "default"}).status_code == 202  # the shipped one: everyone's
     missing = post({"kind": "residual", "id": "pol-missing"})
     assert missing.status_code == 422 and "no policy 'pol-missing'" in missing.json()["detail"][0]["msg"]
+    for kind in ("bc", "residual"):  # an id no record can have: not found, not a 500 (found by schemathesis)
+        assert "no " in post({"kind": kind, "id": ":"}).json()["detail"][0]["msg"]
     trained_policy(s3_store, "pol-trained")
     assert post({"kind": "residual", "id": "pol-trained"}).status_code == 202
     assert post({"kind": "residual", "id": "pol-trained"}, "beta").status_code == 422

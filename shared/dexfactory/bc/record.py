@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.bc.spec import BCRunSpec, BCRunStatus
 from dexfactory.storage.base import ObjectStore
-from dexfactory.storage.records import read_record, update_record
+from dexfactory.storage.records import is_record_id, read_record, update_record
 
 
 class ManifestRef(BaseModel):
@@ -76,7 +76,8 @@ def bc_run_evaluations_prefix(run_id: str) -> str:
 
 
 def read_bc_run(store: ObjectStore, run_id: str) -> BCRunRecord | None:
-    return read_record(store, bc_run_key(run_id), BCRunRecord)
+    """The run's record; None when there is none (an id no record can have included)."""
+    return read_record(store, bc_run_key(run_id), BCRunRecord) if is_record_id(run_id) else None
 
 
 def update_bc_run(store: ObjectStore, run_id: str, /, **fields: Any) -> BCRunRecord:

@@ -4,7 +4,8 @@ evaluations), checked the same way everywhere and answered with a 429 and ``Retr
 ``tenant_quota`` counts under the tenant's lock for that kind of resource (a Redis lock, renewed while held),
 so two requests cannot both take the last place: the caller creates the resource inside the ``with`` block.
 ``check_quotas`` is the same check without the lock, for counts that are cheap to exceed by one request's
-worth (the job path's, whose counters live in Redis beside the queue).
+worth (the job path's, whose counters live in Redis beside the queue). ``live_records`` counts the records of
+one kind that hold a place: the same loop for trainings, BC runs and evaluations.
 """
 
 from __future__ import annotations
@@ -12,11 +13,16 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from redis import Redis
 from redis.exceptions import LockError
 
 from dexfactory.jobs.locks import renewed_lock
+
+if TYPE_CHECKING:
+    from dexfactory.jobs.queue import JobQueue
+    from dexfactory.storage.base import ObjectStore
 
 #: Seconds a tenant's quota lock lives without renewal, and how long a request waits for it.
 QUOTA_LOCK_S = 30
@@ -63,3 +69,11 @@ def tenant_quota(redis: Redis, kind: str, tenant: str, quotas: Sequence[Quota], 
             raise LockError(f"tenant {tenant}: another request creating {kind} held the lock for {QUOTA_LOCK_S} s")
         check_quotas(quotas, retry_after_s)
         yield
+
+
+def live_records(store: ObjectStore, queue: JobQueue, prefix: str, active_task: Callable[[str], str | None]) -> int:
+    """How many records under ``prefix`` hold a place: ``active_task(record_id)`` is the RQ task id of a
+    record that says it is queued or running (None for any other); one whose task has ended, or is gone
+    without ending the record (a lost worker), holds none, so it cannot hold a place forever."""
+    tasks = [active_task(key.rsplit("/", 1)[-1]) for key in store.list(prefix)]
+    return sum(queue.alive([t for t in tasks if t is not None]))

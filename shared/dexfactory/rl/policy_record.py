@@ -12,7 +12,6 @@ commands train).
 from __future__ import annotations
 
 import json
-import re
 import time
 from datetime import datetime
 from pathlib import Path
@@ -23,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage.base import ObjectStore
-from dexfactory.storage.records import read_record, update_record
+from dexfactory.storage.records import is_record_id, read_record, update_record
 
 REFERENCE = "reference"
 DEFAULT_POLICY_ID = "default"
@@ -35,8 +34,6 @@ SHIPPED_POLICIES: dict[str, Path] = {
 }
 SHIPPED_DEFAULT = SHIPPED_POLICIES[DEFAULT_POLICY_ID]
 
-#: Ids that can name a record in the store: one key segment (no '/', not '.' or '..').
-_RECORD_ID = re.compile(r"^(?!\.{1,2}$)[A-Za-z0-9_.\-]{1,128}$")
 
 PolicyStatus = Literal["queued", "running", "succeeded", "failed"]
 
@@ -102,7 +99,7 @@ def read_policy_record(store: ObjectStore | None, policy_id: str) -> PolicyRecor
     none."""
     if policy_id in SHIPPED_POLICIES:
         return shipped_record(policy_id)
-    if store is None or not _RECORD_ID.match(policy_id):
+    if store is None or not is_record_id(policy_id):
         return None
     return read_record(store, policy_record_key(policy_id), PolicyRecord)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from datetime import UTC, datetime
 from typing import Any, TypeVar
 
@@ -10,6 +11,14 @@ from pydantic import BaseModel
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 M = TypeVar("M", bound=BaseModel)
+
+#: Ids that can name a record in the store: one key segment (no '/', not '.' or '..').
+_RECORD_ID = re.compile(r"^(?!\.{1,2}$)[A-Za-z0-9_.\-]{1,128}$")
+
+
+def is_record_id(value: str) -> bool:
+    """Whether ``value`` can be a record's id (a user's id that cannot is simply not found)."""
+    return bool(_RECORD_ID.match(value))
 
 
 def read_record(store: ObjectStore, key: str, model: type[M]) -> M | None:

@@ -27,7 +27,7 @@ from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import spec_json_digest
 from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.queue import bc_task_id
-from dexfactory.jobs.quota import Quota, tenant_quota
+from dexfactory.jobs.quota import Quota, live_records, tenant_quota
 from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.storage.base import StorageError
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
@@ -98,14 +98,13 @@ def _check(ctx: ServiceContext, tenant: str, spec: BCRunSpec) -> None:
 
 
 def _active_runs(ctx: ServiceContext, tenant: str) -> int:
-    """The tenant's runs that are queued or running: by their records, less those whose RQ job has ended
-    or is gone without ending the record (a lost trainer must not hold a place forever)."""
-    candidates = []
-    for key in ctx.store.list(layout.tenant_prefix(tenant, "bc-runs")):
-        record = _owned(ctx, tenant, key.rsplit("/", 1)[-1])
-        if record is not None and record.status in ACTIVE:
-            candidates.append(record.run_id)
-    return sum(ctx.queue.alive([bc_task_id(r) for r in candidates]))
+    """The tenant's BC runs that hold a place (queued or running, their RQ job alive)."""
+
+    def task(run_id: str) -> str | None:
+        record = _owned(ctx, tenant, run_id)
+        return bc_task_id(record.run_id) if record is not None and record.status in ACTIVE else None
+
+    return live_records(ctx.store, ctx.queue, layout.tenant_prefix(tenant, "bc-runs"), task)
 
 
 def _make(ctx: ServiceContext, tenant: str, run_id: str, spec: BCRunSpec) -> BCRunRecord:

@@ -32,7 +32,7 @@ from dexfactory.bc.record import bc_run_evaluations_prefix, read_bc_run
 from dexfactory.datasets import layout
 from dexfactory.jobs.lifecycle import JobRejectedError
 from dexfactory.jobs.queue import evaluation_task_id
-from dexfactory.jobs.quota import Quota, tenant_quota
+from dexfactory.jobs.quota import Quota, live_records, tenant_quota
 from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.rl.policy_record import tenant_policy
 from dexfactory.skill.timing import SkillTiming
@@ -94,14 +94,14 @@ def _policy_problem(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> s
 
 
 def _active_evaluations(ctx: ServiceContext, tenant: str) -> int:
-    """The tenant's evaluations that are queued or running: by their records, less those whose RQ job has
-    ended or is gone without ending the record (a lost worker must not hold a place forever)."""
-    candidates = []
-    for key in ctx.store.list(layout.tenant_prefix(tenant, "evaluations")):
-        record = _owned(ctx, tenant, key.rsplit("/", 1)[-1])
-        if record is not None and record.status in ACTIVE_EVALUATION:
-            candidates.append(evaluation_task_id(record.evaluation_id))
-    return sum(ctx.queue.alive(candidates))
+    """The tenant's evaluations that hold a place (queued or running, their RQ job alive)."""
+
+    def task(evaluation_id: str) -> str | None:
+        record = _owned(ctx, tenant, evaluation_id)
+        active = record is not None and record.status in ACTIVE_EVALUATION
+        return evaluation_task_id(evaluation_id) if active else None
+
+    return live_records(ctx.store, ctx.queue, layout.tenant_prefix(tenant, "evaluations"), task)
 
 
 def _make(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> EvaluationRecord:

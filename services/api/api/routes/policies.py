@@ -11,7 +11,7 @@ from typing import Annotated
 
 from dexfactory.datasets import layout
 from dexfactory.jobs.queue import train_task_id
-from dexfactory.jobs.quota import Quota, tenant_quota
+from dexfactory.jobs.quota import Quota, live_records, tenant_quota
 from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.rl.policy_record import PolicyRecord, policy_record_key
 from dexfactory.rl.spec import TrainingSpec
@@ -74,14 +74,13 @@ def _check_cost(ctx: ServiceContext, spec: TrainingSpec) -> None:
 
 
 def _active_trainings(ctx: ServiceContext, tenant: str) -> int:
-    """The tenant's trainings that are queued or running: by their records, less those whose RQ job has
-    ended or is gone without ending the record (a lost trainer must not hold a place forever)."""
-    candidates = []
-    for key in ctx.store.list(layout.tenant_prefix(tenant, "policies")):
-        record = _owned_record(ctx, tenant, key.rsplit("/", 1)[-1])
-        if record is not None and record.status in ACTIVE:
-            candidates.append(train_task_id(record.policy_id))
-    return sum(ctx.queue.alive(candidates))
+    """The tenant's trainings that hold a place (queued or running, their RQ job alive)."""
+
+    def task(policy_id: str) -> str | None:
+        record = _owned_record(ctx, tenant, policy_id)
+        return train_task_id(policy_id) if record is not None and record.status in ACTIVE else None
+
+    return live_records(ctx.store, ctx.queue, layout.tenant_prefix(tenant, "policies"), task)
 
 
 def _view(record: PolicyRecord) -> Policy:
