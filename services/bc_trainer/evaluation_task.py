@@ -7,7 +7,9 @@ imports the simulator or torch. The task reads the spec from the record, marks i
 Cancelling (``POST /evaluations/{id}/cancel``) sets ``dexfactory.jobs.queue.evaluation_cancel_key``: the
 task looks for it before it starts and after every trial (from ``evaluate``'s progress callback, which raises
 ``EvaluationCancelled`` to leave the loop between two trials), and then ends the record ``cancelled`` with
-the trials done so far. A record the API has already ended ``cancelled`` stops it the same way.
+the trials done so far. A record the API has already ended ``cancelled`` stops it the same way. A worker asked
+to stop (SIGTERM) leaves between two trials too, and hands the evaluation back to the queue (its record
+``queued``), to be run again from its first trial (deterministic for its seed, so the results are the same).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from dexfactory.settings import get_settings
 from dexfactory.storage.base import ObjectStore
 from redis import Redis
 from redis.exceptions import RedisError
+
+from services.worker import HandedBack, hand_back, stopping
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +107,8 @@ def _run(record: EvaluationRecord, store: ObjectStore, redis: Redis) -> dict[str
             stop = current is not None and current.status == "cancelled"
         if stop and done < all_trials:
             raise EvaluationCancelled(f"evaluation {evaluation_id} cancelled after {done} of {all_trials} trials")
+        if stopping() and done < all_trials:
+            hand_back(f"evaluation {evaluation_id} stopped after {done} of {all_trials} trials: its worker is stopping")
         if done < all_trials and time.monotonic() - last[0] < PROGRESS_EVERY_S:
             return
         last[0] = time.monotonic()
@@ -112,6 +118,11 @@ def _run(record: EvaluationRecord, store: ObjectStore, redis: Redis) -> dict[str
         results = evaluate(record.spec, store, record.tenant, evaluation_id=evaluation_id, progress=progress)
     except EvaluationCancelled:
         return cancelled(done_so_far[0])
+    except HandedBack:
+        update_evaluation(
+            store, evaluation_id, status="queued", started_at=None, progress=EvaluationProgress(trials_total=total)
+        )
+        raise
     except Exception as exc:
         update_evaluation(
             store, evaluation_id, status="failed", finished_at=datetime.now(UTC), error=f"{type(exc).__name__}: {exc}"

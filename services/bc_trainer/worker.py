@@ -3,7 +3,8 @@
 The API writes the ``queued`` record and enqueues ``services.bc_trainer.worker.train_bc_run`` by its dotted
 path, so it never imports torch. The task stops a run whose cancel flag is set in Redis
 (``dexfactory.jobs.queue.bc_cancel_key``) or whose record says ``cancelled``; it ends the record
-``cancelled``. Any error ends it ``failed`` with the error.
+``cancelled``. Any error ends it ``failed`` with the error. A worker asked to stop (SIGTERM) stops training
+at its next step and hands the run back to the queue (its record ``queued``), for a try from the start.
 """
 
 from __future__ import annotations
@@ -14,10 +15,12 @@ from typing import Any
 
 import torch
 from dexfactory.bc.record import BCRunRecord, read_bc_run, update_bc_run
-from dexfactory.bc.train import train_bc
+from dexfactory.bc.train import BCRunInterrupted, train_bc
 from dexfactory.jobs.queue import bc_cancel_key
 from dexfactory.settings import get_settings
 from redis import Redis
+
+from services.worker import hand_back, stopping
 
 #: Threads for torch's intra-op work: the worker's two cores (the sampler runs between steps, not beside).
 TORCH_THREADS = 2
@@ -71,7 +74,12 @@ def train_bc_run(run_id: str) -> dict[str, Any]:
             job.save_meta()  # type: ignore[no-untyped-call]
 
     try:
-        final = train_bc(record.spec, run_id, store, record.tenant, progress=progress, should_stop=should_stop)
+        final = train_bc(
+            record.spec, run_id, store, record.tenant, progress=progress, should_stop=should_stop,
+            should_interrupt=stopping,
+        )  # fmt: skip
+    except BCRunInterrupted as exc:
+        hand_back(str(exc))
     finally:
         redis.close()
     return _summary(final)

@@ -13,7 +13,7 @@ from dexfactory.bc.data import build_data, chunk_targets, open_store_dataset, sp
 from dexfactory.bc.policy import BCPolicyError, load_bc_policy
 from dexfactory.bc.record import read_bc_run
 from dexfactory.bc.spec import DatasetMix, VisionBCModel
-from dexfactory.bc.train import BCInitError, train_bc
+from dexfactory.bc.train import BCInitError, BCRunInterrupted, train_bc
 from dexfactory.config import RandomizationConfig, RenderConfig, SimConfig
 from dexfactory.datasets import layout
 from dexfactory.geometry.superquadric import ShapeParams
@@ -162,6 +162,16 @@ def test_should_stop_ends_the_run_cancelled_without_a_checkpoint(store: LocalSto
     )
     assert record.status == "cancelled" and record.checkpoint is None and record.finished_at is not None
     assert not store.exists(f"bc-runs/{record.run_id}/policy.pt")
+
+
+def test_a_stopping_worker_queues_the_run_again_for_another_try(store: LocalStore) -> None:
+    calls = iter(range(1000))
+    with pytest.raises(BCRunInterrupted, match="its worker is stopping"):
+        train_bc(small_spec(), run_id(21), store, TENANT, should_interrupt=lambda: next(calls) >= 2)
+    record = read_bc_run(store, run_id(21))
+    assert record is not None and record.status == "queued" and record.started_at is None
+    assert record.checkpoint is None and record.finished_at is None and record.error is None
+    assert train_bc(small_spec(), run_id(21), store, TENANT).status == "succeeded"  # the next try runs it whole
 
 
 def test_a_missing_dataset_fails_the_run_with_a_clear_error(tmp_path: Path) -> None:

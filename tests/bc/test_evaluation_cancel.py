@@ -1,6 +1,7 @@
 """Cancelling a closed-loop evaluation on the worker: the task (``services.bc_trainer.evaluation_task``) stops
 between two trials once the cancel flag is set in Redis (DB 10, flushed) or the record says ``cancelled``,
-and ends the record ``cancelled`` with the trials done; a flag set before it starts runs no trial."""
+and ends the record ``cancelled`` with the trials done; a flag set before it starts runs no trial. A stopping
+worker hands it back between two trials instead, its record ``queued`` again."""
 
 from collections.abc import Iterator
 from pathlib import Path
@@ -20,6 +21,7 @@ from dexfactory.storage import LocalStore
 from redis import Redis
 
 import services.bc_trainer.evaluation_task as task
+import services.worker
 
 REDIS_URL = "redis://127.0.0.1:6379/10"
 EVALUATION = "eval-000000000001-00000001"
@@ -107,3 +109,18 @@ def test_a_flag_set_before_it_starts_runs_no_trial(
     assert task.run_evaluation(EVALUATION, store, redis_db)["status"] == "cancelled"
     record = read_evaluation(store, EVALUATION)
     assert record is not None and record.status == "cancelled" and record.started_at is None
+
+
+def test_a_stopping_worker_hands_it_back_between_trials(
+    store: LocalStore, redis_db: Redis, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    stopping = services.worker._stopping
+    monkeypatch.setattr(stopping, "is_set", lambda: seen_first[0])  # SIGTERM arrives during the first trial
+    seen_first = [False]
+    seen = after_first_trial(monkeypatch, lambda: seen_first.__setitem__(0, True))
+    with pytest.raises(services.worker.HandedBack, match="after 1 of 3 trials"):
+        task.run_evaluation(EVALUATION, store, redis_db)
+    assert seen == [1]
+    record = read_evaluation(store, EVALUATION)
+    assert record is not None and record.status == "queued" and record.started_at is None
+    assert record.results is None and record.error is None and record.progress.trials_done == 0

@@ -241,19 +241,20 @@ def test_s3_dataset_opens_through_the_reader(
     assert ds.torch()[0]["observation.images.left"].shape[0] == 3
 
 
-def test_auto_is_the_shipped_policy_only_where_it_serves_and_beats_the_reference() -> None:
+def test_auto_is_the_shipped_policy_only_where_it_serves_and_beats_the_reference(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     from dexfactory.jobs.lifecycle import resolved
-    from dexfactory.rl.policy_record import shipped_record
+    from dexfactory.rl.policy_record import PolicyRecord, shipped_record
 
     assert GenerationSpec().policy == "auto"  # chosen when the job is submitted, not when the spec is made
-    shipped = shipped_record()
-    full = resolved(GenerationSpec(), "job-a")
-    lite = resolved(GenerationSpec(scene=SceneConfig(hand="shadow_lite")), "job-b")
-    if shipped is not None and shipped.beats_reference():
-        assert full.policy == "default"
-        assert lite.policy == "reference"  # the shipped policy serves the five-finger hand only
-    else:
-        assert full.policy == lite.policy == "reference"
+    for hand, shipped_id in (("shadow_hand", "default"), ("shadow_lite", "default-lite")):
+        shipped = shipped_record(shipped_id)
+        assert shipped is not None and shipped.spec.scene.hand == hand  # one shipped residual per hand
+        expected = shipped_id if shipped.beats_reference() else "reference"
+        assert resolved(GenerationSpec(scene=SceneConfig(hand=hand)), "job-a").policy == expected
+    monkeypatch.setattr(PolicyRecord, "beats_reference", lambda self: False)  # one that lost is not chosen
+    assert resolved(GenerationSpec(), "job-b").policy == "reference"
     assert resolved(GenerationSpec(policy="reference"), "job-c").policy == "reference"
 
 

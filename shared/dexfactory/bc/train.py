@@ -131,20 +131,27 @@ def train_bc(
     *,
     progress: ProgressFn | None = None,
     should_stop: Callable[[], bool] | None = None,
+    should_interrupt: Callable[[], bool] | None = None,
     log_dir: Path | None = None,
 ) -> BCRunRecord:
     """Train run ``run_id`` of ``tenant`` and keep its record up to date; returns the final record.
 
     Datasets are the tenant's (``datasets/<tenant>/<id>/``). ``should_stop`` is asked before every step: true,
-    the run ends ``cancelled`` without a checkpoint. Past ``spec.max_wall_s`` training stops and the run
-    ends ``succeeded`` with what it learnt. An error ends it ``failed`` (and is raised). TensorBoard scalars
-    go to ``log_dir`` (a temporary folder if None) and are copied to ``bc-runs/<run_id>/tensorboard/``.
+    the run ends ``cancelled`` without a checkpoint. ``should_interrupt`` too (its worker is stopping): true,
+    the record is ``queued`` again and ``BCRunInterrupted`` is raised, for another try from the start. Past
+    ``spec.max_wall_s`` training stops and the run ends ``succeeded`` with what it learnt. An error ends it
+    ``failed`` (and is raised). TensorBoard scalars go to ``log_dir`` (a temporary folder if None) and are
+    copied to ``bc-runs/<run_id>/tensorboard/``.
     """
     _ensure_record(store, spec, run_id, tenant)
     update_bc_run(store, run_id, status="running", started_at=_now(), code_version=code_version(), error=None)
     try:
         with tempfile.TemporaryDirectory(prefix="dexfactory-bc-") as tmp:
-            return _train(spec, run_id, store, tenant, progress, should_stop, log_dir or Path(tmp) / "tensorboard")
+            logs = log_dir or Path(tmp) / "tensorboard"
+            return _train(spec, run_id, store, tenant, progress, should_stop, should_interrupt, logs)
+    except BCRunInterrupted:
+        update_bc_run(store, run_id, status="queued", started_at=None, error=None)
+        raise
     except Exception as exc:
         update_bc_run(store, run_id, status="failed", finished_at=_now(), error=f"{type(exc).__name__}: {exc}")
         raise
@@ -157,6 +164,7 @@ def _train(
     tenant: str,
     progress: ProgressFn | None,
     should_stop: Callable[[], bool] | None,
+    should_interrupt: Callable[[], bool] | None,
     log_dir: Path,
 ) -> BCRunRecord:
     from torch.utils.tensorboard import SummaryWriter
@@ -198,6 +206,8 @@ def _train(
                 if should_stop is not None and should_stop():
                     stopped = True
                     break
+                if should_interrupt is not None and should_interrupt():
+                    raise BCRunInterrupted(f"BC run {run_id} stopped after {samples} samples: its worker is stopping")
                 if spec.max_wall_s is not None and time.monotonic() - start > spec.max_wall_s:
                     out_of_time = True
                     break
@@ -265,6 +275,10 @@ def _train(
 
 class BCRunError(ValueError):
     """The run cannot train as asked: the message says what to change."""
+
+
+class BCRunInterrupted(RuntimeError):  # noqa: N818 - a stop asked for, not an error
+    """Training stopped early because ``should_interrupt`` said so; the record is ``queued`` again."""
 
 
 def _shared_signature(signatures: list[tuple[str, dict[str, Any]]]) -> dict[str, Any]:
