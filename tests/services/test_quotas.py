@@ -69,18 +69,23 @@ def test_concurrent_trainings_are_bounded_per_tenant(limited: TestClient, redis_
     assert _train(limited).status_code == 202
 
 
-def test_concurrent_training_posts_never_pass_the_limit(limited: TestClient) -> None:
+def _at_once(post: Any, n: int = 5) -> list[int]:
+    """The status codes of ``n`` requests sent at the same time, sorted."""
     codes: list[int] = []
-
-    def post() -> None:
-        codes.append(_train(limited).status_code)
-
-    threads = [threading.Thread(target=post) for _ in range(5)]
+    threads = [threading.Thread(target=lambda i=i: codes.append(post(i).status_code)) for i in range(n)]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
-    assert sorted(codes) == [202, 202, 429, 429, 429]
+    return sorted(codes)
+
+
+def test_concurrent_training_posts_never_pass_the_limit(limited: TestClient) -> None:
+    assert _at_once(lambda _: _train(limited)) == [202, 202, 429, 429, 429]
+
+
+def test_concurrent_job_posts_never_pass_the_limit(limited: TestClient) -> None:
+    assert _at_once(lambda i: _job(limited, 2, f"race{i}")) == [202, 202, 429, 429, 429]
 
 
 def test_one_helper_names_the_first_quota_passed(redis_db: Redis) -> None:

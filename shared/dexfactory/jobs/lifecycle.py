@@ -35,7 +35,7 @@ from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.locks import renewed_lock, transition_lock
 from dexfactory.jobs.progress import ShardState, progress_from_store, read_shard_states, shard_errors, summarize
 from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, FINALIZE_ENDED, TRAIN_TASK, JobQueue
-from dexfactory.jobs.quota import Quota, check_quotas
+from dexfactory.jobs.quota import Quota, tenant_quota
 from dexfactory.jobs.record import (
     TERMINAL_STATES,
     JobNotFoundError,
@@ -143,27 +143,29 @@ class Jobs:
         )
 
     def _make(self, job_id: str, tenant: str, spec: GenerationSpec, digest: str, key: str | None = None) -> JobRecord:
-        try:
-            spec = self._checked(tenant, resolved(spec, job_id))
-            t = now()
-            record = JobRecord(
-                job_id=job_id, tenant=tenant, spec=spec, request_hash=digest, idempotency_key=key,
-                created_at=t, updated_at=t,
-            )  # fmt: skip
-            # The markers first, so the sweep, the listing and a replay after a Redis loss see every record.
-            self.store.put_json(layout.active_job_key(job_id), {"job_id": job_id})
-            self.store.put_json(layout.tenant_marker_key(tenant, "jobs", job_id), {"job_id": job_id})
-            if key is not None:
-                self.store.put_json(self._claim_marker(tenant, key), {"id": job_id, "request_hash": digest})
-            save_job(self.store, record)
-        except BaseException:
-            if key is not None:
-                self._forget_durable_claim(tenant, key, job_id)
-            raise
-        try:  # the record before the queue entries, so a shard always finds its job
-            self.queue.submit(record)
-        except RedisError:  # the job is durable: the sweep queues it once Redis answers again
-            log.warning("job %s is stored but not queued (Redis unavailable); the sweep will queue it", job_id)
+        spec = self._checked(tenant, resolved(spec, job_id))
+        # Under the tenant's lock until the job counts as active, so two requests cannot both take its last place.
+        with tenant_quota(self.redis, "jobs", tenant, self._quotas(tenant, spec), self.settings.busy_retry_after_s):
+            try:
+                t = now()
+                record = JobRecord(
+                    job_id=job_id, tenant=tenant, spec=spec, request_hash=digest, idempotency_key=key,
+                    created_at=t, updated_at=t,
+                )  # fmt: skip
+                # The markers first, so the sweep, the listing and a replay after a Redis loss see every record.
+                self.store.put_json(layout.active_job_key(job_id), {"job_id": job_id})
+                self.store.put_json(layout.tenant_marker_key(tenant, "jobs", job_id), {"job_id": job_id})
+                if key is not None:
+                    self.store.put_json(self._claim_marker(tenant, key), {"id": job_id, "request_hash": digest})
+                save_job(self.store, record)
+            except BaseException:
+                if key is not None:
+                    self._forget_durable_claim(tenant, key, job_id)
+                raise
+            try:  # the record before the queue entries, so a shard always finds its job
+                self.queue.submit(record)
+            except RedisError:  # the job is durable: the sweep queues it once Redis answers again
+                log.warning("job %s is stored but not queued (Redis unavailable); the sweep will queue it", job_id)
         return record
 
     def _find(self, tenant: str, job_id: str) -> JobRecord | None:
@@ -230,17 +232,17 @@ class Jobs:
                 f"dataset {spec.target.id!r} already exists; set dataset.append=true to add to it, or pick another id"
             )
         self._check_backlog(tenant, spec.num_shards)  # last: a request that cannot succeed is told so at once
-        check_quotas(
-            [
-                Quota("jobs are queued or running", "max_active_jobs_per_tenant", s.max_active_jobs_per_tenant,
-                      lambda: self.queue.active_jobs(tenant)),
-                Quota("trajectories are still pending", "max_pending_trajectories_per_tenant",
-                      s.max_pending_trajectories_per_tenant, lambda: self.queue.pending_trajectories(tenant),
-                      adding=spec.num_trajectories, advice="retry later, or ask for fewer trajectories"),
-            ],
-            s.busy_retry_after_s,
-        )  # fmt: skip
         return spec
+
+    def _quotas(self, tenant: str, spec: GenerationSpec) -> list[Quota]:
+        s = self.settings
+        return [
+            Quota("jobs are queued or running", "max_active_jobs_per_tenant", s.max_active_jobs_per_tenant,
+                  lambda: self.queue.active_jobs(tenant)),
+            Quota("trajectories are still pending", "max_pending_trajectories_per_tenant",
+                  s.max_pending_trajectories_per_tenant, lambda: self.queue.pending_trajectories(tenant),
+                  adding=spec.num_trajectories, advice="retry later, or ask for fewer trajectories"),
+        ]  # fmt: skip
 
     def _check_backlog(self, tenant: str, shards: int) -> None:
         """429 past the pending-shard limits; a job alone on an idle queue is always taken."""

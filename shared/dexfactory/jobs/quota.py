@@ -2,10 +2,9 @@
 evaluations), checked the same way everywhere and answered with a 429 and ``Retry-After``.
 
 ``tenant_quota`` counts under the tenant's lock for that kind of resource (a Redis lock, renewed while held),
-so two requests cannot both take the last place: the caller creates the resource inside the ``with`` block.
-``check_quotas`` is the same check without the lock, for counts that are cheap to exceed by one request's
-worth (the job path's, whose counters live in Redis beside the queue). ``live_records`` counts the records of
-one kind that hold a place: the same loop for trainings, BC runs and evaluations.
+so two requests cannot both take the last place: the caller creates the resource inside the ``with`` block
+(jobs, trainings, BC runs and evaluations all do). ``live_records`` counts the records of one kind that hold
+a place: the same loop for trainings, BC runs and evaluations.
 """
 
 from __future__ import annotations
