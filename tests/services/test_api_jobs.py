@@ -2,6 +2,7 @@
 and Idempotency-Key do to the record in the store and the entries on the queue."""
 
 import threading
+import time
 from typing import Any
 
 import pytest
@@ -200,6 +201,26 @@ def test_readiness_reports_a_dead_redis(settings: Any, s3_store: S3Store) -> Non
         assert (
             unavailable.status_code == 503 and unavailable.json()["detail"] == "queue (Redis) unavailable; retry later"
         )
+
+
+def test_readiness_reports_an_unreachable_store_at_once(settings: Any, s3_endpoint: str) -> None:
+    """No S3 retries for readiness: a probe answers now, not after the 45 s an upload would keep trying."""
+    from services.api.main import create_app
+    from services.local_stack import TcpProxy
+
+    proxy = TcpProxy(int(s3_endpoint.rsplit(":", 1)[1]))
+    try:
+        with TestClient(create_app(settings.model_copy(update={"s3_endpoint": f"127.0.0.1:{proxy.port}"}))) as client:
+            assert client.get("/readyz").status_code == 200
+            proxy.down()
+            started = time.monotonic()
+            response = client.get("/readyz")
+            assert time.monotonic() - started < 5
+            assert response.status_code == 503 and response.json()["checks"] == {"redis": "ok", "store": "unavailable"}
+            proxy.up()
+            assert client.get("/readyz").status_code == 200
+    finally:
+        proxy.close()
 
 
 def test_a_failed_post_leaves_its_idempotency_key_free_and_no_queue_entries(

@@ -77,6 +77,10 @@ class ObjectStore(ABC):
         """A URL a client can GET the object from without credentials. ``check_exists=False`` skips the
         round trip that checks the object is there (for keys a manifest lists)."""
 
+    def ping(self) -> None:
+        """One quick round trip, for readiness: raises ``StorageError`` when the store cannot be reached."""
+        self.exists("readyz")
+
     def delete_prefix(self, prefix: str) -> int:
         keys = list(self.list(prefix))
         for key in keys:

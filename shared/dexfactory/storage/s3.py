@@ -34,6 +34,9 @@ RETRY_MAX_S = 5.0
 #: which would let a hung endpoint stall a worker that long).
 CONNECT_TIMEOUT_S = 10.0
 READ_TIMEOUT_S = 120.0
+#: Seconds a readiness probe (``ping``: one try, no retries) waits to connect and for the answer: readiness
+#: is a question about now, which the retries above would answer only after ``RETRY_BUDGET_S``.
+PING_TIMEOUT_S = 2.0
 #: S3 error codes that mean "try again" (the server is busy or failing), not "this request is wrong".
 RETRYABLE_CODES = frozenset({"InternalError", "ServiceUnavailable", "SlowDown", "RequestTimeout", "OperationAborted"})
 
@@ -74,6 +77,14 @@ class S3Store(ObjectStore):
             secure=settings.secure,
             region=settings.region,
             http_client=_http_client(),
+        )
+        self._probe = Minio(
+            settings.endpoint,
+            access_key=settings.access_key,
+            secret_key=settings.secret_key,
+            secure=settings.secure,
+            region=settings.region,
+            http_client=_http_client(connect_s=PING_TIMEOUT_S, read_s=PING_TIMEOUT_S, retries=0),
         )
         public = settings.public_endpoint or settings.endpoint
         secure = settings.secure if settings.public_secure is None else settings.public_secure
@@ -199,6 +210,12 @@ class S3Store(ObjectStore):
         strip = len(self.prefix) + 1 if self.prefix else 0
         yield from sorted(o.object_name[strip:] for o in objects)
 
+    def ping(self) -> None:
+        try:
+            self._probe.bucket_exists(self.settings.bucket)
+        except Exception as exc:  # unreachable, timed out, refused credentials: not ready, whichever
+            raise StorageError(f"S3 endpoint {self.settings.endpoint} did not answer: {exc}") from exc
+
     def delete(self, key: str) -> None:
         self._call(self._client.remove_object, self.settings.bucket, self._name(key), key=key)
 
@@ -229,7 +246,7 @@ def _status(exc: Exception) -> int:
     return int(status) if isinstance(status, int) else 0
 
 
-def _http_client() -> Any:
+def _http_client(connect_s: float = CONNECT_TIMEOUT_S, read_s: float = READ_TIMEOUT_S, retries: int = 5) -> Any:
     """minio's connection pool with bounded timeouts (and its own quick retries of a failed connection)."""
     import os
 
@@ -237,9 +254,9 @@ def _http_client() -> Any:
     import urllib3
 
     return urllib3.PoolManager(
-        timeout=urllib3.Timeout(connect=CONNECT_TIMEOUT_S, read=READ_TIMEOUT_S),
+        timeout=urllib3.Timeout(connect=connect_s, read=read_s),
         maxsize=10,
         cert_reqs="CERT_REQUIRED",
         ca_certs=os.environ.get("SSL_CERT_FILE") or certifi.where(),
-        retries=urllib3.Retry(total=5, backoff_factor=0.2, status_forcelist=[500, 502, 503, 504]),
+        retries=urllib3.Retry(total=retries, backoff_factor=0.2, status_forcelist=[500, 502, 503, 504]),
     )

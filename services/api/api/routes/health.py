@@ -41,7 +41,7 @@ def readyz(ctx: ContextDep) -> Response:
         log.warning("readyz: Redis unreachable", exc_info=True)
         checks["redis"] = "unavailable"
     try:
-        ctx.store.exists("readyz")  # a round trip; the answer does not matter
+        ctx.store.ping()  # one try with a short timeout: readiness is about now
         checks["store"] = "ok"
     except Exception:
         log.warning("readyz: object store unreachable", exc_info=True)
