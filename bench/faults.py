@@ -10,8 +10,8 @@ seed, another dataset id) under each fault:
 
 - ``sim_kill``: a sim worker SIGKILLed mid-shard at a random moment (``--kill-trials`` times), then started
   again as a supervisor would; the recovery time is from the kill until the killed shard is back on the
-  queue (its heartbeat lapsed and a sweep handed it back), the rerun time until it runs again (it waits
-  behind the job's other shards, and for a worker);
+  queue (its heartbeat lapsed and a sweep handed it back, at the queue's front), the rerun time until it runs
+  again (once a worker is free);
 - ``sigterm``: a sim worker SIGTERMed mid-shard: it must hand the shard back after its current rollout and
   exit (seconds, not the shard's length), the shard rerun elsewhere;
 - ``s3``: the S3 endpoint unreachable for 10 s mid-shard (connections refused and reset);

@@ -77,8 +77,9 @@ def test_a_killed_workers_shard_is_handed_back_within_a_heartbeat(
     client: TestClient, jobs: Jobs, redis_db: Redis
 ) -> None:
     """A worker that dies mid-shard stops renewing the shard's heartbeat; once it has expired the next sweep
-    puts the shard back on the queue (RQ's abandoned-job handling, counted as one of its retries)."""
-    job_id = create(client, num_trajectories=4)
+    puts the shard back at the front of the queue, before the job's shards that never started (RQ's abandoned-
+    job handling, counted as one of its retries)."""
+    job_id = create(client)
     queue = Queue("sim", connection=redis_db)
     worker = SimpleWorker([queue], connection=redis_db)
     worker.register_birth()
@@ -87,13 +88,14 @@ def test_a_killed_workers_shard_is_handed_back_within_a_heartbeat(
     job, _ = shard
     worker.prepare_execution(job)
     worker.prepare_job_execution(job, remove_from_intermediate_queue=True)  # started, as a worker does
-    assert job.id in StartedJobRegistry(queue=queue).get_job_ids() and queued_shards(redis_db) == []
+    waiting = [shard_task_id(job_id, i) for i in (1, 2)]
+    assert job.id in StartedJobRegistry(queue=queue).get_job_ids() and queued_shards(redis_db) == waiting
     # The worker is SIGKILLed: its heartbeat runs out (here: at once).
     execution = worker.execution
     assert execution is not None
     redis_db.zadd(StartedJobRegistry(queue=queue).key, {f"{job.id}:{execution.id}": 1})
     sweep(jobs)
-    assert queued_shards(redis_db) == [shard_task_id(job_id, 0)]
+    assert queued_shards(redis_db) == [shard_task_id(job_id, 0), *waiting]
     assert Job.fetch(job.id, connection=redis_db).retries_left == 0  # one of its retries used
 
 

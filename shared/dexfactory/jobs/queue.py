@@ -119,7 +119,8 @@ class JobQueue:
         shards = [
             self.sim.create_job(
                 SHARD_TASK, args=(job_id, i), job_id=ids[i], timeout=s.shard_timeout_s,
-                retry=Retry(max=s.shard_retries) if s.shard_retries else None, rate_limit=fair,
+                # A retried shard (its worker died, or it failed) goes first: it had its turn in the queue.
+                retry=Retry(max=s.shard_retries, enqueue_at_front=True) if s.shard_retries else None, rate_limit=fair,
                 description=f"{job_id} shard {i}", result_ttl=s.progress_ttl_s, failure_ttl=s.progress_ttl_s,
             )
             for i in todo
