@@ -70,31 +70,21 @@ class S3Store(ObjectStore):
         self.settings = settings
         self.prefix = settings.prefix.strip("/")
         self.uri = f"s3://{settings.bucket}/{self.prefix}".rstrip("/")
-        self._client = Minio(
-            settings.endpoint,
-            access_key=settings.access_key,
-            secret_key=settings.secret_key,
-            secure=settings.secure,
-            region=settings.region,
-            http_client=_http_client(),
+
+        def client(endpoint: str, secure: bool, http_client: Any = None) -> Minio:
+            return Minio(
+                endpoint, access_key=settings.access_key, secret_key=settings.secret_key, secure=secure,
+                region=settings.region, http_client=http_client,
+            )  # fmt: skip
+
+        self._client = client(settings.endpoint, settings.secure, _http_client())
+        self._probe = client(
+            settings.endpoint, settings.secure, _http_client(connect_s=PING_TIMEOUT_S, read_s=PING_TIMEOUT_S, retries=0)
         )
-        self._probe = Minio(
-            settings.endpoint,
-            access_key=settings.access_key,
-            secret_key=settings.secret_key,
-            secure=settings.secure,
-            region=settings.region,
-            http_client=_http_client(connect_s=PING_TIMEOUT_S, read_s=PING_TIMEOUT_S, retries=0),
-        )
-        public = settings.public_endpoint or settings.endpoint
-        secure = settings.secure if settings.public_secure is None else settings.public_secure
         # Region given, so signing never calls the (possibly unreachable) public endpoint.
-        self._signer = Minio(
-            public,
-            access_key=settings.access_key,
-            secret_key=settings.secret_key,
-            secure=secure,
-            region=settings.region,
+        self._signer = client(
+            settings.public_endpoint or settings.endpoint,
+            settings.secure if settings.public_secure is None else settings.public_secure,
         )
         if create_bucket:
             self._call(self._ensure_bucket)
