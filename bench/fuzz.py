@@ -4,13 +4,16 @@ Starts the API as a process (uvicorn, as ``make up`` runs it) on a Redis DB of i
 after), an S3 endpoint of its own (moto_server, in memory) and no worker: what the fuzzer queues only sits on
 the queue (bounded by the per-tenant quotas) and is flushed with the DB. Runs
 ``schemathesis run --checks all --phases examples,coverage,fuzzing,stateful`` with two tenants' keys (the
-second one for ``object_level_authorization``) and reads its JSON report.
+second one for ``object_level_authorization``) and reads its JSON report. ``positive_data_acceptance`` runs as
+``bench/fuzz_hooks.py``'s ``positive_data_acceptance_by_rules``: a schema-valid request refused by a rule no
+schema can state (fields against each other, records that must exist) is counted under ``rule_rejections``,
+not as a failure.
 
     .venv/bin/python bench/fuzz.py [--max-examples 40] [--seed 0]
 
-The last line of stdout is JSON: ``{"cases", "failures", "operations", "failed_checks", "phases", "seconds",
-...}``. ``run_fuzz()`` returns the same dict (``bench/faults.py`` can call it). The exit status is 1 when
-any check failed or fewer than ``--min-cases`` cases ran.
+The last line of stdout is JSON: ``{"cases", "failures", "operations", "failed_checks", "rule_rejections",
+"phases", "seconds", ...}``. ``run_fuzz()`` returns the same dict (``bench/faults.py`` can call it). The exit
+status is 1 when any check failed or fewer than ``--min-cases`` cases ran.
 """
 
 from __future__ import annotations
@@ -78,7 +81,12 @@ def run_fuzz(
         settings = fuzz_settings(f"127.0.0.1:{s3_port}", root / "imports")
         redis = Redis.from_url(FUZZ_DB)
         redis.flushdb()
-        env = {**os.environ, **settings_env(settings), "PYTHONPATH": str(REPO_ROOT)}
+        rules = (keep or root) / "rule_rejections.jsonl"
+        rules.unlink(missing_ok=True)
+        env = {
+            **os.environ, **settings_env(settings), "PYTHONPATH": str(REPO_ROOT),
+            "SCHEMATHESIS_HOOKS": "bench.fuzz_hooks", "DEXFACTORY_FUZZ_RULES": str(rules),
+        }  # fmt: skip
         log = (keep or root) / "api.log"
         processes = [subprocess.Popen(moto_command(s3_port), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
         try:
@@ -93,14 +101,15 @@ def run_fuzz(
             report = (keep or root) / "schemathesis.json"
             command = [
                 str(Path(sys.executable).parent / "schemathesis"), "run", f"http://127.0.0.1:{port}/openapi.json",
-                "--checks", "all", "--phases", PHASES, "--max-examples", str(max_examples), "--seed", str(seed),
+                "--checks", "all", "--exclude-checks", "positive_data_acceptance", "--phases", PHASES,
+                "--max-examples", str(max_examples), "--seed", str(seed),
                 "--workers", str(workers), "--auth-wfc", str(_wfc_auth(root / "auth.json")),
                 "--suppress-health-check", "all", "--request-timeout", "30", "--continue-on-failure",
                 "--report", "json", "--report-json-path", str(report), "--no-color",
             ]  # fmt: skip
             run = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True, check=False)
             report.with_suffix(".txt").write_text(run.stdout + run.stderr)
-            summary = _summary(report, run, min_cases)
+            summary = {**_summary(report, run, min_cases), "rule_rejections": _rule_rejections(rules)}
         finally:
             for process in reversed(processes):
                 process.terminate()
@@ -121,6 +130,16 @@ def _summary(report: Path, run: subprocess.CompletedProcess[str], min_cases: int
         return {"cases": 0, "failures": -1, "error": (run.stdout + run.stderr)[-4000:]}
     data = json.loads(report.read_text())
     return {**_read_report(data), "exit_code": run.returncode, "tail": run.stdout[-3000:]}
+
+
+def _rule_rejections(log: Path) -> dict[str, int]:
+    """Schema-valid requests refused by a written rule, per operation (``bench/fuzz_hooks.py`` logs them)."""
+    counts: dict[str, int] = {}
+    if log.exists():
+        for line in log.read_text().splitlines():
+            operation = json.loads(line)["operation"]
+            counts[operation] = counts.get(operation, 0) + 1
+    return dict(sorted(counts.items()))
 
 
 def _read_report(data: dict[str, Any]) -> dict[str, Any]:
@@ -149,6 +168,7 @@ def fuzz_section(args: argparse.Namespace) -> dict[str, Any]:
         "schemathesis_cases": summary["cases"],
         "schemathesis_failures": summary["failures"],
         "schemathesis_failed_checks": summary.get("failed_checks", {}),
+        "schemathesis_rule_rejections": summary.get("rule_rejections", {}),
     }
 
 

@@ -672,7 +672,7 @@ class GenerationSpec(ApiModel):
         ),
         validate_default=True,
     )
-    seed: int = Field(default=0, ge=0, le=9223372036854775808)
+    seed: int = Field(default=0, ge=0, le=9007199254740991)
     shard_size: int = Field(default=8, ge=1, le=1000)
     skill_distribution: SkillDistribution = Field(
         default=cast(

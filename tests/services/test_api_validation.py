@@ -236,3 +236,28 @@ def test_a_405_s_allow_lists_every_method_of_the_path(client: TestClient) -> Non
     ):
         response = client.request(method, path, headers=auth())
         assert response.status_code == 405 and response.headers["allow"] == allowed, (method, path)
+
+
+def test_a_number_with_no_fraction_is_an_integer_as_the_schema_says(client: TestClient) -> None:
+    body = json.dumps(job_body()).replace('"num_trajectories": 8', '"num_trajectories": 6.0')
+    headers = {**auth(), "Content-Type": "application/json"}
+    response = client.post("/jobs", content=body, headers=headers)
+    assert response.status_code == 202, response.text
+    assert response.json()["spec"]["num_trajectories"] == 6
+    for bad in ('"num_trajectories": 6.5', '"num_trajectories": "6"'):  # a fraction, a string: still no integer
+        response = client.post("/jobs", content=body.replace('"num_trajectories": 6.0', bad), headers=headers)
+        one_error(response, "num_trajectories")
+    schema = client.get("/openapi.json").json()["components"]["schemas"]["GenerationSpec"]["properties"]["seed"]
+    assert float(schema["maximum"]) == schema["maximum"] == 2**53 - 1  # a bound a JSON double holds exactly
+
+
+def test_an_evaluation_s_domain_error_speaks_of_the_kind_that_was_sent(client: TestClient) -> None:
+    body = {
+        "policy": {"kind": "bc", "id": "bc-000000000000-00000000"},
+        "objects": [{"name": "box", "group": "ID", "rgb": [1, 0, 0], "shape": {"a1": 0.03, "a2": 0.03, "a3": 0.05,
+                                                                             "eps1": 0.5, "eps2": 0.5}}],
+    }  # fmt: skip
+    named = errors_of(client.post("/evaluations", json={**body, "domain": "lab"}, headers=auth()))
+    assert [e["loc"][1:] for e in named] == [["domain", "preset"]] and "'generation' or 'heldout'" in named[0]["msg"]
+    custom = errors_of(client.post("/evaluations", json={**body, "domain": {"nope": 1}}, headers=auth()))
+    assert custom and all(e["loc"][1:3] == ["domain", "custom"] for e in custom), custom

@@ -10,7 +10,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
 
 from dexfactory.bc.domains import DomainName, VisualDomain
 from dexfactory.distributions import SkillDistribution
@@ -97,6 +97,11 @@ class EvaluatedObject(_Spec):
         return rgb
 
 
+def _domain_tag(value: object) -> str:
+    """A name or a domain of one's own: an error then speaks of the one that was meant, not of both."""
+    return "preset" if isinstance(value, str) else "custom"
+
+
 class EvaluationSpec(_Spec):
     """Run a policy in closed loop on the listed objects, ``trials_per_object`` times each, in a visual domain.
 
@@ -113,7 +118,10 @@ class EvaluationSpec(_Spec):
 
     policy: PolicyRef
     objects: list[EvaluatedObject] = Field(min_length=1, max_length=MAX_OBJECTS)
-    domain: DomainName | VisualDomain = "generation"
+    domain: Annotated[
+        Annotated[DomainName, Tag("preset")] | Annotated[VisualDomain, Tag("custom")],
+        Discriminator(_domain_tag),
+    ] = "generation"
     trials_per_object: int = Field(20, ge=1, le=200)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     horizon_s: float = Field(6.0, ge=REFERENCE_DURATION_S, le=20.0)

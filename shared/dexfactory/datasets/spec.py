@@ -22,6 +22,8 @@ REJECTED_SUFFIX = "-rejected"
 MAX_SHARD_FRAMES_GB = 4.0
 DEFAULT_TASK = "Grasp the object on the table and lift it."
 #: A job's ``policy`` when it names none: the factory's default for its hand and timing, chosen at submission.
+#: The largest job seed: exact as a JSON number everywhere, a browser's doubles included (2**53 - 1).
+MAX_SEED = 2**53 - 1
 AUTO_POLICY = "auto"
 
 
@@ -71,7 +73,7 @@ class GenerationSpec(BaseModel):
     randomization: RandomizationConfig = RandomizationConfig()
     timing: SkillTiming = SkillTiming()
     success: SuccessConfig = SuccessConfig()
-    seed: int = Field(0, ge=0, le=2**63 - 1)
+    seed: int = Field(0, ge=0, le=MAX_SEED)
     shard_size: int = Field(8, ge=1, le=1000)
     max_attempts_per_trajectory: int = Field(8, ge=1, le=100)
     keep_rejected: StrictBool = False

@@ -30,18 +30,19 @@ from dexfactory.jobs.queue import bc_task_id
 from dexfactory.jobs.quota import Quota, live_records, tenant_quota
 from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.storage.base import StorageError
-from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+from fastapi import HTTPException, Path, Query, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
 from services.api.api.deps import ContextDep, IdempotencyKeyHeader, TenantDep
+from services.api.api.json_body import api_router
 from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, BCRun, BCRunList, ErrorMessage
 from services.api.pagination import page
 
 log = logging.getLogger(__name__)
 
-router = APIRouter(prefix="/bc-runs", tags=["bc-runs"], responses={401: {"model": ErrorMessage}})
+router = api_router(prefix="/bc-runs", tags=["bc-runs"], responses={401: {"model": ErrorMessage}})
 
 BCRunIdPath = Annotated[str, Path(pattern=BC_RUN_ID, description="a BC run id, as POST /bc-runs returned it")]
 

@@ -25,7 +25,7 @@ from dexfactory.datasets.spec import DATASET_ID
 from dexfactory.distributions import ObjectDistribution
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.storage.base import ObjectNotFoundError
-from fastapi import APIRouter, FastAPI, HTTPException, Request, Response, status
+from fastapi import FastAPI, HTTPException, Request, Response, status
 from fastapi import Path as PathParam
 from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html
 from fastapi.responses import FileResponse, HTMLResponse
@@ -36,6 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.routing import Route
 
 from services.api.api.deps import ContextDep, TenantDep
+from services.api.api.json_body import api_router
 from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage
 
@@ -46,7 +47,7 @@ CONSOLE_DIR = Path(__file__).resolve().parents[2] / "console"
 DOCS_ASSETS_URL = "/docs-assets"
 CONSOLE_ASSETS_URL = "/console"
 
-router = APIRouter(responses={401: {"model": ErrorMessage}})
+router = api_router(responses={401: {"model": ErrorMessage}})
 
 DatasetIdPath = Annotated[str, PathParam(pattern=DATASET_ID, description="the dataset id a job's spec named")]
 

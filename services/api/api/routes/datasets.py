@@ -23,10 +23,11 @@ from dexfactory.jobs.record import now
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 from dexfactory.storage.local import LocalStore
 from dexfactory.storage.s3 import S3Store
-from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+from fastapi import HTTPException, Path, Query, Response, status
 from fastapi.exceptions import RequestValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
+from services.api.api.json_body import api_router
 from services.api.context import ServiceContext
 from services.api.models import (
     UNREADABLE_BODY,
@@ -41,7 +42,7 @@ from services.api.models import (
 )
 from services.api.pagination import page
 
-router = APIRouter(prefix="/datasets", tags=["datasets"], responses={401: {"model": ErrorMessage}})
+router = api_router(prefix="/datasets", tags=["datasets"], responses={401: {"model": ErrorMessage}})
 
 #: Presigned URLs made at once for one /files request.
 PRESIGN_THREADS = 16

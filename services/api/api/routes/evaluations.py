@@ -37,17 +37,18 @@ from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.rl.policy_record import tenant_policy
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage.base import StorageError
-from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+from fastapi import HTTPException, Path, Query, Response, status
 from pydantic import ValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
+from services.api.api.json_body import api_router
 from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Evaluation, EvaluationList
 from services.api.pagination import page
 
 log = logging.getLogger(__name__)
 
-router = APIRouter(prefix="/evaluations", tags=["evaluations"], responses={401: {"model": ErrorMessage}})
+router = api_router(prefix="/evaluations", tags=["evaluations"], responses={401: {"model": ErrorMessage}})
 
 #: What the record of an evaluation that could not be queued says (its tenant reads it: no hosts, no exception).
 NOT_QUEUED = "not queued: the queue or the object store was unavailable; submit it again"

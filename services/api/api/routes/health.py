@@ -8,16 +8,17 @@ from __future__ import annotations
 
 import logging
 
-from fastapi import APIRouter, Depends, Response, status
+from fastapi import Depends, Response, status
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from services.api.api.deps import ContextDep, metrics_auth
+from services.api.api.json_body import api_router
 from services.api.models import ErrorMessage, Health, Readiness
 
 log = logging.getLogger(__name__)
 
-router = APIRouter(tags=["health"])
+router = api_router(tags=["health"])
 
 
 @router.get("/healthz", operation_id="get_health", summary="Liveness")

@@ -10,13 +10,14 @@ from typing import Annotated
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.lifecycle import Jobs
 from dexfactory.jobs.record import JobNotFoundError, JobRecord, JobState
-from fastapi import APIRouter, Path, Query, Response, status
+from fastapi import Path, Query, Response, status
 
 from services.api.api.deps import ContextDep, IdempotencyKeyHeader, JobsDep, TenantDep
+from services.api.api.json_body import api_router
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Job, JobList
 from services.api.pagination import page
 
-router = APIRouter(prefix="/jobs", tags=["jobs"], responses={401: {"model": ErrorMessage}})
+router = api_router(prefix="/jobs", tags=["jobs"], responses={401: {"model": ErrorMessage}})
 
 JOB_ID = r"^job-[0-9a-f]{12}-[0-9a-f]{8}$"
 JobIdPath = Annotated[str, Path(pattern=JOB_ID, description="a job id, as POST /jobs returned it")]

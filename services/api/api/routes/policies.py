@@ -16,15 +16,16 @@ from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.rl.policy_record import PolicyRecord, policy_record_key
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.storage.base import ObjectNotFoundError
-from fastapi import APIRouter, HTTPException, Path, Query, status
+from fastapi import HTTPException, Path, Query, status
 from fastapi.exceptions import RequestValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
+from services.api.api.json_body import api_router
 from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Policy, PolicyList
 from services.api.pagination import page
 
-router = APIRouter(prefix="/policies", tags=["policies"], responses={401: {"model": ErrorMessage}})
+router = api_router(prefix="/policies", tags=["policies"], responses={401: {"model": ErrorMessage}})
 
 POLICY_ID = r"^pol-[0-9a-f]{12}-[0-9a-f]{8}$"
 PolicyIdPath = Annotated[str, Path(pattern=POLICY_ID, description="a policy id, as POST /policies returned it")]
