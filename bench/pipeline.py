@@ -1,7 +1,7 @@
 """Pipeline benchmark: accepted episodes per second through the services, and POST /jobs under paced load.
 
     python bench/pipeline.py [--quick] [--trajectories 64] [--shard-size 4] [--size 64] [--clients 8]
-                             [--rate 50] [--duration 10] [--ladder 10,25,50,...] [--latency-only]
+                             [--rate 50] [--duration 10] [--ladder 10,25,50,...] [--latency-only] [--compose]
 
 Starts its own S3 endpoint (moto_server), the API and sim workers as processes on a Redis DB of its own, and
 measures, for the same spec and seed (so the same episodes):
@@ -15,7 +15,10 @@ measures, for the same spec and seed (so the same episodes):
   turn, up to the first with an error (any answer but 202) or a p99 of 250 ms or more: the last one before
   is ``max_sustained_jobs_per_s``; last, twice that rate (twice the ladder's first if none held) at an API
   whose pending-shard limit admits only the first quarter of the phase's jobs: the fraction answered 429
-  with ``Retry-After``, and of anything else (a 429 without it included).
+  with ``Retry-After``, and of anything else (a 429 without it included);
+- with ``--compose`` (as root, minutes: it builds images), last: the same job through the compose stack of
+  ``deploy/compose_smoke.sh``, with 1 and with 2 sim-worker containers (``compose_scaling_ratio``), against
+  the in-process rate measured above (``compose_service_overhead_ratio``).
 Prints a summary, then one JSON line with the figures and the parameters.
 """
 
@@ -29,6 +32,7 @@ import json
 import math
 import multiprocessing
 import os
+import shlex
 import shutil
 import statistics
 import subprocess
@@ -177,6 +181,60 @@ def generation_rates(
         "scaling_ratio": round(rates[2] / rates[1], 3),
         "service_overhead_ratio": round(mean / rates[1], 3),
     }
+
+
+def compose_rates(args: argparse.Namespace, in_process: float) -> dict[str, Any]:
+    """The job through the compose stack with 1 and 2 sim workers: ``deploy/compose_smoke.sh`` builds and
+    starts it and runs ``--compose-measure`` (this file) on it, which writes the rates to a file."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "compose.json"
+        inner = [
+            sys.executable, str(Path(__file__).resolve()), "--compose-measure", str(out),
+            "--trajectories", str(args.trajectories), "--shard-size", str(args.shard_size), "--size", str(args.size),
+            "--seed", str(args.seed),
+        ]  # fmt: skip
+        env = {**os.environ, "SMOKE_BENCH_CMD": " ".join(map(shlex.quote, inner)), "SMOKE_PYTHON": sys.executable}
+        smoke = Path(__file__).resolve().parents[1] / "deploy" / "compose_smoke.sh"
+        subprocess.run(["bash", str(smoke)], env=env, check=True)
+        rates = {int(n): r for n, r in json.loads(out.read_text()).items()}
+    return {
+        "compose_1_worker_accepted_per_s": round(rates[1], 3),
+        "compose_2_workers_accepted_per_s": round(rates[2], 3),
+        "compose_scaling_ratio": round(rates[2] / rates[1], 3),
+        "compose_service_overhead_ratio": round(in_process / rates[1], 3),
+    }
+
+
+def compose_measure(args: argparse.Namespace, out: Path) -> None:
+    """Inside ``compose_smoke.sh``'s stack: rescale the sim workers to 1, then 2 (waiting until each is
+    healthy: registered with RQ), and time the job through the API each time."""
+    compose, docker = os.environ["DXF_COMPOSE"], os.environ["DXF_DOCKER"]
+
+    def healthy_sim_workers() -> int:
+        ids = subprocess.run(
+            [docker, "ps", "-q", "--filter", "label=com.docker.compose.service=sim-worker"],
+            capture_output=True, text=True, check=True,
+        ).stdout.split()  # fmt: skip
+        states = [
+            subprocess.run([docker, "inspect", "-f", "{{.State.Health.Status}}", i], capture_output=True, text=True)
+            .stdout.strip() for i in ids
+        ]  # fmt: skip
+        return len(ids) if all(s == "healthy" for s in states) else -1
+
+    rates: dict[int, float] = {}
+    headers = {"Authorization": f"Bearer {os.environ['DXF_API_KEY']}"}
+    with httpx.Client(base_url=os.environ["DXF_API_URL"], headers=headers, timeout=30) as client:
+        for n in (1, 2):
+            subprocess.run([compose, "up", "-d", "--no-build", "--scale", f"sim-worker={n}"], check=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+            deadline = time.monotonic() + 600
+            while healthy_sim_workers() != n:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"{n} sim worker(s) not healthy in 600 s")
+                time.sleep(2)
+            rates[n] = api_rate(client, job_body(args, f"compose-{n}-workers-{next(SERIAL)}"))
+            log(f"compose, {n} sim worker(s): {rates[n]:.2f} accepted/s")
+    out.write_text(json.dumps(rates))
 
 
 def stop(procs: list[subprocess.Popen[bytes]]) -> None:
@@ -329,6 +387,8 @@ def parse_args() -> argparse.Namespace:
     )
     parser.add_argument("--latency-only", action="store_true", help="skip the generation rates (no workers)")
     parser.add_argument("--quick", action="store_true", help="smoke run: 8 trajectories, 2-s phases")
+    parser.add_argument("--compose", action="store_true", help="also through the compose stack (root; minutes)")
+    parser.add_argument("--compose-measure", type=Path, help=argparse.SUPPRESS)  # compose_rates' inner step
     args = parser.parse_args()
     if args.quick:
         args.trajectories, args.shard_size, args.size, args.duration = 8, 2, 32, 2.0
@@ -337,6 +397,9 @@ def parse_args() -> argparse.Namespace:
 
 def main() -> None:
     args = parse_args()
+    if args.compose_measure:
+        compose_measure(args, args.compose_measure)
+        return
     os.environ.update(sim_env())  # the in-process runs load the workers' robot models
     redis = Redis.from_url(BENCH_DB)
     redis.flushdb()
@@ -382,6 +445,9 @@ def main() -> None:
             wait_until_listening(overload_port)
             figures = overload(args, f"http://127.0.0.1:{overload_port}", rate)
             result.update({**figures, "overload_pending_limit": limit})
+            if args.compose:
+                group.stop()  # the compose stack has the machine to itself
+                result.update(compose_rates(args, result["in_process_accepted_per_s"]))
         except BaseException:
             group.stop()  # first, so that their last words are in the logs too
             kept = STATE_DIR / "bench-logs" / time.strftime("pipeline-%Y%m%dT%H%M%S")
@@ -408,6 +474,10 @@ def summary(r: dict[str, Any]) -> None:
     print(f"overload at {r['overload_offered_jobs_per_s']:g} jobs/s, pending limit {r['overload_pending_limit']}: "
           f"{r['overload_429_fraction']:.1%} 429 with Retry-After, {r['overload_error_fraction']:.1%} other "
           f"errors, p99 {r['overload_p99_ms']:.1f} ms")  # fmt: skip
+    if "compose_scaling_ratio" in r:
+        print(f"compose: 1 sim worker {r['compose_1_worker_accepted_per_s']:.2f}/s, 2 workers "
+              f"{r['compose_2_workers_accepted_per_s']:.2f}/s; scaling ×{r['compose_scaling_ratio']:.2f}, service "
+              f"overhead ×{r['compose_service_overhead_ratio']:.2f} against in-process")  # fmt: skip
 
 
 if __name__ == "__main__":

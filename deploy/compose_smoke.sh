@@ -14,7 +14,9 @@
 #   5. tears everything down on exit, whatever happened: containers, networks and volumes, then the daemon;
 #      it fails if a container, a network interface, a mount or a process of that daemon is left.
 # Environment: DEXFACTORY_SMOKE_CACHE (default /var/cache/dexfactory-compose-smoke; remove it to start cold),
-# SMOKE_TRAJECTORIES (default 6), SMOKE_HEALTH_TIMEOUT_S (default 900), SMOKE_KEEP_LOGS=DIR (copy the logs there).
+# SMOKE_TRAJECTORIES (default 6), SMOKE_HEALTH_TIMEOUT_S (default 900), SMOKE_KEEP_LOGS=DIR (copy the logs there),
+# SMOKE_BENCH_CMD (a command run on the healthy stack after the check, with DXF_API_URL, DXF_API_KEY, DXF_COMPOSE
+# and DXF_DOCKER set: bench/pipeline.py --compose uses it).
 set -euo pipefail
 start_s=$(date +%s)
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -201,3 +203,14 @@ creates=$(docker logs "$(docker ps -q --filter label=com.docker.compose.service=
 ((creates == 1)) || die "the bucket was created $creates times"
 log "bucket created once (by store-init)"
 log "check: $(cat "$RUN/check.json")"
+
+# 6. Optionally a measurement on the running stack (bench/pipeline.py --compose): SMOKE_BENCH_CMD runs with the
+#    API's URL and key and a `compose` command for this stack (to rescale the sim workers) in its environment.
+if [[ -n ${SMOKE_BENCH_CMD:-} ]]; then
+  { echo '#!/usr/bin/env bash'; printf 'export DOCKER_HOST=%q COMPOSE_PROJECT_NAME=%q\n' "$DOCKER_HOST" "$PROJECT";
+    printf 'exec'; printf ' %q' "${COMPOSE[@]}"; echo ' "$@"'; } >"$RUN/compose"
+  chmod +x "$RUN/compose"
+  log "running the measurement: $SMOKE_BENCH_CMD"
+  DXF_API_URL="http://127.0.0.1:$API_PORT" DXF_API_KEY="$KEY" DXF_COMPOSE="$RUN/compose" DXF_DOCKER="$DOCKER_BIN" \
+    bash -c "$SMOKE_BENCH_CMD" || die "the measurement failed"
+fi
