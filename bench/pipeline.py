@@ -70,7 +70,7 @@ BENCH_KEY = "bench-key"
 BENCH_DB = "redis://127.0.0.1:6379/15"
 #: A paced rate is sustained when its p99 (from the scheduled send times) stays under this, with no errors.
 SUSTAINED_P99_MS = 250.0
-#: Pending-shard limits high enough that the paced phases never meet them.
+#: Pending-shard limits and tenant quotas high enough that the paced phases never meet them.
 NO_LIMIT = 10**9
 #: (method, path, JSON body or None) of one request; each call makes a fresh one.
 Request = Callable[[], tuple[str, str, bytes | None]]
@@ -421,6 +421,9 @@ def main() -> None:
                 api_keys={BENCH_KEY: "bench"},
                 max_pending_shards_per_tenant=NO_LIMIT,
                 max_pending_shards=NO_LIMIT,
+                # The paced phases queue hundreds of jobs of one tenant: its quotas are not what they measure.
+                max_active_jobs_per_tenant=NO_LIMIT,
+                max_pending_trajectories_per_tenant=NO_LIMIT,
             )
             env = {**settings_env(settings), **sim_env()}
             api = group.start("api", api_command(api_port), env)
