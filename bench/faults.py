@@ -23,8 +23,10 @@ seed, another dataset id) under each fault:
 
 Each job must succeed with exactly the requested episodes, none twice (episode slots unique), and its
 ``data/`` parquet and ``videos/`` files byte-identical (SHA-256) to the reference. Prints a line per trial,
-then one JSON line: the figures below, ``faults`` (every trial's details) and ``params``. Other sections
-(schemathesis, tenant isolation) add their keys to the same line: append a function to ``SECTIONS``.
+then one JSON line: the figures below, ``faults`` (every trial's details) and ``params``, and the other
+sections' keys (``SECTIONS``): schemathesis against the API (``bench/fuzz.py``: cases, failures and the
+requests refused by a written rule) and tenant isolation (``tests/services/test_isolation.py``, generated
+from the route table: checks run and failed). ``--no-fuzz`` and ``--no-isolation`` leave them out.
 """
 
 from __future__ import annotations
@@ -35,9 +37,11 @@ import json
 import random
 import signal
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
+import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -47,11 +51,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from dexfactory.datasets import open as open_dataset
 from dexfactory_sdk import Client
+from fuzz import fuzz_section  # bench/fuzz.py, beside this script
 from redis import Redis
 from rq import Worker
 from rq.job import Job, JobStatus
 
-from services.local_stack import FaultStack, descendants
+from services.local_stack import REPO_ROOT, FaultStack, descendants
 
 TERMINAL = {"succeeded", "failed", "cancelled"}
 S3_OUTAGE_S = 10.0
@@ -226,14 +231,19 @@ class Bench:
             log(f"kill {trial}: no shard was running any more; the trial again with another job")
             return self.sim_kill(trial, attempt + 1)
         tries = self.shard_states(job_id).get(shard, {}).get("tries", 0)
-        task = Job.fetch(f"{job_id}-shard-{shard:05d}", connection=self.redis)
+        task_id = f"{job_id}-shard-{shard:05d}"
+        first_start = Job.fetch(task_id, connection=self.redis).started_at
         self.stack.kill(name)
         killed = time.monotonic()
         self.stack.start(name)  # as a supervisor (compose's restart policy) would
         requeued = rerun = None
         while time.monotonic() - killed < 300:
-            if requeued is None and task.get_status(refresh=True) != JobStatus.STARTED:
-                requeued = time.monotonic() - killed  # handed back to the queue (or failed)
+            # Handed back to the queue (or failed). Retried at the front, it may be running again before the
+            # next look: a new start counts too.
+            task = Job.fetch(task_id, connection=self.redis)
+            moved = task.get_status(refresh=False) != JobStatus.STARTED or task.started_at != first_start
+            if requeued is None and moved:
+                requeued = time.monotonic() - killed
             state = self.shard_states(job_id).get(shard, {})
             if state.get("tries", 0) > tries or state.get("status") == "done":
                 rerun = time.monotonic() - killed
@@ -474,8 +484,35 @@ def summarize(bench: Bench, args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def isolation_section(args: argparse.Namespace) -> dict[str, Any]:
+    """Tenant isolation: every route that names a resource, called by one tenant with another's id (pytest on
+    ``tests/services/test_isolation.py``; one check per route, and one that no route is left out)."""
+    if args.no_isolation:
+        return {}
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "isolation.xml"
+        subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={report}",
+             "tests/services/test_isolation.py"],
+            cwd=REPO_ROOT, capture_output=True, check=False,
+        )  # fmt: skip
+        suite = ET.parse(report).getroot().find("testsuite")
+        assert suite is not None, "pytest wrote no test suite"
+        failed = int(suite.get("failures", 0)) + int(suite.get("errors", 0))
+        return {"isolation_checks": int(suite.get("tests", 0)) - int(suite.get("skipped", 0)),
+                "isolation_failed": failed}  # fmt: skip
+
+
+def schemathesis_section(args: argparse.Namespace) -> dict[str, Any]:
+    return {} if args.no_fuzz else fuzz_section(args)
+
+
 #: Functions of the arguments, each returning figures for the final JSON line (merged in order).
-SECTIONS: list[Callable[[argparse.Namespace], dict[str, Any]]] = [fault_section]
+SECTIONS: list[Callable[[argparse.Namespace], dict[str, Any]]] = [
+    fault_section,
+    schemathesis_section,
+    isolation_section,
+]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -486,6 +523,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--size", type=int, default=64, help="image width and height")
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--only", default="", help="comma-separated faults (default: all)")
+    parser.add_argument("--no-fuzz", action="store_true", help="leave out the schemathesis section")
+    parser.add_argument("--fuzz-max-examples", type=int, default=10, help="schemathesis cases per operation, phase")
+    parser.add_argument("--no-isolation", action="store_true", help="leave out the tenant-isolation section")
     args = parser.parse_args(argv)
     started = time.monotonic()
     result: dict[str, Any] = {"bench": "faults"}
