@@ -21,9 +21,9 @@ REJECTED_SUFFIX = "-rejected"
 #: Frames a shard holds in memory before encoding (decoded RGB); keeps one request from exhausting a worker.
 MAX_SHARD_FRAMES_GB = 4.0
 DEFAULT_TASK = "Grasp the object on the table and lift it."
-#: A job's ``policy`` when it names none: the factory's default for its hand and timing, chosen at submission.
 #: The largest job seed: exact as a JSON number everywhere, a browser's doubles included (2**53 - 1).
 MAX_SEED = 2**53 - 1
+#: A job's ``policy`` when it names none: the factory's default for its hand and timing, chosen at submission.
 AUTO_POLICY = "auto"
 
 
