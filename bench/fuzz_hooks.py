@@ -43,8 +43,8 @@ def positive_data_acceptance_by_rules(ctx: Any, response: Any, case: Any) -> boo
     except RejectedPositiveData:
         try:
             body = response.json()
-        except ValueError:
-            raise
+        except ValueError:  # not JSON: no rule's 422, so the check's own failure stands
+            body = None
         messages = rule_messages(response.status_code, body)
         if messages is None:
             raise
