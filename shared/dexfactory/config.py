@@ -126,12 +126,15 @@ class RandomizationConfig(_Config):
 class ShakeConfig(_Config):
     """The shake after the hold: the wrist circles in the vertical plane through its x axis (world frame),
     ``amplitude_m`` at ``frequency_hz`` for ``duration_s`` — briskly, as a robot carrying the object would
-    move. An object held only by penetration or a marginal pinch falls out or slips. Not recorded."""
+    move. An object held by a marginal pinch falls out or slips. Soft contacts can carry an object on the
+    fingers sunk into it, which no real hand does: the hand may be at most ``max_penetration_m`` inside the
+    object at any step of the shake (stiff contacts, the default, stay under about 2 mm). Not recorded."""
 
     enabled: bool = True
     amplitude_m: float = Field(0.02, ge=0.0, le=0.1)
     frequency_hz: float = Field(2.0, gt=0.0, le=10.0)
     duration_s: float = Field(1.0, gt=0.0, le=5.0)
+    max_penetration_m: float = Field(0.005, gt=0.0, le=0.05)
 
 
 class SuccessConfig(_Config):

@@ -3,7 +3,15 @@
 import mujoco
 import numpy as np
 import pytest
-from dexfactory.config import RandomizationConfig, RenderConfig, SceneConfig, SimConfig, WristMotionConfig
+from dexfactory.config import (
+    RandomizationConfig,
+    RenderConfig,
+    SceneConfig,
+    ShakeConfig,
+    SimConfig,
+    SuccessConfig,
+    WristMotionConfig,
+)
 from dexfactory.distributions import Constant, Uniform
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.sim.grasp_task import GraspTask
@@ -129,6 +137,36 @@ def test_the_shake_rejects_an_object_held_only_by_a_marginal_grip() -> None:
     while not firm.done:
         firm.step(firm.command())
     assert firm.verdict().success and 0.0 < firm.verdict().shake_slip_m < 0.02
+
+
+def _soft_grasp(max_penetration_m: float) -> GraspTask:
+    """The firm top-down grasp of BOX, but on soft hand–object contacts (the object's solref time constant
+    0.1 s, against MuJoCo's 0.02): the fingers sink over a centimetre into the object and carry it that way."""
+    shake = ShakeConfig(max_penetration_m=max_penetration_m)
+    config = _config(object_density_kg_m3=300.0).model_copy(update={"success": SuccessConfig(shake=shake)})
+    task = GraspTask(GraspSimulation(config))
+    task.reset(BOX, TOP_DOWN, 0)
+    assert task.sim.scene is not None
+    # The object's contact priority is above the hand's, so its solref sets the hand–object contacts.
+    task.sim.scene.model.geom_solref[task.sim.scene.index.object_geom] = (0.1, 1.0)
+    while not task.done:
+        task.step(task.command())
+    return task
+
+
+def test_the_shake_rejects_an_object_held_only_by_penetration() -> None:
+    lenient = _soft_grasp(max_penetration_m=0.05).verdict()
+    assert lenient.success, lenient  # lifted, held and shaken without slipping: it is carried on the sunk fingers
+    assert lenient.shake_penetration_m > 0.01
+    verdict = _soft_grasp(max_penetration_m=ShakeConfig().max_penetration_m).verdict()
+    assert not verdict.success
+    assert "inside the object in the shake" in verdict.reason, verdict.reason
+    # The same grasp on the default stiff contacts sinks in a couple of millimetres and passes.
+    firm = GraspTask(GraspSimulation(_config(object_density_kg_m3=300.0)))
+    firm.reset(BOX, TOP_DOWN, 0)
+    while not firm.done:
+        firm.step(firm.command())
+    assert firm.verdict().success and 0.0 < firm.verdict().shake_penetration_m < ShakeConfig().max_penetration_m
 
 
 def test_the_lite_hand_has_four_fingers_in_the_scene() -> None:

@@ -263,6 +263,7 @@ EPISODE_METADATA: dict[str, str] = {
     "verdict.lift_height_m": "lowest object height above its resting height over the hold window, m",
     "verdict.slip_m": "largest object displacement in the palm frame from the lift's start to the hold's end, m",
     "verdict.shake_slip_m": "largest object displacement in the palm frame during the shake after the hold, m",
+    "verdict.shake_penetration_m": "deepest the hand was inside the object during the shake, m",
     "verdict.held_s": "how long at the end of the episode the object stayed lifted, s",
     "verdict.reason": "'ok', or what failed",
 }

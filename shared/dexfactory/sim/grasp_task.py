@@ -193,7 +193,7 @@ class GraspTask:
             last = self._last_command or self.trajectory(self.t)
             before = self.measure().object_in_palm_m
             omega = 2.0 * np.pi * shake.frequency_hz
-            lift, in_palm = [], []
+            lift, in_palm, penetration = [], [], []
             t = self.sim.t  # the shake is after the episode, not steps of it
             for k in range(1, max(1, round(shake.duration_s * hz)) + 1):
                 phase = omega * k / hz
@@ -203,8 +203,9 @@ class GraspTask:
                 m = self.measure()
                 lift.append(m.lift_m)
                 in_palm.append(m.object_in_palm_m)
+                penetration.append(self._contacts().penetration_m)
             self.sim.t = t
-            self._shake = ShakeMeasurement(np.asarray(lift), np.asarray(in_palm), before)
+            self._shake = ShakeMeasurement(np.asarray(lift), np.asarray(in_palm), before, np.asarray(penetration))
         return self._shake
 
     # ------------------------------------------------------------------ driving and the observable action

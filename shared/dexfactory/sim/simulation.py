@@ -44,6 +44,7 @@ class ContactReading:
 
     touching: NDArray[np.bool_]  # (n_fingers,)
     force: FloatArray  # (n_fingers, 3) summed contact force each fingertip applies to the object
+    penetration_m: float = 0.0  # the deepest any part of the hand is inside the object, metres
 
     @property
     def force_direction(self) -> FloatArray:
@@ -202,6 +203,7 @@ class GraspSimulation:
         n = idx.hand.n_fingers
         touching = np.zeros(n, dtype=bool)
         force = np.zeros((n, 3))
+        penetration = 0.0
         ncon = d.ncon
         if ncon:
             geoms = d.contact.geom[:ncon]
@@ -211,6 +213,7 @@ class GraspSimulation:
                 other = g2 if g1 == obj else g1
                 if not idx.hand_geom[other]:
                     continue
+                penetration = max(penetration, -float(d.contact.dist[i]))
                 tip = int(idx.geom_fingertip[other])
                 if tip < 0:
                     continue
@@ -220,7 +223,7 @@ class GraspSimulation:
                 f_world = frame.T @ self._force6[:3]
                 # The force acts on geom2 along the contact normal (which points from geom1 to geom2).
                 force[tip] += f_world if g2 == obj else -f_world
-        return ContactReading(touching=touching, force=force)
+        return ContactReading(touching=touching, force=force, penetration_m=penetration)
 
     # ------------------------------------------------------------------ internals
     def _set_wrist(self, R: FloatArray, p: FloatArray, *, teleport: bool) -> None:

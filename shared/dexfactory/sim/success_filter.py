@@ -28,6 +28,8 @@ class SuccessVerdict:
     :param reason: "ok", or what failed.
     :param shake_slip_m: the largest displacement of the object in the palm frame during the shake (0 when
         no shake ran).
+    :param shake_penetration_m: the deepest the hand was inside the object during the shake (0 when no
+        shake ran).
     """
 
     success: bool
@@ -36,6 +38,7 @@ class SuccessVerdict:
     held_s: float
     reason: str
     shake_slip_m: float = 0.0
+    shake_penetration_m: float = 0.0
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -43,12 +46,14 @@ class SuccessVerdict:
 
 @dataclass(frozen=True)
 class ShakeMeasurement:
-    """Per control step of the shake: object height above rest (T,) and position in the wrist frame (T, 3),
-    metres; ``before_m`` is the position in the wrist frame when the shake began."""
+    """Per control step of the shake: object height above rest (T,), position in the wrist frame (T, 3) and
+    the deepest the hand is inside the object (T,), metres; ``before_m`` is the position in the wrist frame
+    when the shake began."""
 
     lift_m: FloatArray
     object_in_palm_m: FloatArray
     before_m: FloatArray
+    penetration_m: FloatArray
 
 
 def success_filter(
@@ -99,16 +104,23 @@ def success_filter(
 
 def judge_shake(verdict: SuccessVerdict, shake: ShakeMeasurement, config: SuccessConfig) -> SuccessVerdict:
     """The verdict after the shake: a grasp that passed the hold must keep the object lifted and within
-    ``max_slip_m`` of where it was in the palm."""
+    ``max_slip_m`` of where it was in the palm, without the hand sinking more than
+    ``shake.max_penetration_m`` into it."""
     if not verdict.success:
         return verdict
     moved = np.linalg.norm(np.asarray(shake.object_in_palm_m).reshape(-1, 3) - shake.before_m, axis=1)
     slip = float(np.max(moved)) if len(moved) else 0.0
     lowest = float(np.min(shake.lift_m)) if len(shake.lift_m) else verdict.lift_height_m
+    deepest = float(np.max(shake.penetration_m)) if len(shake.penetration_m) else 0.0
     if lowest < config.lift_height_m:
         reason = f"dropped in the shake (down to {lowest * 100:.1f} cm)"
     elif slip > config.max_slip_m:
         reason = f"slipped {slip * 100:.1f} cm in the palm in the shake"
+    elif deepest > config.shake.max_penetration_m:
+        reason = (
+            f"held by the hand {deepest * 1000:.1f} mm inside the object in the shake "
+            f"(at most {config.shake.max_penetration_m * 1000:.1f} mm)"
+        )
     else:
-        return replace(verdict, shake_slip_m=slip)
-    return replace(verdict, success=False, shake_slip_m=slip, reason=reason)
+        return replace(verdict, shake_slip_m=slip, shake_penetration_m=deepest)
+    return replace(verdict, success=False, shake_slip_m=slip, shake_penetration_m=deepest, reason=reason)
