@@ -1,11 +1,12 @@
 # The factory in containers: the same topology as `make up` (which runs it as local processes).
-#   KEY=$(deploy/gen-env.sh)    # writes deploy/compose.env (random API key and S3 credentials); prints the key
+#   KEY=$(deploy/gen-env.sh)    # writes deploy/compose.env (random API key and S3 keys); prints the key
 #   docker compose --env-file deploy/compose.env up -d --build --scale sim-worker=4
 # (Debian's docker-compose 1.29: `docker-compose --env-file deploy/compose.env -f compose.yaml up -d ...`.)
-# Nothing has a default secret: compose refuses to start until DEXFACTORY_API_KEYS, DEXFACTORY_S3_ACCESS_KEY and
-# DEXFACTORY_S3_SECRET_KEY are set. Ports are published on 127.0.0.1 only; DEXFACTORY_BIND=0.0.0.0 opts in to
-# every interface. The API is on http://127.0.0.1:8000 (DEXFACTORY_API_PORT), S3 on :9000 (DEXFACTORY_S3_PORT),
-# MinIO's console on :9001 (DEXFACTORY_S3_CONSOLE_PORT). The robot models are baked into the image at build time.
+# Nothing has a default secret: compose refuses to start until DEXFACTORY_API_KEYS, DEXFACTORY_S3_ACCESS_KEY,
+# DEXFACTORY_S3_SECRET_KEY and the presign key pair are set. Ports are published on 127.0.0.1 only;
+# DEXFACTORY_BIND=0.0.0.0 opts in to every interface. The API is on http://127.0.0.1:8000 (DEXFACTORY_API_PORT),
+# S3 on :9000 (DEXFACTORY_S3_PORT), MinIO's console on :9001 (DEXFACTORY_S3_CONSOLE_PORT). The robot models are
+# baked into the image at build time.
 # deploy/compose_smoke.sh (`make compose-smoke`) runs this file for real, with deploy/compose.smoke.yaml on top.
 
 x-factory-env: &factory-env
@@ -15,6 +16,9 @@ x-factory-env: &factory-env
   DEXFACTORY_S3_PUBLIC_ENDPOINT: ${DEXFACTORY_S3_PUBLIC_ENDPOINT:-localhost:9000}
   DEXFACTORY_S3_ACCESS_KEY: ${DEXFACTORY_S3_ACCESS_KEY:?set DEXFACTORY_S3_ACCESS_KEY (deploy/gen-env.sh writes one)}
   DEXFACTORY_S3_SECRET_KEY: ${DEXFACTORY_S3_SECRET_KEY:?set DEXFACTORY_S3_SECRET_KEY (deploy/gen-env.sh writes one)}
+  # Presigned URLs are signed with this key, which store-init makes a read-only service account of the bucket.
+  DEXFACTORY_S3_PRESIGN_ACCESS_KEY: ${DEXFACTORY_S3_PRESIGN_ACCESS_KEY:?set it (deploy/gen-env.sh writes one)}
+  DEXFACTORY_S3_PRESIGN_SECRET_KEY: ${DEXFACTORY_S3_PRESIGN_SECRET_KEY:?set it (deploy/gen-env.sh writes one)}
   DEXFACTORY_REDIS_URL: redis://redis:6379/0
   DEXFACTORY_API_KEYS: ${DEXFACTORY_API_KEYS:?set DEXFACTORY_API_KEYS to a JSON map of key to tenant (deploy/gen-env.sh writes one)}
 
@@ -82,7 +86,7 @@ services:
       dockerfile: deploy/Dockerfile
     image: ${DEXFACTORY_IMAGE:-dexfactory:0.1.0}
     environment: *factory-env
-    command: ["python", "-c", "from dexfactory.settings import get_settings; print(get_settings().open_store().uri)"]
+    command: ["dexfactory", "store-init"]  # the bucket, and the read-only key presigned URLs are signed with
     depends_on:
       minio:
         condition: service_healthy

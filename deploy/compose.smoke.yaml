@@ -14,3 +14,7 @@ services:
       test: ["CMD", "python3", "-c", "import urllib.request; urllib.request.urlopen('http://localhost:9000/')"]
       interval: 2s
       retries: 30
+
+  store-init:
+    # moto has no MinIO admin API to make the presign key a service account with; it accepts any key anyway.
+    command: ["dexfactory", "store-init", "--no-presign-user"]

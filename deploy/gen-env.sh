@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Writes an env file for compose.yaml with fresh random secrets: an API key (tenant "default") and the S3
-# credentials MinIO is started with and the factory signs in with. Prints the API key.
+# Writes an env file for compose.yaml with fresh random secrets: an API key (tenant "default"), the S3
+# credentials MinIO is started with and the factory signs in with, and the key presigned URLs are signed with
+# (store-init makes it a read-only service account of the bucket). Prints the API key.
 #   deploy/gen-env.sh [FILE]        (default deploy/compose.env; an existing file is never overwritten)
 #   docker compose --env-file deploy/compose.env up -d --build
 set -euo pipefail
@@ -14,5 +15,7 @@ cat >"$out" <<ENV
 DEXFACTORY_API_KEYS={"$key": "default"}
 DEXFACTORY_S3_ACCESS_KEY=dxf$(rand 17)
 DEXFACTORY_S3_SECRET_KEY=$(rand 40)
+DEXFACTORY_S3_PRESIGN_ACCESS_KEY=dxfr$(rand 16)
+DEXFACTORY_S3_PRESIGN_SECRET_KEY=$(rand 40)
 ENV
 echo "$key"

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import threading
 from functools import cached_property
-from urllib.parse import urlparse
 
 from dexfactory.jobs.lifecycle import Jobs
 from dexfactory.jobs.queue import JobQueue
@@ -44,12 +43,8 @@ class ServiceContext:
     def presigner(self) -> ObjectStore:
         """The store presigned URLs are signed by: with ``s3_presign_*`` credentials (read-only, scoped to the
         bucket) where they are set, else the store itself."""
-        s = self.settings
-        if s.s3_presign_access_key is None or urlparse(s.store_uri).scheme != "s3":
-            return self.store
-        secret = s.s3_presign_secret_key.get_secret_value() if s.s3_presign_secret_key is not None else ""
-        scoped = s.s3_settings().model_copy(update={"access_key": s.s3_presign_access_key, "secret_key": secret})
-        return S3Store(scoped, create_bucket=False)
+        scoped = self.settings.presign_s3_settings()
+        return self.store if scoped is None else S3Store(scoped, create_bucket=False)
 
     def close(self) -> None:
         self.redis.close()

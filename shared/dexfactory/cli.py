@@ -1,4 +1,5 @@
-"""Command line: ``dexfactory demo`` (the main job, embedded) and ``dexfactory pictures``."""
+"""Command line: ``dexfactory demo`` (the main job, embedded), ``dexfactory pictures`` and the local tools
+(training, export, fitting p(z), ``store-init``); the server's resources are ``remote_cli``'s."""
 
 from __future__ import annotations
 
@@ -340,6 +341,46 @@ def fit_skill_distribution(
     if az is not None:
         typer.echo(f"azimuth    mean {az.mean:.1f}°  std {az.std:.1f}°  range [{az.min:.1f}, {az.max:.1f}]")
     typer.echo("skill_distribution " + result.skill_distribution.model_dump_json())
+
+
+@app.command("store-init")
+def store_init(
+    presign_user: Annotated[
+        bool,
+        typer.Option(help="make the DEXFACTORY_S3_PRESIGN_* key a read-only service account on the MinIO server"),
+    ] = True,
+) -> None:
+    """Create the configured object store (an S3 store's bucket) and the read-only key presigned URLs are
+    signed with; compose's store-init service runs this before the factory starts."""
+    from minio.error import MinioAdminException
+
+    from dexfactory.settings import get_settings
+    from dexfactory.storage.base import StorageError
+    from dexfactory.storage.presign_access import provision_minio_presigner
+
+    settings = get_settings()
+    try:
+        typer.echo(f"store {settings.open_store().uri}")
+    except (StorageError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from exc
+    presign = settings.presign_s3_settings()
+    if presign is None:
+        typer.echo("presigned URLs are signed with the store's own key (no DEXFACTORY_S3_PRESIGN_ACCESS_KEY)")
+        return
+    if not presign_user:
+        typer.echo(f"presigned URLs are signed with {presign.access_key} (its access is not set up here)")
+        return
+    try:
+        done = provision_minio_presigner(settings.s3_settings(), presign)
+    except MinioAdminException as exc:
+        typer.echo(
+            f"error: the S3 server refused to set up the presign key {presign.access_key}: {exc}. On MinIO the "
+            "store's key must be an admin; elsewhere create a read-only key yourself and pass --no-presign-user",
+            err=True,
+        )
+        raise typer.Exit(1) from exc
+    typer.echo(f"presigned URLs are signed with {presign.access_key}: {done}, reads under {settings.store_uri} only")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import re
 from functools import lru_cache
 from urllib.parse import urlparse
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from dexfactory.storage.base import ObjectStore
@@ -149,6 +149,14 @@ class Settings(BaseSettings):
                 raise ValueError(f"tenant {tenant!r}: use lower-case letters, digits, '_' and '-' (max 63)")
         return keys
 
+    @model_validator(mode="after")
+    def _presign_key_pair(self) -> Settings:
+        if (self.s3_presign_access_key is None) != (self.s3_presign_secret_key is None):
+            raise ValueError(
+                "set both DEXFACTORY_S3_PRESIGN_ACCESS_KEY and DEXFACTORY_S3_PRESIGN_SECRET_KEY, or neither"
+            )
+        return self
+
     def s3_settings(self) -> S3Settings:
         parsed = urlparse(self.store_uri)
         if not self.s3_endpoint:
@@ -163,6 +171,16 @@ class Settings(BaseSettings):
             region=self.s3_region,
             public_endpoint=self.s3_public_endpoint,
         )
+
+    def presign_s3_settings(self) -> S3Settings | None:
+        """The S3 settings presigned URLs are signed with: the store's, with the ``s3_presign_*`` key (read-only,
+        scoped to the bucket: ``dexfactory.storage.presign_access``); None where no such key is set or the
+        store is not S3 (then the store signs its own)."""
+        if self.s3_presign_access_key is None or urlparse(self.store_uri).scheme != "s3":
+            return None
+        assert self.s3_presign_secret_key is not None  # the pair is checked at load
+        secret = self.s3_presign_secret_key.get_secret_value()
+        return self.s3_settings().model_copy(update={"access_key": self.s3_presign_access_key, "secret_key": secret})
 
     def open_store(self) -> ObjectStore:
         """The object store these settings name (a local folder is created if missing). URIs are read by

@@ -3,6 +3,7 @@ unless opted in, healthchecks, a non-root image with the robot models baked in, 
 once. Structure only: `make compose-smoke` (deploy/compose_smoke.sh) runs the stack for real."""
 
 import re
+import subprocess
 from pathlib import Path
 
 import yaml
@@ -12,7 +13,13 @@ COMPOSE = ROOT / "compose.yaml"
 SMOKE = ROOT / "deploy" / "compose.smoke.yaml"
 DOCKERFILE = ROOT / "deploy" / "Dockerfile"
 FACTORY = ("api", "sim-worker", "rl-worker", "bc-worker")
-SECRETS = ("DEXFACTORY_API_KEYS", "DEXFACTORY_S3_ACCESS_KEY", "DEXFACTORY_S3_SECRET_KEY")
+SECRETS = (
+    "DEXFACTORY_API_KEYS",
+    "DEXFACTORY_S3_ACCESS_KEY",
+    "DEXFACTORY_S3_SECRET_KEY",
+    "DEXFACTORY_S3_PRESIGN_ACCESS_KEY",
+    "DEXFACTORY_S3_PRESIGN_SECRET_KEY",
+)
 
 
 def _services() -> dict:
@@ -79,7 +86,8 @@ def test_healthchecks_and_startup_order() -> None:
         # The bucket is made once, by store-init, before any worker starts: N workers never race to make it.
         assert depends["store-init"] == {"condition": "service_completed_successfully"}
     assert services["store-init"]["depends_on"]["minio"] == {"condition": "service_healthy"}
-    assert "open_store" in " ".join(services["store-init"]["command"])
+    # It also makes the read-only key presigned URLs are signed with (dexfactory.storage.presign_access).
+    assert services["store-init"]["command"] == ["dexfactory", "store-init"]
 
 
 def test_pinned_images_and_no_mounts_of_the_models() -> None:
@@ -107,6 +115,20 @@ def test_dockerfile_bakes_models_and_drops_root() -> None:
 
 def test_smoke_override_swaps_only_the_stand_ins() -> None:
     smoke = yaml.safe_load(SMOKE.read_text())["services"]
-    assert set(smoke) == {"redis", "minio"}
+    assert set(smoke) == {"redis", "minio", "store-init"}
     assert smoke["minio"]["command"][0] == "moto_server"
     assert "healthcheck" in smoke["minio"]
+    # moto has no MinIO admin API: the smoke's store-init makes the bucket and leaves the presign key as it is.
+    assert smoke["store-init"] == {"command": ["dexfactory", "store-init", "--no-presign-user"]}
+
+
+def test_gen_env_writes_every_secret_fresh(tmp_path: Path) -> None:
+    out = tmp_path / "compose.env"
+    key = subprocess.run(
+        ["bash", str(ROOT / "deploy" / "gen-env.sh"), str(out)], check=True, capture_output=True, text=True
+    ).stdout.strip()
+    values = dict(line.split("=", 1) for line in out.read_text().splitlines() if line and not line.startswith("#"))
+    assert set(values) == set(SECRETS)
+    assert key in values["DEXFACTORY_API_KEYS"]
+    assert len(set(values.values())) == len(SECRETS)  # the presign key is not the store's
+    assert out.stat().st_mode & 0o077 == 0
