@@ -3,6 +3,7 @@
 import os
 import subprocess
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -18,9 +19,9 @@ from services.local_stack import free_port, moto_command, wait_until_listening  
 __all__ = ["free_port", "wait_until_listening"]
 
 
-@pytest.fixture(scope="session")
-def s3_endpoint() -> Iterator[str]:
-    """A real S3-compatible server (moto_server) on loopback for the whole test session: 'host:port'."""
+@contextmanager
+def moto_server() -> Iterator[str]:
+    """A real S3-compatible server (moto_server, in memory) on loopback while the block runs: 'host:port'."""
     port = free_port()
     proc = subprocess.Popen(moto_command(port), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -29,6 +30,13 @@ def s3_endpoint() -> Iterator[str]:
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+@pytest.fixture(scope="session")
+def s3_endpoint() -> Iterator[str]:
+    """The test session's S3 endpoint: 'host:port'."""
+    with moto_server() as endpoint:
+        yield endpoint
 
 
 @pytest.fixture

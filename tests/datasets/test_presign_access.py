@@ -7,7 +7,6 @@ URLs' query signatures, so what is tested is what the signing key may do: a URL 
 """
 
 import json
-import subprocess
 from collections.abc import Iterator
 from typing import Any
 
@@ -20,7 +19,7 @@ from dexfactory.storage.presign_access import read_only_policy
 from dexfactory.storage.s3 import S3Settings, S3Store
 from pydantic import SecretStr, ValidationError
 
-from services.local_stack import free_port, moto_command, wait_until_listening
+from tests.conftest import moto_server
 
 BUCKET, PREFIX = "factory-data", "factory"
 ALLOW_ALL = {"Version": "2012-10-17", "Statement": [{"Effect": "Allow", "Action": "*", "Resource": "*"}]}
@@ -28,14 +27,9 @@ ALLOW_ALL = {"Version": "2012-10-17", "Statement": [{"Effect": "Allow", "Action"
 
 @pytest.fixture
 def iam_endpoint() -> Iterator[str]:
-    port = free_port()
-    proc = subprocess.Popen(moto_command(port), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        wait_until_listening(port)
-        yield f"127.0.0.1:{port}"
-    finally:
-        proc.terminate()
-        proc.wait(10)
+    """A moto_server of this test's own: it switches IAM authorization on, which the session's must not."""
+    with moto_server() as endpoint:
+        yield endpoint
 
 
 def _iam(endpoint: str, key: dict[str, str] | None = None) -> Any:
