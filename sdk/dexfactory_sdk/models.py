@@ -67,6 +67,10 @@ class VisionBCModel(ApiModel):
     encoder_channels: list[Annotated[int, Field(ge=1, le=1024)]] = Field(
         default=cast(Any, [32, 64, 128]), validate_default=True, min_length=1, max_length=6
     )
+    ensemble_decay: Annotated[float, Field(ge=0.0, le=10.0)] | None = Field(
+        default=None,
+        description="with chunk > 1, ACT's temporal ensemble: each step's action is the mean of what every chunk still covering it predicted, the i-th oldest weighted exp(-decay·i); none: the newest chunk's first",
+    )
     hidden: list[Annotated[int, Field(ge=1, le=4096)]] = Field(
         default=cast(Any, [256, 256]), validate_default=True, min_length=1, max_length=6
     )
@@ -577,12 +581,15 @@ class SkillTiming(ApiModel):
 class ShakeConfig(ApiModel):
     """The shake after the hold: the wrist circles in the vertical plane through its x axis (world frame),
     ``amplitude_m`` at ``frequency_hz`` for ``duration_s`` — briskly, as a robot carrying the object would
-    move. An object held only by penetration or a marginal pinch falls out or slips. Not recorded."""
+    move. An object held by a marginal pinch falls out or slips. Soft contacts can carry an object on the
+    fingers sunk into it, which no real hand does: the hand may be at most ``max_penetration_m`` inside the
+    object at any step of the shake (stiff contacts, the default, stay under 3 mm). Not recorded."""
 
     amplitude_m: float = Field(default=0.02, ge=0.0, le=0.1)
     duration_s: float = Field(default=1.0, le=5.0, gt=0.0)
     enabled: bool = True
     frequency_hz: float = Field(default=2.0, le=10.0, gt=0.0)
+    max_penetration_m: float = Field(default=0.005, le=0.05, gt=0.0)
 
 
 class SuccessConfig(ApiModel):
@@ -594,7 +601,10 @@ class SuccessConfig(ApiModel):
     lift_height_m: float = Field(default=0.05, gt=0.0)
     max_slip_m: float = Field(default=0.02, gt=0.0)
     shake: ShakeConfig = Field(
-        default=cast(Any, {"amplitude_m": 0.02, "duration_s": 1.0, "enabled": True, "frequency_hz": 2.0}),
+        default=cast(
+            Any,
+            {"amplitude_m": 0.02, "duration_s": 1.0, "enabled": True, "frequency_hz": 2.0, "max_penetration_m": 0.005},
+        ),
         validate_default=True,
     )
 
@@ -692,7 +702,13 @@ class GenerationSpec(ApiModel):
                 "hold_s": 0.5,
                 "lift_height_m": 0.05,
                 "max_slip_m": 0.02,
-                "shake": {"amplitude_m": 0.02, "duration_s": 1.0, "enabled": True, "frequency_hz": 2.0},
+                "shake": {
+                    "amplitude_m": 0.02,
+                    "duration_s": 1.0,
+                    "enabled": True,
+                    "frequency_hz": 2.0,
+                    "max_penetration_m": 0.005,
+                },
             },
         ),
         validate_default=True,
@@ -969,7 +985,13 @@ class TrainingSpec(ApiModel):
                 "hold_s": 0.5,
                 "lift_height_m": 0.05,
                 "max_slip_m": 0.02,
-                "shake": {"amplitude_m": 0.02, "duration_s": 1.0, "enabled": True, "frequency_hz": 2.0},
+                "shake": {
+                    "amplitude_m": 0.02,
+                    "duration_s": 1.0,
+                    "enabled": True,
+                    "frequency_hz": 2.0,
+                    "max_penetration_m": 0.005,
+                },
             },
         ),
         validate_default=True,

@@ -128,7 +128,7 @@ class ShakeConfig(_Config):
     ``amplitude_m`` at ``frequency_hz`` for ``duration_s`` — briskly, as a robot carrying the object would
     move. An object held by a marginal pinch falls out or slips. Soft contacts can carry an object on the
     fingers sunk into it, which no real hand does: the hand may be at most ``max_penetration_m`` inside the
-    object at any step of the shake (stiff contacts, the default, stay under about 2 mm). Not recorded."""
+    object at any step of the shake (stiff contacts, the default, stay under 3 mm). Not recorded."""
 
     enabled: bool = True
     amplitude_m: float = Field(0.02, ge=0.0, le=0.1)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -72,9 +73,11 @@ class BCPolicy:
     """A trained vision BC policy: observation → observable action (6-D wrist displacement, then absolute
     finger targets, in the dataset's units).
 
-    With action chunking it predicts the next ``chunk`` actions at every step and executes the first: the
-    simplest closed loop, re-planned every step (ACT's temporal ensemble is a possible refinement). It reads
-    only ``frames[camera]``, ``contacts`` and ``proprioception`` of an observation — never ``privileged``.
+    With action chunking it predicts the next ``chunk`` actions at every step and executes the first, or,
+    with ``model.ensemble_decay`` set, ACT's temporal ensemble of every chunk that covers this step (each
+    chunk's row for it is an observable action at this step's measured pose, as training's targets are). It
+    reads only ``frames[camera]``, ``contacts`` and ``proprioception`` of an observation — never
+    ``privileged``.
     """
 
     net: VisionBCNet = field(repr=False)
@@ -85,14 +88,17 @@ class BCPolicy:
 
     #: The wrist quaternion of the previous step's input (its sign as aligned); None before an episode's first.
     _quaternion: NDArray[np.float32] | None = field(default=None, init=False, repr=False)
+    #: The chunks predicted so far this episode, newest last (de-normalised, (chunk, Da) each).
+    _chunks: deque[NDArray[np.float32]] = field(default_factory=deque, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.net.eval()
 
     def reset(self) -> None:
         """Start a new episode: the next wrist quaternion is aligned with the reference again, as each
-        training episode's first is."""
+        training episode's first is, and no earlier chunk joins the ensemble."""
         self._quaternion = None
+        self._chunks.clear()
 
     def policy_state(self, proprioception: NDArray[np.float32]) -> NDArray[np.float32]:
         """The proprioception as the policy reads it, before z-scoring: the wrist quaternion's sign the one
@@ -112,7 +118,7 @@ class BCPolicy:
 
     @torch.no_grad()
     def act(self, observation: GraspObservation) -> NDArray[np.float32]:
-        """The action to take now: the first of the predicted chunk, de-normalised."""
+        """The action to take now, de-normalised: the first of the predicted chunk, or the ensemble's."""
         inputs = self.spec.inputs
         images = None
         if inputs.image:
@@ -126,7 +132,18 @@ class BCPolicy:
         state = self.normalization.normalise(STATE, self.policy_state(observation.proprioception))
         contacts = np.asarray(observation.contacts, np.float32)
         z = self.net(images, torch.from_numpy(state[None]), torch.from_numpy(contacts[None]))
-        return self.normalization.denormalise(ACTION, z[0, 0].numpy())
+        decay = self.spec.model.ensemble_decay
+        if decay is None or self.spec.model.chunk == 1:
+            return self.normalization.denormalise(ACTION, z[0, 0].numpy())
+        chunks = self._chunks
+        chunks.append(self.normalization.denormalise(ACTION, z[0].numpy()))
+        if len(chunks) > self.spec.model.chunk:
+            chunks.popleft()
+        # The chunk predicted `age` steps ago covers this step with its row `age`; oldest first, as ACT weighs.
+        rows = np.stack([chunk[len(chunks) - 1 - k] for k, chunk in enumerate(chunks)])
+        weights = np.exp(-decay * np.arange(len(rows)))
+        action: NDArray[np.float32] = (weights @ rows / weights.sum()).astype(np.float32)
+        return action
 
 
 def policy_from_checkpoint(payload: dict[str, Any], run_id: str = "") -> BCPolicy:

@@ -66,6 +66,13 @@ class VisionBCModel(_Spec):
     keypoints: int = Field(32, ge=4, le=256, description="spatial-softmax keypoints")
     hidden: tuple[Annotated[int, Field(ge=1, le=4096)], ...] = Field((256, 256), min_length=1, max_length=6)
     chunk: int = Field(1, ge=1, le=64, description="actions predicted per step (action chunking); 1: none")
+    ensemble_decay: float | None = Field(
+        None,
+        ge=0.0,
+        le=10.0,
+        description="with chunk > 1, ACT's temporal ensemble: each step's action is the mean of what every "
+        "chunk still covering it predicted, the i-th oldest weighted exp(-decay·i); none: the newest chunk's first",
+    )
 
 
 class Optimisation(_Spec):
