@@ -2,7 +2,7 @@
 in a held-out visual domain on an ID object and OOD objects, beside the expert and the reference skill.
 
     python bench/bc.py [--sim-trajectories 1000] [--real-demos 40] [--seeds 0 1] [--trials 20]
-                       [--train-samples 160000] [--generation-shapes 100] [--workers 2] [--quick]
+                       [--train-samples 320000] [--generation-shapes 100] [--workers 2] [--quick]
 
 1. "Real" demonstrations: the expert (the shipped residual, on the privileged state) with action noise drives
    ``--real-demos`` successful grasps of one orange box (a jello-box size) in the ``heldout`` domain, with
@@ -58,9 +58,9 @@ from dexfactory.storage import LocalStore
 
 TENANT = "bench"
 EXPERT = "default"
-#: Packaged goods: cardboard-and-contents density and a cardboard-on-rubber friction the sim data never sees
-#: (generation: 150 kg/m³, friction 1.0).
-REAL_PHYSICS: dict[str, float] = {"density_kg_m3": 400.0, "friction": 0.7}
+#: A real jello box (about 100 g in 9 × 4 × 10 cm) and cardboard on rubber: physics the sim data never sees
+#: (generation: density U(300, 1000) kg/m³, friction 1.0).
+REAL_PHYSICS: dict[str, float] = {"density_kg_m3": 275.0, "friction": 0.7}
 ORANGE = (1.0, 0.5, 0.05)
 JELLO_BOX = {"a1": 0.045, "a2": 0.02, "a3": 0.05, "eps1": 0.1, "eps2": 0.1}
 OBJECTS: list[dict[str, Any]] = [
@@ -321,7 +321,7 @@ def main() -> None:
     parser.add_argument("--action-noise", type=float, default=0.1, help="teleoperator noise, residual units")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="training seeds")
     parser.add_argument("--trials", type=int, default=20, help="trials per object in the held-out domain")
-    parser.add_argument("--train-samples", type=int, default=160_000, help="training budget of every policy")
+    parser.add_argument("--train-samples", type=int, default=320_000, help="training budget of every policy (samples)")
     parser.add_argument("--generation-shapes", type=int, default=100)
     parser.add_argument("--size", type=int, default=96, help="image size, px")
     parser.add_argument("--workers", type=int, default=2, help="processes for generation and evaluation")
