@@ -44,10 +44,11 @@ COPY shared shared
 COPY services services
 COPY sdk sdk
 COPY checkpoints checkpoints
-# The project itself, editable (checkpoints/default is found beside the sources), with no network: the build
-# backend is already in the environment.
-RUN pip install -q --no-index --no-build-isolation --no-deps -e . \
-    && python -c "import services.api.main, services.sim_worker.tasks, services.rl_trainer.worker, services.bc_trainer.worker"
+# The project itself and its SDK (the `dexfactory` command's server half uses it), editable (checkpoints/ is
+# found beside the sources), with no network: the build backend is already in the environment.
+RUN pip install -q --no-index --no-build-isolation --no-deps -e ./sdk -e . \
+    && python -c "import services.api.main, services.sim_worker.tasks, services.rl_trainer.worker, \
+services.bc_trainer.worker" && dexfactory --help >/dev/null
 # Not root: the code stays root-owned and read-only; the user's home is its working folder (MuJoCo's log,
 # matplotlib's cache, temporary files).
 RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/dexfactory dexfactory
