@@ -1,10 +1,10 @@
 """The credentials presigned URLs are signed with: a key that can read the factory's objects and nothing else.
 
 A presigned URL is checked against the permissions of the key that signed it, and the API holds that key
-for every download it hands out. Signed with the store's own key (in compose, MinIO's root), a URL — and a
-leak of the signing key — would carry the authority of the whole server. ``read_only_policy`` is the IAM
-policy (the language of AWS and MinIO alike) the signing key gets; ``provision_minio_presigner`` gives it to
-a key on a MinIO server, as a service account of the store's user (``dexfactory store-init`` runs it).
+to sign every download it hands out. Were it the store's own key (in compose, MinIO's root), a mistake in
+what the API signs, or a leak of the key, would reach everything on the server. ``read_only_policy`` is the
+IAM policy (the language of AWS and MinIO alike) the signing key gets; ``provision_minio_presigner`` gives it
+to a key on a MinIO server, as a service account of the store's user (``dexfactory store-init`` runs it).
 """
 
 from __future__ import annotations
