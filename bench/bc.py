@@ -2,7 +2,8 @@
 in a held-out visual domain on an ID object and OOD objects, beside the expert and the reference skill.
 
     python bench/bc.py [--sim-trajectories 1000] [--real-demos 40] [--seeds 0 1] [--trials 20]
-                       [--train-samples 320000] [--generation-shapes 100] [--workers 2] [--quick]
+                       [--train-samples 160000] [--chunk 1] [--ensemble-decay D] [--generation-shapes 100]
+                       [--workers 2] [--quick]
 
 1. "Real" demonstrations: the expert (the shipped residual, on the privileged state) with action noise drives
    ``--real-demos`` successful grasps of one orange box (a jello-box size) in the ``heldout`` domain, with
@@ -43,7 +44,7 @@ import torch
 from dexfactory.bc.demonstrations import record_demonstrations
 from dexfactory.bc.evaluation import evaluate, load_driver, residual_skill
 from dexfactory.bc.evaluation_record import EvaluatedObject, EvaluationSpec, PolicyRef
-from dexfactory.bc.spec import BCRunSpec, DatasetMix, Inputs, Optimisation
+from dexfactory.bc.spec import BCRunSpec, DatasetMix, Inputs, Optimisation, VisionBCModel
 from dexfactory.bc.train import train_bc
 from dexfactory.config import RenderConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec, layout
@@ -232,6 +233,7 @@ def train_policies(args: argparse.Namespace, store: LocalStore) -> dict[str, lis
             spec = BCRunSpec(
                 datasets=mix,
                 inputs=Inputs(image_size=args.size, crop=args.size - 8),
+                model=VisionBCModel(chunk=args.chunk, ensemble_decay=args.ensemble_decay),
                 optimisation=Optimisation(epochs=max(1, round(args.train_samples / frames))),
                 seed=seed,
             )
@@ -321,9 +323,13 @@ def main() -> None:
     parser.add_argument("--action-noise", type=float, default=0.1, help="teleoperator noise, residual units")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="training seeds")
     parser.add_argument("--trials", type=int, default=20, help="trials per object in the held-out domain")
-    parser.add_argument("--train-samples", type=int, default=320_000, help="training budget of every policy (samples)")
+    parser.add_argument("--train-samples", type=int, default=160_000, help="training budget of every policy (samples)")
     parser.add_argument("--generation-shapes", type=int, default=100)
     parser.add_argument("--size", type=int, default=96, help="image size, px")
+    parser.add_argument("--chunk", type=int, default=1, help="actions each policy predicts per step")
+    parser.add_argument(
+        "--ensemble-decay", type=float, default=None, help="ACT's temporal ensemble over the chunks (none: off)"
+    )
     parser.add_argument("--workers", type=int, default=2, help="processes for generation and evaluation")
     parser.add_argument("--quick", action="store_true", help="a minutes-long smoke run at a tiny scale")
     parser.add_argument("--keep", type=Path, default=None, help="keep the store in this folder")
@@ -405,6 +411,8 @@ def main() -> None:
             "real_demos": args.real_demos,
             "seeds": args.seeds,
             "trials_per_object": args.trials,
+            "chunk": args.chunk,
+            "ensemble_decay": args.ensemble_decay,
             "train_samples": args.train_samples,
             "image_size": args.size,
             "workers": args.workers,
