@@ -328,8 +328,8 @@ def main() -> None:
     parser.add_argument("--train-samples", type=int, default=160_000, help="training budget of every policy (samples)")
     parser.add_argument("--generation-shapes", type=int, default=100)
     parser.add_argument("--size", type=int, default=96, help="image size, px")
-    # Chunks of 4 blended by ACT's temporal ensemble: sim-only reached 80.5% in the generation domain
-    # against 69% executing single actions (same data, samples and seeds).
+    # Chunks blended by ACT's temporal ensemble: smoother closed-loop actions than one step at a time
+    # (the README's table gives both).
     parser.add_argument("--chunk", type=int, default=4, help="actions each policy predicts per step")
     parser.add_argument(
         "--ensemble-decay", type=float, default=0.5, help="ACT's temporal ensemble over the chunks (<0: off)"

@@ -118,40 +118,41 @@ def test_limited_velocity_brakes_to_stop_at_the_target() -> None:
     np.testing.assert_allclose(p, goal, atol=1e-4)
 
 
+def _top_down_grasp(config: SimConfig, object_solref_timeconst_s: float | None = None) -> GraspTask:
+    """The reference skill's top-down grasp of BOX, run to the end of the episode. With a solref time
+    constant for the object (MuJoCo's default is 0.02 s) its contacts with the hand are that soft: the
+    object's contact priority is above the hand's, so its solref sets them."""
+    task = GraspTask(GraspSimulation(config))
+    task.reset(BOX, TOP_DOWN, 0)
+    if object_solref_timeconst_s is not None:
+        assert task.sim.scene is not None
+        task.sim.scene.model.geom_solref[task.sim.scene.index.object_geom] = (object_solref_timeconst_s, 1.0)
+    while not task.done:
+        task.step(task.command())
+    return task
+
+
 def test_the_shake_rejects_an_object_held_only_by_a_marginal_grip() -> None:
     """Friction 0.2 on a light box: enough for the static hold (the lift and hold pass), not for the shake."""
     config = _config(object_friction=0.2, object_density_kg_m3=300.0)
-    task = GraspTask(GraspSimulation(config))
-    trajectory = task.reset(BOX, TOP_DOWN, 0)
-    while not task.done:
-        task.step(task.command())
+    task = _top_down_grasp(config)
     success = config.success
-    held = success_filter(task.lift_m, task.object_in_palm_m, 10.0, success, lift_start=trajectory.lift_start)
+    held = success_filter(task.lift_m, task.object_in_palm_m, 10.0, success, lift_start=task.trajectory.lift_start)
     assert held.success, held  # lifted and held without slipping
     verdict = task.verdict()
     assert not verdict.success
     assert "in the shake" in verdict.reason and verdict.shake_slip_m > success.max_slip_m
     # A firm grip on the same box survives it.
-    firm = GraspTask(GraspSimulation(_config(object_friction=1.0, object_density_kg_m3=300.0)))
-    firm.reset(BOX, TOP_DOWN, 0)
-    while not firm.done:
-        firm.step(firm.command())
-    assert firm.verdict().success and 0.0 < firm.verdict().shake_slip_m < 0.02
+    firm = _top_down_grasp(_config(object_friction=1.0, object_density_kg_m3=300.0)).verdict()
+    assert firm.success and 0.0 < firm.shake_slip_m < 0.02
 
 
 def _soft_grasp(max_penetration_m: float) -> GraspTask:
-    """The firm top-down grasp of BOX, but on soft hand–object contacts (the object's solref time constant
-    0.1 s, against MuJoCo's 0.02): the fingers sink over a centimetre into the object and carry it that way."""
+    """The firm grasp of BOX on soft hand–object contacts (time constant 0.1 s): the fingers sink over a
+    centimetre into the object and carry it that way."""
     shake = ShakeConfig(max_penetration_m=max_penetration_m)
     config = _config(object_density_kg_m3=300.0).model_copy(update={"success": SuccessConfig(shake=shake)})
-    task = GraspTask(GraspSimulation(config))
-    task.reset(BOX, TOP_DOWN, 0)
-    assert task.sim.scene is not None
-    # The object's contact priority is above the hand's, so its solref sets the hand–object contacts.
-    task.sim.scene.model.geom_solref[task.sim.scene.index.object_geom] = (0.1, 1.0)
-    while not task.done:
-        task.step(task.command())
-    return task
+    return _top_down_grasp(config, object_solref_timeconst_s=0.1)
 
 
 def test_the_shake_rejects_an_object_held_only_by_penetration() -> None:
@@ -162,11 +163,8 @@ def test_the_shake_rejects_an_object_held_only_by_penetration() -> None:
     assert not verdict.success
     assert "inside the object in the shake" in verdict.reason, verdict.reason
     # The same grasp on the default stiff contacts sinks in a couple of millimetres and passes.
-    firm = GraspTask(GraspSimulation(_config(object_density_kg_m3=300.0)))
-    firm.reset(BOX, TOP_DOWN, 0)
-    while not firm.done:
-        firm.step(firm.command())
-    assert firm.verdict().success and 0.0 < firm.verdict().shake_penetration_m < ShakeConfig().max_penetration_m
+    firm = _top_down_grasp(_config(object_density_kg_m3=300.0)).verdict()
+    assert firm.success and 0.0 < firm.shake_penetration_m < ShakeConfig().max_penetration_m
 
 
 def test_the_lite_hand_has_four_fingers_in_the_scene() -> None:
