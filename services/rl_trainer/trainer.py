@@ -26,6 +26,7 @@ from dexfactory.rl.plots import learning_curve_png
 from dexfactory.rl.policy_record import PolicyRecord, update_policy_record
 from dexfactory.rl.spec import PPOParams, TrainingSpec
 from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.skill.version import REFERENCE_SKILL_VERSION
 from dexfactory.storage.base import ObjectStore
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -155,6 +156,7 @@ class ResidualTrainer:
             status="running",
             spec=spec.model_dump(mode="json"),
             code_version=code_version(),
+            reference_skill_version=REFERENCE_SKILL_VERSION,
             started_at=datetime.now(UTC),
             error=None,
         )

@@ -11,6 +11,7 @@ from dexfactory.bc.evaluation import (
     BCDriver,
     PrivilegedStateError,
     evaluate,
+    residual_skill,
     trial_cases,
 )
 from dexfactory.bc.evaluation_record import EvaluationRecord, EvaluationSpec, read_evaluation, write_evaluation
@@ -19,6 +20,8 @@ from dexfactory.config import RandomizationConfig, RenderConfig, SimConfig
 from dexfactory.distributions import Uniform
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.jobs.record import now
+from dexfactory.rl.checkpoints import PolicyNotFoundError
+from dexfactory.rl.policy_record import policy_record_key, shipped_record
 from dexfactory.sim.grasp_task import GraspObservation, GraspTask
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.params import SkillParams
@@ -202,3 +205,13 @@ def test_the_worker_task_records_progress_and_results(tmp_path: Path) -> None:
     assert record.progress.trials_done == record.progress.trials_total == 1
     assert record.tenant == "alpha" and record.results.objects[0].trials == 1
     assert store.exists("evaluations/eval-x/strips/orange_box.png")
+
+
+def test_a_residual_trained_over_another_reference_skill_is_not_evaluated(tmp_path: Path) -> None:
+    """The worker checks the record again before it loads the checkpoint: an older record is refused."""
+    store, shipped = LocalStore(tmp_path), shipped_record()
+    assert shipped is not None
+    old = shipped.model_copy(update={"policy_id": "pol-old", "tenant": "alpha", "reference_skill_version": None})
+    store.put_json(policy_record_key("pol-old"), old.model_dump(mode="json"))
+    with pytest.raises(PolicyNotFoundError, match="trained over version 1 of the reference skill"):
+        residual_skill(store, "pol-old", "shadow_hand")

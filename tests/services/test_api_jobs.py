@@ -11,6 +11,7 @@ from dexfactory.jobs.queue import FINALIZE_TASK, SHARD_TASK, finalize_task_id, s
 from dexfactory.rl.policy_record import PolicyRecord, default_policy_for
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.skill.timing import SkillTiming
+from dexfactory.skill.version import REFERENCE_SKILL_VERSION
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from pydantic import SecretStr
@@ -28,12 +29,19 @@ def create(client: TestClient, tenant: str = "alpha", headers: dict[str, str] | 
     return response.json()
 
 
-def trained_policy(s3_store: S3Store, policy_id: str, tenant: str = "alpha", status: str = "succeeded") -> None:
+def trained_policy(
+    s3_store: S3Store,
+    policy_id: str,
+    tenant: str = "alpha",
+    status: str = "succeeded",
+    reference_skill_version: int = REFERENCE_SKILL_VERSION,
+) -> None:
     """A policy record as the rl trainer leaves it (the checkpoint file itself is not needed to submit)."""
     checkpoint = {"key": f"policies/{policy_id}/checkpoints/1.zip", "sha256": "0" * 64}
     record = PolicyRecord.model_validate(
-        {"policy_id": policy_id, "tenant": tenant, "status": status, "spec": TrainingSpec(), "checkpoint": checkpoint}
-    )
+        {"policy_id": policy_id, "tenant": tenant, "status": status, "spec": TrainingSpec(), "checkpoint": checkpoint,
+         "reference_skill_version": reference_skill_version}
+    )  # fmt: skip
     s3_store.put_json(f"policies/{policy_id}/policy.json", record.model_dump(mode="json"))
 
 
@@ -281,6 +289,15 @@ def test_a_trained_policy_is_checked_by_its_record_alone(client: TestClient, s3_
     assert running.status_code == 422 and "'running'" in running.json()["detail"][0]["msg"]
     lite = client.post("/jobs", json=job_body(policy="pol-trained", scene={"hand": "shadow_lite"}), headers=auth())
     assert lite.status_code == 422 and "trained for the shadow_hand" in lite.json()["detail"][0]["msg"]
+
+
+def test_a_policy_trained_over_another_reference_skill_is_refused(client: TestClient, s3_store: S3Store) -> None:
+    """A residual corrects the reference trajectory it was trained over; over another one it is not a policy."""
+    trained_policy(s3_store, "pol-old", reference_skill_version=REFERENCE_SKILL_VERSION - 1)
+    old = client.post("/jobs", json=job_body(policy="pol-old"), headers=auth())
+    assert old.status_code == 422
+    message = old.json()["detail"][0]["msg"]
+    assert f"version {REFERENCE_SKILL_VERSION - 1} of the reference skill" in message and "train it again" in message
 
 
 def test_each_hand_gets_its_shipped_residual_and_not_the_others(client: TestClient) -> None:

@@ -45,7 +45,7 @@ from dexfactory.bc.evaluation_record import (
 from dexfactory.config import RenderConfig, SceneConfig, SimConfig
 from dexfactory.distributions import Constant
 from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy
-from dexfactory.rl.policy_record import training_mismatch
+from dexfactory.rl.policy_record import read_policy_record
 from dexfactory.sim.grasp_task import GraspObservation, GraspTask
 from dexfactory.sim.observation import policy_input
 from dexfactory.sim.randomization import apply_appearance
@@ -219,12 +219,11 @@ class BCDriver(Driver):
 def residual_skill(store: ObjectStore | None, policy_id: str, hand: HandVariant) -> GraspSkill:
     """The grasp skill of a residual policy (its checkpoint and bounds), once it serves ``hand`` and the
     skill timing; ``PolicyNotFoundError`` otherwise."""
-    policy = load_policy(store, policy_id)
+    record = read_policy_record(store, policy_id)
+    if record is not None and (problem := record.mismatch(hand, SkillTiming())):
+        raise PolicyNotFoundError(f"policy {policy_id!r} cannot be evaluated here: {problem}")
+    policy = load_policy(store, policy_id)  # PolicyNotFoundError where there is no record
     training = getattr(policy, "training", None)
-    if training is not None:
-        problem = training_mismatch(training, hand, SkillTiming())
-        if problem:
-            raise PolicyNotFoundError(f"policy {policy_id!r} cannot be evaluated here: {problem}")
     return GraspSkill(policy, bounds=training.bounds if training is not None else None)
 
 

@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.skill.timing import SkillTiming
+from dexfactory.skill.version import REFERENCE_SKILL_VERSION
 from dexfactory.storage.base import ObjectStore
 from dexfactory.storage.records import is_record_id, read_record, update_record
 
@@ -67,27 +68,31 @@ class PolicyRecord(BaseModel):
     checkpoint: CheckpointRef | None = Field(None, description="what generation uses: the best checkpoint")
     train_wall_s: float | None = Field(None, ge=0)
     code_version: str | None = None
+    reference_skill_version: int | None = Field(
+        None, ge=1, description="the reference skill the residual is trained over; None: before training, or 1"
+    )
     error: str | None = None
     note: str | None = Field(None, description="set when a checkpoint is exported before training ended")
 
     def mismatch(self, hand: str, timing: SkillTiming) -> str | None:
         """Why this policy cannot serve a job of this hand and skill timing (None when it can)."""
-        return training_mismatch(self.spec, hand, timing)
+        if (trained_over := self.reference_skill_version or 1) != REFERENCE_SKILL_VERSION:
+            return (
+                f"it was trained over version {trained_over} of the reference skill, and this build's is "
+                f"version {REFERENCE_SKILL_VERSION}: train it again"
+            )
+        trained = self.spec
+        if trained.scene.hand != hand:
+            return f"it was trained for the {trained.scene.hand}, the job uses the {hand}"
+        if trained.timing != timing:
+            return f"it was trained with other skill timing ({trained.timing.model_dump()}), the job has " + str(
+                timing.model_dump()
+            )
+        return None
 
     def beats_reference(self) -> bool:
         best = self.best or {}
         return bool(best.get("residual_success", 0) > best.get("reference_success", 1))
-
-
-def training_mismatch(trained: TrainingSpec, hand: str, timing: SkillTiming) -> str | None:
-    """Why a policy trained with ``trained`` cannot serve a job of this hand and skill timing."""
-    if trained.scene.hand != hand:
-        return f"it was trained for the {trained.scene.hand}, the job uses the {hand}"
-    if trained.timing != timing:
-        return (
-            f"it was trained with other skill timing ({trained.timing.model_dump()}), the job has {timing.model_dump()}"
-        )
-    return None
 
 
 def policy_record_key(policy_id: str) -> str:

@@ -8,8 +8,9 @@ fingers, lifts, and holds.
 
 The grasp pose follows what worked for this hand on superquadrics in the team's trials: the
 palm's normal along the approach, the object's long horizontal axis across the palm (so fingers and thumb
-close over its short side), the object offset toward the wrist and toward the thumb, the palm brought
-to the object's top, and the thumb pre-rotated under the palm before contact.
+close over its short side), the fingers pointing down the palm's slope, the object offset toward the wrist
+and toward the thumb, the palm brought to the object's top, and the thumb pre-rotated under the palm before
+contact. A change to any of it for the same inputs bumps ``skill.version.REFERENCE_SKILL_VERSION``.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ class GraspPlanParams:
 
     wrist_offset_m: float = 0.0
     wrist_offset_per_width: float = 0.6
-    thumb_offset_m: float = 0.03
+    thumb_offset_m: float = 0.045
     site_depth_m: float = -0.023
     preshape: tuple[tuple[str, float], ...] = (
         ("rh_A_THJ5", -0.5), ("rh_A_THJ4", 1.2), ("rh_A_THJ3", 0.0), ("rh_A_THJ2", 0.0), ("rh_A_THJ1", 0.0),
@@ -95,15 +96,17 @@ def finger_targets(hand: HandInfo, table: tuple[tuple[str, float], ...]) -> Floa
 def grasp_orientation(z: SkillParams, obj: ObjectGeometry) -> FloatArray:
     """Wrist rotation: palm normal against the approach direction, fingers across the long axis.
 
-    Of the two finger directions perpendicular to the long axis, the one pointing away from the approach
-    azimuth is used, so the wrist stays on the side the hand comes from.
+    Of the two finger directions perpendicular to the long axis, the one pointing toward the approach
+    azimuth is used. On a tilted approach that is the one pointing down the palm's slope, so the fingertips
+    reach below the far side's widest point. The other one points them up the slope, where on narrow, round
+    objects the fingers pressed on the top and pushed the object away.
     """
     u = z.approach_from
     palm_normal = -u
     long_axis = obj.long_horizontal_axis()
     across = np.cross([0.0, 0.0, 1.0], long_axis)
     heading = np.array([math.cos(math.radians(z.azimuth_deg)), math.sin(math.radians(z.azimuth_deg)), 0.0])
-    if across @ heading > 0:
+    if across @ heading < 0:
         across = -across
     x = across - (across @ palm_normal) * palm_normal
     x /= np.linalg.norm(x)

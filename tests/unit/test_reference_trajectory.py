@@ -1,0 +1,37 @@
+"""The reference grasp pose's geometry: which way the palm faces and the fingers point."""
+
+import itertools
+
+import numpy as np
+import pytest
+from dexfactory.geometry.object_geometry import ObjectGeometry
+from dexfactory.skill.params import SkillParams
+from dexfactory.skill.reference_trajectory import grasp_orientation
+
+#: A 12 × 5 × 4 cm box lying on the table, its long axis along world x.
+HALF_EXTENTS_M = (0.06, 0.025, 0.02)
+CENTRE_M = np.array([0.0, 0.0, 0.02])
+BOX = ObjectGeometry(
+    centre=CENTRE_M,
+    rotation=np.eye(3),
+    vertices=CENTRE_M + np.array(list(itertools.product(*[(-h, h) for h in HALF_EXTENTS_M]))),
+)
+
+
+@pytest.mark.parametrize("azimuth_deg", [-150.0, -60.0, 20.0, 100.0])
+def test_on_a_tilted_approach_the_fingers_point_down_the_palms_slope(azimuth_deg: float) -> None:
+    z = SkillParams(elevation_deg=70.0, azimuth_deg=azimuth_deg)
+    R = grasp_orientation(z, BOX)
+    fingers, thumb_to_little, palm_normal = R[:, 0], R[:, 1], R[:, 2]
+    np.testing.assert_allclose(palm_normal, -z.approach_from, atol=1e-12)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    # They curl in a plane through the box's short horizontal axis (world y), so they close over its short side.
+    assert abs(thumb_to_little @ [0.0, 1.0, 0.0]) < 1e-9
+    # Down the slope: the fingertips reach below the far side's widest point instead of pressing on its top.
+    assert fingers[2] < -0.1
+
+
+def test_a_vertical_approach_keeps_the_fingers_level() -> None:
+    R = grasp_orientation(SkillParams(elevation_deg=90.0, azimuth_deg=0.0), BOX)
+    np.testing.assert_allclose(R[:, 2], [0.0, 0.0, -1.0], atol=1e-12)
+    assert abs(R[2, 0]) < 1e-9 and abs(R[0, 0]) < 1e-9
