@@ -69,7 +69,7 @@ class PolicyRecord(BaseModel):
     train_wall_s: float | None = Field(None, ge=0)
     code_version: str | None = None
     reference_skill_version: int | None = Field(
-        None, ge=1, description="the reference skill the residual is trained over; None: before training, or 1"
+        None, ge=1, description="the reference skill's version it was trained over (None: not yet, or 1)"
     )
     error: str | None = None
     note: str | None = Field(None, description="set when a checkpoint is exported before training ended")
@@ -85,8 +85,9 @@ class PolicyRecord(BaseModel):
         if trained.scene.hand != hand:
             return f"it was trained for the {trained.scene.hand}, the job uses the {hand}"
         if trained.timing != timing:
-            return f"it was trained with other skill timing ({trained.timing.model_dump()}), the job has " + str(
-                timing.model_dump()
+            return (
+                f"it was trained with other skill timing ({trained.timing.model_dump()}), "
+                f"the job has {timing.model_dump()}"
             )
         return None
 
