@@ -170,9 +170,9 @@ def test_failed_cases_are_replayed_until_they_succeed() -> None:
 
     env = GraspResidualEnv(TrainingSpec(replay=HardEpisodeReplay(prob=1.0)))
     # A wide, pointed shape the reference skill does not lift (found on fresh draws from p(φ) and p(z)).
-    hard = ShapeParams(0.0329, 0.0347, 0.0582, 1.42, 1.67)
-    skill = SkillParams(elevation_deg=71.25, azimuth_deg=49.08)
-    env.reset(seed=0, options={"shape": hard, "skill": skill, "episode_seed": 653911074})
+    hard = ShapeParams(0.0291, 0.0308, 0.0519, 1.9, 0.985)
+    skill = SkillParams(elevation_deg=76.77, azimuth_deg=-46.18)
+    env.reset(seed=0, options={"shape": hard, "skill": skill, "episode_seed": 1751394784})
     done, info = False, {}
     while not done:
         _, _, done, _, info = env.step(np.zeros(env.action_space.shape, np.float32))

@@ -28,6 +28,7 @@ from dexfactory.datasets import layout
 from dexfactory.rl.policy_record import PolicyRecord, policy_record_key
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.settings import Settings
+from dexfactory.skill.version import REFERENCE_SKILL_VERSION
 from dexfactory.storage import S3Store
 from fastapi.routing import APIRoute, iter_route_contexts
 from fastapi.testclient import TestClient
@@ -118,7 +119,7 @@ def world(client: TestClient, s3_store: S3Store) -> World:
     for policy_id, tenant in ((POLICY, "alpha"), (OWNERLESS, None)):  # trained, as the rl trainer leaves them
         record = PolicyRecord.model_validate(
             {"policy_id": policy_id, "tenant": tenant, "status": "succeeded", "spec": TrainingSpec(),
-             "created_at": "2026-01-01T00:00:00Z",
+             "created_at": "2026-01-01T00:00:00Z", "reference_skill_version": REFERENCE_SKILL_VERSION,
              "checkpoint": {"key": f"policies/{policy_id}/checkpoints/0000000001.zip", "sha256": "0" * 64}}
         )  # fmt: skip
         s3_store.put_json(policy_record_key(policy_id), record.model_dump(mode="json"))

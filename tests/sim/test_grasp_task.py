@@ -14,10 +14,10 @@ from dexfactory.skill.reference_trajectory import HandPose
 
 BOX = ShapeParams(0.03, 0.03, 0.06, 0.2, 0.2)
 TOP_DOWN = SkillParams(elevation_deg=90.0, azimuth_deg=0.0)
-# A flat, wide shape the reference skill does not lift (from the shipped checkpoint's evaluation).
-HARD = ShapeParams(0.0317, 0.0345, 0.0504, 1.039, 1.382)
-HARD_SKILL = SkillParams(elevation_deg=71.13, azimuth_deg=-7.47)
-HARD_SEED = 1049283240
+# A thin, pointed shape the reference skill does not lift (found on fresh draws from p(φ) and p(z)).
+HARD = ShapeParams(0.0213, 0.0245, 0.0762, 1.769, 1.094)
+HARD_SKILL = SkillParams(elevation_deg=82.77, azimuth_deg=-132.05)
+HARD_SEED = 395717268
 
 NO_RENDER = SimConfig(randomization=RandomizationConfig.off(), render=RenderConfig(enabled=False))
 
