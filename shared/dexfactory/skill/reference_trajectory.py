@@ -46,7 +46,8 @@ class GraspPlanParams:
         into it (the earlier −3.3 cm commanded it 1 cm in, a force only the weld's stiffness bounded).
     :param preshape: finger actuator targets before contact (fingers open, thumb rotated under the palm).
     :param closed: finger actuator targets when closed. The actuators are weak (force ±1): targets past
-        the object's surface keep the fingers pressing.
+        the object's surface keep the fingers pressing. The thumb's tip flexes fully (THJ1 at its 90° limit)
+        so it hooks under narrow objects instead of pushing on their side, where they slipped in the palm.
     """
 
     wrist_offset_m: float = 0.0
@@ -61,7 +62,7 @@ class GraspPlanParams:
         ("rh_A_LFJ5", 0.0), ("rh_A_LFJ4", 0.0), ("rh_A_LFJ3", 0.1), ("rh_A_LFJ0", 0.2),
     )  # fmt: skip
     closed: tuple[tuple[str, float], ...] = (
-        ("rh_A_THJ5", 0.6), ("rh_A_THJ4", 1.22), ("rh_A_THJ3", 0.2), ("rh_A_THJ2", 0.6), ("rh_A_THJ1", 1.0),
+        ("rh_A_THJ5", 0.6), ("rh_A_THJ4", 1.22), ("rh_A_THJ3", 0.2), ("rh_A_THJ2", 0.45), ("rh_A_THJ1", 1.57),
         ("rh_A_FFJ4", 0.0), ("rh_A_FFJ3", 1.57), ("rh_A_FFJ0", 3.0),
         ("rh_A_MFJ4", 0.0), ("rh_A_MFJ3", 1.57), ("rh_A_MFJ0", 3.0),
         ("rh_A_RFJ4", 0.0), ("rh_A_RFJ3", 1.57), ("rh_A_RFJ0", 3.0),
