@@ -169,10 +169,10 @@ def test_failed_cases_are_replayed_until_they_succeed() -> None:
     from dexfactory.skill.params import SkillParams
 
     env = GraspResidualEnv(TrainingSpec(replay=HardEpisodeReplay(prob=1.0)))
-    # A wide, pointed shape the reference skill does not lift (found on fresh draws from p(φ) and p(z)).
-    hard = ShapeParams(0.0291, 0.0308, 0.0519, 1.9, 0.985)
-    skill = SkillParams(elevation_deg=76.77, azimuth_deg=-46.18)
-    env.reset(seed=0, options={"shape": hard, "skill": skill, "episode_seed": 1751394784})
+    # A short, pointed shape the reference skill does not lift (found on fresh draws from p(φ) and p(z)).
+    hard = ShapeParams(0.026641006, 0.032588824, 0.053365509, 1.22751562, 1.37831517)
+    skill = SkillParams(elevation_deg=76.350473, azimuth_deg=-108.562346)
+    env.reset(seed=0, options={"shape": hard, "skill": skill, "episode_seed": 1464632899})
     done, info = False, {}
     while not done:
         _, _, done, _, info = env.step(np.zeros(env.action_space.shape, np.float32))

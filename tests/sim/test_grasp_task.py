@@ -1,5 +1,7 @@
 """The grasp task's hooks: a reference episode judged by the success filter, commands, the observable action."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from dexfactory.config import RandomizationConfig, RenderConfig, SimConfig
@@ -10,7 +12,7 @@ from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.sim.success_filter import judge_shake, success_filter
 from dexfactory.skill.grasp_skill import apply_residual
 from dexfactory.skill.params import ResidualBounds, SkillParams
-from dexfactory.skill.reference_trajectory import HandPose
+from dexfactory.skill.reference_trajectory import DEFAULT_PLAN, HandPose
 
 BOX = ShapeParams(0.03, 0.03, 0.06, 0.2, 0.2)
 TOP_DOWN = SkillParams(elevation_deg=90.0, azimuth_deg=0.0)
@@ -18,6 +20,10 @@ TOP_DOWN = SkillParams(elevation_deg=90.0, azimuth_deg=0.0)
 HARD = ShapeParams(0.0213, 0.0245, 0.0762, 1.769, 1.094)
 HARD_SKILL = SkillParams(elevation_deg=82.77, azimuth_deg=-132.05)
 HARD_SEED = 395717268
+
+# A narrow, round object, 4.2 cm across, lying on the table (found on fresh draws from p(φ) and p(z)).
+NARROW = ShapeParams(0.024, 0.0211, 0.0792, 0.8606, 1.4158)
+NARROW_SKILL = SkillParams(elevation_deg=74.72, azimuth_deg=114.35)
 
 NO_RENDER = SimConfig(randomization=RandomizationConfig.off(), render=RenderConfig(enabled=False))
 
@@ -50,6 +56,16 @@ def test_hooks_run_a_reference_episode_the_success_filter_judges(
     assert episode.verdict == verdict
     np.testing.assert_array_equal(episode.lift_m, task.lift_m)
     np.testing.assert_array_equal(episode.object_in_palm_m, task.object_in_palm_m)
+
+
+def test_the_thumb_tip_hooked_under_a_narrow_object_holds_it_without_slipping() -> None:
+    held = rollout(GraspSimulation(NO_RENDER), NARROW, NARROW_SKILL, 0).verdict
+    assert held.success and held.slip_m < NO_RENDER.success.max_slip_m, held
+    # With the thumb's tip half bent (reference skill version 2) the object slid down in the palm.
+    half_bent = dict(DEFAULT_PLAN.closed) | {"rh_A_THJ2": 0.6, "rh_A_THJ1": 1.0}
+    plan = dataclasses.replace(DEFAULT_PLAN, closed=tuple(half_bent.items()))
+    slipped = rollout(GraspSimulation(NO_RENDER, plan=plan), NARROW, NARROW_SKILL, 0).verdict
+    assert not slipped.success and "slipped" in slipped.reason, slipped
 
 
 def test_command_is_the_reference_displaced_by_the_residual() -> None:
