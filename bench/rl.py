@@ -162,8 +162,8 @@ def main() -> None:
         assert record.checkpoint is not None
         model = PPO.load(store.root / record.checkpoint.key, device="cpu")
 
-    if args.eval_seed == train_spec.eval_seed:
-        raise SystemExit(f"--eval-seed {args.eval_seed} is the seed training selects checkpoints on; pick another")
+    if args.eval_seed in (train_spec.eval_seed, train_spec.validation_seed):
+        raise SystemExit(f"--eval-seed {args.eval_seed} is a seed training selects or validates on; pick another")
     eval_spec = generation_conditions(train_spec, args.randomization)
     cases = eval_cases(eval_spec, n=args.eval_shapes, seed=args.eval_seed)
     print(f"evaluating on {len(cases)} fresh shapes (reference, then residual) ...", flush=True)

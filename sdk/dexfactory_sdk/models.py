@@ -1011,6 +1011,13 @@ class TrainingSpec(ApiModel):
         validate_default=True,
     )
     total_timesteps: int = Field(default=200000, ge=64, le=50000000)
+    validation_seed: int = Field(default=54321, ge=0, description="the validation shapes' seed; not eval_seed")
+    validation_shapes: int = Field(
+        default=200,
+        ge=0,
+        le=10000,
+        description="fresh shapes the chosen checkpoint and the reference skill are measured on after training, which selection never saw (0: none); generation's `auto` trusts this figure over the selection's",
+    )
 
 
 class Policy(ApiModel):
@@ -1025,6 +1032,10 @@ class Policy(ApiModel):
     evaluations: list[dict[str, Any]] = Field(default_factory=list)
     learning_curve: list[dict[str, Any]] = Field(default_factory=list)
     timesteps_done: int = 0
+    validation: dict[str, Any] | None = Field(
+        default=None,
+        description="the chosen checkpoint beside the reference skill on fresh shapes selection never saw (seed, n, residual_success, reference_success, fixed, lost); jobs' `auto` uses a shipped policy only if it won here",
+    )
 
 
 class PolicyList(ApiModel):

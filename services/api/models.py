@@ -149,6 +149,12 @@ class Policy(BaseModel):
     learning_curve: list[dict[str, Any]] = Field(default_factory=list)
     evaluations: list[dict[str, Any]] = Field(default_factory=list)
     checkpoint: dict[str, Any] | None = None
+    validation: dict[str, Any] | None = Field(
+        None,
+        description="the chosen checkpoint beside the reference skill on fresh shapes selection never saw "
+        "(seed, n, residual_success, reference_success, fixed, lost); jobs' `auto` uses a shipped policy only if "
+        "it won here",
+    )
     error: str | None = None
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from dexfactory.datasets.finalize import code_version
 from dexfactory.rl.checkpoints import SB3ResidualPolicy, checkpoint_key
 from dexfactory.rl.env import GraspResidualEnv
-from dexfactory.rl.evaluation import eval_cases, evaluate, sim_config
+from dexfactory.rl.evaluation import eval_cases, evaluate, sim_config, validate
 from dexfactory.rl.plots import learning_curve_png
 from dexfactory.rl.policy_record import PolicyRecord, update_policy_record
 from dexfactory.rl.spec import PPOParams, TrainingSpec
@@ -210,9 +210,17 @@ class ResidualTrainer:
         return self._record(
             status="succeeded",
             checkpoint=self.best["checkpoint"],
+            validation=self.validate_best(),
             train_wall_s=time.perf_counter() - self.started,
             finished_at=datetime.now(UTC),
         )
+
+    def validate_best(self) -> dict[str, Any] | None:
+        """The chosen checkpoint beside the reference skill on the validation shapes (None when there are none)."""
+        if not self.spec.validation_shapes:
+            return None
+        assert self.best is not None
+        return validate_checkpoint(self.store, self.policy_id, self.spec, self.best["checkpoint"]["key"])
 
     def _upload_logs(self) -> None:
         if self.log_dir is None or not self.log_dir.exists():
@@ -242,6 +250,15 @@ def _summary(evaluation: dict[str, Any]) -> dict[str, Any]:
             "failures": [o for o in e["outcomes"] if not o["success"]],
         }
     return out
+
+
+def validate_checkpoint(store: ObjectStore, policy_id: str, spec: TrainingSpec, key: str) -> dict[str, Any]:
+    """``rl.evaluation.validate`` of the policy's checkpoint at ``key`` in the store."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "model.zip"
+        path.write_bytes(store.get_bytes(key))
+        model = PPO.load(path, device="cpu")
+    return validate(SB3ResidualPolicy(model, policy_id, spec), spec)
 
 
 def train(

@@ -42,4 +42,5 @@ def train_policy(policy_id: str, spec: dict[str, Any]) -> dict[str, Any]:
             record = train(training, policy_id, store, progress=progress, log_dir=Path(logs), should_stop=stopping)
     except TrainingInterrupted as exc:
         hand_back(str(exc))
-    return record.model_dump(mode="json", include={"policy_id", "status", "checkpoint", "best", "train_wall_s"})
+    summary = {"policy_id", "status", "checkpoint", "best", "validation", "train_wall_s"}
+    return record.model_dump(mode="json", include=summary)

@@ -7,7 +7,7 @@ import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything
 
 # isort: split
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 from tqdm import tqdm
@@ -164,6 +164,9 @@ def train_residual(
     seed: Annotated[int, typer.Option(min=0)] = 0,
     eval_every: Annotated[int, typer.Option(min=64, help="timesteps between held-out evaluations")] = 20_000,
     eval_shapes: Annotated[int, typer.Option(min=1, help="held-out shapes per evaluation")] = 50,
+    validation_shapes: Annotated[
+        int, typer.Option(min=0, max=10_000, help="fresh shapes the chosen checkpoint is validated on (0: none)")
+    ] = 200,
     policy_id: Annotated[str, typer.Option(help="id of the policy in the store")] = "residual",
     store_dir: Annotated[Path, typer.Option("--store", help="object store folder")] = Path("data"),
     export: Annotated[Path | None, typer.Option(help="also copy the best checkpoint and its record here")] = None,
@@ -193,6 +196,7 @@ def train_residual(
         seed=seed,
         eval_every_timesteps=eval_every,
         eval_shapes=eval_shapes,
+        validation_shapes=validation_shapes,
         scene=SceneConfig.model_validate({"hand": hand}),  # a str from the command line, checked here
         replay=HardEpisodeReplay(prob=hard_replay),
         ppo=PPOParams(lr_schedule=lr_schedule),
@@ -220,6 +224,8 @@ def train_residual(
         f"best checkpoint at {best['timesteps']} steps: residual {best['residual_success']:.0%} vs reference "
         f"{best['reference_success']:.0%} on {eval_shapes} held-out shapes ({(record.train_wall_s or 0) / 60:.1f} min)"
     )
+    if record.validation:
+        _echo_validation(record.validation)
     typer.echo(f"record   {store.root / 'policies' / policy_id / 'policy.json'}")
     typer.echo(f"curve    {store.root / 'policies' / policy_id / 'learning_curve.png'}")
     if export is not None:
@@ -259,6 +265,45 @@ def export_policy(
     typer.echo(
         f"exported {policy_id} at {best['timesteps']} steps (residual {best['residual_success']:.0%}, "
         f"reference {best['reference_success']:.0%}) to {out}"
+    )
+
+
+@app.command("validate-policy")
+def validate_policy(
+    policy_id: Annotated[str, typer.Option(help="id of the policy in the store")],
+    store_dir: Annotated[Path, typer.Option("--store", help="object store folder")] = Path("data"),
+    shapes: Annotated[
+        int | None, typer.Option(min=1, max=10_000, help="validation shapes (default: the training spec's)")
+    ] = None,
+) -> None:
+    """Measure a policy's best checkpoint beside the reference skill on fresh shapes checkpoint selection never
+    saw, and write the figure into its record (``validation``): generation's ``auto`` trusts it over the
+    selection's own. Training does this itself; this is for a run trained before it did, or to measure again."""
+    from dexfactory.rl.policy_record import PolicyRecord, policy_record_key, update_policy_record
+    from dexfactory.storage import LocalStore
+    from dexfactory.storage.base import ObjectNotFoundError
+    from services.rl_trainer.trainer import validate_checkpoint
+
+    store = LocalStore(store_dir)
+    try:
+        record = PolicyRecord.model_validate(store.get_json(policy_record_key(policy_id)))
+    except ObjectNotFoundError:
+        raise typer.BadParameter(f"no policy {policy_id!r} in {store.root}") from None
+    if not record.best:
+        raise typer.BadParameter(f"policy {policy_id!r} has no evaluated checkpoint yet")
+    spec = record.spec if shapes is None else record.spec.model_copy(update={"validation_shapes": shapes})
+    if not spec.validation_shapes:
+        raise typer.BadParameter(f"policy {policy_id!r} was trained with validation_shapes 0: pass --shapes N")
+    typer.echo(f"validating {policy_id} on {spec.validation_shapes} fresh shapes (reference, then residual) ...")
+    result = validate_checkpoint(store, policy_id, spec, record.best["checkpoint"]["key"])
+    update_policy_record(store, policy_id, validation=result)
+    _echo_validation(result)
+
+
+def _echo_validation(v: dict[str, Any]) -> None:
+    typer.echo(
+        f"validated: residual {v['residual_success']:.1%} vs reference {v['reference_success']:.1%} on {v['n']} "
+        f"fresh shapes (seed {v['seed']}; {v['fixed']} fixed, {v['lost']} lost)"
     )
 
 

@@ -100,7 +100,9 @@ class Settings(BaseSettings):
     max_training_timesteps: int = Field(5_000_000, ge=64, description="POST /policies refuses a longer training")
     max_training_envs: int = Field(8, ge=1, description="POST /policies refuses more parallel environments (n_envs)")
     max_training_eval_episodes: int = Field(
-        20_000, ge=1, description="POST /policies refuses more evaluation episodes in all (evaluations × eval_shapes)"
+        20_000,
+        ge=1,
+        description="POST /policies refuses more evaluation episodes in all (evaluations × eval_shapes + validation)",
     )
     max_active_jobs_per_tenant: int = Field(
         20, ge=1, description="POST /jobs answers 429 while a tenant has this many jobs queued or running"

@@ -28,6 +28,7 @@ TINY = TrainingSpec(
     ppo=PPOParams(n_steps=64, batch_size=32, n_epochs=1),
     eval_every_timesteps=64,
     eval_shapes=2,
+    validation_shapes=3,
 )
 
 
@@ -213,6 +214,11 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
         point = record["learning_curve"][-1]
         assert {"residual_success", "reference_success", "timesteps"} <= set(point)
         assert store.exists("policies/tiny/learning_curve.png")
+        # The chosen checkpoint is measured once more, beside the reference, on shapes selection never saw.
+        validation = record["validation"]
+        assert validation["n"] == 3 and validation["seed"] == TINY.validation_seed != TINY.eval_seed
+        gained = validation["residual_success"] - validation["reference_success"]
+        assert validation["fixed"] - validation["lost"] == round(gained * 3)
         assert job.meta["progress"]["timesteps"] == 128
 
         # A sim worker generates with it: same shard code, the policy loaded from the store by id.
@@ -267,3 +273,41 @@ def test_a_policy_trained_on_the_shape_evaluates_and_generates(tmp_path: Path) -
     assert policy is not None and policy.observes_shape
     spec = one_trajectory_job("shaped", "shaped", attempts=1)
     assert run_shard(spec, "job-s", 0, store, policy=policy)["attempted"] == 1
+
+
+def test_auto_trusts_the_validation_over_the_selection_s_own_figure() -> None:
+    from dexfactory.rl.policy_record import PolicyRecord
+
+    # Selection keeps the best of many evaluations on the same shapes, so its figure flatters the residual.
+    chosen = {"residual_success": 0.77, "reference_success": 0.73}
+    record = PolicyRecord(policy_id="p", status="succeeded", spec=TINY, best=chosen)
+    assert record.beats_reference()  # no validation yet: the selection's figure is all there is
+    lost = {"seed": 54321, "n": 200, "residual_success": 0.77, "reference_success": 0.78, "fixed": 7, "lost": 9}
+    assert not record.model_copy(update={"validation": lost}).beats_reference()
+    won = {**lost, "residual_success": 0.885, "fixed": 21, "lost": 1}
+    assert record.model_copy(update={"validation": won}).beats_reference()
+
+
+def test_validation_shapes_are_not_the_selection_s() -> None:
+    with pytest.raises(ValueError, match=r"validation_seed \(7\) must differ from eval_seed"):
+        TrainingSpec(eval_seed=7, validation_seed=7)
+    assert TrainingSpec(eval_seed=7, validation_seed=7, validation_shapes=0).validation_shapes == 0
+
+
+def test_validate_policy_measures_a_run_trained_without_validation(tmp_path: Path) -> None:
+    from dexfactory.cli import app
+    from typer.testing import CliRunner
+
+    from services.rl_trainer.trainer import train
+
+    store = LocalStore(tmp_path)
+    assert train(TINY.model_copy(update={"validation_shapes": 0}), "unvalidated", store).validation is None
+    args = ["validate-policy", "--policy-id", "unvalidated", "--store", str(tmp_path)]
+    refused = CliRunner().invoke(app, args)
+    assert refused.exit_code == 2 and "pass --shapes N" in refused.output
+    done = CliRunner().invoke(app, [*args, "--shapes", "2"])
+    assert done.exit_code == 0, done.output
+    validation = store.get_json(policy_record_key("unvalidated"))["validation"]
+    assert validation["n"] == 2 and f"on 2 fresh shapes (seed {TINY.validation_seed}" in done.output
+    missing = CliRunner().invoke(app, ["validate-policy", "--policy-id", "nope", "--store", str(tmp_path)])
+    assert missing.exit_code == 2 and "no policy 'nope'" in missing.output

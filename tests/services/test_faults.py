@@ -27,7 +27,13 @@ pytestmark = pytest.mark.faults  # minutes each: not in the default suite (make 
 
 JOB = {"num_trajectories": 4, "shard_size": 2, "seed": 3, "render": {"width": 48, "height": 48}}
 #: A PPO training that runs for minutes (two environment subprocesses) unless stopped.
-TRAINING = {"total_timesteps": 200_000, "n_envs": 2, "eval_every_timesteps": 100_000, "eval_shapes": 2}
+TRAINING = {
+    "total_timesteps": 200_000,
+    "n_envs": 2,
+    "eval_every_timesteps": 100_000,
+    "eval_shapes": 2,
+    "validation_shapes": 2,
+}
 
 
 @pytest.fixture

@@ -62,3 +62,20 @@ def evaluate(
         "n": len(cases),
         "outcomes": outcomes,
     }
+
+
+def validate(policy: ResidualPolicy, spec: TrainingSpec) -> dict[str, Any]:
+    """The chosen residual and the reference skill on ``spec.validation_shapes`` fresh shapes that checkpoint
+    selection never saw (the selection's own figure is the best of many tries, so it flatters the residual)."""
+    cases = eval_cases(spec, n=spec.validation_shapes, seed=spec.validation_seed)
+    sim = GraspSimulation(sim_config(spec))
+    reference, residual = evaluate(None, cases, spec, sim), evaluate(policy, cases, spec, sim)
+    pairs = list(zip(reference["outcomes"], residual["outcomes"], strict=True))
+    return {
+        "seed": spec.validation_seed,
+        "n": len(cases),
+        "residual_success": residual["success_rate"],
+        "reference_success": reference["success_rate"],
+        "fixed": sum(bool(f["success"] and not r["success"]) for r, f in pairs),
+        "lost": sum(bool(r["success"] and not f["success"]) for r, f in pairs),
+    }

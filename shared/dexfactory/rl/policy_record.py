@@ -66,6 +66,9 @@ class PolicyRecord(BaseModel):
     evaluations: list[dict[str, Any]] = Field(default_factory=list)
     best: dict[str, Any] | None = Field(None, description="the best evaluation so far, with its checkpoint")
     checkpoint: CheckpointRef | None = Field(None, description="what generation uses: the best checkpoint")
+    validation: dict[str, Any] | None = Field(
+        None, description="the chosen checkpoint and the reference on fresh shapes selection never saw"
+    )
     train_wall_s: float | None = Field(None, ge=0)
     code_version: str | None = None
     reference_skill_version: int | None = Field(
@@ -92,8 +95,10 @@ class PolicyRecord(BaseModel):
         return None
 
     def beats_reference(self) -> bool:
-        best = self.best or {}
-        return bool(best.get("residual_success", 0) > best.get("reference_success", 1))
+        """Whether the residual did better than the reference skill: on the validation shapes where it was
+        validated, since the selection's figure is the best of many tries on the same shapes; else that."""
+        measured = self.validation or self.best or {}
+        return bool(measured.get("residual_success", 0) > measured.get("reference_success", 1))
 
 
 def policy_record_key(policy_id: str) -> str:

@@ -108,8 +108,25 @@ class TrainingSpec(BaseModel):
     eval_every_timesteps: int = Field(20_000, ge=64)
     eval_shapes: int = Field(50, ge=1, le=10_000)
     eval_seed: int = Field(12345, ge=0)
+    validation_shapes: int = Field(
+        200,
+        ge=0,
+        le=10_000,
+        description="fresh shapes the chosen checkpoint and the reference skill are measured on after training, "
+        "which selection never saw (0: none); generation's `auto` trusts this figure over the selection's",
+    )
+    validation_seed: int = Field(54321, ge=0, description="the validation shapes' seed; not eval_seed")
     replay: HardEpisodeReplay = HardEpisodeReplay()
     reward: RewardWeights = RewardWeights()
     shape_in_observation: StrictBool = Field(
         False, description="the policy also observes the object's shape φ (privileged: the simulator knows it)"
     )
+
+    @model_validator(mode="after")
+    def _validation_apart_from_selection(self) -> TrainingSpec:
+        if self.validation_shapes and self.validation_seed == self.eval_seed:
+            raise ValueError(
+                f"validation_seed ({self.validation_seed}) must differ from eval_seed: the checkpoint is chosen "
+                "on eval_seed's shapes, so they cannot also measure it"
+            )
+        return self

@@ -62,13 +62,15 @@ def _check_cost(ctx: ServiceContext, spec: TrainingSpec) -> None:
         raise _rejected(
             "n_envs", f"n_envs must be at most {s.max_training_envs} on this server (max_training_envs)", spec.n_envs
         )
-    episodes = (spec.total_timesteps // spec.eval_every_timesteps + 1) * spec.eval_shapes
+    evaluations = spec.total_timesteps // spec.eval_every_timesteps + 1
+    # The validation runs the chosen checkpoint and the reference skill on each of its shapes.
+    episodes = evaluations * spec.eval_shapes + 2 * spec.validation_shapes
     if episodes > s.max_training_eval_episodes:
         raise _rejected(
             "eval_shapes",
-            f"{spec.total_timesteps // spec.eval_every_timesteps + 1} evaluations (one every "
-            f"{spec.eval_every_timesteps} of {spec.total_timesteps} timesteps, and a last one) × {spec.eval_shapes} "
-            f"shapes make {episodes} evaluation episodes; this server allows at most "
+            f"{evaluations} evaluations (one every {spec.eval_every_timesteps} of {spec.total_timesteps} "
+            f"timesteps, and a last one) × {spec.eval_shapes} shapes, and the validation's 2 × "
+            f"{spec.validation_shapes}, make {episodes} evaluation episodes; this server allows at most "
             f"{s.max_training_eval_episodes} (max_training_eval_episodes): evaluate less often or on fewer shapes",
             spec.eval_shapes,
         )
