@@ -31,7 +31,7 @@ import numpy as np
 from dexfactory.config import RandomizationConfig, SceneConfig, SuccessConfig
 from dexfactory.rl.checkpoints import SB3ResidualPolicy
 from dexfactory.rl.env import GraspResidualEnv
-from dexfactory.rl.evaluation import eval_cases, evaluate
+from dexfactory.rl.evaluation import eval_cases, evaluate, fixed_and_lost
 from dexfactory.rl.policy_record import SHIPPED_POLICIES, default_policy_for, shipped_record
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.sim.hand import HAND_VARIANTS
@@ -169,16 +169,13 @@ def main() -> None:
     print(f"evaluating on {len(cases)} fresh shapes (reference, then residual) ...", flush=True)
     reference = evaluate(None, cases, eval_spec)
     residual = evaluate(SB3ResidualPolicy(model, "bench", train_spec), cases, eval_spec)
-    lost = [r["success"] and not f["success"] for r, f in zip(reference["outcomes"], residual["outcomes"], strict=True)]
-    fixed = [
-        f["success"] and not r["success"] for r, f in zip(reference["outcomes"], residual["outcomes"], strict=True)
-    ]
+    fixed, lost = fixed_and_lost(reference, residual)
     result.update({
         "eval_shapes": len(cases),
         "reference_success_rate": reference["success_rate"],
         "residual_success_rate": residual["success_rate"],
         "residual_minus_reference_points": 100 * (residual["success_rate"] - reference["success_rate"]),
-        "fixed_by_residual": int(sum(fixed)), "lost_by_residual": int(sum(lost)),
+        "fixed_by_residual": fixed, "lost_by_residual": lost,
         "residual_failures": failure_summary(residual["outcomes"]),
         "reference_failures": failure_summary(reference["outcomes"]),
         "env_steps_per_s": env_steps_per_s(1),

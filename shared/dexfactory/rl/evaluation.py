@@ -70,12 +70,19 @@ def validate(policy: ResidualPolicy, spec: TrainingSpec) -> dict[str, Any]:
     cases = eval_cases(spec, n=spec.validation_shapes, seed=spec.validation_seed)
     sim = GraspSimulation(sim_config(spec))
     reference, residual = evaluate(None, cases, spec, sim), evaluate(policy, cases, spec, sim)
-    pairs = list(zip(reference["outcomes"], residual["outcomes"], strict=True))
+    fixed, lost = fixed_and_lost(reference, residual)
     return {
         "seed": spec.validation_seed,
         "n": len(cases),
         "residual_success": residual["success_rate"],
         "reference_success": reference["success_rate"],
-        "fixed": sum(bool(f["success"] and not r["success"]) for r, f in pairs),
-        "lost": sum(bool(r["success"] and not f["success"]) for r, f in pairs),
+        "fixed": fixed,
+        "lost": lost,
     }
+
+
+def fixed_and_lost(reference: dict[str, Any], residual: dict[str, Any]) -> tuple[int, int]:
+    """Of the same cases, how many the residual grasps where the reference fails, and the reverse."""
+    pairs = list(zip(reference["outcomes"], residual["outcomes"], strict=True))
+    fixed = sum(bool(f["success"] and not r["success"]) for r, f in pairs)
+    return fixed, sum(bool(r["success"] and not f["success"]) for r, f in pairs)
