@@ -220,8 +220,9 @@ def test_an_interrupted_append_is_not_read_as_the_dataset(tmp_path: Path) -> Non
 
 def test_rejected_episodes_are_kept_apart_when_asked(tmp_path: Path) -> None:
     store = LocalStore(tmp_path)
-    too_heavy = SceneConfig(object_density_kg_m3=5000.0)  # kilograms: the hand cannot lift it
-    s = spec(n=1, shard_size=1, scene=too_heavy, keep_rejected=True, max_attempts_per_trajectory=2)
+    # Heavy and slippery (a kilogram or so, friction 0.05): the hand cannot hold it.
+    unholdable = SceneConfig(object_density_kg_m3=5000.0, object_friction=0.05)
+    s = spec(n=1, shard_size=1, scene=unholdable, keep_rejected=True, max_attempts_per_trajectory=2)
     with pytest.raises(FinalizeError, match="no accepted episodes"):
         run_job(s, store)  # nothing accepted ...
     rejected = datasets.open(store.root / "datasets/ds-rejected")  # ... but the failures are kept

@@ -133,8 +133,8 @@ def _top_down_grasp(config: SimConfig, object_solref_timeconst_s: float | None =
 
 
 def test_the_shake_rejects_an_object_held_only_by_a_marginal_grip() -> None:
-    """Friction 0.2 on a light box: enough for the static hold (the lift and hold pass), not for the shake."""
-    config = _config(object_friction=0.2, object_density_kg_m3=300.0)
+    """Friction 0.15 on a light box: enough for the static hold (the lift and hold pass), not for the shake."""
+    config = _config(object_friction=0.15, object_density_kg_m3=300.0)
     task = _top_down_grasp(config)
     success = config.success
     held = success_filter(task.lift_m, task.object_in_palm_m, 10.0, success, lift_start=task.trajectory.lift_start)
