@@ -220,6 +220,9 @@ class ResidualTrainer:
         if not self.spec.validation_shapes:
             return None
         assert self.best is not None
+        if self.progress is not None:  # a minute or two more at full progress: say what it is doing
+            latest = {**self.curve[-1], "validating_shapes": self.spec.validation_shapes}
+            self.progress(latest["timesteps"], self.spec.total_timesteps, latest)
         return validate_checkpoint(self.store, self.policy_id, self.spec, self.best["checkpoint"]["key"])
 
     def _upload_logs(self) -> None:

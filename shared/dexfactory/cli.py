@@ -209,6 +209,8 @@ def train_residual(
 
     def progress(done: int, total: int, latest: dict[str, object]) -> None:
         bar.n = done
+        if "validating_shapes" in latest:
+            bar.set_description(f"validating on {latest['validating_shapes']} fresh shapes", refresh=False)
         if latest:
             bar.set_postfix(
                 residual=f"{latest['residual_success']:.0%}",

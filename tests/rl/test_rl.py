@@ -220,6 +220,7 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
         gained = validation["residual_success"] - validation["reference_success"]
         assert validation["fixed"] - validation["lost"] == round(gained * 3)
         assert job.meta["progress"]["timesteps"] == 128
+        assert job.meta["progress"]["validating_shapes"] == 3  # the last step said what it was doing
 
         # A sim worker generates with it: same shard code, the policy loaded from the store by id.
         policy = load_policy(store, "tiny")
