@@ -10,6 +10,7 @@ code version). The record is read-modify-written, so fields owned by the API (te
 from __future__ import annotations
 
 import hashlib
+import io
 import tempfile
 import time
 from collections.abc import Callable
@@ -257,10 +258,7 @@ def _summary(evaluation: dict[str, Any]) -> dict[str, Any]:
 
 def validate_checkpoint(store: ObjectStore, policy_id: str, spec: TrainingSpec, key: str) -> dict[str, Any]:
     """``rl.evaluation.validate`` of the policy's checkpoint at ``key`` in the store."""
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "model.zip"
-        path.write_bytes(store.get_bytes(key))
-        model = PPO.load(path, device="cpu")
+    model = PPO.load(io.BytesIO(store.get_bytes(key)), device="cpu")
     return validate(SB3ResidualPolicy(model, policy_id, spec), spec)
 
 

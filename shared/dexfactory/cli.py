@@ -18,6 +18,8 @@ from dexfactory.sim.hand import HAND_VARIANTS
 
 if TYPE_CHECKING:
     from dexfactory.datasets.shard import ShardProgress
+    from dexfactory.rl.policy_record import PolicyRecord
+    from dexfactory.storage import LocalStore
 
 app = typer.Typer(
     add_completion=False,
@@ -244,18 +246,13 @@ def export_policy(
 ) -> None:
     """Copy a policy's best checkpoint so far (by held-out success) and its record out of the store, e.g. to
     ship it as checkpoints/default. Works on a finished run and on one still training or stopped."""
-    from dexfactory.rl.policy_record import PolicyRecord, policy_record_key
+    from dexfactory.rl.policy_record import PolicyRecord
     from dexfactory.storage import LocalStore
-    from dexfactory.storage.base import ObjectNotFoundError
 
     store = LocalStore(store_dir)
-    try:
-        record = PolicyRecord.model_validate(store.get_json(policy_record_key(policy_id)))
-    except ObjectNotFoundError:
-        raise typer.BadParameter(f"no policy {policy_id!r} in {store.root}") from None
+    record = _evaluated_policy(store, policy_id)
     best = record.best
-    if not best:
-        raise typer.BadParameter(f"policy {policy_id!r} has no evaluated checkpoint yet")
+    assert best is not None
     out.mkdir(parents=True, exist_ok=True)
     store.get_file(best["checkpoint"]["key"], out / "model.zip")
     store.get_file(f"policies/{policy_id}/learning_curve.png", out / "learning_curve.png")
@@ -281,18 +278,13 @@ def validate_policy(
     """Measure a policy's best checkpoint beside the reference skill on fresh shapes checkpoint selection never
     saw, and write the figure into its record (``validation``): generation's ``auto`` trusts it over the
     selection's own. Training does this itself; this is for a run trained before it did, or to measure again."""
-    from dexfactory.rl.policy_record import PolicyRecord, policy_record_key, update_policy_record
+    from dexfactory.rl.policy_record import update_policy_record
     from dexfactory.storage import LocalStore
-    from dexfactory.storage.base import ObjectNotFoundError
     from services.rl_trainer.trainer import validate_checkpoint
 
     store = LocalStore(store_dir)
-    try:
-        record = PolicyRecord.model_validate(store.get_json(policy_record_key(policy_id)))
-    except ObjectNotFoundError:
-        raise typer.BadParameter(f"no policy {policy_id!r} in {store.root}") from None
-    if not record.best:
-        raise typer.BadParameter(f"policy {policy_id!r} has no evaluated checkpoint yet")
+    record = _evaluated_policy(store, policy_id)
+    assert record.best is not None
     spec = record.spec if shapes is None else record.spec.model_copy(update={"validation_shapes": shapes})
     if not spec.validation_shapes:
         raise typer.BadParameter(f"policy {policy_id!r} was trained with validation_shapes 0: pass --shapes N")
@@ -300,6 +292,20 @@ def validate_policy(
     result = validate_checkpoint(store, policy_id, spec, record.best["checkpoint"]["key"])
     update_policy_record(store, policy_id, validation=result)
     _echo_validation(result)
+
+
+def _evaluated_policy(store: LocalStore, policy_id: str) -> PolicyRecord:
+    """A policy's record in the local store, refused as a bad parameter unless it has an evaluated checkpoint."""
+    from dexfactory.rl.policy_record import PolicyRecord, policy_record_key
+    from dexfactory.storage.base import ObjectNotFoundError
+
+    try:
+        record = PolicyRecord.model_validate(store.get_json(policy_record_key(policy_id)))
+    except ObjectNotFoundError:
+        raise typer.BadParameter(f"no policy {policy_id!r} in {store.root}") from None
+    if not record.best:
+        raise typer.BadParameter(f"policy {policy_id!r} has no evaluated checkpoint yet")
+    return record
 
 
 def _echo_validation(v: dict[str, Any]) -> None:

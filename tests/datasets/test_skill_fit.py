@@ -20,8 +20,7 @@ TRUE_ELEVATION, TRUE_AZIMUTH = 75.0, 30.0
 @pytest.fixture(scope="module")
 def known(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """12 accepted episodes, elevation ~ N(75, 5), azimuth ~ N(30, 10), reference policy, 32 px. Only accepted
-    episodes are kept, so the skill's failures thin some approaches out: with reference skill v3, seed 3's
-    twelve looked flat enough in elevation to be fitted as uniform; seed 5's are a fair draw."""
+    episodes are kept, so the skill's failures thin some approaches out; this seed's twelve are a fair draw."""
     store = LocalStore(tmp_path_factory.mktemp("store"))
     spec = GenerationSpec(
         num_trajectories=12,
