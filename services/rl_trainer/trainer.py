@@ -13,14 +13,14 @@ import hashlib
 import io
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from dexfactory.datasets.finalize import code_version
-from dexfactory.rl.checkpoints import SB3ResidualPolicy, checkpoint_key
+from dexfactory.rl.checkpoints import SB3ResidualPolicy, checkpoint_key, stored_checkpoint_bytes
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import eval_cases, evaluate, sim_config, validate
 from dexfactory.rl.plots import learning_curve_png
@@ -224,7 +224,7 @@ class ResidualTrainer:
         if self.progress is not None:  # a minute or two more at full progress: say what it is doing
             latest = {**self.curve[-1], "validating_shapes": self.spec.validation_shapes}
             self.progress(latest["timesteps"], self.spec.total_timesteps, latest)
-        return validate_checkpoint(self.store, self.policy_id, self.spec, self.best["checkpoint"]["key"])
+        return validate_checkpoint(self.store, self.policy_id, self.spec, self.best["checkpoint"])
 
     def _upload_logs(self) -> None:
         if self.log_dir is None or not self.log_dir.exists():
@@ -256,9 +256,12 @@ def _summary(evaluation: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def validate_checkpoint(store: ObjectStore, policy_id: str, spec: TrainingSpec, key: str) -> dict[str, Any]:
-    """``rl.evaluation.validate`` of the policy's checkpoint at ``key`` in the store."""
-    model = PPO.load(io.BytesIO(store.get_bytes(key)), device="cpu")
+def validate_checkpoint(
+    store: ObjectStore, policy_id: str, spec: TrainingSpec, checkpoint: Mapping[str, Any]
+) -> dict[str, Any]:
+    """``rl.evaluation.validate`` of one of the policy's checkpoints (its record's ``{key, sha256, ...}``),
+    unpickled only once the stored bytes match the recorded SHA-256 (``CheckpointIntegrityError`` if not)."""
+    model = PPO.load(io.BytesIO(stored_checkpoint_bytes(store, policy_id, checkpoint)), device="cpu")
     return validate(SB3ResidualPolicy(model, policy_id, spec), spec)
 
 

@@ -278,6 +278,7 @@ def validate_policy(
     """Measure a policy's best checkpoint beside the reference skill on fresh shapes checkpoint selection never
     saw, and write the figure into its record (``validation``): generation's ``auto`` trusts it over the
     selection's own. Training does this itself; this is for a run trained before it did, or to measure again."""
+    from dexfactory.rl.checkpoints import CheckpointIntegrityError
     from dexfactory.rl.policy_record import update_policy_record
     from dexfactory.storage import LocalStore
     from services.rl_trainer.trainer import validate_checkpoint
@@ -289,7 +290,11 @@ def validate_policy(
     if not spec.validation_shapes:
         raise typer.BadParameter(f"policy {policy_id!r} was trained with validation_shapes 0: pass --shapes N")
     typer.echo(f"validating {policy_id} on {spec.validation_shapes} fresh shapes (reference, then residual) ...")
-    result = validate_checkpoint(store, policy_id, spec, record.best["checkpoint"]["key"])
+    try:
+        result = validate_checkpoint(store, policy_id, spec, record.best["checkpoint"])
+    except CheckpointIntegrityError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from exc
     update_policy_record(store, policy_id, validation=result)
     _echo_validation(result)
 

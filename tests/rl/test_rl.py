@@ -312,3 +312,9 @@ def test_validate_policy_measures_a_run_trained_without_validation(tmp_path: Pat
     assert validation["n"] == 2 and f"on 2 fresh shapes (seed {TINY.validation_seed}" in done.output
     missing = CliRunner().invoke(app, ["validate-policy", "--policy-id", "nope", "--store", str(tmp_path)])
     assert missing.exit_code == 2 and "no policy 'nope'" in missing.output
+    # A checkpoint is a pickle: one whose bytes are not the recorded ones is refused before it is loaded.
+    best_key = store.get_json(policy_record_key("unvalidated"))["best"]["checkpoint"]["key"]
+    store.put_bytes(best_key, b"not the archive the trainer saved")
+    damaged = CliRunner().invoke(app, [*args, "--shapes", "3"])
+    assert damaged.exit_code == 1 and "is not its record's" in damaged.output
+    assert store.get_json(policy_record_key("unvalidated"))["validation"] == validation  # unchanged

@@ -17,6 +17,7 @@ import io
 import os
 import re
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -68,10 +69,8 @@ def _cache_dir() -> Path:
     return cache_root() / "policies"
 
 
-def _checked_key(policy_id: str, record: PolicyRecord) -> str:
-    """The record's checkpoint key, once it is one the trainer writes for this policy."""
-    assert record.checkpoint is not None
-    key = record.checkpoint.key
+def _checked_key(policy_id: str, key: str) -> str:
+    """A checkpoint key from a policy's record, once it is one the trainer writes for this policy."""
     if not re.fullmatch(rf"policies/{re.escape(policy_id)}/checkpoints/[0-9]{{10}}\.zip", key):
         raise CheckpointIntegrityError(
             f"policy {policy_id!r}: its record names a checkpoint outside the policy ({key!r})"
@@ -100,7 +99,7 @@ def fetch_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[Path, P
         if (digest := sha256_file(local)) != sha:
             raise _mismatch(policy_id, digest, sha)
         return local, record
-    key = _checked_key(policy_id, record)
+    key = _checked_key(policy_id, record.checkpoint.key)
     local = _cache_dir() / f"{sha}.zip"
     if local.is_file() and sha256_file(local) != sha:  # a damaged cache entry: fetch it again
         local.unlink(missing_ok=True)
@@ -130,6 +129,15 @@ def verified_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[byte
     if (digest := hashlib.sha256(data).hexdigest()) != record.checkpoint.sha256:
         raise _mismatch(policy_id, digest, record.checkpoint.sha256)
     return data, record
+
+
+def stored_checkpoint_bytes(store: ObjectStore, policy_id: str, checkpoint: Mapping[str, Any]) -> bytes:
+    """The bytes of one of a policy's checkpoints (a record's ``{key, sha256, ...}``, such as an evaluation's),
+    read from the store and checked against the recorded SHA-256 before anyone unpickles them."""
+    data = store.get_bytes(_checked_key(policy_id, str(checkpoint["key"])))
+    if (digest := hashlib.sha256(data).hexdigest()) != checkpoint["sha256"]:
+        raise _mismatch(policy_id, digest, str(checkpoint["sha256"]))
+    return data
 
 
 def load_policy(store: ObjectStore | None, policy_id: str) -> SB3ResidualPolicy | None:
