@@ -44,11 +44,34 @@ class RandomizationDraw:
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
 
-    def object_rotation(self) -> FloatArray:
-        """Initial object orientation: lying puts the a3 axis horizontal (about the object's x)."""
-        base = np.eye(3) if self.standing else rot_x(math.pi / 2)
+    def object_rotation(self, vertices: FloatArray) -> FloatArray:
+        """Initial object orientation for the object's mesh ``vertices`` (object frame, metres): standing on
+        its a3 axis, or lying with a3 horizontal in its stable rest (``resting_roll_deg``)."""
+        base = np.eye(3) if self.standing else _lying(resting_roll_deg(vertices))
         result: FloatArray = rot_z(math.radians(self.object_yaw_deg)) @ base
         return result
+
+
+def _lying(roll_deg: float) -> FloatArray:
+    """The object rolled about its a3 axis by ``roll_deg``, then laid down with a3 horizontal."""
+    result: FloatArray = rot_x(math.pi / 2) @ rot_z(math.radians(roll_deg))
+    return result
+
+
+def resting_roll_deg(vertices: FloatArray, tolerance_m: float = 1e-4) -> float:
+    """The roll about a3 (whole degrees, 0–179) at which the lying object's centre sits lowest above the
+    table, for its mesh ``vertices`` in the object frame (metres): the pose it comes to rest in.
+
+    Without it a lying object kept its a2 axis vertical, so a diamond-shaped one balanced on an edge and a
+    narrow, tall one stood on its narrow side, both toppling at the first finger's touch. Of rolls within
+    ``tolerance_m`` of the lowest, the smallest is taken, so symmetric shapes keep their a2 axis up.
+    """
+    lowest_deg, lowest_m = 0, math.inf
+    for deg in range(180):
+        height_m = -float(np.min((vertices @ _lying(deg).T)[:, 2]))
+        if height_m < lowest_m - tolerance_m:
+            lowest_deg, lowest_m = deg, height_m
+    return float(lowest_deg)
 
 
 def _one(dist: object, rng: np.random.Generator) -> float:
@@ -125,7 +148,7 @@ def apply_physics(scene: Scene, d: RandomizationDraw) -> None:
 
 def place_object(scene: Scene, data: mujoco.MjData, d: RandomizationDraw) -> None:
     """Put the object on the table at the draw's position and orientation, just above the surface."""
-    R = d.object_rotation()
+    R = d.object_rotation(scene.shape.mesh.vertices)
     lowest = float(np.min((scene.shape.mesh.vertices @ R.T)[:, 2]))
     adr = scene.index.object_qpos
     data.qpos[adr : adr + 3] = [d.object_x_m, d.object_y_m, -lowest + 0.002]

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 HandVariant = Literal["shadow_hand", "shadow_lite"]
 HAND_VARIANTS: tuple[HandVariant, ...] = ("shadow_hand", "shadow_lite")
@@ -35,6 +36,11 @@ class HandInfo:
     @property
     def n_fingers(self) -> int:
         return len(self.fingertips)
+
+    @property
+    def thumb_actuator_mask(self) -> NDArray[np.bool_]:
+        """True for the thumb's actuators, in ``finger_actuators`` order."""
+        return np.array(["_THJ" in name for name in self.finger_actuators])
 
 
 _FULL_FINGER_ACTUATORS = (

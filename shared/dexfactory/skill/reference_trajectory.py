@@ -9,8 +9,9 @@ fingers, lifts, and holds.
 The grasp pose follows what worked for this hand on superquadrics in the team's trials: the
 palm's normal along the approach, the object's long horizontal axis across the palm (so fingers and thumb
 close over its short side), the fingers pointing down the palm's slope, the object offset toward the wrist
-and toward the thumb, the palm brought to the object's top, and the thumb pre-rotated under the palm before
-contact. A change to any of it for the same inputs bumps ``skill.version.REFERENCE_SKILL_VERSION``.
+and toward the thumb, the palm brought to the object's top, the thumb pre-rotated under the palm before
+contact and closing ahead of the fingers. A change to any of it for the same inputs bumps
+``skill.version.REFERENCE_SKILL_VERSION``.
 """
 
 from __future__ import annotations
@@ -44,10 +45,14 @@ class GraspPlanParams:
     :param site_depth_m: grasp site beyond the object's top along the approach (negative: into it); the
         palm surface is ≈2.3 cm behind the site, so −2.3 cm brings the palm to the top without pressing
         into it (the earlier −3.3 cm commanded it 1 cm in, a force only the weld's stiffness bounded).
-    :param preshape: finger actuator targets before contact (fingers open, thumb rotated under the palm).
+    :param preshape: finger actuator targets before contact (thumb rotated under the palm; the fingers open
+        but bent at the knuckle (J3 0.6 rad), so their tips start closer to the object's far side).
     :param closed: finger actuator targets when closed. The actuators are weak (force ±1): targets past
         the object's surface keep the fingers pressing. The thumb's tip flexes fully (THJ1 at its 90° limit)
         so it hooks under narrow objects instead of pushing on their side, where they slipped in the palm.
+    :param thumb_lead: the fraction of the close phase by which the thumb starts ahead of the fingers; each
+        closes over the remaining ``1 − thumb_lead`` of it. The thumb then braces the object's near side
+        before the fingers pull on its far side, which otherwise rolled flat objects out of the fingertips.
     """
 
     wrist_offset_m: float = 0.0
@@ -56,10 +61,10 @@ class GraspPlanParams:
     site_depth_m: float = -0.023
     preshape: tuple[tuple[str, float], ...] = (
         ("rh_A_THJ5", -0.5), ("rh_A_THJ4", 1.2), ("rh_A_THJ3", 0.0), ("rh_A_THJ2", 0.0), ("rh_A_THJ1", 0.0),
-        ("rh_A_FFJ4", 0.0), ("rh_A_FFJ3", 0.1), ("rh_A_FFJ0", 0.2),
-        ("rh_A_MFJ4", 0.0), ("rh_A_MFJ3", 0.1), ("rh_A_MFJ0", 0.2),
-        ("rh_A_RFJ4", 0.0), ("rh_A_RFJ3", 0.1), ("rh_A_RFJ0", 0.2),
-        ("rh_A_LFJ5", 0.0), ("rh_A_LFJ4", 0.0), ("rh_A_LFJ3", 0.1), ("rh_A_LFJ0", 0.2),
+        ("rh_A_FFJ4", 0.0), ("rh_A_FFJ3", 0.6), ("rh_A_FFJ0", 0.2),
+        ("rh_A_MFJ4", 0.0), ("rh_A_MFJ3", 0.6), ("rh_A_MFJ0", 0.2),
+        ("rh_A_RFJ4", 0.0), ("rh_A_RFJ3", 0.6), ("rh_A_RFJ0", 0.2),
+        ("rh_A_LFJ5", 0.0), ("rh_A_LFJ4", 0.0), ("rh_A_LFJ3", 0.6), ("rh_A_LFJ0", 0.2),
     )  # fmt: skip
     closed: tuple[tuple[str, float], ...] = (
         ("rh_A_THJ5", 0.6), ("rh_A_THJ4", 1.22), ("rh_A_THJ3", 0.2), ("rh_A_THJ2", 0.45), ("rh_A_THJ1", 1.57),
@@ -68,6 +73,7 @@ class GraspPlanParams:
         ("rh_A_RFJ4", 0.0), ("rh_A_RFJ3", 1.57), ("rh_A_RFJ0", 3.0),
         ("rh_A_LFJ5", 0.4), ("rh_A_LFJ4", 0.0), ("rh_A_LFJ3", 1.57), ("rh_A_LFJ0", 3.0),
     )  # fmt: skip
+    thumb_lead: float = 0.3
 
 
 DEFAULT_PLAN = GraspPlanParams()
@@ -139,13 +145,18 @@ class ReferenceTrajectory:
     :param xg: grasp pose (end of the approach, fingers still open).
     :param q_closed: finger targets at the end of the close phase, radians.
     :param timing: phase durations (seconds) at the control rate, and the lift height (metres).
+    :param lead: per finger actuator, the fraction of the close phase it starts late (0: at once); each
+        closes over the remaining ``1 − max(lead)`` of the phase, so all have closed when the lift starts.
     """
 
     PHASES = ("approach", "close", "lift", "hold")
 
-    def __init__(self, x0: HandPose, xg: HandPose, q_closed: FloatArray, timing: SkillTiming) -> None:
+    def __init__(
+        self, x0: HandPose, xg: HandPose, q_closed: FloatArray, timing: SkillTiming, lead: FloatArray | None = None
+    ) -> None:
         self.x0, self.xg, self.q_closed = x0, xg, q_closed
         self.timing = timing
+        self.lead = np.zeros_like(q_closed) if lead is None else lead
         hz = timing.control_hz
         moving = (timing.approach_s, timing.close_s, timing.lift_s)
         self.phase_steps = (*(max(1, round(x * hz)) for x in moving), round(timing.hold_s * hz))
@@ -180,8 +191,9 @@ class ReferenceTrajectory:
             return HandPose(R=slerp_matrix(x0.R, xg.R, s), p=(1 - s) * x0.p + s * xg.p, q=(1 - s) * x0.q + s * xg.q)
         t -= n_app
         if t < n_close:
-            s = (t + 1) / n_close
-            return HandPose(R=xg.R, p=xg.p, q=(1 - s) * xg.q + s * self.q_closed)
+            span = 1.0 - float(np.max(self.lead))
+            w = np.clip(((t + 1) / n_close - self.lead) / span, 0.0, 1.0)
+            return HandPose(R=xg.R, p=xg.p, q=(1 - w) * xg.q + w * self.q_closed)
         t -= n_close
         s = min(1.0, (t + 1) / n_lift)
         # Smoothstep: the weld should not jerk the grasped object at lift-off.
@@ -199,4 +211,6 @@ def plan_reference(
 ) -> ReferenceTrajectory:
     """ξ(z, o): the reference trajectory for skill parameters z and the settled object o."""
     xg = grasp_pose(z, obj, hand, plan)
-    return ReferenceTrajectory(pre_grasp_pose(z, xg), xg, finger_targets(hand, plan.closed), timing)
+    # The thumb starts at once, the fingers ``thumb_lead`` of the close phase later.
+    lead = np.where(hand.thumb_actuator_mask, 0.0, plan.thumb_lead)
+    return ReferenceTrajectory(pre_grasp_pose(z, xg), xg, finger_targets(hand, plan.closed), timing, lead)

@@ -3,4 +3,4 @@
 #: Bumped whenever the reference trajectory ξ (``skill.reference_trajectory``) changes for the same inputs: a
 #: residual is learned over one reference trajectory and does not carry over to another, so each policy record
 #: keeps the version it was trained over and a policy of another version is refused.
-REFERENCE_SKILL_VERSION = 3
+REFERENCE_SKILL_VERSION = 4
