@@ -171,9 +171,9 @@ def test_failed_cases_are_replayed_until_they_succeed() -> None:
 
     env = GraspResidualEnv(TrainingSpec(replay=HardEpisodeReplay(prob=1.0)))
     # A short, pointed shape the reference skill does not lift (found on fresh draws from p(φ) and p(z)).
-    hard = ShapeParams(0.026641006, 0.032588824, 0.053365509, 1.22751562, 1.37831517)
-    skill = SkillParams(elevation_deg=76.350473, azimuth_deg=-108.562346)
-    env.reset(seed=0, options={"shape": hard, "skill": skill, "episode_seed": 1464632899})
+    hard = ShapeParams(0.042722203, 0.022160817, 0.053002069, 1.71017314, 1.89149714)
+    skill = SkillParams(elevation_deg=80.974356, azimuth_deg=-61.365987)
+    env.reset(seed=0, options={"shape": hard, "skill": skill, "episode_seed": 1190727595})
     done, info = False, {}
     while not done:
         _, _, done, _, info = env.step(np.zeros(env.action_space.shape, np.float32))

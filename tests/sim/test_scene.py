@@ -59,3 +59,20 @@ def test_compiled_scenes_are_reused() -> None:
     for k in range(3):
         sim.reset(shape, SkillParams(), np.random.default_rng(k))
     assert sim.cache.misses == 1 and sim.cache.hits == 2
+
+
+@pytest.mark.parametrize(
+    ("shape", "rest_height_m"),
+    [
+        # Narrow and tall across a3 (a2 > a1): it lies on its wide side, centre a1 above the table.
+        (ShapeParams(a1=0.02, a2=0.04, a3=0.07, eps1=0.5, eps2=0.3), 0.02),
+        # A diamond cross-section (ε2 = 2): it rests on a face, not balanced on an edge (a / √2 up).
+        (ShapeParams(a1=0.03, a2=0.03, a3=0.07, eps1=0.5, eps2=2.0), 0.03 / np.sqrt(2)),
+    ],
+)
+def test_a_lying_object_comes_to_rest_in_its_stable_pose(shape: ShapeParams, rest_height_m: float) -> None:
+    config = SimConfig(randomization=RandomizationConfig.off())
+    sim = GraspSimulation(config)
+    sim.reset(shape, SkillParams(), np.random.default_rng(0))
+    _, centre = sim.object_pose
+    assert abs(centre[2] - rest_height_m) < 0.002, f"centre {centre[2]:.4f} m above the table, not {rest_height_m:.4f}"
