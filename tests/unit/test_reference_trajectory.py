@@ -7,7 +7,7 @@ import pytest
 from dexfactory.geometry.object_geometry import ObjectGeometry
 from dexfactory.skill.hand_info import HAND_INFO
 from dexfactory.skill.params import SkillParams
-from dexfactory.skill.reference_trajectory import grasp_orientation, plan_reference
+from dexfactory.skill.reference_trajectory import GraspPlanParams, grasp_orientation, plan_reference
 from dexfactory.skill.timing import SkillTiming
 
 #: A 12 × 5 × 4 cm box lying on the table, its long axis along world x.
@@ -55,3 +55,9 @@ def test_the_thumb_closes_ahead_of_the_fingers() -> None:
     assert not np.allclose(xi(thumb_done).q[~thumb], closed[~thumb])
     np.testing.assert_allclose(xi(last_close).q, closed)
     np.testing.assert_allclose(xi(xi.lift_start).q, closed)
+
+
+@pytest.mark.parametrize("thumb_lead", [-0.1, 1.0])
+def test_a_thumb_lead_that_leaves_the_fingers_no_time_is_refused(thumb_lead: float) -> None:
+    with pytest.raises(ValueError, match=r"outside \[0, 1\)"):
+        GraspPlanParams(thumb_lead=thumb_lead)

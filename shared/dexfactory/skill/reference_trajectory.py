@@ -75,6 +75,10 @@ class GraspPlanParams:
     )  # fmt: skip
     thumb_lead: float = 0.3
 
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.thumb_lead < 1.0:
+            raise ValueError(f"thumb_lead {self.thumb_lead} is outside [0, 1): the fingers would never close")
+
 
 DEFAULT_PLAN = GraspPlanParams()
 
