@@ -125,18 +125,20 @@ def verified_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[byte
     its record."""
     path, record = fetch_checkpoint(store, policy_id)
     assert record.checkpoint is not None
-    data = path.read_bytes()
-    if (digest := hashlib.sha256(data).hexdigest()) != record.checkpoint.sha256:
-        raise _mismatch(policy_id, digest, record.checkpoint.sha256)
-    return data, record
+    return _checked_bytes(policy_id, path.read_bytes(), record.checkpoint.sha256), record
 
 
 def stored_checkpoint_bytes(store: ObjectStore, policy_id: str, checkpoint: Mapping[str, Any]) -> bytes:
     """The bytes of one of a policy's checkpoints (a record's ``{key, sha256, ...}``, such as an evaluation's),
     read from the store and checked against the recorded SHA-256 before anyone unpickles them."""
     data = store.get_bytes(_checked_key(policy_id, str(checkpoint["key"])))
-    if (digest := hashlib.sha256(data).hexdigest()) != checkpoint["sha256"]:
-        raise _mismatch(policy_id, digest, str(checkpoint["sha256"]))
+    return _checked_bytes(policy_id, data, str(checkpoint["sha256"]))
+
+
+def _checked_bytes(policy_id: str, data: bytes, sha256: str) -> bytes:
+    """``data``, once its SHA-256 is the recorded one."""
+    if (digest := hashlib.sha256(data).hexdigest()) != sha256:
+        raise _mismatch(policy_id, digest, sha256)
     return data
 
 
