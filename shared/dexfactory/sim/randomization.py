@@ -62,9 +62,9 @@ def resting_roll_deg(vertices: FloatArray, tolerance_m: float = 1e-4) -> float:
     """The roll about a3 (whole degrees, 0–179) at which the lying object's centre sits lowest above the
     table, for its mesh ``vertices`` in the object frame (metres): the pose it comes to rest in.
 
-    Without it a lying object kept its a2 axis vertical, so a diamond-shaped one balanced on an edge and a
-    narrow, tall one stood on its narrow side, both toppling at the first finger's touch. Of rolls within
-    ``tolerance_m`` of the lowest, the smallest is taken, so symmetric shapes keep their a2 axis up.
+    With a2 always vertical a diamond-shaped object would balance on an edge and a narrow, tall one stand on
+    its narrow side, both toppling at the first finger's touch. Of rolls within ``tolerance_m`` of the
+    lowest, the smallest is taken, so symmetric shapes keep their a2 axis up.
     """
     lowest_deg, lowest_m = 0, math.inf
     for deg in range(180):

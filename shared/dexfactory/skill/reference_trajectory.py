@@ -52,7 +52,7 @@ class GraspPlanParams:
         so it hooks under narrow objects instead of pushing on their side, where they slipped in the palm.
     :param thumb_lead: the fraction of the close phase by which the thumb starts ahead of the fingers; each
         closes over the remaining ``1 − thumb_lead`` of it. The thumb then braces the object's near side
-        before the fingers pull on its far side, which otherwise rolled flat objects out of the fingertips.
+        before the fingers pull on its far side, which would otherwise roll flat objects out of the fingertips.
     """
 
     wrist_offset_m: float = 0.0
