@@ -18,9 +18,9 @@ from dexfactory.datasets.features import (
     PRIVILEGED,
     STATE,
     EpisodeSchema,
-    episode_schema,
 )
 from dexfactory.datasets.finalize import finalize_job
+from dexfactory.datasets.hand_schema import episode_schema
 from dexfactory.datasets.shard import run_shard
 from dexfactory.sim.hand import HAND_INFO
 from dexfactory.sim.observation import hand_joint_names, privileged_blocks, privileged_state_size
@@ -81,9 +81,21 @@ def test_a_column_that_disagrees_with_its_declaration_is_refused(
     wider = EpisodeSchema.from_info(features)
     with pytest.raises(ValueError, match=r"observation\.state: .* stored, the schema declares"):
         feature_values(ds.table([STATE]), wider[STATE])
-    features["observation.velocity"] = {"dtype": "float32", "shape": [3], "names": None}
-    with pytest.raises(ValueError, match=r"unknown feature 'observation\.velocity'"):
+    features[STATE]["dtype"] = "float64"
+    with pytest.raises(ValueError, match=r"'observation\.state' has dtype 'float64', this reader reads 'float32'"):
         EpisodeSchema.from_info(features)
+
+
+def test_features_a_reader_does_not_use_are_left_out_and_lerobots_video_info_is_read(ds: GraspDataset) -> None:
+    """A LeRobot dataset may declare more (``next.done``) and say less (no ``video.encoder``) than ours."""
+    features = json.loads((ds.root / "meta/info.json").read_text())["features"]
+    features["next.done"] = {"dtype": "bool", "shape": [1], "names": None}
+    del features["observation.images.left"]["info"]["video.encoder"]
+    schema = EpisodeSchema.from_info(features)
+    assert "next.done" not in [f.key for f in schema.features]
+    video = schema["observation.images.left"].video
+    assert video is not None and video.encoder is None and video.height == 32 and video.codec == "h264"
+    assert "video.encoder" not in schema["observation.images.left"].lerobot()["info"]
 
 
 def test_the_shard_writer_refuses_columns_the_schema_does_not_declare() -> None:

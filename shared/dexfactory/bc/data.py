@@ -29,8 +29,8 @@ from dexfactory.bc.spec import Augmentation, BCRunSpec, Inputs
 from dexfactory.datasets import layout
 from dexfactory.datasets.arrow import feature_values
 from dexfactory.datasets.features import ACTION, CONTACTS, EPISODE_INDEX, STATE
-from dexfactory.datasets.reader import DatasetError, GraspDataset, cache_root, confined
-from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, sha256_file
+from dexfactory.datasets.reader import DatasetError, GraspDataset, cache_root, confined, fetch_verified
+from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 from dexfactory.storage.local import LocalStore
 
 #: Vector features z-scored from the datasets' stats. Contacts are binary (0 or 1) and stay as they are.
@@ -63,26 +63,15 @@ def open_store_dataset(store: ObjectStore, store_dataset_id: str) -> tuple[Grasp
     except ObjectNotFoundError:
         raise BCDataError(f"dataset {store_dataset_id!r} does not exist or is not finalized yet") from None
     digest = hashlib.sha256(manifest_bytes).hexdigest()
-    if isinstance(store, LocalStore):
-        root = store.path(prefix.rstrip("/"))
-    else:
-        try:
-            root = confined(cache_root(), f"bc/{store_dataset_id}/{digest[:16]}")
-            targets = {key: confined(root, key) for key in json.loads(manifest_bytes)["files"]}
-        except DatasetError as exc:
-            raise BCDataError(f"dataset {store_dataset_id!r}: {exc}") from None
-        if not (root / layout.MANIFEST_PATH).exists():
-            for key, meta in json.loads(manifest_bytes)["files"].items():
-                target = targets[key]
-                if not (target.exists() and sha256_file(target) == meta["sha256"]):
-                    store.get_file(prefix + key, target)
-                    if sha256_file(target) != meta["sha256"]:
-                        raise BCDataError(f"dataset {store_dataset_id!r}: {key} does not match its manifest hash")
-            (root / layout.MANIFEST_PATH).write_bytes(manifest_bytes)
     try:
+        if isinstance(store, LocalStore):
+            root = store.path(prefix.rstrip("/"))
+        else:
+            root = confined(cache_root(), f"bc/{store_dataset_id}/{digest[:16]}")
+            fetch_verified(store, prefix, manifest_bytes, root)
         dataset = GraspDataset(root)
     except DatasetError as exc:
-        raise BCDataError(str(exc)) from exc
+        raise BCDataError(f"dataset {store_dataset_id!r}: {exc}") from None
     if hashlib.sha256((root / layout.MANIFEST_PATH).read_bytes()).hexdigest() != digest:
         raise BCDataError(f"dataset {store_dataset_id!r} changed while it was opened; try again")
     ref = ManifestRef(
@@ -330,16 +319,14 @@ def load_episodes(
             raise BCDataError(
                 f"dataset {dataset.manifest['dataset_id']!r} has no camera {inputs.camera!r} (it has {dataset.cameras})"
             )
-        # The reader finds an episode's video by its row in meta/episodes (sorted by episode_index), which is
-        # its episode_index only when the indices are 0..n-1.
-        row_of = {int(e): i for i, e in enumerate(dataset.episodes["episode_index"])}
         size = inputs.image_size
         images = np.empty((len(ep), size, size, 3), dtype=np.uint8)
         at = 0
         for e, n in zip(*np.unique(ep, return_counts=True), strict=True):
-            if int(e) not in row_of:
-                raise BCDataError(f"episode {e}: frames in the data files but no row in meta/episodes")
-            frames = resize_frames(dataset.episode_frames(row_of[int(e)], inputs.camera), size)
+            try:
+                frames = resize_frames(dataset.episode_frames(int(e), inputs.camera), size)
+            except DatasetError as exc:
+                raise BCDataError(str(exc)) from None
             if len(frames) != n:
                 raise BCDataError(f"episode {e}: {len(frames)} video frames for {n} data rows")
             images[at : at + n] = frames
@@ -399,16 +386,9 @@ class MixedBCData:
         weights = np.asarray([p[2] for p in parts], dtype=np.float64)
         self.weights = weights / weights.sum()
         self.spec = spec
-        first = self.train[0]
+        first = self.train[0]  # build_data checked that every dataset's sizes are these
         self.state_dim, self.contacts_dim = first.state.shape[1], first.contacts.shape[1]
         self.action_dim = first.actions.shape[1]
-        for arrays in self.train[1:]:
-            if (arrays.state.shape[1], arrays.contacts.shape[1], arrays.actions.shape[1]) != (
-                self.state_dim,
-                self.contacts_dim,
-                self.action_dim,
-            ):
-                raise BCDataError("the datasets of a mix must share the hand: their state/contacts/action differ")
 
     @property
     def train_frames(self) -> int:
@@ -489,6 +469,20 @@ def stats_of(dataset: GraspDataset) -> dict[str, Any]:
     return stats
 
 
+def check_shared_sizes(datasets: Sequence[GraspDataset]) -> None:
+    """Refuse a mix whose datasets' state, contacts or action differ in size: recorded with different hands,
+    they cannot train one policy."""
+    keys = (STATE, CONTACTS, ACTION)
+    sizes = [(ds.manifest["dataset_id"], [ds.schema[k].shape[0] for k in keys]) for ds in datasets]
+    first_id, first = sizes[0]
+    for dataset_id, other in sizes[1:]:
+        if other != first:
+            raise BCDataError(
+                f"the datasets of a mix must share the hand: {first_id!r} has state/contacts/action of sizes "
+                f"{first}, {dataset_id!r} of {other}"
+            )
+
+
 def build_data(
     datasets: Sequence[tuple[GraspDataset, float]],
     spec: BCRunSpec,
@@ -497,6 +491,7 @@ def build_data(
     """Decode every dataset of the mix once and split it by episode; ``normalization`` given (a fine-tuned
     run keeps its parent's, so the weights mean what they meant, with its quaternion convention), else
     combined from the datasets' stats, with the wrist quaternion's sign aligned (``align_quaternions``)."""
+    check_shared_sizes([ds for ds, _ in datasets])
     if normalization is None:
         normalization = Normalization.combine([(stats_of(ds), w) for ds, w in datasets])
         starts = {quaternion_start(ds) for ds, _ in datasets}

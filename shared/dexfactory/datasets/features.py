@@ -1,23 +1,21 @@
 """The episode schema: every column of a dataset's frames, declared once, in LeRobot's ``features`` form.
 
 The shard writer builds its data files from it, finalize writes it as ``meta/info.json``'s ``features`` and
-takes ``meta/stats.json`` over the columns it marks, and the reader and the torch dataset take shapes from
-it. What a column is (dtype, meaning, units) is fixed (``COLUMNS``, ``IMAGE``); its shape and per-entry
-names depend on the hand variant and on the cameras and image size (``episode_schema``).
+takes ``meta/stats.json`` over the columns it marks, and the reader, the torch dataset and the importer take
+shapes from it. What a column is (dtype, meaning, units) is fixed (``COLUMNS``, ``IMAGE``); its shape and
+per-entry names depend on the hand variant and on the cameras and image size (``hand_schema.episode_schema``).
+Nothing here needs the simulator or a video codec, so the API's importer checks a source with it.
 
 Beside the frames, each episode has one row of metadata: ``EPISODE_METADATA`` says what its columns are.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
 from dexfactory.datasets import layout
-from dexfactory.datasets.video import CODEC, PIX_FMT
-from dexfactory.sim.hand import HAND_INFO, HandVariant
-from dexfactory.sim.observation import feature_names, hand_joint_names, privileged_state_size
 
 Dtype = Literal["float32", "int64", "video"]
 
@@ -85,33 +83,39 @@ IMAGE_AXES = ("height", "width", "channels")
 
 @dataclass(frozen=True)
 class VideoInfo:
-    """How a camera's frames are encoded: LeRobot's ``info`` of a video feature. Sizes in pixels, fps in Hz."""
+    """How a camera's frames are encoded: LeRobot's ``info`` of a video feature. Sizes in pixels, fps in Hz.
+    ``codec``, ``pix_fmt`` and ``encoder`` are None where a dataset does not say (LeRobot's own writer omits
+    ``video.encoder``)."""
 
     height: int
     width: int
     fps: int
-    codec: str = "h264"
-    pix_fmt: str = PIX_FMT
-    encoder: str = CODEC
+    codec: str | None = "h264"
+    pix_fmt: str | None = None
+    encoder: str | None = None
     channels: int = 3
 
     def lerobot(self) -> dict[str, Any]:
-        return {
+        entry = {
             "video.height": self.height, "video.width": self.width, "video.codec": self.codec,
             "video.pix_fmt": self.pix_fmt, "video.is_depth_map": False, "video.fps": self.fps,
             "video.channels": self.channels, "has_audio": False, "video.encoder": self.encoder,
         }  # fmt: skip
+        return {k: v for k, v in entry.items() if v is not None}
 
     @classmethod
     def from_lerobot(cls, info: Mapping[str, Any]) -> VideoInfo:
+        def text(key: str) -> str | None:
+            return None if info.get(key) is None else str(info[key])
+
         return cls(
             height=int(info["video.height"]),
             width=int(info["video.width"]),
             fps=int(info["video.fps"]),
-            codec=str(info["video.codec"]),
-            pix_fmt=str(info["video.pix_fmt"]),
-            encoder=str(info["video.encoder"]),
-            channels=int(info["video.channels"]),
+            codec=text("video.codec"),
+            pix_fmt=text("video.pix_fmt"),
+            encoder=text("video.encoder"),
+            channels=int(info.get("video.channels", 3)),
         )
 
 
@@ -157,8 +161,10 @@ class Feature:
         column = IMAGE if key.startswith(layout.image_key("")) else COLUMNS.get(key)
         if column is None:
             raise ValueError(f"unknown feature {key!r}; known: {sorted(COLUMNS)} and observation.images.<camera>")
+        if missing := [k for k in ("dtype", "shape") if k not in entry]:
+            raise ValueError(f"feature {key!r} has no {' or '.join(missing)}")
         if entry["dtype"] != column.dtype:
-            raise ValueError(f"feature {key!r} has dtype {entry['dtype']!r}, declared {column.dtype!r}")
+            raise ValueError(f"feature {key!r} has dtype {entry['dtype']!r}, this reader reads {column.dtype!r}")
         names = entry.get("names")
         info = entry.get("info")
         return cls(
@@ -198,32 +204,10 @@ class EpisodeSchema:
 
     @classmethod
     def from_info(cls, features: Mapping[str, Mapping[str, Any]]) -> EpisodeSchema:
-        """The schema a dataset's ``info.json`` ``features`` declare."""
-        return cls(tuple(Feature.from_lerobot(key, entry) for key, entry in features.items()))
-
-
-def _vector(key: str, names: Sequence[str]) -> Feature:
-    return Feature(key, COLUMNS[key], (len(names),), tuple(names))
-
-
-def episode_schema(hand: HandVariant, cameras: Sequence[str], image_size: tuple[int, int], fps: int) -> EpisodeSchema:
-    """The schema of episodes of ``hand`` recorded at ``fps`` Hz by ``cameras`` at ``image_size``
-    (height, width) pixels."""
-    height, width = image_size
-    names = feature_names(hand)
-    n_privileged = privileged_state_size(HAND_INFO[hand].n_fingers, len(hand_joint_names(hand)))
-    images = tuple(
-        Feature(layout.image_key(camera), IMAGE, (height, width, 3), IMAGE_AXES, VideoInfo(height, width, fps))
-        for camera in cameras
-    )
-    frame = (
-        _vector(STATE, names[STATE]),
-        _vector(CONTACTS, names[CONTACTS]),
-        Feature(PRIVILEGED, COLUMNS[PRIVILEGED], (n_privileged,)),
-        _vector(ACTION, names[ACTION]),
-        *(Feature(key, COLUMNS[key], (1,)) for key in (TIMESTAMP, FRAME_INDEX, EPISODE_INDEX, INDEX, TASK_INDEX)),
-    )
-    return EpisodeSchema(images + frame)
+        """The schema a dataset's ``info.json`` ``features`` declare. A feature this schema has no column for
+        (an imported dataset's ``next.done``, say) is left out: its data stays in the files, unread."""
+        known = {k: e for k, e in features.items() if k in COLUMNS or k.startswith(layout.image_key(""))}
+        return cls(tuple(Feature.from_lerobot(key, entry) for key, entry in known.items()))
 
 
 #: The columns of ``meta/dexfactory/episodes-*.parquet``: one row per episode, beside LeRobot's

@@ -21,7 +21,7 @@ import pyarrow as pa
 import dexfactory
 from dexfactory.datasets import layout
 from dexfactory.datasets.arrow import feature_values, parquet_bytes, read_parquet_bytes
-from dexfactory.datasets.features import episode_schema
+from dexfactory.datasets.hand_schema import episode_schema
 from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.datasets.stats import aggregate_image_moments, vector_stats

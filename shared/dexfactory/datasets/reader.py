@@ -22,7 +22,7 @@ import pyarrow.parquet as pq
 from dexfactory.datasets import layout, video
 from dexfactory.datasets.arrow import feature_values
 from dexfactory.datasets.features import EpisodeSchema
-from dexfactory.storage.base import check_key, sha256_file
+from dexfactory.storage.base import ObjectStore, check_key, sha256_file
 
 
 class DatasetError(ValueError):
@@ -47,6 +47,39 @@ def confined(root: Path, key: str) -> Path:
     return path
 
 
+def fetch_verified(store: ObjectStore, key_prefix: str, manifest: bytes, local: Path) -> Path:
+    """The dataset under ``key_prefix`` of ``store`` copied into the folder ``local`` (once: a folder holding
+    the manifest is complete, as it is written last), every file checked against ``manifest``'s SHA-256."""
+    if (local / layout.MANIFEST_PATH).exists():
+        return local
+    where = f"{key_prefix}{layout.MANIFEST_PATH}"
+    try:
+        parsed = json.loads(manifest)
+    except ValueError:
+        raise DatasetError(f"{where} is not JSON: the dataset's manifest is damaged") from None
+    files = _manifest_files(parsed, where)
+    for key, meta in files.items():
+        target = confined(local, key)
+        if target.exists() and sha256_file(target) == meta["sha256"]:
+            continue
+        store.get_file(key_prefix + key, target)
+        if sha256_file(target) != meta["sha256"]:
+            raise DatasetError(
+                f"{key_prefix}{key} does not match its manifest hash: an append is in progress or was interrupted, "
+                "or the object is corrupt; open it again once the job has finished"
+            )
+    (local / layout.MANIFEST_PATH).write_bytes(manifest)
+    return local
+
+
+def _manifest_files(manifest: Any, where: object) -> dict[str, dict[str, Any]]:
+    """A manifest's ``files`` (key → {"sha256", "size"}), refused unless it is one."""
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    if not isinstance(files, dict) or not all(isinstance(m, dict) and "sha256" in m for m in files.values()):
+        raise DatasetError(f"{where}: not a dexfactory manifest (no SHA-256 per file): re-download the dataset")
+    return files
+
+
 def _fetch_s3(uri: str) -> Path:
     from dexfactory.storage.s3 import S3Store
     from dexfactory.storage.uri import s3_settings_from_env
@@ -61,20 +94,10 @@ def _fetch_s3(uri: str) -> Path:
     manifest = store.get_bytes(key_prefix + layout.MANIFEST_PATH)
     digest = hashlib.sha256(manifest).hexdigest()[:16]
     where = "/".join(p for p in (parsed.netloc, store_prefix.strip("/"), dataset_rel.strip("/"), digest) if p)
-    local = confined(cache_root(), where)
-    if not (local / layout.MANIFEST_PATH).exists():
-        for key, meta in json.loads(manifest)["files"].items():
-            target = confined(local, key)
-            if target.exists() and sha256_file(target) == meta["sha256"]:
-                continue
-            store.get_file(key_prefix + key, target)
-            if sha256_file(target) != meta["sha256"]:
-                raise DatasetError(
-                    f"{uri}: {key} does not match its manifest hash: an append is in progress or was interrupted, "
-                    "or the object is corrupt; open it again once the job has finished"
-                )
-        (local / layout.MANIFEST_PATH).write_bytes(manifest)
-    return local
+    try:
+        return fetch_verified(store, key_prefix, manifest, confined(cache_root(), where))
+    except DatasetError as exc:
+        raise DatasetError(f"{uri}: {exc}") from None
 
 
 class GraspDataset:
@@ -88,10 +111,16 @@ class GraspDataset:
                 f"{self.root} has no {layout.MANIFEST_PATH}: not a finalized dexfactory dataset "
                 "(a job that is still running has no manifest yet)"
             )
-        self.manifest: dict[str, Any] = json.loads(manifest.read_text())
+        try:
+            self.manifest: dict[str, Any] = json.loads(manifest.read_text())
+        except ValueError:
+            raise DatasetError(f"{manifest} is not JSON: the download was cut short; fetch the dataset again") from None
+        files = _manifest_files(self.manifest, manifest)
         # The manifest is the truth: metadata rewritten by an unfinished append must not be read as the dataset.
         info_path = self.root / layout.INFO_PATH
-        if sha256_file(info_path) != self.manifest["files"][layout.INFO_PATH]["sha256"]:
+        if layout.INFO_PATH not in files or not info_path.is_file():
+            raise DatasetError(f"{self.root}: no {layout.INFO_PATH}: not a complete dataset; fetch it again")
+        if sha256_file(info_path) != files[layout.INFO_PATH]["sha256"]:
             raise DatasetError(
                 f"{self.root}: {layout.INFO_PATH} does not match the manifest: an append to this dataset is in "
                 "progress or was interrupted; let it finish (or re-run that job) and open it again"
@@ -143,9 +172,17 @@ class GraspDataset:
         """One data-file feature for every frame as an (N, *shape) array, shape and dtype as ``schema`` declares."""
         return feature_values(self.table([feature]), self.schema[feature])
 
+    @cached_property
+    def _episode_rows(self) -> dict[int, int]:
+        """Row in ``episodes`` of each episode index (an imported dataset's need not be 0..n-1)."""
+        return {int(e): i for i, e in enumerate(self.episodes["episode_index"])}
+
     def video_path(self, camera: str, episode_index: int) -> tuple[Path, int, int]:
-        """(mp4 file, first frame, end frame) of an episode's video."""
-        row = self.episodes.iloc[episode_index]
+        """(mp4 file, first frame, end frame) of the video of the episode ``episode_index``."""
+        if episode_index not in self._episode_rows:
+            first = sorted(self._episode_rows)[:5]
+            raise DatasetError(f"{self.root}: no episode {episode_index} (its episode indices begin {first})")
+        row = self.episodes.iloc[self._episode_rows[episode_index]]
         key = layout.image_key(camera)
         path = self.root / layout.VIDEO_PATH.format(
             video_key=key,
@@ -156,10 +193,18 @@ class GraspDataset:
         return path, start, start + int(row["length"])
 
     def episode_frames(self, episode_index: int, camera: str | None = None) -> np.ndarray:
-        """Decoded (T, H, W, 3) uint8 frames of one episode."""
+        """Decoded (T, H, W, 3) uint8 frames of the episode ``episode_index``."""
         camera = camera or self.cameras[0]
         path, start, stop = self.video_path(camera, episode_index)
-        frames = video.decode(path, start, stop)
+        try:
+            frames = video.decode(path, start, stop)
+        except video.VideoError as exc:
+            raise DatasetError(f"{exc}: fetch the dataset again (or re-run the job that made it)") from None
+        if len(frames) != stop - start:
+            raise DatasetError(
+                f"{path}: episode {episode_index} has {len(frames)} frames of the {stop - start} its metadata "
+                f"declares from frame {start}: the video is shorter than the episodes say"
+            )
         declared = self.schema[layout.image_key(camera)].shape
         if frames.shape[1:] != declared:
             raise DatasetError(f"{path}: frames of {frames.shape[1:]}, {layout.INFO_PATH} declares {declared}")

@@ -31,8 +31,8 @@ from dexfactory.datasets.features import (
     TASK_INDEX,
     TIMESTAMP,
     EpisodeSchema,
-    episode_schema,
 )
+from dexfactory.datasets.hand_schema import episode_schema
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.datasets.stats import image_moments
 from dexfactory.sim.render import FrameRenderer, renderer_for

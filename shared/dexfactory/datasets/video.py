@@ -99,27 +99,36 @@ def encode(frames: NDArray[np.uint8], path: Path, fps: float) -> Path:
     return path
 
 
+class VideoError(ValueError):
+    """A file that is not a readable video: the message names it and says what is wrong."""
+
+
 def decode(path: Path, start: int = 0, stop: int | None = None) -> NDArray[np.uint8]:
     """Frames [start, stop) of an MP4 file as (N, H, W, 3) uint8 RGB (frame indices, not seconds)."""
     import av
 
     out: list[NDArray[np.uint8]] = []
-    with av.open(str(path)) as container:
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        rate = stream.average_rate or stream.guessed_rate
-        time_base = stream.time_base
-        if rate is None or time_base is None:
-            raise ValueError(f"{path}: the video stream has no frame rate")
-        if start > 0:
-            container.seek(int(start / rate / time_base), stream=stream, backward=True, any_frame=False)
-        for frame in container.decode(stream):
-            index = round(float(frame.pts * time_base * rate)) if frame.pts is not None else len(out)
-            if index < start:
-                continue
-            if stop is not None and index >= stop:
-                break
-            out.append(np.asarray(frame.to_ndarray(format="rgb24"), dtype=np.uint8))
+    try:
+        with av.open(str(path)) as container:
+            if not container.streams.video:
+                raise VideoError(f"{path}: no video stream")
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            rate = stream.average_rate or stream.guessed_rate
+            time_base = stream.time_base
+            if rate is None or time_base is None:
+                raise VideoError(f"{path}: the video stream has no frame rate")
+            if start > 0:
+                container.seek(int(start / rate / time_base), stream=stream, backward=True, any_frame=False)
+            for frame in container.decode(stream):
+                index = round(float(frame.pts * time_base * rate)) if frame.pts is not None else len(out)
+                if index < start:
+                    continue
+                if stop is not None and index >= stop:
+                    break
+                out.append(np.asarray(frame.to_ndarray(format="rgb24"), dtype=np.uint8))
+    except av.FFmpegError as exc:
+        raise VideoError(f"{path}: not a readable video ({exc})") from exc
     if not out:
         return np.zeros((0, 0, 0, 3), dtype=np.uint8)
     return np.stack(out)

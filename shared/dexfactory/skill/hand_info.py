@@ -38,6 +38,11 @@ class HandInfo:
         return len(self.fingertips)
 
     @property
+    def action_size(self) -> int:
+        """Entries of the observable action: the 6-D wrist displacement, then one target per finger actuator."""
+        return 6 + len(self.finger_actuators)
+
+    @property
     def thumb_actuator_mask(self) -> NDArray[np.bool_]:
         """True for the thumb's actuators, in ``finger_actuators`` order."""
         return np.array(["_THJ" in name for name in self.finger_actuators])
