@@ -4,22 +4,27 @@ never reads the privileged state."""
 import dataclasses
 import hashlib
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, cast
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 import torch
-from dexfactory.bc.data import build_data, chunk_targets, open_store_dataset, split_episodes
+from dexfactory.bc.data import build_data, check_shared_sizes, chunk_targets, open_store_dataset, split_episodes
 from dexfactory.bc.policy import BCPolicyError, load_bc_policy
 from dexfactory.bc.record import read_bc_run
 from dexfactory.bc.spec import DatasetMix, VisionBCModel
 from dexfactory.bc.train import BCInitError, BCRunInterrupted, train_bc
 from dexfactory.config import RandomizationConfig, RenderConfig, SimConfig
-from dexfactory.datasets import layout
+from dexfactory.datasets import GraspDataset, layout
+from dexfactory.datasets.hand_schema import episode_schema
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.sim.grasp_task import GraspObservation, GraspTask
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.params import SkillParams
 from dexfactory.storage import LocalStore
 
@@ -199,3 +204,29 @@ def test_a_mix_of_hands_is_refused_and_the_signature_recorded(store: LocalStore)
     mixed = small_spec(datasets=[DatasetMix(id="sim"), DatasetMix(id="real")])
     with pytest.raises(ValueError, match="differ in hand"):
         train_bc(mixed, run_id(42), store, TENANT)
+
+
+def test_a_mix_of_state_sizes_is_refused_naming_both_datasets() -> None:
+    def dataset(dataset_id: str, hand: HandVariant) -> GraspDataset:
+        schema = episode_schema(hand, ["left"], (32, 32), 10)
+        return cast(GraspDataset, SimpleNamespace(manifest={"dataset_id": dataset_id}, schema=schema))
+
+    check_shared_sizes([dataset("a", "shadow_hand"), dataset("b", "shadow_hand")])
+    with pytest.raises(ValueError, match=r"share the hand: 'a' has state/contacts/action of sizes \[34, 5, 24\], 'b'"):
+        check_shared_sizes([dataset("a", "shadow_hand"), dataset("b", "shadow_lite")])
+
+
+def test_a_nan_in_the_data_fails_the_run_instead_of_saving_nan_weights(store: LocalStore) -> None:
+    """A dataset damaged in the store (the importer refuses NaN; nothing else writes it)."""
+    path = store.path(
+        layout.dataset_prefix(layout.tenant_dataset_id(TENANT, "sim")) + "data/chunk-000/file-000.parquet"
+    )
+    table = pq.read_table(path)
+    action = np.array(table.column("action").combine_chunks().flatten(), np.float32).reshape(len(table), -1)
+    action[:, 0] = np.nan
+    column = pa.FixedSizeListArray.from_arrays(pa.array(action.reshape(-1)), action.shape[1])
+    pq.write_table(table.set_column(table.schema.get_field_index("action"), "action", column), path)
+    with pytest.raises(ValueError, match="the loss is nan at epoch 1, step 1"):
+        train_bc(small_spec(), run_id(43), store, TENANT)
+    record = read_bc_run(store, run_id(43))
+    assert record is not None and record.status == "failed" and record.checkpoint is None

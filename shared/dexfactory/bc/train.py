@@ -214,6 +214,12 @@ def _train(
                 t0 = time.perf_counter()
                 batch = data.sample(rng, opt.batch_size)
                 loss = functional.mse_loss(net(batch.images, batch.state, batch.contacts), batch.actions)
+                if not torch.isfinite(loss):
+                    raise BCRunError(
+                        f"the loss is {float(loss.detach())} at epoch {epoch + 1}, step {len(losses) + 1}: "
+                        "the data holds a value no step can learn from (NaN or infinite state or action, or "
+                        "a zero std in its stats.json), or the learning rate is too high"
+                    )
                 optimiser.zero_grad(set_to_none=True)
                 loss.backward()  # type: ignore[no-untyped-call]
                 optimiser.step()
@@ -290,7 +296,8 @@ def _shared_signature(signatures: list[tuple[str, dict[str, Any]]]) -> dict[str,
             if signature.get(key) != first.get(key):
                 raise BCRunError(
                     f"datasets {first_id!r} and {dataset_id!r} differ in {key} ({first.get(key)!r} vs "
-                    f"{signature.get(key)!r}): a policy serves one hand at one control rate"
+                    f"{signature.get(key)!r}; None: an imported dataset whose contacts and action sizes match no "
+                    "hand): a policy serves one hand at one control rate"
                 )
     return first
 
