@@ -196,6 +196,10 @@ def test_the_reader_names_a_damaged_file(source: Path, dest: LocalStore) -> None
     dataset, _ = open_store_dataset(dest, "alpha/demo")
     with pytest.raises(DatasetError, match=r"\.mp4: not a readable video .* fetch the dataset again"):
         dataset.episode_frames(0)
+    data = folder / DATA
+    data.write_bytes(data.read_bytes()[:-100])
+    with pytest.raises(DatasetError, match=r"file-000\.parquet: not a readable data file"):
+        dataset.table()
     (folder / layout.MANIFEST_PATH).write_text('{"files": ')
     with pytest.raises(BCDataError, match=r"manifest\.json is not JSON"):
         open_store_dataset(dest, "alpha/demo")

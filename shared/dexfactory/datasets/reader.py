@@ -162,7 +162,13 @@ class GraspDataset:
 
     def table(self, columns: list[str] | None = None) -> pa.Table:
         """All frames as one pyarrow Table (vectors are fixed-size lists)."""
-        return pa.concat_tables([pq.read_table(p, columns=columns) for p in self.data_files()])
+        tables = []
+        for path in self.data_files():
+            try:
+                tables.append(pq.read_table(path, columns=columns))
+            except (OSError, pa.ArrowException) as exc:
+                raise DatasetError(f"{path}: not a readable data file ({exc}): fetch the dataset again") from None
+        return pa.concat_tables(tables)
 
     def frames(self) -> pd.DataFrame:
         """All frames as a pandas DataFrame (vector columns hold numpy arrays)."""
