@@ -263,6 +263,7 @@ def _check_episodes(
         f"videos/{IMAGE_PREFIX}{c}/{part}" for c in cameras for part in ("chunk_index", "file_index", "from_timestamp")
     ]
     lengths: dict[int, int] = {}
+    before = len(problems)
     for key in episode_files:
         table = _parquet(source, key, wanted)
         if missing := [c for c in wanted if c not in table.column_names]:
@@ -272,7 +273,7 @@ def _check_episodes(
             if int(e) in lengths:
                 problems.append(f"{key}: episode {e} is listed twice in meta/episodes")
             lengths[int(e)] = int(n)
-    if problems:
+    if len(problems) > before:  # the files themselves are wrong: comparing them with the data says no more
         return sorted(lengths)
     if only_data := sorted(set(frames) - set(lengths))[:5]:
         problems.append(f"episodes {only_data} have frames in the data files but no row in meta/episodes")
