@@ -255,10 +255,15 @@ def _check_data(
 
 
 def _check_episodes(
-    source: ObjectStore, episode_files: list[str], cameras: list[str], frames: dict[int, int], problems: list[str]
+    source: ObjectStore,
+    episode_files: list[str],
+    cameras: list[str],
+    frames: dict[int, int] | None,
+    problems: list[str],
 ) -> list[int]:
     """The episode indices of ``meta/episodes``, checked to have the columns the reader finds videos by and
-    to list exactly the data files' episodes, each with its number of frames."""
+    to list exactly the data files' episodes (``frames``: frames per episode; None: not compared), each
+    with its number of frames."""
     wanted = ["episode_index", "length"] + [
         f"videos/{IMAGE_PREFIX}{c}/{part}" for c in cameras for part in ("chunk_index", "file_index", "from_timestamp")
     ]
@@ -273,7 +278,7 @@ def _check_episodes(
             if int(e) in lengths:
                 problems.append(f"{key}: episode {e} is listed twice in meta/episodes")
             lengths[int(e)] = int(n)
-    if len(problems) > before:  # the files themselves are wrong: comparing them with the data says no more
+    if frames is None or len(problems) > before:
         return sorted(lengths)
     if only_data := sorted(set(frames) - set(lengths))[:5]:
         problems.append(f"episodes {only_data} have frames in the data files but no row in meta/episodes")
@@ -347,8 +352,10 @@ def validate(source: ObjectStore, sizes: dict[str, int]) -> CheckedSource:
     episodes: list[int] = []
     frames: dict[int, int] = {}
     if schema is not None and data_files and episode_files:
+        before = len(problems)
         frames = _check_data(source, data_files, schema, problems)
-        episodes = _check_episodes(source, episode_files, cameras, frames, problems)
+        counted = frames if len(problems) == before else None  # a file refused above is not counted
+        episodes = _check_episodes(source, episode_files, cameras, counted, problems)
         if layout.STATS_PATH in sizes:
             _check_stats(source, schema, problems)
     total_frames = sum(frames.values())
