@@ -354,8 +354,8 @@ def validate(source: ObjectStore, sizes: dict[str, int]) -> CheckedSource:
     if schema is not None and data_files and episode_files:
         before = len(problems)
         frames = _check_data(source, data_files, schema, problems)
-        counted = frames if len(problems) == before else None  # a file refused above is not counted
-        episodes = _check_episodes(source, episode_files, cameras, counted, problems)
+        compared = frames if len(problems) == before else None  # a file refused above is not counted
+        episodes = _check_episodes(source, episode_files, cameras, compared, problems)
         if layout.STATS_PATH in sizes:
             _check_stats(source, schema, problems)
     total_frames = sum(frames.values())
