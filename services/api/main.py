@@ -90,6 +90,15 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
         # FastAPI's own handler, except that an offending NaN or Infinity is echoed as a string: JSON has
         # no such numbers, and the default handler would fail with a 500 trying to write them.
         errors = _finite(jsonable_encoder(exc.errors()))
+        unreadable = [e for e in errors if e.get("type") == "json_invalid"]
+        if unreadable:  # the contract's 400: no field is wrong, the body is not JSON at all
+            where = unreadable[0]["loc"][-1]
+            message = f"the body is not readable JSON ({unreadable[0]['ctx']['error']} at character {where})"
+            return JSONResponse({"detail": message}, status.HTTP_400_BAD_REQUEST)
+        if request.headers.get("content-type", "").split(";")[0].strip() != "application/json":
+            for error in errors:  # FastAPI read the body as text: say why the object reads as a string
+                if tuple(error["loc"]) == ("body",):
+                    error["msg"] += "; send the body as JSON with the header Content-Type: application/json"
         return JSONResponse({"detail": errors}, status.HTTP_422_UNPROCESSABLE_CONTENT)
 
     @app.exception_handler(JobRejectedError)

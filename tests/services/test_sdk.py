@@ -2,6 +2,7 @@
 typed errors the API's own answers become; and sdk/README.md's example, run as printed against the real stack
 (API and a sim worker as processes)."""
 
+import json
 import os
 import re
 import subprocess
@@ -9,7 +10,6 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import pytest
 from dexfactory.settings import Settings
 from dexfactory_sdk import (
@@ -90,11 +90,16 @@ def test_errors_are_typed_and_name_the_field(sdk: Client, client: TestClient) ->
         sdk.cancel_job(job.job_id)
     with pytest.raises(AuthenticationError, match="invalid API key"):
         next(iter(Client("http://testserver", "wrong", http=client).list_jobs()))
-    # The contract documents 400 for an unreadable body; today's server answers FastAPI's 422 "JSON decode
-    # error" instead, which reads as one (a ValidationError); a 400 reads as a BadRequestError.
-    unreadable = client.post("/jobs", content=b"{", headers={**auth(), "content-type": "application/json"})
-    assert isinstance(error_for(unreadable), ValidationError | BadRequestError)
-    assert isinstance(error_for(httpx.Response(400, json={"detail": "the body is not readable JSON"})), BadRequestError)
+    unreadable = client.post(
+        "/jobs", content=b'{"num_trajectories": 4,', headers={**auth(), "content-type": "application/json"}
+    )
+    assert unreadable.status_code == 400, unreadable.text
+    assert unreadable.json()["detail"].startswith("the body is not readable JSON (")
+    assert isinstance(error_for(unreadable), BadRequestError)
+    as_text = client.post(
+        "/jobs", content=json.dumps(job_body()).encode(), headers={**auth(), "content-type": "text/plain"}
+    )
+    assert as_text.status_code == 422 and "Content-Type: application/json" in as_text.json()["detail"][0]["msg"]
 
 
 def test_backpressure_is_a_rate_limit_error_with_retry_after(settings: Settings) -> None:
