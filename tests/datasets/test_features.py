@@ -2,6 +2,7 @@
 ``features``, what the data files hold, and the shapes the reader and the torch dataset hand out."""
 
 import json
+import shutil
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ from dexfactory.datasets.features import (
     STATE,
     EpisodeSchema,
 )
-from dexfactory.datasets.finalize import finalize_job
+from dexfactory.datasets.finalize import FinalizeError, finalize_job
 from dexfactory.datasets.hand_schema import episode_schema
 from dexfactory.datasets.shard import run_shard
 from dexfactory.sim.hand import HAND_INFO
@@ -128,3 +129,13 @@ def test_every_episode_metadata_column_is_documented(ds: GraspDataset) -> None:
     assert set(ds.episodes.columns) >= set(EPISODE_METADATA)
     written = pq.read_schema(next((ds.root / "meta/dexfactory").glob("*.parquet"))).names
     assert sorted(written) == sorted(EPISODE_METADATA)
+
+
+def test_a_finalize_refusal_names_the_dataset_as_its_owner_does(ds: GraspDataset, tmp_path: Path) -> None:
+    """A tenant's dataset lives at ``<tenant>/<id>`` in the store; its owner knows it as ``<id>``."""
+    store = LocalStore(tmp_path)
+    shutil.copytree(ds.root, tmp_path / "datasets" / "alpha" / "lite")
+    shutil.copytree(ds.root.parent.parent / "jobs" / "job-lite", tmp_path / "jobs" / "job-other")
+    spec = GenerationSpec.model_validate({"num_trajectories": 2, "shard_size": 1, "dataset": {"id": "lite"}})
+    with pytest.raises(FinalizeError, match=r"^dataset 'lite' already exists; set dataset\.append=true"):
+        finalize_job(spec, "job-other", store, dataset_id="alpha/lite")

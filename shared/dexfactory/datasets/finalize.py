@@ -23,7 +23,7 @@ from dexfactory.datasets import layout
 from dexfactory.datasets.arrow import feature_values, parquet_bytes, read_parquet_bytes
 from dexfactory.datasets.hand_schema import episode_schema
 from dexfactory.datasets.manifest import load_manifest
-from dexfactory.datasets.spec import GenerationSpec
+from dexfactory.datasets.spec import GenerationSpec, rejected_dataset_id
 from dexfactory.datasets.stats import aggregate_image_moments, vector_stats
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
@@ -61,6 +61,8 @@ def finalize_job(
     """Write the job's episodes (accepted ones, or with ``accepted=False`` the kept rejected ones) into the
     dataset and return its manifest. Idempotent: finalizing a job twice changes nothing."""
     dataset_id = dataset_id or spec.target.id
+    # Messages name the dataset as its owner does (the job's id), not by its place in the store.
+    shown = spec.target.id if accepted else rejected_dataset_id(spec.target.id)
     prefix = layout.dataset_prefix(dataset_id)
     records = []
     for index in range(spec.num_shards):
@@ -74,7 +76,7 @@ def finalize_job(
     if old is not None and job_id in {j["job_id"] for j in old["jobs"]}:
         return old
     if old is not None and not spec.target.append and accepted:
-        raise FinalizeError(f"dataset {dataset_id!r} already exists; set dataset.append=true to add to it")
+        raise FinalizeError(f"dataset {shown!r} already exists; set dataset.append=true to add to it")
 
     fps = int(records[0]["fps"])
     cameras = list(records[0]["cameras"])
@@ -86,7 +88,7 @@ def finalize_job(
     if old is not None and old.get("signature") != signature:
         differ = {k: (old.get("signature", {}).get(k), v) for k, v in signature.items()
                   if old.get("signature", {}).get(k) != v}  # fmt: skip
-        raise FinalizeError(f"cannot append to {dataset_id!r}: (dataset, this job) differ in {differ}")
+        raise FinalizeError(f"cannot append to {shown!r}: (dataset, this job) differ in {differ}")
     # Task indices stay stable across appends: a new task string is added at the end.
     tasks = list(old["tasks"]) if old else []
     if spec.task not in tasks:
