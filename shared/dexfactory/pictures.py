@@ -114,17 +114,12 @@ def episode_contact_sheet(
 ) -> Image8:
     """First and last frame of each accepted episode (decoded from the dataset's videos), side by side."""
     tiles = []
-    for k in range(min(max_episodes, dataset.num_episodes)):
+    for _, row in dataset.episodes.head(max_episodes).iterrows():
+        k = int(row["episode_index"])
         frames = dataset.episode_frames(k, camera)
-        row = dataset.episodes.iloc[k]
-        pair = np.concatenate(
-            [
-                _label(frames[0], f"ep {k}"),
-                _label(frames[-1], f"lift {row['verdict.lift_height_m'] * 100:.0f} cm"),
-            ],
-            axis=1,
-        )
-        tiles.append(pair)
+        lift = row.get("verdict.lift_height_m")  # an imported episode has no verdict
+        last = "last" if lift is None or np.isnan(lift) else f"lift {lift * 100:.0f} cm"
+        tiles.append(np.concatenate([_label(frames[0], f"ep {k}"), _label(frames[-1], last)], axis=1))
     return grid(tiles, columns)
 
 

@@ -18,6 +18,7 @@ from dexfactory.datasets import open as open_dataset
 from dexfactory.datasets.importer import DatasetImportError, ImportLimits, import_dataset
 from dexfactory.datasets.reader import DatasetError
 from dexfactory.jobs.embedded import run_job
+from dexfactory.pictures import episode_contact_sheet
 from dexfactory.storage import LocalStore
 
 DATA = "data/chunk-000/file-000.parquet"
@@ -109,6 +110,8 @@ def test_episodes_are_found_by_their_index_when_it_is_not_their_row(source: Path
     assert len(frames) == int(imported.episodes.set_index("episode_index").loc[2, "length"])
     with pytest.raises(ValueError, match=r"no episode 1 \(its episode indices begin \[0, 2, 5\]\)"):
         imported.episode_frames(1)
+    sheet = episode_contact_sheet(imported)  # first and last frames of episodes 0, 2 and 5 (no verdicts)
+    assert sheet.shape[0] >= 32 and sheet.shape[1] >= 3 * 64
 
 
 @pytest.mark.parametrize(
