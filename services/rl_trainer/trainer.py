@@ -22,7 +22,7 @@ import numpy as np
 from dexfactory.datasets.finalize import code_version
 from dexfactory.rl.checkpoints import SB3ResidualPolicy, checkpoint_key, stored_checkpoint_bytes
 from dexfactory.rl.env import GraspResidualEnv
-from dexfactory.rl.evaluation import eval_cases, evaluate, sim_config, validate
+from dexfactory.rl.evaluation import eval_cases, evaluate, validate
 from dexfactory.rl.plots import learning_curve_png
 from dexfactory.rl.policy_record import PolicyRecord, update_policy_record
 from dexfactory.rl.spec import PPOParams, TrainingSpec
@@ -36,6 +36,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 ProgressFn = Callable[[int, int, dict[str, Any]], None]  # (timesteps done, total, latest evaluation)
+#: How often the record's ``timesteps_done`` follows training between evaluations, seconds.
+RECORD_EVERY_S = 10.0
 
 
 class TrainingInterrupted(RuntimeError):  # noqa: N818 - a stop asked for, not an error
@@ -76,8 +78,10 @@ class _EvalAndCheckpoint(BaseCallback):
         if t - self.last_eval >= self.trainer.spec.eval_every_timesteps:
             self.last_eval = t
             self.trainer.evaluate_and_save(self.model, t, self._episode_terms)
+        if t >= self.trainer.spec.total_timesteps:  # PPO would finish its rollout past the total asked for
+            return False  # False stops PPO
         budget = self.trainer.spec.max_wall_s
-        return budget is None or time.perf_counter() - self.trainer.started < budget  # False stops PPO
+        return budget is None or time.perf_counter() - self.trainer.started < budget
 
 
 class ResidualTrainer:
@@ -97,19 +101,23 @@ class ResidualTrainer:
         self.should_stop = should_stop
         self.interrupted = False
         self.cases = eval_cases(spec)
-        self.eval_sim = GraspSimulation(sim_config(spec))
+        self.eval_sim = GraspSimulation(spec.sim_config)
         self.curve: list[dict[str, Any]] = []
         self.evaluations: list[dict[str, Any]] = []
         self.best: dict[str, Any] | None = None
         self.reference: dict[str, Any] | None = None
         self.started = time.perf_counter()
-        self._last_report = 0.0
+        self._last_report = self._last_recorded = 0.0
 
     def report(self, timesteps: int, force: bool = False) -> None:
+        """Progress to the caller (at most every 0.5 s) and to the record (every ``RECORD_EVERY_S``)."""
         now = time.perf_counter()
         if self.progress is not None and (force or now - self._last_report > 0.5):
             self._last_report = now
             self.progress(timesteps, self.spec.total_timesteps, self.curve[-1] if self.curve else {})
+        if now - self._last_recorded > RECORD_EVERY_S:
+            self._last_recorded = now
+            self._record(timesteps_done=timesteps)
 
     def evaluate_and_save(self, model: BaseAlgorithm, timesteps: int, terms: dict[str, list[float]]) -> dict[str, Any]:
         if self.reference is None:
@@ -148,19 +156,45 @@ class ResidualTrainer:
         return update_policy_record(self.store, self.policy_id, **fields)
 
     def train(self) -> PolicyRecord:
+        """Train, evaluate, checkpoint and validate; the record ends ``succeeded`` or ``failed`` with the error
+        (``queued`` again when ``should_stop`` interrupted it)."""
         import torch
 
         torch.set_num_threads(1)  # the envs own the cores; a small MLP update gains nothing from more threads
-        spec = self.spec
-        self._record(
-            policy_id=self.policy_id,
-            status="running",
-            spec=spec.model_dump(mode="json"),
-            code_version=code_version(),
-            reference_skill_version=REFERENCE_SKILL_VERSION,
-            started_at=datetime.now(UTC),
-            error=None,
+        self._record(  # a try after a hand-back starts from nothing: no curve or checkpoint of the last one
+            policy_id=self.policy_id, status="running", spec=self.spec.model_dump(mode="json"),
+            code_version=code_version(), reference_skill_version=REFERENCE_SKILL_VERSION,
+            started_at=datetime.now(UTC), error=None, timesteps_done=0, learning_curve=[], evaluations=[],
+            best=None, checkpoint=None, validation=None,
+        )  # fmt: skip
+        try:
+            model, terms = self._learn()
+            if self.interrupted:
+                self._record(status="queued", error=None)
+                raise TrainingInterrupted(f"training of {self.policy_id} stopped at {model.num_timesteps} timesteps")
+            if not self.curve or self.curve[-1]["timesteps"] != model.num_timesteps:
+                self.evaluate_and_save(model, model.num_timesteps, terms)
+            self.report(model.num_timesteps, force=True)
+            assert self.best is not None
+            self._upload_logs()
+            validation = self.validate_best()
+        except TrainingInterrupted:
+            raise
+        except BaseException as exc:
+            self._record(status="failed", error=f"{type(exc).__name__}: {exc}")
+            raise
+        return self._record(
+            status="succeeded",
+            checkpoint=self.best["checkpoint"],
+            validation=validation,
+            train_wall_s=time.perf_counter() - self.started,
+            finished_at=datetime.now(UTC),
         )
+
+    def _learn(self) -> tuple[BaseAlgorithm, dict[str, list[float]]]:
+        """PPO on the vectorised envs until the total, the wall-time budget or ``should_stop``; the model and
+        the reward terms of its episodes."""
+        spec, p = self.spec, self.spec.ppo
         vec_cls = SubprocVecEnv if spec.n_envs > 1 else DummyVecEnv
         # fork: training also runs inside RQ work horses and CLI scripts without a __main__ guard; the envs
         # render nothing, so no OpenGL context crosses the fork.
@@ -174,7 +208,6 @@ class ResidualTrainer:
             vec_env_kwargs=vec_kwargs,
         )
         try:
-            p = spec.ppo
             model = PPO(
                 "MlpPolicy",
                 env,
@@ -194,27 +227,9 @@ class ResidualTrainer:
             )
             callback = _EvalAndCheckpoint(self)
             model.learn(total_timesteps=spec.total_timesteps, callback=callback, tb_log_name=self.policy_id)
-            if self.interrupted:
-                self._record(status="queued", error=None)
-                raise TrainingInterrupted(f"training of {self.policy_id} stopped at {model.num_timesteps} timesteps")
-            if not self.curve or self.curve[-1]["timesteps"] != model.num_timesteps:
-                self.evaluate_and_save(model, model.num_timesteps, callback._episode_terms)
-            self.report(model.num_timesteps, force=True)
-        except BaseException as exc:
-            if not isinstance(exc, TrainingInterrupted):
-                self._record(status="failed", error=f"{type(exc).__name__}: {exc}")
-            raise
         finally:
             env.close()  # the environments' subprocesses end here
-        assert self.best is not None
-        self._upload_logs()
-        return self._record(
-            status="succeeded",
-            checkpoint=self.best["checkpoint"],
-            validation=self.validate_best(),
-            train_wall_s=time.perf_counter() - self.started,
-            finished_at=datetime.now(UTC),
-        )
+        return model, callback._episode_terms
 
     def validate_best(self) -> dict[str, Any] | None:
         """The chosen checkpoint beside the reference skill on the validation shapes (None when there are none)."""
@@ -238,7 +253,7 @@ def _learning_rate(p: PPOParams) -> float | Callable[[float], float]:
     """SB3 takes a constant or a function of the progress remaining (1 at the start, 0 at total_timesteps)."""
     if p.lr_schedule == "linear":
         lr = p.learning_rate
-        return lambda remaining: lr * remaining
+        return lambda remaining: lr * max(remaining, 0.0)  # past the total (a rollout's end) it stays at 0
     return p.learning_rate
 
 
@@ -274,4 +289,9 @@ def train(
     should_stop: Callable[[], bool] | None = None,
 ) -> PolicyRecord:
     """Train a residual policy and return its final record (``TrainingInterrupted`` once ``should_stop``)."""
-    return ResidualTrainer(spec, policy_id, store, progress, log_dir, should_stop).train()
+    try:
+        trainer = ResidualTrainer(spec, policy_id, store, progress, log_dir, should_stop)
+    except Exception as exc:  # the held-out cases or the simulation could not be built: say so in the record
+        update_policy_record(store, policy_id, status="failed", error=f"{type(exc).__name__}: {exc}")
+        raise
+    return trainer.train()

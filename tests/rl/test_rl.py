@@ -10,7 +10,6 @@ from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets.shard import run_shard
 from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy
 from dexfactory.rl.env import GraspResidualEnv
-from dexfactory.rl.evaluation import sim_config
 from dexfactory.rl.policy_record import policy_record_key
 from dexfactory.rl.reward import r_dist, r_force, r_pick, r_success
 from dexfactory.rl.spec import PPOParams, RewardWeights, TrainingSpec
@@ -146,7 +145,7 @@ def test_env_and_rollout_share_the_task_measurement(
     while not done:
         _, _, done, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
         lifts.append(info["lift_m"])
-    episode = rollout(GraspSimulation(sim_config(env.training)), phi, z, episode_seed)
+    episode = rollout(GraspSimulation(env.training.sim_config), phi, z, episode_seed)
     assert info["is_success"] == episode.success
     assert info["verdict"] == episode.verdict
     np.testing.assert_allclose(lifts, episode.lift_m, atol=1e-9)

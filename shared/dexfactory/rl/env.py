@@ -18,7 +18,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dexfactory.geometry.superquadric import ShapeParams
-from dexfactory.rl.evaluation import sim_config
 from dexfactory.rl.reward import reward_terms
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.sim.grasp_task import GraspTask
@@ -34,7 +33,7 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def __init__(self, spec: TrainingSpec | None = None) -> None:
         self.training = spec or TrainingSpec()
-        self.task = GraspTask(GraspSimulation(sim_config(self.training)), self.training.bounds)
+        self.task = GraspTask(GraspSimulation(self.training.sim_config), self.training.bounds)
         # One reset to learn the sizes of this hand variant's observation and action.
         self.task.reset(ShapeParams(0.03, 0.03, 0.06, 1.0, 1.0), SkillParams(), 0)
         obs = self._observe()

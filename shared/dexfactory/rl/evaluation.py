@@ -7,7 +7,6 @@ from typing import Any
 
 import numpy as np
 
-from dexfactory.config import RenderConfig, SimConfig
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.sim.rollout import rollout
@@ -33,21 +32,11 @@ def eval_cases(spec: TrainingSpec, n: int | None = None, seed: int | None = None
     return [EvalCase(s, z, int(e)) for s, z, e in zip(shapes, skills, seeds, strict=True)]
 
 
-def sim_config(spec: TrainingSpec) -> SimConfig:
-    return SimConfig(
-        scene=spec.scene,
-        randomization=spec.randomization,
-        timing=spec.timing,
-        success=spec.success,
-        render=RenderConfig(enabled=False),
-    )
-
-
 def evaluate(
     policy: ResidualPolicy | None, cases: list[EvalCase], spec: TrainingSpec, sim: GraspSimulation | None = None
 ) -> dict[str, Any]:
     """Success rate and per-case outcomes (shape, verdict) of the skill with this residual (None: reference)."""
-    sim = sim or GraspSimulation(sim_config(spec))
+    sim = sim or GraspSimulation(spec.sim_config)
     skill = GraspSkill(policy, spec.bounds)
     outcomes = []
     for case in cases:
@@ -68,7 +57,7 @@ def validate(policy: ResidualPolicy, spec: TrainingSpec) -> dict[str, Any]:
     """The chosen residual and the reference skill on ``spec.validation_shapes`` fresh shapes that checkpoint
     selection never saw (the selection's own figure is the best of many tries, so it flatters the residual)."""
     cases = eval_cases(spec, n=spec.validation_shapes, seed=spec.validation_seed)
-    sim = GraspSimulation(sim_config(spec))
+    sim = GraspSimulation(spec.sim_config)
     reference, residual = evaluate(None, cases, spec, sim), evaluate(policy, cases, spec, sim)
     fixed, lost = fixed_and_lost(reference, residual)
     return {

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, model_validator
 
-from dexfactory.config import RandomizationConfig, SceneConfig, SuccessConfig
+from dexfactory.config import RandomizationConfig, RenderConfig, SceneConfig, SimConfig, SuccessConfig
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
 from dexfactory.skill.params import ResidualBounds
 from dexfactory.skill.timing import SkillTiming
@@ -129,4 +129,20 @@ class TrainingSpec(BaseModel):
                 f"validation_seed ({self.validation_seed}) must differ from eval_seed: the checkpoint is chosen "
                 "on eval_seed's shapes, so they cannot also measure it"
             )
+        try:  # the simulation's own checks (whole substeps, a filter that can pass), as a job's spec has them
+            self.sim_config  # noqa: B018
+        except ValidationError as exc:
+            raise ValueError("; ".join(str(e["msg"]).removeprefix("Value error, ") for e in exc.errors())) from None
         return self
+
+    @property
+    def sim_config(self) -> SimConfig:
+        """The simulation training runs and evaluates in: the spec's scene, randomization, timing and success
+        filter, with no rendering (the policy sees the privileged state)."""
+        return SimConfig(
+            scene=self.scene,
+            randomization=self.randomization,
+            timing=self.timing,
+            success=self.success,
+            render=RenderConfig(enabled=False),
+        )
