@@ -5,6 +5,8 @@ from typing import Any
 
 import pytest
 from dexfactory.datasets.spec import MAX_TRAJECTORIES
+from dexfactory.rl.policy_record import policy_record_key
+from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 
 from tests.services.conftest import MAX_SHARDS, auth, job_body
@@ -134,6 +136,20 @@ def test_training_spec_is_validated(client: TestClient) -> None:
     response = client.post("/policies", json={"total_timesteps": 1, "ppo": {"learning_rate": 0}}, headers=auth())
     assert one_error(response, "total_timesteps")["type"] == "greater_than_equal"
     assert one_error(response, "ppo", "learning_rate")["type"] == "greater_than"
+    # What the simulator would refuse once a worker took it is refused here, as for a job.
+    slow = client.post("/policies", json={"timing": {"control_hz": 7.0}}, headers=auth())
+    assert slow.status_code == 422 and "must divide the physics rate" in slow.text
+
+
+def test_one_unreadable_policy_record_hides_only_itself(client: TestClient, s3_store: S3Store) -> None:
+    small = {"total_timesteps": 64, "eval_every_timesteps": 64, "eval_shapes": 1, "validation_shapes": 0}
+    kept, damaged = (client.post("/policies", json=small, headers=auth()).json()["policy_id"] for _ in range(2))
+    record = s3_store.get_json(policy_record_key(damaged))
+    s3_store.put_json(policy_record_key(damaged), {**record, "field_of_a_newer_trainer": 1})
+    assert client.get(f"/policies/{damaged}", headers=auth()).status_code == 404
+    assert client.get(f"/policies/{kept}", headers=auth()).status_code == 200
+    assert [p["policy_id"] for p in client.get("/policies", headers=auth()).json()["items"]] == [kept]
+    assert client.post("/policies", json=small, headers=auth()).status_code == 202  # its quota count reads them
 
 
 # -- hostile and careless input: sizes, bounds, costs, the schema's own promises --------------------------

@@ -7,6 +7,7 @@ own, such as ``tenant``.
 
 from __future__ import annotations
 
+import logging
 from typing import Annotated
 
 from dexfactory.datasets import layout
@@ -18,6 +19,7 @@ from dexfactory.rl.spec import TrainingSpec
 from dexfactory.storage.base import ObjectNotFoundError
 from fastapi import HTTPException, Path, Query, status
 from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.api.json_body import api_router
@@ -25,6 +27,7 @@ from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Policy, PolicyList
 from services.api.pagination import page
 
+log = logging.getLogger(__name__)
 router = api_router(prefix="/policies", tags=["policies"], responses={401: {"model": ErrorMessage}})
 
 POLICY_ID = r"^pol-[0-9a-f]{12}-[0-9a-f]{8}$"
@@ -32,9 +35,14 @@ PolicyIdPath = Annotated[str, Path(pattern=POLICY_ID, description="a policy id, 
 
 
 def _owned_record(ctx: ServiceContext, tenant: str, policy_id: str) -> PolicyRecord | None:
+    """The tenant's policy; None when it does not exist, is unreadable, or is another tenant's (one damaged
+    record must not break the tenant's listing, its quota count or its other policies)."""
     try:
         record = PolicyRecord.model_validate(ctx.store.get_json(policy_record_key(policy_id)))
     except ObjectNotFoundError:
+        return None
+    except ValidationError:
+        log.warning("policy %s: unreadable record", policy_id, exc_info=True)
         return None
     return record if record.tenant == tenant else None
 
