@@ -54,9 +54,6 @@ class Retry:
         return float(base / 2 + random.uniform(0, base / 2))
 
 
-NO_RETRY = Retry(attempts=1)
-
-
 @dataclass
 class Call:
     method: str

@@ -223,8 +223,3 @@ def error_for(response: httpx.Response) -> ApiError:
     status = response.status_code
     cls = _BY_STATUS.get(status) or (ServerError if status >= 500 else ApiError)
     return cls(status, detail, response, retry_after=retry_after_s(response))
-
-
-def raise_for_response(response: httpx.Response) -> None:
-    if not response.is_success:
-        raise error_for(response)

@@ -20,8 +20,6 @@ import numpy as np
 import pyarrow.parquet as pq
 from dexfactory.bc.evaluation_record import EVALUATION_ID, read_evaluation
 from dexfactory.datasets import layout
-from dexfactory.datasets.manifest import load_manifest
-from dexfactory.datasets.spec import DATASET_ID
 from dexfactory.distributions import ObjectDistribution
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.storage.base import ObjectNotFoundError
@@ -37,7 +35,7 @@ from starlette.routing import Route
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.api.json_body import api_router
-from services.api.context import ServiceContext
+from services.api.api.routes.datasets import DatasetIdPath, tenant_manifest
 from services.api.models import UNREADABLE_BODY, ErrorMessage
 
 log = logging.getLogger(__name__)
@@ -48,8 +46,6 @@ DOCS_ASSETS_URL = "/docs-assets"
 CONSOLE_ASSETS_URL = "/console"
 
 router = api_router(responses={401: {"model": ErrorMessage}})
-
-DatasetIdPath = Annotated[str, PathParam(pattern=DATASET_ID, description="the dataset id a job's spec named")]
 
 #: Largest tile and count a preview may ask for: it is drawn on the API's own CPU.
 MAX_PREVIEW_SHAPES = 12
@@ -148,13 +144,6 @@ def _shape_tile(shape: ShapeParams, px: int, n_lat: int = 28, n_lon: int = 48) -
     return img
 
 
-def _manifest(ctx: ServiceContext, tenant: str, dataset_id: str) -> dict[str, Any]:
-    manifest = load_manifest(ctx.store, layout.tenant_dataset_id(tenant, dataset_id))
-    if manifest is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no dataset {dataset_id!r}")
-    return manifest
-
-
 def _prefix(tenant: str, dataset_id: str) -> str:
     return layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id))
 
@@ -175,7 +164,7 @@ def get_dataset_file(dataset_id: DatasetIdPath, path: str, tenant: TenantDep, ct
     """A file the dataset's manifest lists (or ``manifest.json``), through the API with the caller's key:
     what a browser plays an episode's MP4 from, whatever the store. Up to 256 MiB; a bigger file is a 413
     (download it from ``GET /datasets/{dataset_id}/files``' presigned URLs)."""
-    manifest = _manifest(ctx, tenant, dataset_id)
+    manifest = tenant_manifest(ctx, tenant, dataset_id)
     if path != layout.MANIFEST_PATH and path not in manifest["files"]:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"dataset {dataset_id!r} has no file {path!r}")
     key = _prefix(tenant, dataset_id) + path
@@ -199,7 +188,7 @@ def list_dataset_episodes(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Con
     """One row per episode, by ``episode_index``: ``meta/episodes`` (length, video file and time span per
     camera) joined with ``meta/dexfactory/episodes-*`` (shape φ, skill z, seed, verdict), nested fields
     flattened with dots (``shape.eps1``, ``videos/observation.images.left/from_timestamp``)."""
-    manifest = _manifest(ctx, tenant, dataset_id)
+    manifest = tenant_manifest(ctx, tenant, dataset_id)
     prefix = _prefix(tenant, dataset_id)
     rows: dict[int, dict[str, Any]] = {}
     for path in sorted(manifest["files"]):
@@ -221,7 +210,7 @@ def list_dataset_attempts(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Con
     """What the success-vs-shape plot is drawn from: each rollout's job, slot, attempt, shape φ, skill z,
     seed, success and reason, from the shard records of the dataset's jobs (rejected attempts included,
     whether or not the job kept their episodes)."""
-    manifest = _manifest(ctx, tenant, dataset_id)
+    manifest = tenant_manifest(ctx, tenant, dataset_id)
     attempts: list[dict[str, Any]] = []
     for job in manifest["jobs"]:
         job_id = job["job_id"]

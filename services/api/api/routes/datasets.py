@@ -50,7 +50,8 @@ PRESIGN_THREADS = 16
 DatasetIdPath = Annotated[str, Path(pattern=DATASET_ID, description="the dataset id a job's spec named")]
 
 
-def _manifest(ctx: ServiceContext, tenant: str, dataset_id: str) -> dict[str, Any]:
+def tenant_manifest(ctx: ServiceContext, tenant: str, dataset_id: str) -> dict[str, Any]:
+    """The tenant's dataset's manifest; 404 when the tenant has no such dataset (the console's routes too)."""
     manifest = load_manifest(ctx.store, layout.tenant_dataset_id(tenant, dataset_id))
     if manifest is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no dataset {dataset_id!r}")
@@ -84,7 +85,7 @@ def list_datasets(
     responses={404: {"model": ErrorMessage}},
 )
 def get_dataset(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: ContextDep) -> DatasetManifest:
-    manifest = _manifest(ctx, tenant, dataset_id)
+    manifest = tenant_manifest(ctx, tenant, dataset_id)
     return DatasetManifest.model_validate({**manifest, "dataset_id": dataset_id})
 
 
@@ -109,7 +110,7 @@ def list_dataset_files(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Contex
             "this server keeps its datasets in a local folder, which has no download URLs; "
             "run it with an s3:// store_uri to download over HTTP",
         )
-    manifest = _manifest(ctx, tenant, dataset_id)
+    manifest = tenant_manifest(ctx, tenant, dataset_id)
     prefix = layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id))
     expires = timedelta(seconds=ctx.settings.presign_expiry_s)
     expires_at = now() + expires
@@ -208,7 +209,7 @@ def fit_skill_distribution(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Co
     spec takes: per episode, the wrist's displacement up to first contact gives elevation and azimuth; each
     is fitted normal (uniform where clearly flat) within ``SkillParams``' bounds. Reads the frames, never our
     metadata, so imported demonstrations fit too."""
-    _manifest(ctx, tenant, dataset_id)
+    tenant_manifest(ctx, tenant, dataset_id)
     try:
         fit = run_fit(ctx.store, layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id)))
     except SkillFitError as exc:  # a 422 shaped like pydantic's, naming the dataset
