@@ -8,12 +8,13 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+from urllib.parse import quote
 
 import httpx
 from pydantic import BaseModel
 
 from dexfactory_sdk import models
-from dexfactory_sdk.errors import ApiError
+from dexfactory_sdk.errors import ApiError, InvalidIdError
 from dexfactory_sdk.progress import duration
 
 #: Per-call timeout: seconds, an ``httpx.Timeout``, or None for the client's own (``Client(timeout=...)``).
@@ -84,6 +85,20 @@ def post(path: str, body: Any = None, *, idempotency_key: str | None = None, ded
     """A POST with an ``Idempotency-Key`` (the caller's, else a new one reused by every retry of this call)."""
     key = idempotency_key or str(uuid.uuid4())
     return Call("POST", path, body=body_json(body), repeatable=deduplicated, headers={"Idempotency-Key": key})
+
+
+def segment(kind: str, value: str) -> str:
+    """An id as one URL path segment, percent-encoded (``?``, ``#``, ``%`` and spaces stay in the id).
+
+    Refused with ``InvalidIdError`` before anything is sent: an empty id (``/jobs/`` is another route), ``.``
+    and ``..`` (URL normalisation removes them, so another path would be asked for) and an id with a ``/`` (the
+    server decodes ``%2F`` before routing, so ``teleop/episodes`` would reach another route). No id the API
+    makes or accepts is any of these."""
+    if not isinstance(value, str) or not value:
+        raise InvalidIdError(f"no {kind} id: got {value!r}, an id is a non-empty string")
+    if "/" in value or value in {".", ".."}:
+        raise InvalidIdError(f"{value!r} cannot be a {kind} id: an id has no '/' and is not '.' or '..'")
+    return quote(value, safe="")
 
 
 def params(**values: Any) -> dict[str, Any]:

@@ -15,7 +15,7 @@ import httpx
 from pydantic import BaseModel
 
 from dexfactory_sdk import models
-from dexfactory_sdk._base import WAITS, Call, Retry, Timeout, params, post
+from dexfactory_sdk._base import WAITS, Call, Retry, Timeout, params, post, segment
 from dexfactory_sdk.download import Downloader, DownloadReport
 from dexfactory_sdk.errors import (
     ApiConnectionError,
@@ -189,14 +189,14 @@ class AsyncClient:
         )
 
     async def get_job(self, job_id: str, *, timeout: Timeout = None) -> AsyncJob:
-        return await self._one(Call("GET", f"/jobs/{job_id}"), AsyncJob, timeout)
+        return await self._one(Call("GET", f"/jobs/{segment('job', job_id)}"), AsyncJob, timeout)
 
     def list_jobs(self, *, state: models.JobState | None = None, page_size: int = 20) -> AsyncPaginator[AsyncJob]:
         """The tenant's jobs, newest first, fetched a page at a time as you iterate."""
         return self._pages("/jobs", AsyncJob, params(limit=page_size, state=state), bind=True)
 
     async def cancel_job(self, job_id: str, *, timeout: Timeout = None) -> AsyncJob:
-        return await self._one(post(f"/jobs/{job_id}/cancel"), AsyncJob, timeout)
+        return await self._one(post(f"/jobs/{segment('job', job_id)}/cancel"), AsyncJob, timeout)
 
     async def wait_for_job(
         self,
@@ -230,19 +230,25 @@ class AsyncClient:
 
     async def get_dataset(self, dataset_id: str, *, timeout: Timeout = None) -> models.DatasetManifest:
         """The dataset's manifest."""
-        return await self._get(Call("GET", f"/datasets/{dataset_id}"), models.DatasetManifest, timeout)
+        return await self._get(
+            Call("GET", f"/datasets/{segment('dataset', dataset_id)}"), models.DatasetManifest, timeout
+        )
 
     async def dataset_files(self, dataset_id: str, *, timeout: Timeout = None) -> models.DatasetFiles:
         """Each file's path, size, SHA-256 and presigned URL (501 ``NotSupportedError`` from a server whose
         store is a local folder)."""
-        return await self._get(Call("GET", f"/datasets/{dataset_id}/files"), models.DatasetFiles, timeout)
+        return await self._get(
+            Call("GET", f"/datasets/{segment('dataset', dataset_id)}/files"), models.DatasetFiles, timeout
+        )
 
     async def import_dataset(self, source: str, dataset_id: str, *, timeout: Timeout = None) -> models.DatasetManifest:
         body = models.DatasetImport(source=source, dataset_id=dataset_id)
         return await self._get(post("/datasets/import", body), models.DatasetManifest, timeout)
 
     async def fit_skill_distribution(self, dataset_id: str, *, timeout: Timeout = None) -> models.SkillDistributionFit:
-        call = post(f"/datasets/{dataset_id}/fit-skill-distribution", deduplicated=True)  # reads only
+        call = post(
+            f"/datasets/{segment('dataset', dataset_id)}/fit-skill-distribution", deduplicated=True
+        )  # reads only
         return await self._get(call, models.SkillDistributionFit, timeout)
 
     async def download_dataset(
@@ -294,7 +300,7 @@ class AsyncClient:
         return await self._one(post("/policies", spec), AsyncPolicy, timeout)
 
     async def get_policy(self, policy_id: str, *, timeout: Timeout = None) -> AsyncPolicy:
-        return await self._one(Call("GET", f"/policies/{policy_id}"), AsyncPolicy, timeout)
+        return await self._one(Call("GET", f"/policies/{segment('policy', policy_id)}"), AsyncPolicy, timeout)
 
     def list_policies(self, *, page_size: int = 20) -> AsyncPaginator[AsyncPolicy]:
         return self._pages("/policies", AsyncPolicy, params(limit=page_size), bind=True)
@@ -331,13 +337,13 @@ class AsyncClient:
         )
 
     async def get_bc_run(self, run_id: str, *, timeout: Timeout = None) -> AsyncBCRun:
-        return await self._one(Call("GET", f"/bc-runs/{run_id}"), AsyncBCRun, timeout)
+        return await self._one(Call("GET", f"/bc-runs/{segment('BC run', run_id)}"), AsyncBCRun, timeout)
 
     def list_bc_runs(self, *, status: str | None = None, page_size: int = 20) -> AsyncPaginator[AsyncBCRun]:
         return self._pages("/bc-runs", AsyncBCRun, params(limit=page_size, status=status), bind=True)
 
     async def cancel_bc_run(self, run_id: str, *, timeout: Timeout = None) -> AsyncBCRun:
-        return await self._one(post(f"/bc-runs/{run_id}/cancel"), AsyncBCRun, timeout)
+        return await self._one(post(f"/bc-runs/{segment('BC run', run_id)}/cancel"), AsyncBCRun, timeout)
 
     async def wait_for_bc_run(
         self,
@@ -370,10 +376,14 @@ class AsyncClient:
 
     async def cancel_evaluation(self, evaluation_id: str, *, timeout: Timeout = None) -> AsyncEvaluation:
         """A queued evaluation ends ``cancelled`` at once; a running one stops between trials (409 once ended)."""
-        return await self._one(post(f"/evaluations/{evaluation_id}/cancel"), AsyncEvaluation, timeout)
+        return await self._one(
+            post(f"/evaluations/{segment('evaluation', evaluation_id)}/cancel"), AsyncEvaluation, timeout
+        )
 
     async def get_evaluation(self, evaluation_id: str, *, timeout: Timeout = None) -> AsyncEvaluation:
-        return await self._one(Call("GET", f"/evaluations/{evaluation_id}"), AsyncEvaluation, timeout)
+        return await self._one(
+            Call("GET", f"/evaluations/{segment('evaluation', evaluation_id)}"), AsyncEvaluation, timeout
+        )
 
     def list_evaluations(self, *, page_size: int = 20) -> AsyncPaginator[AsyncEvaluation]:
         return self._pages("/evaluations", AsyncEvaluation, params(limit=page_size), bind=True)

@@ -13,7 +13,7 @@ import httpx
 from pydantic import BaseModel
 
 from dexfactory_sdk import models
-from dexfactory_sdk._base import WAITS, Call, Retry, Timeout, params, post
+from dexfactory_sdk._base import WAITS, Call, Retry, Timeout, params, post, segment
 from dexfactory_sdk.download import Downloader, DownloadReport
 from dexfactory_sdk.errors import (
     ApiConnectionError,
@@ -186,14 +186,14 @@ class Client:
         return self._one(post("/jobs", spec, idempotency_key=idempotency_key, deduplicated=True), Job, timeout)
 
     def get_job(self, job_id: str, *, timeout: Timeout = None) -> Job:
-        return self._one(Call("GET", f"/jobs/{job_id}"), Job, timeout)
+        return self._one(Call("GET", f"/jobs/{segment('job', job_id)}"), Job, timeout)
 
     def list_jobs(self, *, state: models.JobState | None = None, page_size: int = 20) -> Paginator[Job]:
         """The tenant's jobs, newest first, fetched a page at a time as you iterate."""
         return self._pages("/jobs", Job, params(limit=page_size, state=state), bind=True)
 
     def cancel_job(self, job_id: str, *, timeout: Timeout = None) -> Job:
-        return self._one(post(f"/jobs/{job_id}/cancel"), Job, timeout)
+        return self._one(post(f"/jobs/{segment('job', job_id)}/cancel"), Job, timeout)
 
     def wait_for_job(
         self,
@@ -227,19 +227,21 @@ class Client:
 
     def get_dataset(self, dataset_id: str, *, timeout: Timeout = None) -> models.DatasetManifest:
         """The dataset's manifest."""
-        return self._get(Call("GET", f"/datasets/{dataset_id}"), models.DatasetManifest, timeout)
+        return self._get(Call("GET", f"/datasets/{segment('dataset', dataset_id)}"), models.DatasetManifest, timeout)
 
     def dataset_files(self, dataset_id: str, *, timeout: Timeout = None) -> models.DatasetFiles:
         """Each file's path, size, SHA-256 and presigned URL (501 ``NotSupportedError`` from a server whose
         store is a local folder)."""
-        return self._get(Call("GET", f"/datasets/{dataset_id}/files"), models.DatasetFiles, timeout)
+        return self._get(Call("GET", f"/datasets/{segment('dataset', dataset_id)}/files"), models.DatasetFiles, timeout)
 
     def import_dataset(self, source: str, dataset_id: str, *, timeout: Timeout = None) -> models.DatasetManifest:
         body = models.DatasetImport(source=source, dataset_id=dataset_id)
         return self._get(post("/datasets/import", body), models.DatasetManifest, timeout)
 
     def fit_skill_distribution(self, dataset_id: str, *, timeout: Timeout = None) -> models.SkillDistributionFit:
-        call = post(f"/datasets/{dataset_id}/fit-skill-distribution", deduplicated=True)  # reads only
+        call = post(
+            f"/datasets/{segment('dataset', dataset_id)}/fit-skill-distribution", deduplicated=True
+        )  # reads only
         return self._get(call, models.SkillDistributionFit, timeout)
 
     def download_dataset(
@@ -276,7 +278,7 @@ class Client:
         return self._one(post("/policies", spec), Policy, timeout)
 
     def get_policy(self, policy_id: str, *, timeout: Timeout = None) -> Policy:
-        return self._one(Call("GET", f"/policies/{policy_id}"), Policy, timeout)
+        return self._one(Call("GET", f"/policies/{segment('policy', policy_id)}"), Policy, timeout)
 
     def list_policies(self, *, page_size: int = 20) -> Paginator[Policy]:
         return self._pages("/policies", Policy, params(limit=page_size), bind=True)
@@ -311,13 +313,13 @@ class Client:
         return self._one(post("/bc-runs", spec, idempotency_key=idempotency_key, deduplicated=True), BCRun, timeout)
 
     def get_bc_run(self, run_id: str, *, timeout: Timeout = None) -> BCRun:
-        return self._one(Call("GET", f"/bc-runs/{run_id}"), BCRun, timeout)
+        return self._one(Call("GET", f"/bc-runs/{segment('BC run', run_id)}"), BCRun, timeout)
 
     def list_bc_runs(self, *, status: str | None = None, page_size: int = 20) -> Paginator[BCRun]:
         return self._pages("/bc-runs", BCRun, params(limit=page_size, status=status), bind=True)
 
     def cancel_bc_run(self, run_id: str, *, timeout: Timeout = None) -> BCRun:
-        return self._one(post(f"/bc-runs/{run_id}/cancel"), BCRun, timeout)
+        return self._one(post(f"/bc-runs/{segment('BC run', run_id)}/cancel"), BCRun, timeout)
 
     def wait_for_bc_run(
         self,
@@ -348,10 +350,10 @@ class Client:
 
     def cancel_evaluation(self, evaluation_id: str, *, timeout: Timeout = None) -> Evaluation:
         """A queued evaluation ends ``cancelled`` at once; a running one stops between trials (409 once ended)."""
-        return self._one(post(f"/evaluations/{evaluation_id}/cancel"), Evaluation, timeout)
+        return self._one(post(f"/evaluations/{segment('evaluation', evaluation_id)}/cancel"), Evaluation, timeout)
 
     def get_evaluation(self, evaluation_id: str, *, timeout: Timeout = None) -> Evaluation:
-        return self._one(Call("GET", f"/evaluations/{evaluation_id}"), Evaluation, timeout)
+        return self._one(Call("GET", f"/evaluations/{segment('evaluation', evaluation_id)}"), Evaluation, timeout)
 
     def list_evaluations(self, *, page_size: int = 20) -> Paginator[Evaluation]:
         return self._pages("/evaluations", Evaluation, params(limit=page_size), bind=True)

@@ -20,6 +20,10 @@ class DexfactoryError(Exception):
     """Base of every exception the SDK raises on its own."""
 
 
+class InvalidIdError(DexfactoryError, ValueError):
+    """An id the SDK refuses before sending anything: empty, or not something one URL path segment can carry."""
+
+
 class ApiConnectionError(DexfactoryError):
     """The API could not be reached (or stopped answering) after every retry."""
 

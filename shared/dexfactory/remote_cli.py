@@ -28,6 +28,7 @@ from dexfactory_sdk import (
     DexfactoryError,
     DownloadError,
     FieldError,
+    InvalidIdError,
     NotFoundError,
     NotSupportedError,
     RateLimitError,
@@ -56,7 +57,7 @@ class ExitCode(IntEnum):
     AUTH = 5  # 401 / 403: the key is missing on the server's side, wrong, or may not do this
     NOT_FOUND = 6  # 404: no such job, dataset, policy, BC run or evaluation (for this key's tenant)
     CONFLICT = 7  # 409: e.g. the dataset exists (no append), or the job has already ended
-    INVALID = 8  # 422 from the server, or a spec file that is not valid locally: the message names the field
+    INVALID = 8  # 422, a spec file not valid locally (the message names the field), an id no path can carry
     RATE_LIMITED = 9  # 429: too busy, the message says when to retry
     NOT_SUPPORTED = 10  # 501: e.g. downloads from a server whose store is a local folder
     SERVER = 11  # 5xx: the API failed (503: Redis or the store unreachable)
@@ -244,6 +245,8 @@ def demo_spec(
 
 
 def _describe(exc: DexfactoryError, url: str) -> tuple[ExitCode, str]:
+    if isinstance(exc, InvalidIdError):  # refused before anything was sent
+        return ExitCode.INVALID, f"invalid argument: {exc}"
     if isinstance(exc, ApiConnectionError):
         return ExitCode.CONNECTION, f"cannot reach the dexfactory API at {url} ({exc}); {URL_HINT}"
     if isinstance(exc, ValidationError):

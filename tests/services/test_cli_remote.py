@@ -209,6 +209,29 @@ def test_a_missing_url_or_key_or_an_unreachable_server_says_how_to_set_it(tmp_pa
     assert shown.exit_code == 0 and "sekrit-key-42" not in shown.output and "--wait" in shown.output
 
 
+def test_an_id_no_url_path_can_carry_is_refused_before_anything_is_sent() -> None:
+    """``teleop/episodes`` would reach the episodes route, ``teleop/../teleop2`` another dataset and ``""`` the
+    list's redirect: each is one line and exit code 8, with no server at the URL (nothing is sent)."""
+    server = {
+        "DEXFACTORY_API_URL": f"http://127.0.0.1:{free_port()}",
+        "DEXFACTORY_API_KEY": "k",
+        "DEXFACTORY_RETRIES": "1",
+    }
+    for args in (
+        ("datasets", "get", "teleop/episodes"),
+        ("datasets", "download", "teleop/../teleop2"),
+        ("jobs", "get", ""),
+        ("jobs", "cancel", ".."),
+        ("policies", "get", "x/y"),
+        ("bc-runs", "cancel", ""),
+        ("evaluations", "get", "."),
+    ):
+        result = cli(*args, env=server)
+        assert result.exit_code == ExitCode.INVALID, (args, result.output)
+        assert result.stderr.startswith("error: invalid argument: ") and " id" in result.stderr, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1 and result.stdout == ""
+
+
 def test_evaluations_print_the_table_form_as_evaluate_does() -> None:
     from dexfactory.bc.evaluation_record import EvaluationResults
 
