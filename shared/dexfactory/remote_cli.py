@@ -42,6 +42,8 @@ from dexfactory_sdk import (
 from pydantic import BaseModel
 from pydantic import ValidationError as PydanticValidationError
 
+from dexfactory import schema_numbers
+
 if TYPE_CHECKING:
     from dexfactory.datasets import GenerationSpec
 
@@ -134,13 +136,20 @@ def _fail(code: ExitCode, message: str) -> NoReturn:
 
 
 def read_spec_file(path: Path) -> dict[str, Any]:
-    """A spec file's mapping: JSON (``.json``) or YAML (anything else; JSON is YAML too). Exit code 8 when it
-    is not readable as one."""
-    text = path.read_text()
+    """A spec file's mapping: JSON (``.json``) or YAML (anything else; JSON is YAML too), UTF-8 (a BOM is
+    allowed). Numbers are read as the API reads a body (``dexfactory.schema_numbers``): ``16.0`` is the integer
+    16, so a file the server would accept passes the local check too. Exit code 8 when it is not readable as
+    a mapping."""
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        _fail(ExitCode.INVALID, f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); save it as UTF-8")
+    except OSError as exc:
+        _fail(ExitCode.INVALID, f"{path}: cannot be read: {exc.strerror or exc}")
     data: Any
     if path.suffix.lower() == ".json":
         try:
-            data = json.loads(text)
+            data = schema_numbers.loads(text)
         except ValueError as exc:
             _fail(ExitCode.INVALID, f"{path}: not valid JSON: {exc}")
     else:
@@ -149,7 +158,7 @@ def read_spec_file(path: Path) -> dict[str, Any]:
         except ImportError:  # pragma: no cover - PyYAML ships with the dev setup
             _fail(ExitCode.INVALID, f"{path}: reading YAML needs PyYAML (pip install PyYAML); or give a .json file")
         try:
-            data = yaml.safe_load(text)
+            data = schema_numbers.integral_floats(yaml.safe_load(text))
         except yaml.YAMLError as exc:
             _fail(ExitCode.INVALID, f"{path}: not valid YAML: {exc}")
     if data is None:

@@ -277,3 +277,14 @@ def test_an_evaluation_s_domain_error_speaks_of_the_kind_that_was_sent(client: T
     assert [e["loc"][1:] for e in named] == [["domain", "preset"]] and "'generation' or 'heldout'" in named[0]["msg"]
     custom = errors_of(client.post("/evaluations", json={**body, "domain": {"nope": 1}}, headers=auth()))
     assert custom and all(e["loc"][1:3] == ["domain", "custom"] for e in custom), custom
+
+
+def test_an_integral_float_is_an_integer_and_a_fraction_is_refused(client: TestClient) -> None:
+    """JSON Schema's reading (``dexfactory.schema_numbers``, which the CLI applies to spec files as well)."""
+    body = '{"num_trajectories": 8.0, "shard_size": 4e0, "render": {"width": 64.0, "height": 64}, "seed": 1E1}'
+    created = client.post("/jobs", content=body, headers={**auth(), "content-type": "application/json"})
+    assert created.status_code == 202, created.text
+    spec = created.json()["spec"]
+    assert (spec["num_trajectories"], spec["shard_size"], spec["render"]["width"], spec["seed"]) == (8, 4, 64, 10)
+    fraction = client.post("/jobs", json=job_body(num_trajectories=2.9, dataset={"id": "other"}), headers=auth())
+    assert one_error(fraction, "num_trajectories")["msg"] == "Input should be a valid integer"

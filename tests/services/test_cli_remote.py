@@ -9,9 +9,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import typer
 import yaml
 from dexfactory.cli import app
-from dexfactory.remote_cli import ExitCode, results_text
+from dexfactory.remote_cli import ExitCode, read_spec_file, results_text
 from dexfactory.settings import Settings
 from dexfactory_sdk import models
 from redis import Redis
@@ -191,6 +192,48 @@ def test_a_bad_spec_names_the_field_and_sends_nothing(tmp_path: Path) -> None:
     bc.write_text("datasets: []\n")
     result = cli("bc-runs", "submit", bc)
     assert result.exit_code == ExitCode.INVALID and "datasets:" in result.stderr
+
+
+def test_a_spec_file_reads_integral_floats_as_the_api_does(tmp_path: Path) -> None:
+    """The API takes 16.0 for an integer (JSON Schema's reading); the local check must not refuse what it takes."""
+    spec = {"num_trajectories": 16.0, "shard_size": 4.0, "render": {"width": 64.0, "height": 6.4e1}}
+    as_json = tmp_path / "floats.json"
+    as_json.write_text(json.dumps(spec))
+    as_yaml = tmp_path / "floats.yaml"
+    as_yaml.write_text("num_trajectories: 16.0\nshard_size: 4.0\nrender: {width: 64.0, height: 6.4e+1}\n")
+    for path in (as_json, as_yaml):
+        data = read_spec_file(path)
+        assert data == {"num_trajectories": 16, "shard_size": 4, "render": {"width": 64, "height": 64}}
+        assert all(type(v) is int for v in (data["num_trajectories"], data["shard_size"], *data["render"].values()))
+        result = cli("jobs", "submit", path)  # valid locally: what stops it is that no server is configured
+        assert result.exit_code == ExitCode.CONFIG, result.output
+    fraction = tmp_path / "fraction.yaml"
+    fraction.write_text("num_trajectories: 2.5\n")  # a real fraction is still refused, naming the field
+    result = cli("jobs", "submit", fraction)
+    assert result.exit_code == ExitCode.INVALID and "num_trajectories:" in result.stderr
+    result = cli("demo", "--spec", fraction)
+    assert result.exit_code == ExitCode.INVALID and "num_trajectories:" in result.stderr
+
+
+def test_a_spec_file_that_is_not_utf8_or_not_readable_is_named(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for name in ("bom.json", "bom.yaml"):
+        (tmp_path / name).write_bytes(b"\xff\xfe{}")
+    for args in (("policies", "train", "bom.json"), ("jobs", "submit", "bom.yaml"), ("demo", "--spec", "bom.json")):
+        result = cli(*args[:-1], tmp_path / args[-1])
+        assert result.exit_code == ExitCode.INVALID, (args, result.output)
+        assert (
+            result.stderr
+            == f"error: {tmp_path / args[-1]}: not UTF-8 text (invalid start byte at byte 0); save it as UTF-8\n"
+        )
+    with_bom = tmp_path / "with-bom.json"
+    with_bom.write_bytes(b"\xef\xbb\xbf" + json.dumps({"total_timesteps": 1024}).encode())  # a UTF-8 BOM is fine
+    assert read_spec_file(with_bom) == {"total_timesteps": 1024}
+    with pytest.raises(typer.Exit) as failed:
+        read_spec_file(tmp_path)  # a folder: an OSError, not a traceback
+    assert failed.value.exit_code == ExitCode.INVALID
+    assert capsys.readouterr().err.startswith(f"error: {tmp_path}: cannot be read: ")
 
 
 def test_a_missing_url_or_key_or_an_unreachable_server_says_how_to_set_it(tmp_path: Path) -> None:
