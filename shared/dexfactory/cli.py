@@ -377,15 +377,16 @@ def fit_skill_distribution(
     from dexfactory.storage.uri import open_store
 
     store: ObjectStore
-    if dataset.startswith("s3://"):
-        parsed = urlparse(dataset)
-        store = open_store(f"s3://{parsed.netloc}/{parsed.path.strip('/')}")
-    else:
+    if not dataset.startswith("s3://"):
         folder = Path(dataset.removeprefix("file://"))
         if not folder.is_dir():
             raise typer.BadParameter(f"{folder} is not a folder")
-        store = LocalStore(folder)
     try:
+        if dataset.startswith("s3://"):  # no DEXFACTORY_S3_ENDPOINT, or no bucket: a ValueError saying so
+            parsed = urlparse(dataset)
+            store = open_store(f"s3://{parsed.netloc}/{parsed.path.strip('/')}")
+        else:
+            store = LocalStore(folder)
         result = fit(store)
     except (SkillFitError, StorageError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)

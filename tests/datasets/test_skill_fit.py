@@ -66,6 +66,19 @@ def test_cli_prints_the_fit_as_json(known: Path) -> None:
     assert out["skill_distribution"]["elevation_deg"]["kind"] == "normal"
 
 
+def test_cli_says_what_an_s3_dataset_needs_in_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dexfactory.cli import app
+
+    monkeypatch.delenv("DEXFACTORY_S3_ENDPOINT", raising=False)
+    result = CliRunner().invoke(app, ["fit-skill-distribution", "s3://bucket/datasets/x"])
+    assert result.exit_code == 2, result.output  # a traceback was exit code 1
+    assert result.output == (
+        "error: s3:// URIs need DEXFACTORY_S3_ENDPOINT (host:port of the S3 server) in the environment\n"
+    )
+    result = CliRunner().invoke(app, ["fit-skill-distribution", "s3://"])
+    assert result.exit_code == 2 and "an S3 URI looks like s3://bucket/prefix" in result.output
+
+
 def _estimates(elevation: np.ndarray, azimuth: np.ndarray) -> list[ApproachEstimate]:
     return [
         ApproachEstimate(i, float(e), float(a), 0.1, 10)
