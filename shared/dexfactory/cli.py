@@ -35,6 +35,22 @@ def _check_hand(hand: str) -> str:
     return hand
 
 
+def _check_size(size: int) -> int:
+    """``demo --size``: the spec's own rule for image sizes (H.264 needs even ones), said as this option's."""
+    from pydantic import ValidationError
+
+    from dexfactory.datasets import GenerationSpec
+
+    try:  # the rule is one across the spec's fields (it names none): only this option sets the size here
+        GenerationSpec.model_validate({"render": {"width": size, "height": size}})
+    except ValidationError as exc:
+        typer.echo(
+            "error: " + "; ".join(remote_cli.field_errors(exc, {"spec": "--size", "render": "--size"})), err=True
+        )
+        raise typer.Exit(2) from None
+    return size
+
+
 @app.command()
 def pictures(
     out: Annotated[Path, typer.Option(help="folder for the PNG files")] = Path("pictures"),
@@ -82,7 +98,9 @@ def demo(
     out: Annotated[Path, typer.Option(help="object store folder (datasets/, jobs/, pictures/)")] = Path("data"),
     dataset: Annotated[str | None, typer.Option(help="dataset id (default demo-n<count>-s<seed>)")] = None,
     hand: Annotated[str, typer.Option(callback=_check_hand, help="shadow_hand or shadow_lite")] = "shadow_hand",
-    size: Annotated[int, typer.Option(min=32, max=512, help="camera image size, pixels (even)")] = 128,
+    size: Annotated[
+        int, typer.Option(min=32, max=512, callback=_check_size, help="camera image size, pixels (even)")
+    ] = 128,
     shard_size: Annotated[int, typer.Option(min=1, max=1000, help="accepted episodes per shard")] = 8,
     keep_rejected: Annotated[bool, typer.Option(help="also store rejected episodes (<dataset>-rejected)")] = False,
     append: Annotated[bool, typer.Option(help="add to an existing dataset of that id")] = False,
@@ -90,10 +108,12 @@ def demo(
     """The main job on the embedded default: generate a dataset of successful grasps from the seed's
     distributions into a local folder, then print a summary and write pictures. With --spec, the job a spec
     file describes (the same file `dexfactory jobs submit` sends to a server), run here."""
-    from dexfactory.datasets import DatasetTarget, GenerationSpec, layout
+    from pydantic import ValidationError
+
+    from dexfactory.datasets import GenerationSpec, layout
     from dexfactory.datasets import open as open_dataset
     from dexfactory.datasets.finalize import FinalizeError
-    from dexfactory.jobs.embedded import run_job
+    from dexfactory.jobs.embedded import ExistingDatasetError, run_job
     from dexfactory.jobs.lifecycle import resolved
     from dexfactory.pictures import episode_contact_sheet, save, success_plot
     from dexfactory.storage import LocalStore
@@ -104,13 +124,14 @@ def demo(
     else:
         dataset_id = dataset or f"demo-n{count}-s{seed}"
         try:
-            spec = GenerationSpec(
-                num_trajectories=count, seed=seed, shard_size=shard_size, keep_rejected=keep_rejected,
-                scene=SceneConfig.model_validate({"hand": hand}), render=RenderConfig(width=size, height=size),
-                dataset=DatasetTarget(id=dataset_id, append=append),
+            spec = GenerationSpec.model_validate(
+                {"num_trajectories": count, "seed": seed, "shard_size": shard_size, "keep_rejected": keep_rejected,
+                 "scene": {"hand": hand}, "render": {"width": size, "height": size},
+                 "dataset": {"id": dataset_id, "append": append}}
             )  # fmt: skip
-        except ValueError as exc:
-            raise typer.BadParameter(str(exc)) from exc
+        except ValidationError as exc:  # each invalid value named by the option that gave it; a usage error
+            typer.echo("error: " + "; ".join(remote_cli.field_errors(exc, remote_cli.DEMO_OPTIONS)), err=True)
+            raise typer.Exit(2) from None
     store = LocalStore(out)
     policy = resolved(spec, "job-demo").policy
     policy_note = "reference skill (zero residual)" if policy == "reference" else f"residual policy {policy!r}"
@@ -128,6 +149,15 @@ def demo(
 
     try:
         run = run_job(spec, store, on_progress=on_progress)
+    except ExistingDatasetError as exc:
+        bar.close()
+        in_file = f" (or set dataset.append: true in {spec_file})" if spec_file is not None else ""
+        typer.echo(
+            f"error: dataset {exc.dataset_id!r} already exists in {store.root}; pass --append{in_file} to add to "
+            "it, or choose another --dataset",
+            err=True,
+        )
+        raise typer.Exit(2) from exc
     except FinalizeError as exc:
         bar.close()
         typer.echo(f"error: {exc} (or choose another --dataset)", err=True)
@@ -323,7 +353,13 @@ def _echo_validation(v: dict[str, Any]) -> None:
 @app.command()
 def evaluate(
     spec_file: Annotated[
-        Path, typer.Argument(help="an EvaluationSpec as JSON (policy, objects, domain, trials, seed)")
+        Path,
+        typer.Argument(
+            exists=True,
+            dir_okay=False,
+            help="an EvaluationSpec as YAML or JSON, as for `evaluations submit` (policy, objects, domain, trials, "
+            "seed)",
+        ),
     ],
     store_dir: Annotated[
         Path, typer.Option("--store", help="object store folder (policies in, frame strips out)")
@@ -332,17 +368,14 @@ def evaluate(
     tenant: Annotated[str, typer.Option(help="whose BC runs the policy id names")] = "local",
 ) -> None:
     """Run a policy in closed loop on the spec's objects (locally, no server) and print the success table."""
-    from pydantic import ValidationError
-
     from dexfactory.bc.evaluation import evaluate as run_evaluation
     from dexfactory.bc.evaluation import local_evaluation_id
     from dexfactory.bc.evaluation_record import EvaluationSpec
     from dexfactory.storage import LocalStore
 
-    try:
-        spec = EvaluationSpec.model_validate_json(spec_file.read_text())
-    except (OSError, ValidationError) as exc:
-        raise typer.BadParameter(f"{spec_file}: {exc}") from None
+    # Read and checked as `evaluations submit` reads it: YAML or JSON, each invalid field named (exit code 8).
+    spec = remote_cli.validated(spec_file, EvaluationSpec, remote_cli.read_spec_file(spec_file))
+    assert isinstance(spec, EvaluationSpec)
     store = LocalStore(store_dir)
     bar = tqdm(total=spec.total_trials, desc="trials", unit="trial")
 

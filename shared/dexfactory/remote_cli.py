@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 import json
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from enum import IntEnum
 from pathlib import Path
@@ -168,9 +168,23 @@ def read_spec_file(path: Path) -> dict[str, Any]:
     return data
 
 
-def field_errors(exc: PydanticValidationError) -> list[str]:
+#: The fields of a GenerationSpec that ``dexfactory demo``'s options set, by the API's name of the field.
+DEMO_OPTIONS = {
+    "num_trajectories": "--count",
+    "seed": "--seed",
+    "shard_size": "--shard-size",
+    "keep_rejected": "--keep-rejected",
+    "scene.hand": "--hand",
+    "render": "--size",
+    "dataset.id": "--dataset",
+    "dataset.append": "--append",
+}
+
+
+def field_errors(exc: PydanticValidationError, names: Mapping[str, str] | None = None) -> list[str]:
     """Each invalid value of a spec as ``field: message (allowed: range)``, named as the API's 422 names it
-    (``spec`` for a rule across fields)."""
+    (``spec`` for a rule across fields), or as ``names`` calls the field or a field it is inside (a command
+    line option: ``{"render": "--size"}`` names ``render.width`` ``--size``)."""
     lines = []
     for item in exc.errors(include_url=False):
         error = FieldError.parse({**item, "loc": ("body", *item["loc"])})
@@ -178,20 +192,30 @@ def field_errors(exc: PydanticValidationError) -> list[str]:
         allowed = error.allowed
         if allowed and "pattern" in error.ctx and str(error.ctx["pattern"]) in msg:
             allowed = None  # the message quotes it already
-        text = f"{error.field if item['loc'] else 'spec'}: {msg}"
+        where = error.field if item["loc"] else "spec"
+        where = next((n for f, n in (names or {}).items() if where == f or where.startswith(f + ".")), where)
+        text = f"{where}: {msg}"
         lines.append(text + (f" (allowed: {allowed})" if allowed and allowed not in msg else ""))
     return lines
 
 
-def invalid_spec(path: Path, kind: str, exc: PydanticValidationError) -> NoReturn:
-    _fail(ExitCode.INVALID, f"{path} is not a valid {kind}: " + "; ".join(field_errors(exc)))
+def invalid_spec(
+    path: Path, kind: str, exc: PydanticValidationError, names: Mapping[str, str] | None = None
+) -> NoReturn:
+    _fail(ExitCode.INVALID, f"{path} is not a valid {kind}: " + "; ".join(field_errors(exc, names)))
 
 
-def validated(path: Path, model: type[BaseModel], data: dict[str, Any], kind: str | None = None) -> BaseModel:
+def validated(
+    path: Path,
+    model: type[BaseModel],
+    data: dict[str, Any],
+    kind: str | None = None,
+    names: Mapping[str, str] | None = None,
+) -> BaseModel:
     try:
         return model.model_validate(data)
     except PydanticValidationError as exc:
-        invalid_spec(path, kind or model.__name__, exc)
+        invalid_spec(path, kind or model.__name__, exc, names)
 
 
 def demo_spec(
@@ -223,6 +247,8 @@ def demo_spec(
         value = data.get(name)
         return dict(value) if isinstance(value, dict) else {}
 
+    # An invalid value an option gave is named by the option ("--size: ..."), one from the file by its field.
+    names = {f: o for f, o in DEMO_OPTIONS.items() if o.removeprefix("--").replace("-", "_") in given}
     flat = {"count": "num_trajectories", "seed": "seed", "shard_size": "shard_size", "keep_rejected": "keep_rejected"}
     values = {"count": count, "seed": seed, "shard_size": shard_size, "keep_rejected": keep_rejected}
     for name in given:
@@ -239,11 +265,11 @@ def demo_spec(
         if "append" in given:
             target["append"] = append
         if not target.get("id"):
-            first = validated(path, GenerationSpec, {**data, "dataset": None}, "GenerationSpec")
+            first = validated(path, GenerationSpec, {**data, "dataset": None}, "GenerationSpec", names)
             assert isinstance(first, GenerationSpec)
             target["id"] = f"demo-n{first.num_trajectories}-s{first.seed}"
         data["dataset"] = target
-    spec = validated(path, GenerationSpec, data, "GenerationSpec")
+    spec = validated(path, GenerationSpec, data, "GenerationSpec", names)
     assert isinstance(spec, GenerationSpec)
     overridden = ", ".join("--" + n.replace("_", "-") for n in given)
     typer.echo(f"spec {path}" + (f" (overridden by {overridden})" if given else ""))

@@ -334,3 +334,46 @@ def test_demo_runs_a_spec_file_locally(tmp_path: Path) -> None:
     bad.write_text("scene: {hand: three_fingers}\n")
     result = cli("demo", "--spec", bad)
     assert result.exit_code == ExitCode.INVALID and "scene.hand" in result.stderr
+    # Another job into the same dataset, refused before anything is generated, in the options' words.
+    again = cli(
+        "demo", "--spec", EXAMPLE, "--count", 2, "--shard-size", 2, "--size", 64, "--seed", 8, "--out", tmp_path
+    )
+    assert again.exit_code == 2 and "generated" not in again.stdout
+    assert again.stderr.splitlines()[-1] == (  # after the progress bar's first draw
+        f"error: dataset 'example-grasps' already exists in {tmp_path}; pass --append (or set dataset.append: true "
+        f"in {EXAMPLE}) to add to it, or choose another --dataset"
+    )
+
+
+def test_demo_names_the_option_that_gave_an_invalid_value(tmp_path: Path) -> None:
+    """Not pydantic's dump of the spec: the option, the rule, and nothing generated."""
+    for args, expected in (
+        (("--size", 33), "--size: render width and height must be even (H.264 video)"),
+        (("--dataset", "Bad_Id"), "--dataset: String should match pattern"),
+        (("--count", 4, "--shard-size", 2, "--hand", "shadow_lite", "--size", 33), "--size: render width"),
+    ):
+        result = cli("demo", *args, "--out", tmp_path)
+        assert result.exit_code == ExitCode.USAGE, result.output
+        assert result.stderr.startswith("error: ") and len(result.stderr.splitlines()) == 1
+        assert expected in result.stderr and "validation error" not in result.stderr
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("render: {width: 31, height: 31}\nnum_trajectories: 2\n")
+    from_file = cli("demo", "--spec", spec, "--out", tmp_path)  # the file's value: named by its field
+    assert from_file.exit_code == ExitCode.INVALID and "GenerationSpec: spec: render width" in from_file.stderr
+    spec.write_text("num_trajectories: 2\n")
+    overridden = cli("demo", "--spec", spec, "--dataset", "Bad_Id", "--out", tmp_path)  # named by the option
+    assert overridden.exit_code == ExitCode.INVALID, overridden.output
+    assert "GenerationSpec: --dataset: String should match pattern" in overridden.stderr
+    assert not (tmp_path / "datasets").exists()
+
+
+def test_evaluate_reads_a_yaml_spec_as_evaluations_submit_does(tmp_path: Path) -> None:
+    spec = tmp_path / "evaluation.yaml"
+    spec.write_text(
+        "policy: {kind: reference}\ntrials_per_object: 0\nobjects:\n"
+        "  - {name: box, group: ID, rgb: [1, 0.5, 0], shape: {a1: 0.03, a2: 0.03, a3: 0.05, eps1: 0.3, eps2: 0.3}}\n"
+    )
+    result = cli("evaluate", spec, "--store", tmp_path / "store")
+    assert result.exit_code == ExitCode.INVALID, result.output
+    assert f"{spec} is not a valid EvaluationSpec: trials_per_object: Input should be greater" in result.stderr
+    assert cli("evaluate", tmp_path / "absent.yaml").exit_code == ExitCode.USAGE

@@ -37,6 +37,14 @@ from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 LOCAL_TENANT = "local"
 
 
+class ExistingDatasetError(FinalizeError):
+    """The spec makes a new dataset (no append) under an id that is taken: said before anything is generated."""
+
+    def __init__(self, dataset_id: str) -> None:
+        super().__init__(f"dataset {dataset_id!r} already exists; set dataset.append=true to add to it")
+        self.dataset_id = dataset_id
+
+
 @dataclass(frozen=True)
 class EmbeddedRun:
     """What one ``run_job`` call did: the job's record and manifest, and the work done in this call
@@ -67,7 +75,7 @@ def run_job(
     existing = load_manifest(store, spec.target.id)
     if existing is not None and not spec.target.append and job_id not in {j["job_id"] for j in existing["jobs"]}:
         # Say so before generating anything, not after.
-        raise FinalizeError(f"dataset {spec.target.id!r} already exists; set dataset.append=true to add to it")
+        raise ExistingDatasetError(spec.target.id)
     if policy is None:
         policy = load_policy(store, spec.policy)
     sim, renderer = GraspSimulation(spec.sim_config), renderer_for(spec.render)
