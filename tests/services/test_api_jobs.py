@@ -138,6 +138,46 @@ def test_existing_dataset_needs_append(client: TestClient, s3_store: S3Store) ->
     assert create(client, "beta")["state"] == "queued"  # beta's "grasps" is another dataset
 
 
+def test_a_second_job_into_a_dataset_an_unfinished_job_makes_is_a_409(client: TestClient, redis_db: Redis) -> None:
+    """It would run in full and then fail at finalize (the dataset exists by then): refused at once instead."""
+    first = create(client, dataset={"id": "same"})
+    second = client.post("/jobs", json=job_body(dataset={"id": "same"}), headers=auth())
+    assert second.status_code == 409, second.text
+    detail = second.json()["detail"]
+    assert detail == (
+        f"job {first['job_id']}, still queued or running, makes dataset 'same': once it has ended, add to the "
+        "dataset with dataset.append=true, or pick another id"
+    )
+    appending = client.post("/jobs", json=job_body(dataset={"id": "same", "append": True}), headers=auth())
+    assert appending.status_code == 409  # it would make the dataset first if it finalized first
+    assert create(client, "beta", dataset={"id": "same"})["state"] == "queued"  # beta's "same" is another dataset
+    # Jobs that all append share a dataset; a new one into it is refused while they run.
+    grow = [create(client, dataset={"id": "grow", "append": True})["job_id"] for _ in range(2)]
+    new = client.post("/jobs", json=job_body(dataset={"id": "grow"}), headers=auth())
+    assert (
+        new.status_code == 409
+        and f"job {grow[0]}, still queued or running, appends to dataset 'grow'" in (new.json()["detail"])
+    )
+    # Once the first has ended, its dataset id is free again (here: no dataset was written, so no append needed).
+    assert client.post(f"/jobs/{first['job_id']}/cancel", headers=auth()).status_code == 200
+    assert create(client, dataset={"id": "same"})["state"] == "queued"
+    # Concurrent POSTs into one new dataset id: exactly one is taken (the check runs under the tenant's lock).
+    answers: list[int] = []
+    threads = [
+        threading.Thread(
+            target=lambda: answers.append(
+                client.post("/jobs", json=job_body(dataset={"id": "race"}), headers=auth()).status_code
+            )
+        )
+        for _ in range(4)
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(answers) == [202, 409, 409, 409]
+
+
 def test_jobs_that_name_no_dataset_get_one_each(client: TestClient) -> None:
     body = job_body()
     del body["dataset"]
@@ -302,8 +342,11 @@ def test_a_policy_trained_over_another_reference_skill_is_refused(client: TestCl
 
 def test_each_hand_gets_its_shipped_residual_and_not_the_others(client: TestClient) -> None:
     """The Lite's shipped checkpoint serves a Lite job that asks for auto; a five-finger job cannot name it."""
-    assert create(client, scene={"hand": "shadow_lite"})["spec"]["policy"] == "default-lite"
-    assert create(client, policy="default-lite", scene={"hand": "shadow_lite"})["spec"]["policy"] == "default-lite"
+    lite = {"hand": "shadow_lite"}
+    assert create(client, scene=lite, dataset={"id": "lite"})["spec"]["policy"] == "default-lite"
+    assert (
+        create(client, policy="default-lite", scene=lite, dataset={"id": "lite2"})["spec"]["policy"] == "default-lite"
+    )
     assert create(client)["spec"]["policy"] == "default"
     five = client.post("/jobs", json=job_body(policy="default-lite"), headers=auth())
     assert five.status_code == 422 and "trained for the shadow_lite" in five.json()["detail"][0]["msg"]

@@ -252,3 +252,19 @@ def test_warm_up_loads_the_default_jobs_policy_before_the_first_task(worker_sett
     policy_id = default_policy_for(spec.scene.hand, spec.timing)
     assert len(ctx._policies) == (0 if policy_id == REFERENCE else 1) and len(ctx._sims) == 1
     assert ctx.policy(policy_id) is ctx.policy(policy_id)  # the first task finds it loaded
+
+
+def test_a_finalize_error_names_the_tenants_own_dataset_id(
+    worker_settings: Settings, s3_store: S3Store, redis_db: Redis
+) -> None:
+    """Finalize works on the store's ids ('alpha/same'); the job's error is read by the tenant, who named 'same'."""
+    from services.sim_worker.tasks import finalize_task
+
+    record = make_record(num_trajectories=1, shard_size=1, dataset={"id": "same"})
+    save_job(s3_store, record)
+    s3_store.put_json(layout.shard_record_key(record.job_id, 0), {"target": 1, "episodes": []})
+    manifest = layout.dataset_prefix(layout.tenant_dataset_id("alpha", "same")) + layout.MANIFEST_PATH
+    s3_store.put_json(manifest, {"jobs": [{"job_id": "job-000000000000-00000000"}]})  # made by another job
+    assert finalize_task(record.job_id)["state"] == "failed"
+    final = load_job(s3_store, record.job_id)
+    assert final.errors == ["dataset 'same' already exists; set dataset.append=true to add to it"]

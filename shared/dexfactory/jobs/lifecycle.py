@@ -146,6 +146,7 @@ class Jobs:
         spec = self._checked(tenant, resolved(spec, job_id))
         # Under the tenant's lock until the job counts as active, so two requests cannot both take its last place.
         with tenant_quota(self.redis, "jobs", tenant, self._quotas(tenant, spec), self.settings.busy_retry_after_s):
+            self._check_no_other_writer(tenant, spec, job_id)  # under the lock: two requests cannot both pass it
             try:
                 t = now()
                 record = JobRecord(
@@ -233,6 +234,29 @@ class Jobs:
             )
         self._check_backlog(tenant, spec.num_shards)  # last: a request that cannot succeed is told so at once
         return spec
+
+    def _check_no_other_writer(self, tenant: str, spec: GenerationSpec, job_id: str) -> None:
+        """409 while another of the tenant's jobs, queued and not yet ended, writes the same dataset and either
+        of the two makes it new (no append): whichever finalized second would fail after running in full.
+        Jobs that both append may share a dataset (their finalize steps take turns)."""
+        target = spec.target
+        for other, appends in sorted(self.queue.dataset_writers(tenant, target.id).items()):
+            if other == job_id or (appends and target.append):
+                continue
+            try:
+                if load_job(self.store, other).state in TERMINAL_STATES:  # ended; its entry is going
+                    continue
+            except JobNotFoundError:  # its POST failed before the record
+                continue
+            if appends:
+                raise JobConflictError(
+                    f"job {other}, still queued or running, appends to dataset {target.id!r}, which this job "
+                    "would make new: set dataset.append=true to add to it as well, or pick another id"
+                )
+            raise JobConflictError(
+                f"job {other}, still queued or running, makes dataset {target.id!r}: once it has ended, add to "
+                "the dataset with dataset.append=true, or pick another id"
+            )
 
     def _quotas(self, tenant: str, spec: GenerationSpec) -> list[Quota]:
         s = self.settings

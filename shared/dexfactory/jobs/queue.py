@@ -61,6 +61,11 @@ def tenant_active_jobs(tenant: str) -> str:
     return f"dexfactory:active-jobs:{tenant}"
 
 
+def tenant_active_targets(tenant: str) -> str:
+    """Hash: the tenant's job queued and not yet ended → the dataset it writes (``"<append 0|1>:<dataset id>"``)."""
+    return f"dexfactory:active-targets:{tenant}"
+
+
 def tenant_rate_limit_key(tenant: str) -> str:
     """The RQ rate-limit key every shard of the tenant's jobs shares (fair scheduling)."""
     return f"tenant:{tenant}"
@@ -139,6 +144,8 @@ class JobQueue:
         pending = [ids[i] for i in todo]
         with self.redis.pipeline(transaction=False) as pipe:
             pipe.sadd(tenant_active_jobs(record.tenant), job_id)
+            target = record.spec.target
+            pipe.hset(tenant_active_targets(record.tenant), job_id, f"{int(target.append)}:{target.id}")
             if pending:
                 pipe.sadd(tenant_pending_shards(record.tenant), *pending)
                 pipe.sadd(ALL_PENDING_SHARDS, *pending)
@@ -182,6 +189,19 @@ class JobQueue:
         """The tenant's jobs queued and not yet ended."""
         return int(self.redis.scard(tenant_active_jobs(tenant)))
 
+    def dataset_writers(self, tenant: str, dataset_id: str) -> dict[str, bool]:
+        """The tenant's jobs queued and not yet ended that write ``dataset_id``: job id → whether it appends."""
+
+        def text(value: bytes | str) -> str:
+            return value.decode() if isinstance(value, bytes) else value
+
+        writers = {}
+        for job_id, value in self.redis.hgetall(tenant_active_targets(tenant)).items():
+            append, _, target = text(value).partition(":")
+            if target == dataset_id:
+                writers[text(job_id)] = append == "1"
+        return writers
+
     def forget(self, record: JobRecord) -> None:
         """The job has ended: none of its shards is pending any more, and it no longer counts as active."""
         ids = [shard_task_id(record.job_id, i) for i in range(record.spec.num_shards)]
@@ -190,6 +210,7 @@ class JobQueue:
             pipe.srem(ALL_PENDING_SHARDS, *ids)
             pipe.hdel(tenant_pending_trajectories(record.tenant), *ids)
             pipe.srem(tenant_active_jobs(record.tenant), record.job_id)
+            pipe.hdel(tenant_active_targets(record.tenant), record.job_id)
             pipe.execute()
 
     def finalize_status(self, job_id: str) -> JobStatus | None:

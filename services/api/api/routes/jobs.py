@@ -47,7 +47,11 @@ def job_view(jobs: Jobs, record: JobRecord, *, fresh: bool = False) -> Job:
     summary="Create a generation job",
     responses={
         **UNREADABLE_BODY,
-        409: {"model": ErrorMessage, "description": "the dataset exists (and append is false)"},
+        409: {
+            "model": ErrorMessage,
+            "description": "the dataset exists (and append is false), or another of your jobs, queued or running, "
+            "writes it and one of the two makes it new",
+        },
         429: {
             "model": ErrorMessage,
             "description": "too many of your jobs, trajectories or shards pending; retry after Retry-After seconds",
