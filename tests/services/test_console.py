@@ -170,6 +170,62 @@ def stack(settings: Settings, tmp_path: Path) -> Iterator[str]:
         assert group.running() == []
 
 
+@pytest.fixture
+def api_only(settings: Settings, tmp_path: Path) -> Iterator[str]:
+    """The API alone as a process over the real Redis and S3 (jobs stay queued); its URL."""
+    group = ProcessGroup(tmp_path / "state")
+    port = free_port()
+    try:
+        group.start("api", api_command(port), settings_env(settings))
+        wait_until_listening(port)
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        group.stop()
+        assert group.running() == []
+
+
+@pytest.mark.skipif(_browser_missing() is not None, reason=_browser_missing() or "")
+def test_the_form_sends_numbers_as_typed(api_only: str) -> None:
+    """2.9 trajectories is not rounded down to 2 (the server's 422 is shown), and a seed of 1e3 is 1000, not 1."""
+    from playwright.sync_api import expect, sync_playwright
+
+    posted: list[dict[str, Any]] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=["--no-sandbox", "--disable-gpu"])
+        try:
+            page = browser.new_page()
+            page.on(
+                "request",
+                lambda r: posted.append(r.post_data_json) if r.method == "POST" and r.url.endswith("/jobs") else None,
+            )
+            page.goto(api_only + "/")
+            expect(page.locator("body[data-ready=true]")).to_have_count(1)
+            page.get_by_label("API key").fill(KEYS["alpha"])
+            page.get_by_role("button", name="Use key").click()
+            page.get_by_label("Image width (px, even)").fill("64")
+            page.get_by_label("Image height (px, even)").fill("64")
+            page.get_by_label("Shard size").fill("2")
+            page.get_by_label("Trajectories (accepted demonstrations)").fill("2.9")
+            page.get_by_role("button", name="Submit job").click()
+            errors = page.locator("#job-form-errors li")
+            expect(errors).to_have_text(["num_trajectories: Input should be a valid integer"])
+            assert posted[-1]["num_trajectories"] == 2.9
+
+            page.get_by_label("Trajectories (accepted demonstrations)").fill("")
+            page.get_by_role("button", name="Submit job").click()
+            expect(errors).to_have_text(["num_trajectories: Input should be a valid integer"])
+            assert posted[-1]["num_trajectories"] is None  # not the 0 Number("") would be
+
+            page.get_by_label("Trajectories (accepted demonstrations)").fill("2.0")
+            page.get_by_label("Seed", exact=True).fill("1e3")
+            page.get_by_label("Dataset id (empty: named after the job)").fill("console-numbers")
+            page.get_by_role("button", name="Submit job").click()
+            expect(page.locator("#job-form-state")).to_contain_text("→ dataset console-numbers", timeout=10_000)
+            assert (posted[-1]["num_trajectories"], posted[-1]["seed"]) == (2, 1000)
+        finally:
+            browser.close()
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(_browser_missing() is not None, reason=_browser_missing() or "")
 def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:

@@ -182,7 +182,12 @@ function objectDistribution() {
 }
 
 function readSpec() {
-  const int = (id) => Number.parseInt($(id).value, 10);
+  // A number as typed, never truncated: the server takes 16.0 or 1e3 as the integers they are and refuses
+  // 2.9 with a 422 the form shows. An empty (or unreadable) field goes as null, which is refused as well.
+  const int = (id) => {
+    const raw = $(id).value.trim();
+    return raw === "" ? null : Number(raw);
+  };
   const skill = {};
   for (const name of Object.keys(defaults.skill_distribution)) skill[name] = readDistribution("skill", name);
   const spec = {
