@@ -133,18 +133,10 @@ def _merge(record: JobRecord) -> JobRecord:
         manifest = finalize_job(record.spec, record.job_id, ctx.store, dataset_id=record.store_dataset_id)
     except FinalizeError as exc:
         kept = f"; the rejected episodes are in dataset {rejected_id!r}" if rejected_id else ""
-        return ctx.jobs.fail(record, [f"{tenant_words(record, str(exc))}{kept}"])
+        return ctx.jobs.fail(record, [f"{exc}{kept}"])
     _write_dataset_marker(record, record.spec.target.id, manifest)
     job = next(j for j in manifest["jobs"] if j["job_id"] == record.job_id)
     return ctx.jobs.succeed(record, _result(record, manifest, job, rejected_id))
-
-
-def tenant_words(record: JobRecord, text: str) -> str:
-    """A finalize error as the job's tenant reads it: finalize names the store's dataset ids ('alpha/grasps'),
-    the tenant knows its own ('grasps')."""
-    for dataset_id in (record.spec.target.id, rejected_dataset_id(record.spec.target.id)):
-        text = text.replace(repr(layout.tenant_dataset_id(record.tenant, dataset_id)), repr(dataset_id))
-    return text
 
 
 def _result(record: JobRecord, manifest: dict[str, Any], job: dict[str, Any], rejected_id: str | None) -> JobResult:
