@@ -162,9 +162,9 @@ def demo(
         bar.close()
         typer.echo(f"error: {exc} (or choose another --dataset)", err=True)
         raise typer.Exit(2) from exc
-    bar.n = run.manifest["counts"]["accepted"]
-    bar.close()
     job = next(j for j in run.manifest["jobs"] if j["job_id"] == run.record.job_id)
+    bar.n = job["accepted"]  # this job's, not the dataset's (an --append adds to earlier episodes)
+    bar.close()
     root = store.root / "datasets" / dataset_id
     ds = open_dataset(root)
     attempts = [

@@ -343,6 +343,10 @@ def test_demo_runs_a_spec_file_locally(tmp_path: Path) -> None:
         f"error: dataset 'example-grasps' already exists in {tmp_path}; pass --append (or set dataset.append: true "
         f"in {EXAMPLE}) to add to it, or choose another --dataset"
     )
+    appended = cli("demo", "--spec", EXAMPLE, "--count", 1, "--size", 64, "--seed", 8, "--append", "--out", tmp_path)
+    assert appended.exit_code == 0, appended.output
+    assert appended.stderr.replace("\r", "\n").strip().splitlines()[-1].startswith("accepted: 100%|")  # 1 of 1
+    assert json.loads((root / "manifest.json").read_text())["counts"]["accepted"] == 3
 
 
 def test_demo_names_the_option_that_gave_an_invalid_value(tmp_path: Path) -> None:
