@@ -43,7 +43,7 @@ import numpy as np
 import torch
 from dexfactory.bc.demonstrations import record_demonstrations
 from dexfactory.bc.evaluation import evaluate, load_driver, residual_skill
-from dexfactory.bc.evaluation_record import EvaluatedObject, EvaluationSpec, PolicyRef
+from dexfactory.bc.evaluation_record import EvaluatedObject, EvaluationSpec, PolicyRef, Shape
 from dexfactory.bc.spec import BCRunSpec, DatasetMix, Inputs, Optimisation, VisionBCModel
 from dexfactory.bc.train import train_bc
 from dexfactory.config import RenderConfig
@@ -289,7 +289,14 @@ def generation_specs(
             domain="generation",
             trials_per_object=1,
             seed=GENERATION_EVAL_SEED + i,
-            objects=[EvaluatedObject(name=f"shape_{i:03d}", group="ID", shape=shape.to_dict(), rgb=tuple(colours[i]))],
+            objects=[
+                EvaluatedObject(
+                    name=f"shape_{i:03d}",
+                    group="ID",
+                    shape=Shape.model_validate(shape.to_dict()),
+                    rgb=tuple(colours[i]),
+                )
+            ],
             skill_distribution=skill_distribution,
         ).model_dump_json()
         for i, shape in enumerate(shapes)

@@ -288,3 +288,28 @@ def test_an_integral_float_is_an_integer_and_a_fraction_is_refused(client: TestC
     assert (spec["num_trajectories"], spec["shard_size"], spec["render"]["width"], spec["seed"]) == (8, 4, 64, 10)
     fraction = client.post("/jobs", json=job_body(num_trajectories=2.9, dataset={"id": "other"}), headers=auth())
     assert one_error(fraction, "num_trajectories")["msg"] == "Input should be a valid integer"
+
+
+EVALUATION = {
+    "policy": {"kind": "reference"},
+    "objects": [{"name": "box", "group": "ID", "rgb": [1, 0, 0], "shape": {"a1": 0.03, "a2": 0.03, "a3": 0.05,
+                                                                         "eps1": 0.5, "eps2": 0.5}}],
+}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("path", "body", "loc"),
+    [
+        ("/evaluations", {**EVALUATION, "trials_per_object": "2"}, ("trials_per_object",)),
+        ("/evaluations", {**EVALUATION, "seed": True}, ("seed",)),
+        ("/evaluations", {**EVALUATION, "objects": [{**EVALUATION["objects"][0], "rgb": ["1", 0, 0]}]},  # type: ignore[index]
+         ("objects", "rgb")),
+        ("/bc-runs", {"datasets": [{"id": "sim", "weight": "1"}]}, ("datasets", "weight")),
+        ("/bc-runs", {"datasets": [{"id": "sim"}], "inputs": {"image": 1}}, ("inputs", "image")),
+    ],
+)  # fmt: skip
+def test_evaluation_and_bc_specs_refuse_a_value_of_the_wrong_json_type(
+    client: TestClient, path: str, body: dict[str, Any], loc: tuple[str, ...]
+) -> None:
+    """Strict, as jobs and trainings are: "2" is not 2 and true is not 1."""
+    one_error(client.post(path, json=body, headers=auth()), *loc)

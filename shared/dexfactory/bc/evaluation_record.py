@@ -33,7 +33,9 @@ ACTIVE_EVALUATION: frozenset[EvaluationStatus] = frozenset({"queued", "running"}
 
 
 class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    # strict, as the other specs: a value of the wrong JSON type is refused, not coerced ("2" is not 2, true
+    # is not 1); tuples still come from JSON arrays (Field(strict=False) on them)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
 
 class PolicyRef(_Spec):
@@ -85,7 +87,7 @@ class EvaluatedObject(_Spec):
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
     group: Group
     shape: Shape
-    rgb: tuple[UnitFloat, UnitFloat, UnitFloat]
+    rgb: tuple[UnitFloat, UnitFloat, UnitFloat] = Field(strict=False)
     density_kg_m3: float = Field(150.0, gt=0.0, le=5000.0)
     friction: float = Field(1.0, gt=0.0, le=3.0, description="object sliding friction (generation: 1.0)")
 

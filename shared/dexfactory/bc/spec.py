@@ -18,7 +18,9 @@ BC_RUN_ID = r"^bc-[0-9a-f]{12}-[0-9a-f]{8}$"
 
 
 class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    # strict, as the other specs: a value of the wrong JSON type is refused, not coerced ("2" is not 2, true
+    # is not 1); tuples still come from JSON arrays (Field(strict=False) on them)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
 
 class DatasetMix(_Spec):
@@ -61,10 +63,12 @@ class VisionBCModel(_Spec):
     core), concatenated with the low-dimensional inputs, then an MLP. Nothing downloads weights."""
 
     encoder_channels: tuple[Annotated[int, Field(ge=1, le=1024)], ...] = Field(
-        (32, 64, 128), min_length=1, max_length=6
+        (32, 64, 128), min_length=1, max_length=6, strict=False
     )
     keypoints: int = Field(32, ge=4, le=256, description="spatial-softmax keypoints")
-    hidden: tuple[Annotated[int, Field(ge=1, le=4096)], ...] = Field((256, 256), min_length=1, max_length=6)
+    hidden: tuple[Annotated[int, Field(ge=1, le=4096)], ...] = Field(
+        (256, 256), min_length=1, max_length=6, strict=False
+    )
     chunk: int = Field(1, ge=1, le=64, description="actions predicted per step (action chunking); 1: none")
     ensemble_decay: float | None = Field(
         None,
