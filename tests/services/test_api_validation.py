@@ -313,3 +313,13 @@ def test_evaluation_and_bc_specs_refuse_a_value_of_the_wrong_json_type(
 ) -> None:
     """Strict, as jobs and trainings are: "2" is not 2 and true is not 1."""
     one_error(client.post(path, json=body, headers=auth()), *loc)
+
+
+def test_a_policy_still_training_is_refused_for_jobs_and_evaluations_alike(client: TestClient) -> None:
+    small = {"total_timesteps": 64, "eval_every_timesteps": 64, "eval_shapes": 1, "validation_shapes": 0}
+    policy_id = client.post("/policies", json=small, headers=auth()).json()["policy_id"]
+    job = one_error(client.post("/jobs", json=job_body(policy=policy_id), headers=auth()), "policy")
+    assert job["msg"].endswith(f"policy {policy_id!r} cannot generate this job: it is 'queued', not trained yet")
+    body = {**EVALUATION, "policy": {"kind": "residual", "id": policy_id}}
+    evaluation = one_error(client.post("/evaluations", json=body, headers=auth()), "policy")
+    assert evaluation["msg"].endswith(f"policy {policy_id!r} cannot be evaluated here: it is 'queued', not trained yet")

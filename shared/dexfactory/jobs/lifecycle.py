@@ -288,9 +288,7 @@ class Jobs:
         record = tenant_policy(self.store, spec.policy, tenant)  # the tenant's own, or the shipped default
         if record is None:
             return f"no policy {spec.policy!r}; use 'reference', 'auto' or the id of a trained policy"
-        if record.status != "succeeded" or record.checkpoint is None:
-            return f"policy {spec.policy!r} is {record.status!r}, not ready to generate with"
-        problem = record.mismatch(spec.scene.hand, spec.timing)
+        problem = record.not_trained() or record.mismatch(spec.scene.hand, spec.timing)
         return f"policy {spec.policy!r} cannot generate this job: {problem}" if problem else None
 
     # -- read -------------------------------------------------------------------------------------------

@@ -91,8 +91,9 @@ def fetch_checkpoint(store: ObjectStore | None, policy_id: str) -> tuple[Path, P
     record = read_policy_record(store, policy_id)
     if record is None:
         raise PolicyNotFoundError(f"no policy {policy_id!r}; use 'reference' or the id of a trained policy")
-    if record.status != "succeeded" or record.checkpoint is None:
-        raise PolicyNotFoundError(f"policy {policy_id!r} is {record.status!r}, not ready to generate with")
+    if problem := record.not_trained():
+        raise PolicyNotFoundError(f"policy {policy_id!r} cannot act: {problem}")
+    assert record.checkpoint is not None  # not_trained says so
     sha = record.checkpoint.sha256
     if policy_id in SHIPPED_POLICIES:  # a shipped one: its file is in the repository, its hash in policy.json
         local = SHIPPED_POLICIES[policy_id] / "model.zip"

@@ -77,6 +77,12 @@ class PolicyRecord(BaseModel):
     error: str | None = None
     note: str | None = Field(None, description="set when a checkpoint is exported before training ended")
 
+    def not_trained(self) -> str | None:
+        """Why this policy has no checkpoint to act with (None once it has)."""
+        if self.status == "succeeded" and self.checkpoint is not None:
+            return None
+        return f"it is {self.status!r}, not trained yet"
+
     def mismatch(self, hand: str, timing: SkillTiming) -> str | None:
         """Why this policy cannot serve a job of this hand and skill timing (None when it can)."""
         if (trained_over := self.reference_skill_version or 1) != REFERENCE_SKILL_VERSION:

@@ -88,9 +88,7 @@ def _policy_problem(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> s
     record = tenant_policy(ctx.store, ref.id or "", tenant)  # the tenant's own, or the shipped default
     if record is None:
         return f"no policy {ref.id!r}; give 'default' or the id of one of your residual policies"
-    if record.status != "succeeded" or record.checkpoint is None:
-        return f"policy {ref.id!r} is {record.status!r}, not a trained policy yet"
-    problem = record.mismatch(spec.hand, SkillTiming())
+    problem = record.not_trained() or record.mismatch(spec.hand, SkillTiming())
     return f"policy {ref.id!r} cannot be evaluated here: {problem}" if problem else None
 
 
