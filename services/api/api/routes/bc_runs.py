@@ -31,11 +31,11 @@ from dexfactory.jobs.quota import Quota, live_records, tenant_quota
 from dexfactory.jobs.record import new_resource_id, now
 from dexfactory.storage.base import StorageError
 from fastapi import HTTPException, Path, Query, Response, status
-from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
 from services.api.api.deps import ContextDep, IdempotencyKeyHeader, TenantDep
 from services.api.api.json_body import api_router
+from services.api.api.rejection import rejected
 from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, BCRun, BCRunList, ErrorMessage
 from services.api.pagination import page
@@ -71,11 +71,6 @@ def _view(record: BCRunRecord) -> BCRun:
     return BCRun.model_validate(data)
 
 
-def _rejected(loc: tuple[str | int, ...], message: str, value: object) -> RequestValidationError:
-    """A 422 shaped like pydantic's own errors (``services.api.main`` renders it)."""
-    return RequestValidationError([{"loc": loc, "msg": message, "type": "value_error", "input": value}])
-
-
 def _check(ctx: ServiceContext, tenant: str, spec: BCRunSpec) -> None:
     """What only the server can check: every dataset is the tenant's, the decoded mix fits the worker's
     memory bound, and ``init_from`` can be continued."""
@@ -83,11 +78,11 @@ def _check(ctx: ServiceContext, tenant: str, spec: BCRunSpec) -> None:
     for i, mix in enumerate(spec.datasets):
         manifest = load_manifest(ctx.store, layout.tenant_dataset_id(tenant, mix.id))
         if manifest is None:
-            raise _rejected(("body", "datasets", i, "id"), f"no dataset {mix.id!r}: name one of GET /datasets", mix.id)
+            raise rejected(("body", "datasets", i, "id"), f"no dataset {mix.id!r}: name one of GET /datasets", mix.id)
         frames += int(manifest.get("info", {}).get("total_frames", 0))
     need_gb, limit_gb = decoded_bytes(frames, spec.inputs) / 1e9, ctx.settings.bc_max_decoded_gb
     if need_gb > limit_gb:
-        raise _rejected(
+        raise rejected(
             ("body", "datasets"),
             f"the mix's {frames:,} frames decoded at {spec.inputs.image_size} px take {need_gb:.1f} GB, more than "
             f"the server's bc_max_decoded_gb ({limit_gb:g}): lower inputs.image_size or train on fewer datasets",
@@ -95,7 +90,7 @@ def _check(ctx: ServiceContext, tenant: str, spec: BCRunSpec) -> None:
         )
     problem = init_from_problem(_owned(ctx, tenant, spec.init_from) if spec.init_from else None, spec, tenant)
     if problem:
-        raise _rejected(("body", "init_from"), problem, spec.init_from)
+        raise rejected(("body", "init_from"), problem, spec.init_from)
 
 
 def _active_runs(ctx: ServiceContext, tenant: str) -> int:

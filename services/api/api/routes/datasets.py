@@ -24,10 +24,10 @@ from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 from dexfactory.storage.local import LocalStore
 from dexfactory.storage.s3 import S3Store
 from fastapi import HTTPException, Path, Query, Response, status
-from fastapi.exceptions import RequestValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.api.json_body import api_router
+from services.api.api.rejection import rejected
 from services.api.context import ServiceContext
 from services.api.models import (
     UNREADABLE_BODY,
@@ -134,11 +134,6 @@ def list_dataset_files(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Contex
     return DatasetFiles(dataset_id=dataset_id, expires_at=expires_at, files=files)
 
 
-def _rejected(loc: tuple[str, str], messages: list[str], value: object) -> RequestValidationError:
-    """A 422 shaped like pydantic's own errors: one per message, each naming ``loc``."""
-    return RequestValidationError([{"loc": loc, "msg": m, "type": "value_error", "input": value} for m in messages])
-
-
 def _in_factory_store(ctx: ServiceContext, bucket: str, prefix: str) -> bool:
     """Whether an s3:// source overlaps the factory's own store (inside its prefix, or above it)."""
     store = urlparse(ctx.settings.store_uri)
@@ -185,7 +180,7 @@ def import_dataset(body: DatasetImport, tenant: TenantDep, ctx: ContextDep, resp
     ``import_max_bytes``."""
     if body.dataset_id.endswith(REJECTED_SUFFIX):
         message = f"dataset ids ending in {REJECTED_SUFFIX!r} are reserved for rejected episodes: pick another id"
-        raise _rejected(("body", "dataset_id"), [message], body.dataset_id)
+        raise rejected(("body", "dataset_id"), [message], body.dataset_id)
     limits = ImportLimits(ctx.settings.import_max_files, ctx.settings.import_max_bytes)
     try:
         source = _source_store(ctx, body.source)
@@ -193,7 +188,7 @@ def import_dataset(body: DatasetImport, tenant: TenantDep, ctx: ContextDep, resp
     except DatasetExistsError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
     except DatasetImportError as exc:
-        raise _rejected(("body", "source"), exc.problems, body.source) from None
+        raise rejected(("body", "source"), exc.problems, body.source) from None
     response.headers["Location"] = f"/datasets/{body.dataset_id}"
     return DatasetManifest.model_validate({**manifest, "dataset_id": body.dataset_id})
 
@@ -213,5 +208,5 @@ def fit_skill_distribution(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Co
     try:
         fit = run_fit(ctx.store, layout.dataset_prefix(layout.tenant_dataset_id(tenant, dataset_id)))
     except SkillFitError as exc:  # a 422 shaped like pydantic's, naming the dataset
-        raise _rejected(("path", "dataset_id"), [str(exc)], dataset_id) from None
+        raise rejected(("path", "dataset_id"), [str(exc)], dataset_id) from None
     return SkillDistributionFit.model_validate({**fit.to_json(), "dataset_id": dataset_id})

@@ -18,11 +18,11 @@ from dexfactory.rl.policy_record import PolicyRecord, policy_record_key
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.storage.base import ObjectNotFoundError
 from fastapi import HTTPException, Path, Query, status
-from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.api.json_body import api_router
+from services.api.api.rejection import rejected
 from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Policy, PolicyList
 from services.api.pagination import page
@@ -51,31 +51,28 @@ def _owned_record(ctx: ServiceContext, tenant: str, policy_id: str) -> PolicyRec
 ACTIVE = frozenset({"queued", "running"})
 
 
-def _rejected(field: str, message: str, value: object) -> RequestValidationError:
-    """A 422 shaped like pydantic's own errors (``services.api.main`` renders it)."""
-    return RequestValidationError([{"loc": ("body", field), "msg": message, "type": "value_error", "input": value}])
-
-
 def _check_cost(ctx: ServiceContext, spec: TrainingSpec) -> None:
     """What one training may cost on this server: its steps, its parallel environments, its evaluations."""
     s = ctx.settings
     if spec.total_timesteps > s.max_training_timesteps:
-        raise _rejected(
-            "total_timesteps",
+        raise rejected(
+            ("body", "total_timesteps"),
             f"total_timesteps must be at most {s.max_training_timesteps} on this server (max_training_timesteps), "
             f"got {spec.total_timesteps}",
             spec.total_timesteps,
         )
     if spec.n_envs > s.max_training_envs:
-        raise _rejected(
-            "n_envs", f"n_envs must be at most {s.max_training_envs} on this server (max_training_envs)", spec.n_envs
+        raise rejected(
+            ("body", "n_envs"),
+            f"n_envs must be at most {s.max_training_envs} on this server (max_training_envs)",
+            spec.n_envs,
         )
     evaluations = spec.total_timesteps // spec.eval_every_timesteps + 1
     # The validation runs the chosen checkpoint and the reference skill on each of its shapes.
     episodes = evaluations * spec.eval_shapes + 2 * spec.validation_shapes
     if episodes > s.max_training_eval_episodes:
-        raise _rejected(
-            "eval_shapes",
+        raise rejected(
+            ("body", "eval_shapes"),
             f"{evaluations} evaluations (one every {spec.eval_every_timesteps} of {spec.total_timesteps} "
             f"timesteps, and a last one) × {spec.eval_shapes} shapes, and the validation's 2 × "
             f"{spec.validation_shapes}, make {episodes} evaluation episodes; this server allows at most "
