@@ -261,9 +261,9 @@ class EstimateSpread(ApiModel):
 class Shape(ApiModel):
     """φ: superquadric semi-axes (metres) and exponents, in ``ShapeParams.BOUNDS``."""
 
-    a1: float = Field(le=1.0, gt=0.0)
-    a2: float = Field(le=1.0, gt=0.0)
-    a3: float = Field(le=1.0, gt=0.0)
+    a1: float = Field(le=1.0, gt=0.005)
+    a2: float = Field(le=1.0, gt=0.005)
+    a3: float = Field(le=1.0, gt=0.005)
     eps1: float = Field(le=2.0, gt=0.0)
     eps2: float = Field(le=2.0, gt=0.0)
 

@@ -6,7 +6,8 @@ specs and manifests unchanged.
 
 from __future__ import annotations
 
-from typing import Literal
+import math
+from typing import ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -81,6 +82,9 @@ class RenderConfig(_Config):
         unknown = [c for c in self.cameras if c not in CAMERA_NAMES]
         if unknown:
             raise ValueError(f"unknown camera(s) {unknown}; available: {list(CAMERA_NAMES)}")
+        repeated = sorted({c for c in self.cameras if self.cameras.count(c) > 1})
+        if repeated:
+            raise ValueError(f"camera(s) {repeated} named more than once; name each camera once")
         return self
 
 
@@ -103,6 +107,30 @@ class RandomizationConfig(_Config):
     light_position_jitter_m: Distribution = Uniform(low=-0.3, high=0.3)
     camera_position_jitter_m: Distribution = Uniform(low=-0.02, high=0.02)
     camera_rotation_jitter_deg: Distribution = Uniform(low=-2.0, high=2.0)
+
+    #: How far from the table centre an object may be placed, metres: the arm's reach over the table, and
+    #: well inside its edge (``TABLE_HALF_SIZE_M``, 0.45 m) for any shape.
+    OBJECT_OFFSET_MAX_M: ClassVar[float] = 0.2
+    #: The largest light scale: brighter saturates the cameras.
+    LIGHT_SCALE_MAX: ClassVar[float] = 5.0
+    #: The largest light move (metres), camera move (metres) and camera turn (degrees) from nominal: beyond
+    #: them the cameras no longer frame the table.
+    LIGHT_OFFSET_MAX_M: ClassVar[float] = 2.0
+    CAMERA_OFFSET_MAX_M: ClassVar[float] = 0.2
+    CAMERA_ROTATION_MAX_DEG: ClassVar[float] = 20.0
+
+    @model_validator(mode="after")
+    def _in_range(self) -> RandomizationConfig:
+        for name, bound in (
+            ("object_x_m", self.OBJECT_OFFSET_MAX_M),
+            ("object_y_m", self.OBJECT_OFFSET_MAX_M),
+            ("light_position_jitter_m", self.LIGHT_OFFSET_MAX_M),
+            ("camera_position_jitter_m", self.CAMERA_OFFSET_MAX_M),
+            ("camera_rotation_jitter_deg", self.CAMERA_ROTATION_MAX_DEG),
+        ):
+            check_support(name, getattr(self, name), -bound, bound)
+        check_support("light_intensity_scale", self.light_intensity_scale, 0.0, self.LIGHT_SCALE_MAX)
+        return self
 
     @classmethod
     def off(cls) -> RandomizationConfig:
@@ -147,6 +175,10 @@ class SuccessConfig(_Config):
     max_slip_m: float = Field(0.02, gt=0.0)
     shake: ShakeConfig = ShakeConfig()
 
+    def hold_samples(self, control_hz: float) -> int:
+        """Consecutive lifted samples (one per control step) that span ``hold_s``: both ends count."""
+        return max(1, math.ceil(self.hold_s * control_hz - 1e-9) + 1)
+
 
 class SimConfig(_Config):
     """Everything one rollout needs besides the shape, the skill parameters, the seed and the policy."""
@@ -175,10 +207,18 @@ class SimConfig(_Config):
                 f"success.lift_height_m ({self.success.lift_height_m} m) must be below the skill's lift "
                 f"(timing.lift_height_m = {self.timing.lift_height_m} m)"
             )
-        if self.success.hold_s > self.timing.hold_s + self.timing.lift_s:
+        # Counted in control steps as the filter counts them: the steps whose commanded lift clears
+        # success.lift_height_m, then the hold; an episode ends there (the shake is judged apart).
+        timing = self.timing
+        _, _, n_lift, n_hold = timing.phase_steps
+        high = sum(timing.lift_fraction(t) * timing.lift_height_m >= self.success.lift_height_m for t in range(n_lift))
+        needed = self.success.hold_samples(timing.control_hz)
+        if high + n_hold < needed:
             raise ValueError(
-                f"success.hold_s ({self.success.hold_s} s) is longer than the lift and hold phases "
-                f"({self.timing.lift_s + self.timing.hold_s} s): no episode could pass"
+                f"success.hold_s ({self.success.hold_s} s) needs {needed} control steps lifted above "
+                f"success.lift_height_m, but the skill's lift and hold give {high + n_hold} at "
+                f"{timing.control_hz:g} Hz: no episode could pass; shorten success.hold_s or lengthen "
+                "timing.hold_s"
             )
         return self
 

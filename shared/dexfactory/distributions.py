@@ -109,8 +109,9 @@ class Choice(_Dist):
                 raise ValueError(
                     f"choice: {len(self.weights)} weights for {len(self.values)} values; give one per value"
                 )
-            if any(w < 0 for w in self.weights) or sum(self.weights) <= 0:
-                raise ValueError("choice: weights must be >= 0 and sum to more than 0")
+            total = sum(self.weights)
+            if any(w < 0 for w in self.weights) or not 0 < total < math.inf:
+                raise ValueError("choice: weights must be >= 0 and sum to a finite number more than 0")
         return self
 
     def sample(self, rng: np.random.Generator, n: int) -> NDArray[np.float64]:

@@ -52,9 +52,23 @@ def test_listing_after_a_key_skips_what_sorts_before_it(store: ObjectStore) -> N
 def test_missing_and_invalid_keys(store: ObjectStore) -> None:
     with pytest.raises(ObjectNotFoundError, match="no object 'nope/x'"):
         store.get_bytes("nope/x")
-    for bad in ("../escape", "/abs", "a//b", "sp ace"):
+    for bad in ("../escape", "/abs", "a//b", "sp ace", "a/.tmp-x1"):
         with pytest.raises(ValueError, match="invalid object key"):
             store.put_bytes(bad, b"")
+    with pytest.raises(ObjectNotFoundError, match="no object 'nope/src'"):
+        store.copy("nope/src", "dest/x")
+    assert not store.exists("dest/x")
+
+
+def test_local_listing_stays_inside_the_store(tmp_path: Path) -> None:
+    (tmp_path / "outside.json").write_text("{}")
+    store = LocalStore(tmp_path / "store")
+    store.put_json("a/inside.json", {})
+    with pytest.raises(ValueError, match=r"invalid object key '\.\.'"):
+        list(store.list("../"))
+    with pytest.raises(ValueError, match="invalid object key"):
+        list(store.list("a/../../out"))
+    assert list(store.list("a/in")) == ["a/inside.json"]
 
 
 def test_presigned_get_returns_the_bytes(store: ObjectStore) -> None:

@@ -34,11 +34,13 @@ def test_distribution_kinds() -> None:
     [
         (lambda: Uniform(low=2.0, high=1.0), "low .* must be <= high"),
         (lambda: ObjectDistribution(eps1=Uniform(low=0.5, high=2.5)), r"eps1: .* leaves the allowed range"),
-        (lambda: ObjectDistribution(a1=Constant(value=0.0)), r"a1: .* allowed range \(0, 1\]"),
+        (lambda: ObjectDistribution(a1=Constant(value=0.0)), r"a1: .* allowed range \(0.005, 1\]"),
         (lambda: ObjectDistribution(a2=Normal(mean=0.03, std=0.01)), r"a2: .*clip it"),
         (lambda: SkillDistribution(elevation_deg=Uniform(low=80, high=100)), "elevation_deg"),
         (lambda: Uniform(low=float("nan"), high=1.0), "finite number"),
         (lambda: Choice(values=[1.0], weights=[1.0, 2.0]), "one per value"),
+        (lambda: Choice(values=[1.0, 2.0], weights=[1e308, 1e308]), "sum to a finite number"),
+        (lambda: Choice(values=[1.0, 2.0], weights=[0.0, 0.0]), "sum to a finite number more than 0"),
     ],
 )
 def test_invalid_distributions_name_the_field(make: object, message: str) -> None:

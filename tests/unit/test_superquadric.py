@@ -57,7 +57,8 @@ def test_ray_meets_the_surface() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"a1": 0.0}, r"a1 must be a finite semi-axis length in metres > 0"),
+        ({"a1": 0.0}, r"a1 must be a finite semi-axis length in metres > 0.005"),
+        ({"a2": 0.0001}, r"a2 must be a finite semi-axis length in metres > 0.005 \(5 mm\)"),
         ({"a2": -0.01}, r"a2 must be a finite"),
         ({"a3": float("nan")}, r"a3 must be a finite"),
         ({"a1": 3.0}, r"larger than 1 m; semi-axes are in metres"),

@@ -41,7 +41,7 @@ class VisualDomain(BaseModel):
     randomization: RandomizationConfig = RandomizationConfig()
     camera_offset_m: Vec3 | None = None
     camera_rotation_deg: Vec3 | None = None
-    light_intensity_scale: float | None = Field(None, gt=0.0, le=5.0)
+    light_intensity_scale: float | None = Field(None, gt=0.0, le=RandomizationConfig.LIGHT_SCALE_MAX)
     light_offset_m: Vec3 | None = None
     table_rgb: tuple[float, float, float] | None = None
     table_texture: Literal["wood", "plain"] | None = None
@@ -53,9 +53,9 @@ class VisualDomain(BaseModel):
     def _bounded(self) -> VisualDomain:
         """Bound the fixed values: cameras within 20 cm / 20° of the rig, colours in [0, 1]."""
         for name, vec, bound in (
-            ("camera_offset_m", self.camera_offset_m, 0.2),
-            ("camera_rotation_deg", self.camera_rotation_deg, 20.0),
-            ("light_offset_m", self.light_offset_m, 2.0),
+            ("camera_offset_m", self.camera_offset_m, RandomizationConfig.CAMERA_OFFSET_MAX_M),
+            ("camera_rotation_deg", self.camera_rotation_deg, RandomizationConfig.CAMERA_ROTATION_MAX_DEG),
+            ("light_offset_m", self.light_offset_m, RandomizationConfig.LIGHT_OFFSET_MAX_M),
         ):
             if vec is not None and any(abs(v) > bound for v in vec):
                 raise ValueError(f"{name}: each component within ±{bound:g}, got {list(vec)}")

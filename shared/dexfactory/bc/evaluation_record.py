@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_val
 
 from dexfactory.bc.domains import DomainName, VisualDomain
 from dexfactory.distributions import SkillDistribution
-from dexfactory.geometry.superquadric import EPS_MAX, SEMI_AXIS_MAX_M, ShapeParams
+from dexfactory.geometry.superquadric import EPS_MAX, SEMI_AXIS_MAX_M, SEMI_AXIS_MIN_M, ShapeParams
 from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage.base import ObjectStore
@@ -58,9 +58,9 @@ class Shape(_Spec):
     """φ: superquadric semi-axes (metres) and exponents, in ``ShapeParams.BOUNDS``."""
 
     # the bounds in the schema too (the validator below says them in words): a schema-valid shape is valid
-    a1: float = Field(gt=0.0, le=SEMI_AXIS_MAX_M)
-    a2: float = Field(gt=0.0, le=SEMI_AXIS_MAX_M)
-    a3: float = Field(gt=0.0, le=SEMI_AXIS_MAX_M)
+    a1: float = Field(gt=SEMI_AXIS_MIN_M, le=SEMI_AXIS_MAX_M)
+    a2: float = Field(gt=SEMI_AXIS_MIN_M, le=SEMI_AXIS_MAX_M)
+    a3: float = Field(gt=SEMI_AXIS_MIN_M, le=SEMI_AXIS_MAX_M)
     eps1: float = Field(gt=0.0, le=EPS_MAX)
     eps2: float = Field(gt=0.0, le=EPS_MAX)
 

@@ -16,7 +16,8 @@ from dexfactory.geometry.superquadric import ShapeParams
 FloatArray = NDArray[np.float64]
 
 #: Lateral (wrist y) position of each finger relative to the object's centre in the reference grasp,
-#: metres: first, middle, ring, little finger, then the thumb. The object sits 3 cm toward the thumb.
+#: metres: first, middle, ring, little finger, then the thumb. The object sits
+#: ``GraspPlan.thumb_offset_m`` (4.5 cm) toward the thumb.
 FINGER_LATERAL_M = (-0.003, 0.019, 0.041, 0.063)
 THUMB_LATERAL_M = 0.0
 _RAY_START_M = 0.5

@@ -23,6 +23,9 @@ FloatArray = NDArray[np.float64]
 
 #: Largest semi-axis, metres: a larger one is almost surely a length in centimetres or millimetres.
 SEMI_AXIS_MAX_M = 1.0
+#: A semi-axis must be longer than this, metres: smaller objects are below any hand's pinch, and at
+#: 0.1 mm MuJoCo refuses to compile the object (its mass and inertia underflow).
+SEMI_AXIS_MIN_M = 0.005
 #: Largest exponent ε for which the superquadric is convex.
 EPS_MAX = 2.0
 #: Mesh resolution: rings from pole to pole and vertices around each ring (≈1100 vertices).
@@ -42,18 +45,18 @@ def _signed_pow(base: FloatArray, exponent: float) -> FloatArray:
 class ShapeParams:
     """Superquadric shape φ = (a1, a2, a3, ε1, ε2).
 
-    :param a1: semi-axis along the object's x, metres (> 0).
-    :param a2: semi-axis along y, metres (> 0).
-    :param a3: semi-axis along z, metres (> 0); the reference distribution makes this the long axis.
+    :param a1: semi-axis along the object's x, metres (> ``SEMI_AXIS_MIN_M``, 5 mm).
+    :param a2: semi-axis along y, metres (> 5 mm).
+    :param a3: semi-axis along z, metres (> 5 mm); the reference distribution makes this the long axis.
     :param eps1: exponent of the z profile, 0 < ε1 ≤ 2 (→0 boxy, 1 round, 2 pointed).
     :param eps2: exponent of the xy cross-section, 0 < ε2 ≤ 2.
     """
 
     #: Each field's allowed range (low, high], the lower bound excluded: semi-axes in metres, exponents unitless.
     BOUNDS: ClassVar[Mapping[str, tuple[float, float]]] = {
-        "a1": (0.0, SEMI_AXIS_MAX_M),
-        "a2": (0.0, SEMI_AXIS_MAX_M),
-        "a3": (0.0, SEMI_AXIS_MAX_M),
+        "a1": (SEMI_AXIS_MIN_M, SEMI_AXIS_MAX_M),
+        "a2": (SEMI_AXIS_MIN_M, SEMI_AXIS_MAX_M),
+        "a3": (SEMI_AXIS_MIN_M, SEMI_AXIS_MAX_M),
         "eps1": (0.0, EPS_MAX),
         "eps2": (0.0, EPS_MAX),
     }
@@ -67,9 +70,10 @@ class ShapeParams:
     def __post_init__(self) -> None:
         for name in ("a1", "a2", "a3"):
             value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+            if not isinstance(value, int | float) or not math.isfinite(value) or value <= SEMI_AXIS_MIN_M:
                 raise ShapeParamsError(
-                    f"ShapeParams.{name} must be a finite semi-axis length in metres > 0, got {value!r}"
+                    f"ShapeParams.{name} must be a finite semi-axis length in metres > {SEMI_AXIS_MIN_M:g} "
+                    f"(5 mm), got {value!r}"
                 )
             if value > SEMI_AXIS_MAX_M:
                 raise ShapeParamsError(

@@ -7,7 +7,6 @@ stayed in the hand through a shake.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -74,7 +73,7 @@ def success_filter(
         None counts it over the hold window only.
     """
     lift_m = np.asarray(lift_m, dtype=np.float64)
-    window = max(1, math.ceil(config.hold_s * control_hz - 1e-9) + 1)  # samples spanning hold_s
+    window = config.hold_samples(control_hz)
     lifted = lift_m >= config.lift_height_m
     # Length of the lifted run at the end of the episode.
     run = 0

@@ -161,9 +161,7 @@ class ReferenceTrajectory:
         self.x0, self.xg, self.q_closed = x0, xg, q_closed
         self.timing = timing
         self.lead = np.zeros_like(q_closed) if lead is None else lead
-        hz = timing.control_hz
-        moving = (timing.approach_s, timing.close_s, timing.lift_s)
-        self.phase_steps = (*(max(1, round(x * hz)) for x in moving), round(timing.hold_s * hz))
+        self.phase_steps = timing.phase_steps
         self.n_steps = sum(self.phase_steps)
         self._poses = [self._pose(t) for t in range(self.n_steps)]
 
@@ -188,7 +186,7 @@ class ReferenceTrajectory:
         return self._poses[min(max(t, 0), self.n_steps - 1)]
 
     def _pose(self, t: int) -> HandPose:
-        n_app, n_close, n_lift, _ = self.phase_steps
+        n_app, n_close, _, _ = self.phase_steps
         x0, xg = self.x0, self.xg
         if t < n_app:
             s = (t + 1) / n_app
@@ -199,10 +197,7 @@ class ReferenceTrajectory:
             w = np.clip(((t + 1) / n_close - self.lead) / span, 0.0, 1.0)
             return HandPose(R=xg.R, p=xg.p, q=(1 - w) * xg.q + w * self.q_closed)
         t -= n_close
-        s = min(1.0, (t + 1) / n_lift)
-        # Smoothstep: the weld should not jerk the grasped object at lift-off.
-        s = s * s * (3 - 2 * s)
-        lift = np.array([0.0, 0.0, s * self.timing.lift_height_m])
+        lift = np.array([0.0, 0.0, self.timing.lift_fraction(t) * self.timing.lift_height_m])
         return HandPose(R=xg.R, p=xg.p + lift, q=self.q_closed)
 
 

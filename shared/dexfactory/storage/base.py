@@ -15,6 +15,8 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
+#: Names starting this are temporary files of a write in progress, never keys.
+TMP_PREFIX = ".tmp-"
 _KEY = re.compile(r"^[A-Za-z0-9._\-=]+(/[A-Za-z0-9._\-=]+)*$")
 
 
@@ -29,6 +31,10 @@ class ObjectNotFoundError(StorageError, KeyError):
 def check_key(key: str) -> str:
     if not _KEY.match(key) or any(part in {".", ".."} for part in key.split("/")):
         raise ValueError(f"invalid object key {key!r}: use '/'-separated names of letters, digits, '.', '_', '-', '='")
+    if any(part.startswith(TMP_PREFIX) for part in key.split("/")):
+        raise ValueError(
+            f"invalid object key {key!r}: names starting {TMP_PREFIX!r} are the stores' own temporary files"
+        )
     return key
 
 

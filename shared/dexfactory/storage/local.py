@@ -11,9 +11,7 @@ from collections.abc import Iterator
 from datetime import timedelta
 from pathlib import Path
 
-from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, check_key
-
-_TMP_PREFIX = ".tmp-"
+from dexfactory.storage.base import TMP_PREFIX, ObjectNotFoundError, ObjectStore, check_key
 
 
 def _umask() -> int:
@@ -41,7 +39,7 @@ class LocalStore(ObjectStore):
     def _atomic_write(self, key: str, write: object) -> None:
         target = self.path(key)
         target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, dir=target.parent)
+        fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, dir=target.parent)
         try:
             os.fchmod(fd, FILE_MODE)
             with os.fdopen(fd, "wb") as f:
@@ -96,16 +94,19 @@ class LocalStore(ObjectStore):
             raise ObjectNotFoundError(f"no object {key!r} in {self.uri}") from None
 
     def list(self, prefix: str = "", start_after: str = "") -> Iterator[str]:
+        folder_part = prefix.rpartition("/")[0]
+        if folder_part:
+            check_key(folder_part)  # a prefix such as "../" must not walk outside the store
         keys = []
         # Walk only the folder the prefix names (its directory part), not the whole store, and below it only
         # the folders that can hold keys after ``start_after``.
-        start = self.root / prefix.rpartition("/")[0] if "/" in prefix else self.root
+        start = self.root / folder_part if folder_part else self.root
         for dirpath, dirnames, files in os.walk(start):
             here = Path(dirpath).relative_to(self.root).as_posix()
             folder = "" if here == "." else here + "/"
             dirnames[:] = [d for d in dirnames if _may_hold_keys_after(folder + d + "/", start_after)]
             for name in files:
-                if name.startswith(_TMP_PREFIX):
+                if name.startswith(TMP_PREFIX):
                     continue
                 key = folder + name
                 if key.startswith(prefix) and key > start_after:
@@ -116,7 +117,10 @@ class LocalStore(ObjectStore):
         self.path(key).unlink(missing_ok=True)
 
     def copy(self, source_key: str, dest_key: str) -> None:
-        self.put_file(dest_key, self.path(source_key))
+        source = self.path(source_key)
+        if not source.is_file():
+            raise ObjectNotFoundError(f"no object {source_key!r} in {self.uri}")
+        self.put_file(dest_key, source)
 
     def presign_get(self, key: str, expires: timedelta = timedelta(hours=1), *, check_exists: bool = True) -> str:
         if check_exists and not self.exists(key):
