@@ -42,10 +42,11 @@ def constant(value: float) -> dict[str, Any]:
         ("eps1", constant(2.5), "(0, 2]"),
         ("eps2", uniform(0.0, 1.0), "(0, 2]"),
         ("eps1", {"kind": "normal", "mean": 1.0, "std": 0.5}, "(0, 2]"),  # unclipped normal leaves any range
-        ("a1", constant(0.0), "(0, 1]"),
-        ("a3", uniform(-0.02, 0.05), "(0, 1]"),
+        ("a1", constant(0.0), "(0.005, 1]"),
+        ("a2", constant(0.003), "(0.005, 1]"),  # under the 5 mm floor on semi-axes
+        ("a3", uniform(-0.02, 0.05), "(0.005, 1]"),
     ],
-    ids=["eps1-constant", "eps2-uniform", "eps1-normal", "a1-zero", "a3-negative"],
+    ids=["eps1-constant", "eps2-uniform", "eps1-normal", "a1-zero", "a2-under-5mm", "a3-negative"],
 )
 def test_shape_outside_its_range(client: TestClient, field: str, dist: dict[str, Any], expected: str) -> None:
     response = client.post("/jobs", json=job_body(object_distribution={field: dist}), headers=auth())
