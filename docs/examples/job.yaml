@@ -17,7 +17,7 @@ skill_distribution:
   azimuth_deg: {kind: uniform, low: -180, high: 180}
   standoff_m: {kind: constant, value: 0.12}
 
-# p(φ): the superquadric's semi-axes (metres) and exponents (0 < ε ≤ 2)
+# p(φ): the superquadric's semi-axes (metres, 0.005 to 1) and exponents (0 < ε ≤ 2)
 object_distribution:
   a1: {kind: uniform, low: 0.02, high: 0.05}
   a2: {kind: uniform, low: 0.02, high: 0.05}
@@ -27,7 +27,7 @@ object_distribution:
 
 scene:
   hand: shadow_hand           # or shadow_lite
-  object_density_kg_m3: 150
+  object_density_kg_m3: {kind: uniform, low: 300, high: 1000}   # kg/m³: packaged goods, a cereal box to a can
 
 render:
   width: 96                   # even (H.264)
