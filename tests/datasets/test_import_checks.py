@@ -125,13 +125,15 @@ def test_episodes_are_found_by_their_index_when_it_is_not_their_row(source: Path
          "total_episodes is 'three', the files hold 3"),
         (lambda s: edit_json(s / layout.INFO_PATH, lambda i: i.update(total_frames=1)), "total_frames is 1"),
         (lambda s: (s / layout.MANIFEST_PATH).write_text('{"files": ["a"]}'), "manifest.json is not a manifest"),
+        (lambda s: (s / layout.MANIFEST_PATH).write_text('{"files": {"a": {"sha256": 7}}}'),
+         "manifest.json is not a manifest"),
         (lambda s: (s / layout.TASKS_PATH).write_bytes(b"not parquet"), "meta/tasks.parquet is not a readable"),
         (lambda s: (s / layout.STATS_PATH).write_text("{"), "meta/stats.json is not JSON"),
         (lambda s: edit_json(s / layout.STATS_PATH, lambda t: t["action"].update(std=[1.0])),
          "action needs a mean and a std of"),
     ],
-    ids=["info-list", "fps", "feature-string", "episodes-text", "frames-wrong", "manifest", "tasks", "stats",
-         "stats-width"],
+    ids=["info-list", "fps", "feature-string", "episodes-text", "frames-wrong", "manifest", "manifest-hash", "tasks",
+         "stats", "stats-width"],
 )  # fmt: skip
 def test_a_malformed_source_is_refused_saying_what_is_wrong(
     source: Path, dest: LocalStore, damage: Callable[[Path], object], says: str
@@ -206,3 +208,7 @@ def test_the_reader_names_a_damaged_file(source: Path, dest: LocalStore) -> None
     (folder / layout.MANIFEST_PATH).write_text('{"files": ')
     with pytest.raises(BCDataError, match=r"manifest\.json is not JSON"):
         open_store_dataset(dest, "alpha/demo")
+    # the importer's rule for a manifest (a SHA-256 string per file), so what one refuses the other does
+    (folder / layout.MANIFEST_PATH).write_text(json.dumps({"files": {layout.INFO_PATH: {"sha256": 7}}}))
+    with pytest.raises(DatasetError, match="not a dexfactory manifest"):
+        open_dataset(folder)

@@ -26,7 +26,7 @@ import pyarrow.parquet as pq
 from dexfactory.datasets import layout
 from dexfactory.datasets.arrow import feature_values
 from dexfactory.datasets.features import ACTION, CONTACTS, EPISODE_INDEX, EpisodeSchema, Feature
-from dexfactory.datasets.manifest import load_manifest, write_dataset_marker
+from dexfactory.datasets.manifest import load_manifest, manifest_files, write_dataset_marker
 from dexfactory.skill.hand_info import HAND_INFO, HAND_VARIANTS, HandVariant
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore, StorageError, check_key
 
@@ -310,10 +310,8 @@ def _source_hashes(source: ObjectStore, sizes: dict[str, int], problems: list[st
         manifest = _json(source, layout.MANIFEST_PATH)
     except ObjectNotFoundError:
         return {}
-    files = manifest.get("files") if isinstance(manifest, dict) else None
-    if not isinstance(files, dict) or not all(
-        isinstance(v, dict) and isinstance(v.get("sha256"), str) for v in files.values()
-    ):
+    files = manifest_files(manifest)
+    if files is None:
         problems.append(
             f"{layout.MANIFEST_PATH} is not a manifest of {{'files': {{key: {{'sha256': …}}}}}}: remove it or fix it"
         )

@@ -8,6 +8,17 @@ from dexfactory.datasets import layout
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 
+def manifest_files(manifest: Any) -> dict[str, dict[str, Any]] | None:
+    """A parsed manifest's ``files`` (key → ``{"sha256": ..., "size": ...}``), None when it is not shaped as
+    one: an object whose ``files`` give a SHA-256 string per file (ours, or another tool's)."""
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    if not isinstance(files, dict) or not all(
+        isinstance(meta, dict) and isinstance(meta.get("sha256"), str) for meta in files.values()
+    ):
+        return None
+    return files
+
+
 def load_manifest(store: ObjectStore, dataset_id: str) -> dict[str, Any] | None:
     try:
         manifest: dict[str, Any] = store.get_json(layout.dataset_prefix(dataset_id) + layout.MANIFEST_PATH)

@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 from dexfactory.datasets import layout, video
 from dexfactory.datasets.arrow import feature_values
 from dexfactory.datasets.features import EpisodeSchema
+from dexfactory.datasets.manifest import manifest_files
 from dexfactory.storage.base import ObjectStore, check_key, sha256_file
 
 
@@ -74,8 +75,8 @@ def fetch_verified(store: ObjectStore, key_prefix: str, manifest: bytes, local: 
 
 def _manifest_files(manifest: Any, where: object) -> dict[str, dict[str, Any]]:
     """A manifest's ``files`` (key → {"sha256", "size"}), refused unless it is one."""
-    files = manifest.get("files") if isinstance(manifest, dict) else None
-    if not isinstance(files, dict) or not all(isinstance(m, dict) and "sha256" in m for m in files.values()):
+    files = manifest_files(manifest)
+    if files is None:
         raise DatasetError(f"{where}: not a dexfactory manifest (no SHA-256 per file): re-download the dataset")
     return files
 
