@@ -29,6 +29,7 @@ from services.api.context import ServiceContext
 from services.api.limits import BodyLimitMiddleware, allowed_methods
 from services.api.metrics import MetricsMiddleware
 from services.api.models import ErrorMessage
+from services.api.openapi_links import add_links
 
 log = logging.getLogger(__name__)
 
@@ -146,6 +147,13 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
     async def redis_unavailable(request: Request, exc: RedisError) -> JSONResponse:
         log.error("%s %s: Redis unavailable", request.method, request.url.path, exc_info=exc)
         return JSONResponse({"detail": "queue (Redis) unavailable; retry later"}, status.HTTP_503_SERVICE_UNAVAILABLE)
+
+    def openapi() -> dict[str, Any]:  # FastAPI's document, with links from creates and lists to what takes an id
+        if app.openapi_schema is None:
+            app.openapi_schema = add_links(FastAPI.openapi(app))
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
     for included in iter_route_contexts(app.routes):  # operation ids are set per route: one that forgot one
         route = included.original_route  # (included routers' routes are reached through their contexts)
