@@ -48,12 +48,12 @@ from dexfactory.bc.spec import BCRunSpec, DatasetMix, Inputs, Optimisation, Visi
 from dexfactory.bc.train import train_bc
 from dexfactory.config import RenderConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec, layout
-from dexfactory.datasets.finalize import finalize_job
 from dexfactory.datasets.importer import ImportLimits, import_dataset
 from dexfactory.datasets.manifest import load_manifest
-from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.skill_fit import fit_skill_distribution
 from dexfactory.distributions import Normal, ObjectDistribution, SkillDistribution
+from dexfactory.generation.finalize import finalize_job
+from dexfactory.generation.shard import run_shard
 from dexfactory.rl.checkpoints import load_policy
 from dexfactory.storage import LocalStore
 

@@ -30,7 +30,7 @@ from dexfactory.bc.train import train_bc
 from dexfactory.config import RenderConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec, layout
 from dexfactory.datasets import open as open_dataset
-from dexfactory.jobs.embedded import run_job
+from dexfactory.generation.embedded import run_job
 from dexfactory.storage import LocalStore
 from torch.utils.data import DataLoader
 

@@ -25,8 +25,8 @@ import pyarrow.parquet as pq
 from dexfactory.config import RenderConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets import open as open_dataset
-from dexfactory.datasets.finalize import finalize_job
-from dexfactory.datasets.shard import ShardEpisodes, generate_shard, write_shard
+from dexfactory.generation.finalize import finalize_job
+from dexfactory.generation.shard import ShardEpisodes, generate_shard, write_shard
 from dexfactory.storage import LocalStore, ObjectStore, S3Settings, S3Store
 
 from services.local_stack import free_port, moto_command, wait_until_listening

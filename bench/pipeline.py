@@ -97,7 +97,7 @@ def in_process_rate(spec: GenerationSpec, settings: Settings, job_id: str) -> fl
     """Accepted episodes per second of ``run_shard`` over every shard in this process, with the simulator and
     renderer built before the clock starts (as a worker builds them before it listens)."""
     import dexfactory.headless  # noqa: F401 - sets MUJOCO_GL before mujoco is imported
-    from dexfactory.datasets.shard import run_shard
+    from dexfactory.generation.shard import run_shard
     from dexfactory.sim.render import FrameRenderer
     from dexfactory.sim.simulation import GraspSimulation
 

@@ -146,9 +146,8 @@ def main() -> None:
             result["train_wall_s"] = best.get("wall_s") if same else record.get("train_wall_s")
             train_spec = TrainingSpec.model_validate(record["spec"])
     else:
+        from dexfactory.rl.train import train
         from dexfactory.storage import LocalStore
-
-        from services.rl_trainer.trainer import train
 
         args.out.mkdir(parents=True, exist_ok=True)
         store = LocalStore(Path(tempfile.mkdtemp(prefix="dexfactory-rl-")))

@@ -31,8 +31,12 @@ from collections.abc import Callable
 from types import FrameType
 from typing import Any, NoReturn
 
-from dexfactory.jobs.lifecycle import RUN_ALIVE_TTL_S, RUN_TASKS, Jobs, run_alive_key, run_marker_key
-from dexfactory.jobs.queue import JobQueue
+from dexfactory.bc.evaluation_record import EVALUATIONS
+from dexfactory.bc.record import BC_RUNS
+from dexfactory.jobs.lifecycle import RUN_ALIVE_TTL_S, Jobs, run_alive_key, run_marker_key
+from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, TRAIN_TASK, JobQueue
+from dexfactory.rl.policy_record import POLICIES
+from dexfactory.runs import RunKind
 from dexfactory.settings import get_settings
 from redis import Redis
 from rq import Queue, SimpleWorker, get_current_job
@@ -48,6 +52,10 @@ HEARTBEAT_TTL_S = 10
 HEARTBEAT_INTERVAL_S = 3
 #: Seconds the command listener waits per poll: bounds how long a stopping worker waits for it.
 PUBSUB_POLL_S = 1.0
+
+#: The tasks that run one run each (its id the first argument), and the kind of run: what their
+#: markers point the sweep to (the record to fail when the worker is lost).
+RUN_TASKS: dict[str, RunKind[Any]] = {TRAIN_TASK: POLICIES, BC_TASK: BC_RUNS, EVALUATION_TASK: EVALUATIONS}
 
 _stopping = threading.Event()
 _handed_back: set[str] = set()
@@ -123,7 +131,15 @@ class FactoryWorker(SimpleWorker):
         run_id = str(job.args[0]) if job.args else job.id
         try:
             self.connection.set(run_alive_key(job.id), self.name, ex=RUN_ALIVE_TTL_S)
-            store.put_json(run_marker_key(job.id), {"task": job.func_name, "id": run_id, "at": time.time()})
+            kind = RUN_TASKS[str(job.func_name)]
+            marker = {
+                "task": job.func_name,
+                "id": run_id,
+                "at": time.time(),
+                "record": kind.key(run_id),
+                "noun": kind.noun,
+            }
+            store.put_json(run_marker_key(job.id), marker)
         except Exception:  # the store or Redis failing: the task itself will say so
             self.log.warning("Worker %s: could not mark run %s active", self.name, job.id, exc_info=True)
 

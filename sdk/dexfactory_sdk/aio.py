@@ -191,7 +191,7 @@ class AsyncClient:
     async def get_job(self, job_id: str, *, timeout: Timeout = None) -> AsyncJob:
         return await self._one(Call("GET", f"/jobs/{segment('job', job_id)}"), AsyncJob, timeout)
 
-    def list_jobs(self, *, state: models.JobState | None = None, page_size: int = 20) -> AsyncPaginator[AsyncJob]:
+    def list_jobs(self, *, state: models.RunStatus | None = None, page_size: int = 20) -> AsyncPaginator[AsyncJob]:
         """The tenant's jobs, newest first, fetched a page at a time as you iterate."""
         return self._pages("/jobs", AsyncJob, params(limit=page_size, state=state), bind=True)
 

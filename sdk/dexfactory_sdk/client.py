@@ -188,7 +188,7 @@ class Client:
     def get_job(self, job_id: str, *, timeout: Timeout = None) -> Job:
         return self._one(Call("GET", f"/jobs/{segment('job', job_id)}"), Job, timeout)
 
-    def list_jobs(self, *, state: models.JobState | None = None, page_size: int = 20) -> Paginator[Job]:
+    def list_jobs(self, *, state: models.RunStatus | None = None, page_size: int = 20) -> Paginator[Job]:
         """The tenant's jobs, newest first, fetched a page at a time as you iterate."""
         return self._pages("/jobs", Job, params(limit=page_size, state=state), bind=True)
 

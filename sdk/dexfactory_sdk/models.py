@@ -118,6 +118,9 @@ class ManifestRef(ApiModel):
     manifest_sha256: str = Field(pattern="^[0-9a-f]{64}$")
 
 
+RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
 class BCRun(ApiModel):
     """A behaviour-cloning run: its spec, where training stands, and once it has succeeded, the checkpoint
     (its record, less the tenant)."""
@@ -125,7 +128,7 @@ class BCRun(ApiModel):
     created_at: datetime
     run_id: str
     spec: BCRunSpec
-    status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
+    status: RunStatus
     checkpoint: BCCheckpointRef | None = None
     code_version: str | None = None
     curves: list[dict[str, Any]] = Field(default_factory=list, description="per epoch: train and val loss")
@@ -479,7 +482,7 @@ class Evaluation(ApiModel):
     evaluation_id: str
     progress: EvaluationProgress
     spec: EvaluationSpec
-    status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
+    status: RunStatus
     error: str | None = None
     finished_at: datetime | None = None
     results: EvaluationResults | None = None
@@ -787,16 +790,13 @@ class JobResult(ApiModel):
     rejected_dataset_id: str | None = None
 
 
-JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
-
-
 class Job(ApiModel):
     created_at: datetime
     dataset_id: str = Field(description="the target dataset (the spec's dataset.id)")
     job_id: str
     progress: JobProgress
     spec: GenerationSpec
-    state: JobState
+    state: RunStatus
     updated_at: datetime
     errors: list[str] = Field(default_factory=list, description="shard failures and the reason a job failed")
     idempotency_key: str | None = None
@@ -1026,7 +1026,7 @@ class Policy(ApiModel):
     created_at: datetime
     policy_id: str
     spec: TrainingSpec
-    status: Literal["queued", "running", "succeeded", "failed"]
+    status: RunStatus
     checkpoint: dict[str, Any] | None = None
     error: str | None = None
     evaluations: list[dict[str, Any]] = Field(default_factory=list)
@@ -1116,7 +1116,6 @@ __all__ = [
     "JobList",
     "JobProgress",
     "JobResult",
-    "JobState",
     "ManifestRef",
     "Normal",
     "ObjectDistribution",
@@ -1131,6 +1130,7 @@ __all__ = [
     "RenderConfig",
     "ResidualBounds",
     "RewardWeights",
+    "RunStatus",
     "SceneConfig",
     "ShakeConfig",
     "Shape",

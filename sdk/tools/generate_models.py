@@ -195,7 +195,7 @@ def render(document: dict[str, Any]) -> str:
     parts = [HEADER]
     for name in _order(schemas):
         schema = schemas[name]
-        if schema.get("type") != "object":  # a named enum (JobState): a Literal alias
+        if schema.get("type") != "object":  # a named enum (RunStatus): a Literal alias
             parts.append(f"{name} = {_annotation(schema)}\n")
             continue
         lines = [f"class {name}(ApiModel):"]

@@ -10,8 +10,9 @@ from dexfactory.bc.evaluation_record import EvaluationProgress, EvaluationView
 from dexfactory.bc.record import BCRunView
 from dexfactory.datasets.spec import DATASET_ID, GenerationSpec
 from dexfactory.distributions import SkillDistribution
-from dexfactory.jobs.record import JobProgress, JobResult, JobState
+from dexfactory.jobs.record import JobProgress, JobResult
 from dexfactory.rl.spec import TrainingSpec
+from dexfactory.runs import RunStatus
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -30,7 +31,7 @@ UNREADABLE_BODY: dict[int | str, dict[str, Any]] = {
 
 class Job(BaseModel):
     job_id: str
-    state: JobState
+    state: RunStatus
     dataset_id: str = Field(description="the target dataset (the spec's dataset.id)")
     spec: GenerationSpec
     progress: JobProgress
@@ -135,14 +136,11 @@ class DatasetFiles(BaseModel):
     files: list[DatasetFile]
 
 
-PolicyStatus = Literal["queued", "running", "succeeded", "failed"]
-
-
 class Policy(BaseModel):
     """A residual-policy training job and, once it has succeeded, the checkpoint jobs can generate with."""
 
     policy_id: str
-    status: PolicyStatus
+    status: RunStatus
     spec: TrainingSpec
     created_at: datetime
     timesteps_done: int = 0

@@ -23,6 +23,7 @@ import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything
 from dexfactory.bc.evaluation import evaluate
 from dexfactory.bc.evaluation_record import EvaluationProgress, EvaluationRecord, read_evaluation, update_evaluation
 from dexfactory.jobs.queue import evaluation_cancel_key
+from dexfactory.runs import ENDED
 from dexfactory.settings import get_settings
 from dexfactory.storage.base import ObjectStore
 from redis import Redis
@@ -37,7 +38,6 @@ PROGRESS_EVERY_S = 2.0
 #: Seconds between looks at the record for a ``cancelled`` status (the Redis flag is read after every trial).
 RECORD_POLL_S = 5.0
 #: States after which the task has nothing to do.
-ENDED = frozenset({"succeeded", "failed", "cancelled"})
 
 
 class EvaluationCancelled(Exception):  # noqa: N818 - a signal, not an error

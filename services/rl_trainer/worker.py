@@ -14,9 +14,9 @@ from typing import Any
 
 from dexfactory.rl.policy_record import update_policy_record
 from dexfactory.rl.spec import TrainingSpec
+from dexfactory.rl.train import TrainingInterrupted, train
 from dexfactory.settings import get_settings
 
-from services.rl_trainer.trainer import TrainingInterrupted, train
 from services.worker import hand_back, stopping
 
 

@@ -11,7 +11,7 @@ import logging
 import time
 from typing import Any
 
-from dexfactory.datasets.shard import ShardProgress
+from dexfactory.generation.shard import ShardProgress
 from dexfactory.jobs.progress import ShardState, cancel_key, shards_key
 from redis import Redis
 from redis.exceptions import RedisError

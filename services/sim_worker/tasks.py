@@ -1,4 +1,4 @@
-"""The tasks the API enqueues on ``sim`` (by dotted path): one shard, and a job's finalize step."""
+"""The sim queue's tasks: one shard, and a job's finalize step."""
 
 from __future__ import annotations
 
@@ -6,12 +6,13 @@ import logging
 from typing import Any
 
 from dexfactory.datasets import layout
-from dexfactory.datasets.finalize import FinalizeError, finalize_job
 from dexfactory.datasets.manifest import load_manifest, write_dataset_marker
-from dexfactory.datasets.shard import run_shard
-from dexfactory.datasets.spec import rejected_dataset_id
+from dexfactory.generation.finalize import FinalizeError
+from dexfactory.generation.job_datasets import job_result, write_job_datasets
+from dexfactory.generation.shard import run_shard
 from dexfactory.jobs.locks import renewed_lock
-from dexfactory.jobs.record import TERMINAL_STATES, JobRecord, JobResult, load_job
+from dexfactory.jobs.record import JobRecord, load_job
+from dexfactory.runs import ENDED
 from redis.exceptions import RedisError
 from rq import get_current_job
 
@@ -30,7 +31,7 @@ def run_shard_task(job_id: str, shard_index: int) -> dict[str, Any]:
     so a retry or a duplicate delivery never duplicates episodes. Exceptions propagate so RQ retries."""
     ctx = worker_context()
     record = load_job(ctx.store, job_id)
-    if record.state in TERMINAL_STATES:  # cancelled, or failed before it could be queued completely
+    if record.state in ENDED:  # cancelled, or failed before it could be queued completely
         return _skipped(record, shard_index, f"job {record.state.value}")
     spec = record.spec
     try:
@@ -84,7 +85,7 @@ def finalize_task(job_id: str) -> dict[str, Any]:
     try leaves the record queued for the retry)."""
     ctx = worker_context()
     record = load_job(ctx.store, job_id)
-    if record.state in TERMINAL_STATES:
+    if record.state in ENDED:
         return _summary(record)
     try:
         # One finalize at a time per dataset: two jobs appending to the same dataset must not interleave.
@@ -117,61 +118,24 @@ def _end_after(record: JobRecord, exc: Exception) -> None:
     if manifest is None or job is None:
         ctx.jobs.fail(record, [f"finalize failed: {type(exc).__name__}: {exc}"[:2000]])
         return
-    _write_dataset_marker(record, record.spec.target.id, manifest)
-    ctx.jobs.succeed(record, _result(record, manifest, job, None))
+    write_dataset_marker(ctx.store, record.tenant, record.spec.target.id, manifest)
+    ctx.jobs.succeed(record, job_result(record, manifest))
 
 
 def _merge(record: JobRecord) -> JobRecord:
-    """Write the rejected dataset (with ``keep_rejected``) and then the dataset, and end the record.
-
-    Rejected first: they are kept even when no episode was accepted (the accepted finalize then fails the
-    job with "no accepted episodes")."""
+    """Write the job's datasets (``write_job_datasets``), list them as the tenant's, and end the record.
+    A rejected dataset is a dataset of the tenant's like any other (the API reserves its suffix, so the id
+    is never a user's)."""
     ctx = worker_context()
-    rejected_id = None
     try:
-        rejected_id = _finalize_rejected(record)
-        manifest = finalize_job(record.spec, record.job_id, ctx.store, dataset_id=record.store_dataset_id)
+        written = write_job_datasets(
+            record, ctx.store, in_store=lambda dataset_id: layout.tenant_dataset_id(record.tenant, dataset_id)
+        )
     except FinalizeError as exc:
-        kept = f"; the rejected episodes are in dataset {rejected_id!r}" if rejected_id else ""
-        return ctx.jobs.fail(record, [f"{exc}{kept}"])
-    _write_dataset_marker(record, record.spec.target.id, manifest)
-    job = next(j for j in manifest["jobs"] if j["job_id"] == record.job_id)
-    return ctx.jobs.succeed(record, _result(record, manifest, job, rejected_id))
-
-
-def _result(record: JobRecord, manifest: dict[str, Any], job: dict[str, Any], rejected_id: str | None) -> JobResult:
-    return JobResult(
-        dataset_id=record.spec.target.id,
-        rejected_dataset_id=rejected_id,
-        dataset_episodes=manifest["info"]["total_episodes"],
-        accepted=job["accepted"],
-        attempted=job["attempted"],
-    )
-
-
-def _finalize_rejected(record: JobRecord) -> str | None:
-    """With ``keep_rejected``, the rejected episodes go to ``<dataset>-rejected`` (as in the embedded run),
-    a dataset of the tenant's like any other (the API reserves the suffix, so the id is never a user's)."""
-    ctx = worker_context()
-    if not record.spec.keep_rejected:
-        return None
-    shards = [ctx.store.get_json(layout.shard_record_key(record.job_id, i)) for i in range(record.spec.num_shards)]
-    if not any(not e["accepted"] for s in shards for e in s["episodes"]):
-        return None
-    dataset_id = rejected_dataset_id(record.spec.target.id)
-    manifest = finalize_job(
-        record.spec,
-        record.job_id,
-        ctx.store,
-        accepted=False,
-        dataset_id=layout.tenant_dataset_id(record.tenant, dataset_id),
-    )
-    _write_dataset_marker(record, dataset_id, manifest)
-    return dataset_id
-
-
-def _write_dataset_marker(record: JobRecord, dataset_id: str, manifest: dict[str, Any]) -> None:
-    write_dataset_marker(worker_context().store, record.tenant, dataset_id, manifest)
+        return ctx.jobs.fail(record, [str(exc)])
+    for dataset_id, manifest in written.manifests.items():
+        write_dataset_marker(ctx.store, record.tenant, dataset_id, manifest)
+    return ctx.jobs.succeed(record, written.result)
 
 
 def _summary(record: JobRecord) -> dict[str, Any]:

@@ -17,7 +17,7 @@ from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.sim.hand import HAND_VARIANTS
 
 if TYPE_CHECKING:
-    from dexfactory.datasets.shard import ShardProgress
+    from dexfactory.generation.shard import ShardProgress
     from dexfactory.rl.policy_record import PolicyRecord
     from dexfactory.storage import LocalStore
 
@@ -112,8 +112,8 @@ def demo(
 
     from dexfactory.datasets import GenerationSpec, layout
     from dexfactory.datasets import open as open_dataset
-    from dexfactory.datasets.finalize import FinalizeError
-    from dexfactory.jobs.embedded import ExistingDatasetError, run_job
+    from dexfactory.generation.embedded import ExistingDatasetError, run_job
+    from dexfactory.generation.finalize import FinalizeError
     from dexfactory.jobs.lifecycle import resolved
     from dexfactory.pictures import episode_contact_sheet, save, success_plot
     from dexfactory.storage import LocalStore
@@ -218,9 +218,9 @@ def train_residual(
     """Train a residual PPO policy locally (no services), with a progress bar; checkpoints go to the store."""
 
     from dexfactory.rl.spec import HardEpisodeReplay, PPOParams, TrainingSpec
+    from dexfactory.rl.train import train
     from dexfactory.skill.params import ResidualBounds
     from dexfactory.storage import LocalStore
-    from services.rl_trainer.trainer import train
 
     spec = TrainingSpec(
         total_timesteps=timesteps,
@@ -310,8 +310,8 @@ def validate_policy(
     selection's own. Training does this itself; this is for a run trained before it did, or to measure again."""
     from dexfactory.rl.checkpoints import CheckpointIntegrityError
     from dexfactory.rl.policy_record import update_policy_record
+    from dexfactory.rl.train import validate_checkpoint
     from dexfactory.storage import LocalStore
-    from services.rl_trainer.trainer import validate_checkpoint
 
     store = LocalStore(store_dir)
     record = _evaluated_policy(store, policy_id)

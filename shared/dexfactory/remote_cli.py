@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from enum import IntEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal, NoReturn
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
 from dexfactory_sdk import (
@@ -80,7 +80,6 @@ EXIT_CODES_HELP = (
 URL_HINT = "set DEXFACTORY_API_URL or pass --api-url (`make up` serves http://127.0.0.1:8000)"
 KEY_HINT = "set DEXFACTORY_API_KEY or pass --api-key (`make up` writes a development key to .dexfactory/dev-api-key)"
 
-RunState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
 # Options every remote command takes.
 ApiUrl = Annotated[
@@ -475,7 +474,7 @@ def jobs_submit(
 
 @jobs_app.command("ls", epilog=EXIT_CODES_HELP)
 def jobs_ls(
-    state: Annotated[RunState | None, typer.Option(help="only jobs in this state")] = None,
+    state: Annotated[models.RunStatus | None, typer.Option(help="only jobs in this state")] = None,
     limit: Limit = 20,
     every: ListAll = False,
     as_json: AsJson = False,
@@ -773,7 +772,7 @@ def bc_runs_submit(
 
 @bc_runs_app.command("ls", epilog=EXIT_CODES_HELP)
 def bc_runs_ls(
-    status: Annotated[RunState | None, typer.Option(help="only runs with this status")] = None,
+    status: Annotated[models.RunStatus | None, typer.Option(help="only runs with this status")] = None,
     limit: Limit = 20,
     every: ListAll = False,
     as_json: AsJson = False,

@@ -7,7 +7,7 @@ import pytest
 from dexfactory.bc.spec import BCRunSpec, DatasetMix, Inputs, Optimisation, VisionBCModel
 from dexfactory.config import RenderConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec, layout
-from dexfactory.jobs.embedded import run_job
+from dexfactory.generation.embedded import run_job
 from dexfactory.storage import LocalStore
 
 TENANT = "alpha"

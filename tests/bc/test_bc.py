@@ -19,7 +19,7 @@ from dexfactory.bc.spec import DatasetMix, VisionBCModel
 from dexfactory.bc.train import BCInitError, BCRunInterrupted, train_bc
 from dexfactory.config import RandomizationConfig, RenderConfig, SimConfig
 from dexfactory.datasets import GraspDataset, layout
-from dexfactory.datasets.hand_schema import episode_schema
+from dexfactory.generation.hand_schema import episode_schema
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.sim.grasp_task import GraspObservation, GraspTask
 from dexfactory.sim.render import FrameRenderer

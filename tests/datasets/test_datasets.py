@@ -14,11 +14,11 @@ import pyarrow.parquet as pq
 import pytest
 from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec
-from dexfactory.datasets.finalize import FinalizeError, finalize_job
-from dexfactory.datasets.shard import run_shard
 from dexfactory.datasets.spec import DEFAULT_TASK
 from dexfactory.datasets.video import frame_count
-from dexfactory.jobs.embedded import run_job
+from dexfactory.generation.embedded import run_job
+from dexfactory.generation.finalize import FinalizeError, finalize_job
+from dexfactory.generation.shard import run_shard
 from dexfactory.storage import LocalStore, ObjectStore
 
 SMALL = RenderConfig(width=64, height=64)
@@ -260,12 +260,13 @@ def test_auto_is_the_shipped_policy_only_where_it_serves_and_beats_the_reference
 
 
 def test_the_embedded_run_writes_a_job_record_and_reuses_what_it_finished(tmp_path: Path) -> None:
-    from dexfactory.jobs.record import JobState, load_job
+    from dexfactory.jobs.record import load_job
+    from dexfactory.runs import RunStatus
 
     store = LocalStore(tmp_path)
     s = spec(n=2, shard_size=1, dataset="again")
     first = run_job(s, store)
-    assert load_job(store, first.record.job_id).state == JobState.succeeded
+    assert load_job(store, first.record.job_id).state == RunStatus.succeeded
     assert first.record.spec.policy == "reference" and first.shards_reused == 0 and first.accepted_now == 2
     second = run_job(s, store)  # the same spec: the same job, nothing generated again
     assert second.record.job_id == first.record.job_id and second.shards_reused == 2 and second.accepted_now == 0

@@ -20,9 +20,9 @@ from dexfactory.datasets.features import (
     STATE,
     EpisodeSchema,
 )
-from dexfactory.datasets.finalize import FinalizeError, finalize_job
-from dexfactory.datasets.hand_schema import episode_schema
-from dexfactory.datasets.shard import run_shard
+from dexfactory.generation.finalize import FinalizeError, finalize_job
+from dexfactory.generation.hand_schema import episode_schema
+from dexfactory.generation.shard import run_shard
 from dexfactory.sim.hand import HAND_INFO
 from dexfactory.sim.observation import hand_joint_names, privileged_blocks, privileged_state_size
 from dexfactory.storage import LocalStore

@@ -17,7 +17,7 @@ from dexfactory.datasets import DatasetTarget, GenerationSpec, layout
 from dexfactory.datasets import open as open_dataset
 from dexfactory.datasets.importer import DatasetImportError, ImportLimits, import_dataset
 from dexfactory.datasets.reader import DatasetError
-from dexfactory.jobs.embedded import run_job
+from dexfactory.generation.embedded import run_job
 from dexfactory.pictures import episode_contact_sheet
 from dexfactory.storage import LocalStore
 

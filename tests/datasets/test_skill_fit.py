@@ -10,7 +10,7 @@ from dexfactory.config import RenderConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.datasets.skill_fit import ApproachEstimate, SkillFitError, fit_estimates, fit_skill_distribution
 from dexfactory.distributions import Normal, SkillDistribution, Uniform
-from dexfactory.jobs.embedded import run_job
+from dexfactory.generation.embedded import run_job
 from dexfactory.storage import LocalStore
 from typer.testing import CliRunner
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec
-from dexfactory.datasets.shard import run_shard
+from dexfactory.generation.shard import run_shard
 from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.policy_record import policy_record_key
@@ -240,7 +240,7 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
 
 
 def test_training_stops_at_its_wall_time_budget(tmp_path: Path) -> None:
-    from services.rl_trainer.trainer import train
+    from dexfactory.rl.train import train
 
     spec = TINY.model_copy(update={"total_timesteps": 100_000, "eval_every_timesteps": 100_000, "max_wall_s": 3.0})
     record = train(spec, "budget", LocalStore(tmp_path)).model_dump(mode="json")
@@ -250,9 +250,8 @@ def test_training_stops_at_its_wall_time_budget(tmp_path: Path) -> None:
 
 
 def test_linear_learning_rate_decays_over_the_run(tmp_path: Path) -> None:
+    from dexfactory.rl.train import train
     from stable_baselines3 import PPO
-
-    from services.rl_trainer.trainer import train
 
     spec = TINY.model_copy(update={"ppo": TINY.ppo.model_copy(update={"lr_schedule": "linear"})})
     store = LocalStore(tmp_path)
@@ -264,7 +263,7 @@ def test_linear_learning_rate_decays_over_the_run(tmp_path: Path) -> None:
 
 
 def test_a_policy_trained_on_the_shape_evaluates_and_generates(tmp_path: Path) -> None:
-    from services.rl_trainer.trainer import train
+    from dexfactory.rl.train import train
 
     store = LocalStore(tmp_path)
     record = train(TINY.model_copy(update={"shape_in_observation": True}), "shaped", store).model_dump(mode="json")
@@ -296,9 +295,8 @@ def test_validation_shapes_are_not_the_selection_s() -> None:
 
 def test_validate_policy_measures_a_run_trained_without_validation(tmp_path: Path) -> None:
     from dexfactory.cli import app
+    from dexfactory.rl.train import train
     from typer.testing import CliRunner
-
-    from services.rl_trainer.trainer import train
 
     store = LocalStore(tmp_path)
     assert train(TINY.model_copy(update={"validation_shapes": 0}), "unvalidated", store).validation is None

@@ -33,7 +33,7 @@ def test_every_model_has_the_schema_fields_and_required_ones(name: str) -> None:
 
 
 def test_enums_are_literals_of_the_schema_values() -> None:
-    assert models.JobState.__args__ == tuple(SCHEMAS["JobState"]["enum"])  # type: ignore[attr-defined]
+    assert models.RunStatus.__args__ == tuple(SCHEMAS["RunStatus"]["enum"])  # type: ignore[attr-defined]
 
 
 def test_bounds_come_from_the_schema() -> None:

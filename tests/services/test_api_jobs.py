@@ -355,12 +355,13 @@ def test_each_hand_gets_its_shipped_residual_and_not_the_others(client: TestClie
 
 
 def test_polling_a_job_shows_its_end(client: TestClient, s3_store: S3Store) -> None:
-    from dexfactory.jobs.record import JobRecord, JobState, save_job
+    from dexfactory.jobs.record import JobRecord, save_job
+    from dexfactory.runs import RunStatus
 
     job = create(client)
     for _ in range(2):
         assert client.get(f"/jobs/{job['job_id']}", headers=auth()).json()["state"] == "queued"
     record = JobRecord.model_validate(s3_store.get_json(layout.job_record_key(job["job_id"])))
-    save_job(s3_store, record.with_state(JobState.failed, errors=["shards [0] did not finish"]))
+    save_job(s3_store, record.with_state(RunStatus.failed, errors=["shards [0] did not finish"]))
     ended = client.get(f"/jobs/{job['job_id']}", headers=auth()).json()
     assert ended["state"] == "failed" and ended["errors"] == ["shards [0] did not finish"]

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 from dexfactory.config import RenderConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec, layout
-from dexfactory.jobs.embedded import run_job
+from dexfactory.generation.embedded import run_job
 from dexfactory.settings import Settings
 from dexfactory.storage import LocalStore, S3Store
 from fastapi.testclient import TestClient

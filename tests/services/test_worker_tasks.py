@@ -8,7 +8,8 @@ from dexfactory.datasets import layout
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.progress import mark_cancelled, read_shard_states, summarize
 from dexfactory.jobs.queue import JobQueue
-from dexfactory.jobs.record import JobRecord, JobState, load_job, new_resource_id, now, save_job
+from dexfactory.jobs.record import JobRecord, load_job, now, save_job
+from dexfactory.runs import RunStatus, new_run_id
 from dexfactory.settings import Settings
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
@@ -22,7 +23,7 @@ from tests.services.conftest import auth, job_body
 def make_record(tenant: str = "alpha", **spec: object) -> JobRecord:
     t = now()
     return JobRecord(
-        job_id=new_resource_id("job"), tenant=tenant, spec=GenerationSpec.model_validate(job_body(**spec)),
+        job_id=new_run_id("job"), tenant=tenant, spec=GenerationSpec.model_validate(job_body(**spec)),
         request_hash="test", created_at=t, updated_at=t,
     )  # fmt: skip
 
@@ -39,7 +40,7 @@ def test_failing_shards_are_retried_then_the_job_fails_with_their_errors(
     assert [s.tries for s in states.values()] == [2, 2]  # 1 + shard_retries
     assert all(s.status == "failed" and "no policy 'vanished-policy'" in (s.error or "") for s in states.values())
     final = load_job(s3_store, record.job_id)
-    assert final.state == JobState.failed and final.progress is not None and final.progress.shards_failed == 2
+    assert final.state == RunStatus.failed and final.progress is not None and final.progress.shards_failed == 2
     assert len(final.errors) == 2 and final.errors[0].startswith("shard 0 (try 2): PolicyNotFoundError")
 
 
@@ -53,13 +54,13 @@ def test_a_cancelled_job_runs_no_shard(worker_settings: Settings, s3_store: S3St
 
     assert run_shard_task(record.job_id, 0) == {"shard_index": 0, "skipped": "job cancelled"}
     assert not s3_store.exists(layout.shard_record_key(record.job_id, 0))
-    save_job(s3_store, record.with_state(JobState.cancelled))
+    save_job(s3_store, record.with_state(RunStatus.cancelled))
     assert finalize_task(record.job_id)["state"] == "cancelled"
-    assert load_job(s3_store, record.job_id).state == JobState.cancelled
+    assert load_job(s3_store, record.job_id).state == RunStatus.cancelled
 
 
 def test_the_reporter_stops_a_running_shard_once_cancelled(redis_db: Redis) -> None:
-    from dexfactory.datasets.shard import ShardProgress
+    from dexfactory.generation.shard import ShardProgress
 
     reporter = ShardReporter(redis_db, "job-x", 3, target=4, ttl_s=60)
     reporter(ShardProgress(3, attempted=1, accepted=1, target=4))
@@ -142,10 +143,10 @@ def test_an_unexpected_finalize_error_fails_the_record_on_the_last_try(
     JobQueue(redis_db, worker_settings).submit(record, skip_shards=frozenset({0}))
     worker = SimpleWorker(["sim"], connection=redis_db)
     worker.work(burst=True, max_jobs=1)
-    assert load_job(s3_store, record.job_id).state == JobState.queued  # its retry is coming
+    assert load_job(s3_store, record.job_id).state == RunStatus.queued  # its retry is coming
     worker.work(burst=True)
     final = load_job(s3_store, record.job_id)
-    assert final.state == JobState.failed and final.progress is not None
+    assert final.state == RunStatus.failed and final.progress is not None
     assert final.errors and final.errors[0].startswith("finalize failed: KeyError")
     assert Job.fetch(finalize_task_id(record.job_id), connection=redis_db).get_status() == "failed"
 
@@ -190,14 +191,14 @@ def test_cancel_and_finalize_are_ordered_by_the_transition_lock(
     jobs.store.put_json = put_json  # type: ignore[method-assign]
     (refused,) = answers
     assert claims == [True] and refused.status_code == 409 and "being finalized" in refused.json()["detail"]
-    assert load_job(s3_store, job["job_id"]).state == JobState.queued
+    assert load_job(s3_store, job["job_id"]).state == RunStatus.queued
 
     other = client.post("/jobs", json=job_body(dataset={"id": "early"}), headers=auth()).json()
     stale = load_job(s3_store, other["job_id"])  # what a finalize step read before the cancel
     assert client.post(f"/jobs/{other['job_id']}/cancel", headers=auth()).status_code == 200
     assert jobs.claim_finalize(stale) is False
     assert finalize_task(other["job_id"])["state"] == "cancelled"
-    assert load_job(s3_store, other["job_id"]).state == JobState.cancelled
+    assert load_job(s3_store, other["job_id"]).state == RunStatus.cancelled
     assert not s3_store.exists(layout.dataset_prefix(layout.tenant_dataset_id("alpha", "early")) + "manifest.json")
 
 
@@ -233,7 +234,7 @@ def test_rejected_episodes_are_kept_even_when_none_was_accepted(
     job = client.post("/jobs", json=body, headers=auth()).json()
     SimpleWorker(["sim"], connection=redis_db).work(burst=True)
     final = load_job(s3_store, job["job_id"])
-    assert final.state == JobState.failed and "no accepted episodes" in final.errors[0]
+    assert final.state == RunStatus.failed and "no accepted episodes" in final.errors[0]
     assert "the rejected episodes are in dataset 'grasps-rejected'" in final.errors[0]
     listed = client.get("/datasets", headers=auth()).json()["items"]
     assert [(d["dataset_id"], d["episodes"]) for d in listed] == [("grasps-rejected", 1)]

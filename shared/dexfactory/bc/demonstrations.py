@@ -20,9 +20,9 @@ from dexfactory.bc.evaluation import ResidualDriver, TrialCase, evaluate
 from dexfactory.bc.evaluation_record import EvaluatedObject, EvaluationSpec
 from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec
-from dexfactory.datasets.finalize import finalize_job
-from dexfactory.datasets.shard import ShardEpisodes, attempt_record, episode_metadata, write_shard
 from dexfactory.distributions import Constant, ObjectDistribution
+from dexfactory.generation.finalize import finalize_job
+from dexfactory.generation.shard import ShardEpisodes, attempt_record, episode_metadata, write_shard
 from dexfactory.geometry.transforms import quat_from_matrix
 from dexfactory.sim.grasp_task import GraspObservation, GraspTask
 from dexfactory.sim.observation import policy_input

@@ -15,21 +15,17 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_val
 from dexfactory.bc.domains import DomainName, VisualDomain
 from dexfactory.distributions import SkillDistribution
 from dexfactory.geometry.superquadric import EPS_MAX, SEMI_AXIS_MAX_M, SEMI_AXIS_MIN_M, ShapeParams
+from dexfactory.runs import RunKind, RunStatus, ids, run_id_pattern
 from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.timing import SkillTiming
-from dexfactory.storage.base import ObjectStore
-from dexfactory.storage.records import read_record, update_record
 
 MAX_OBJECTS = 32
-EVALUATION_ID = r"^eval-[0-9a-f]{12}-[0-9a-f]{8}$"
+EVALUATION_ID = run_id_pattern(ids.EVALUATION)
 #: The reference trajectory's duration (approach, close, lift, hold) at the skill's timing, seconds.
 REFERENCE_DURATION_S = sum(getattr(SkillTiming(), f) for f in ("approach_s", "close_s", "lift_s", "hold_s"))
 
 PolicyKind = Literal["bc", "residual", "reference"]
 Group = Literal["ID", "OOD"]
-EvaluationStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
-#: States of an evaluation that is still to end: it counts against the tenant's limit and can be cancelled.
-ACTIVE_EVALUATION: frozenset[EvaluationStatus] = frozenset({"queued", "running"})
 
 
 class _Spec(BaseModel):
@@ -195,7 +191,7 @@ class EvaluationView(BaseModel):
 
     evaluation_id: str
     spec: EvaluationSpec
-    status: EvaluationStatus
+    status: RunStatus
     created_at: datetime
     started_at: datetime | None = None
     finished_at: datetime | None = None
@@ -211,26 +207,22 @@ class EvaluationRecord(EvaluationView):
     tenant: str
 
 
-def evaluation_key(evaluation_id: str) -> str:
-    return f"evaluations/{evaluation_id}/evaluation.json"
+EVALUATIONS = RunKind(
+    prefix=ids.EVALUATION,
+    folder="evaluations",
+    file="evaluation.json",
+    record=EvaluationRecord,
+    id_field="evaluation_id",
+    noun="evaluation",
+)
+evaluation_key = EVALUATIONS.key
+read_evaluation = EVALUATIONS.read
+write_evaluation = EVALUATIONS.write
+update_evaluation = EVALUATIONS.update
 
 
 def strip_key(evaluation_id: str, object_name: str) -> str:
-    return f"evaluations/{evaluation_id}/strips/{object_name}.png"
-
-
-def read_evaluation(store: ObjectStore, evaluation_id: str) -> EvaluationRecord | None:
-    return read_record(store, evaluation_key(evaluation_id), EvaluationRecord)
-
-
-def write_evaluation(store: ObjectStore, record: EvaluationRecord) -> None:
-    store.put_json(evaluation_key(record.evaluation_id), record.model_dump(mode="json"))
-
-
-def update_evaluation(store: ObjectStore, evaluation_id: str, /, **fields: Any) -> EvaluationRecord:
-    """Read-modify-write of an evaluation's record, so fields another writer owns (the API's ``tenant``)
-    survive."""
-    return update_record(store, evaluation_key(evaluation_id), EvaluationRecord, fields)
+    return EVALUATIONS.prefix_key(evaluation_id) + f"strips/{object_name}.png"
 
 
 def bc_mismatch(data_signature: dict[str, Any] | None, hand: str) -> str | None:

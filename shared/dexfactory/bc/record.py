@@ -11,9 +11,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from dexfactory.bc.spec import BCRunSpec, BCRunStatus
-from dexfactory.storage.base import ObjectStore
-from dexfactory.storage.records import is_record_id, read_record, update_record
+from dexfactory.bc.spec import BCRunSpec
+from dexfactory.runs import RunKind, RunStatus, ids
 
 
 class ManifestRef(BaseModel):
@@ -38,7 +37,7 @@ class BCRunView(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     run_id: str
-    status: BCRunStatus
+    status: RunStatus
     spec: BCRunSpec
     created_at: datetime
     started_at: datetime | None = None
@@ -66,23 +65,18 @@ class BCRunRecord(BCRunView):
     tenant: str
 
 
-def bc_run_key(run_id: str) -> str:
-    return f"bc-runs/{run_id}/run.json"
+BC_RUNS = RunKind(
+    prefix=ids.BC_RUN, folder="bc-runs", file="run.json", record=BCRunRecord, id_field="run_id", noun="BC run"
+)
+bc_run_key = BC_RUNS.key
+read_bc_run = BC_RUNS.read
+write_bc_run = BC_RUNS.write
+update_bc_run = BC_RUNS.update
 
 
 def bc_run_evaluations_prefix(run_id: str) -> str:
     """One marker per closed-loop evaluation of the run's policy: what GET /bc-runs/{id} lists."""
-    return f"bc-runs/{run_id}/evaluations/"
-
-
-def read_bc_run(store: ObjectStore, run_id: str) -> BCRunRecord | None:
-    """The run's record; None when there is none (an id no record can have included)."""
-    return read_record(store, bc_run_key(run_id), BCRunRecord) if is_record_id(run_id) else None
-
-
-def update_bc_run(store: ObjectStore, run_id: str, /, **fields: Any) -> BCRunRecord:
-    """Read-modify-write of a run's record, so fields another writer owns (the API's ``tenant``) survive."""
-    return update_record(store, bc_run_key(run_id), BCRunRecord, fields)
+    return BC_RUNS.prefix_key(run_id) + "evaluations/"
 
 
 def init_from_problem(earlier: BCRunRecord | None, spec: BCRunSpec, tenant: str) -> str | None:

@@ -7,14 +7,15 @@ targets (``dexfactory.sim.observation``), optionally as a chunk of future action
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dexfactory.datasets.spec import DATASET_ID
+from dexfactory.runs import ids, run_id_pattern
 
 MAX_DATASETS = 16
-BC_RUN_ID = r"^bc-[0-9a-f]{12}-[0-9a-f]{8}$"
+BC_RUN_ID = run_id_pattern(ids.BC_RUN)
 
 
 class _Spec(BaseModel):
@@ -116,6 +117,3 @@ def decoded_bytes(frames: int, inputs: Inputs) -> int:
     """Memory the decoded training frames take (``dexfactory.bc.data`` holds every frame of the mix as uint8
     at ``inputs.image_size``), bytes; 0 without the image."""
     return frames * inputs.image_size**2 * 3 if inputs.image else 0
-
-
-BCRunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]

@@ -32,14 +32,14 @@ from dexfactory.bc.record import (
     BCCheckpointRef,
     BCRunRecord,
     ManifestRef,
-    bc_run_key,
     init_from_problem,
     read_bc_run,
     update_bc_run,
+    write_bc_run,
 )
 from dexfactory.bc.spec import BCRunSpec
+from dexfactory.code_version import code_version
 from dexfactory.datasets import layout
-from dexfactory.datasets.finalize import code_version
 from dexfactory.storage.base import ObjectStore
 
 #: ``progress(epochs_done, epochs, latest curve point)``, after every epoch.
@@ -60,7 +60,7 @@ def _ensure_record(store: ObjectStore, spec: BCRunSpec, run_id: str, tenant: str
     record = read_bc_run(store, run_id)
     if record is None:
         new = BCRunRecord(run_id=run_id, tenant=tenant, status="queued", spec=spec, created_at=_now())
-        store.put_json(bc_run_key(run_id), new.model_dump(mode="json"))
+        write_bc_run(store, new)
     elif record.tenant != tenant:
         raise ValueError(f"BC run {run_id!r} belongs to another tenant")
 

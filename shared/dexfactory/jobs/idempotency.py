@@ -17,7 +17,7 @@ from typing import Any, TypeVar
 from redis import Redis
 from redis.exceptions import WatchError
 
-from dexfactory.jobs.record import new_resource_id, resource_age_s
+from dexfactory.runs import new_run_id, run_age_s
 
 T = TypeVar("T")
 
@@ -61,7 +61,7 @@ class IdempotencyKeys:
         does not lose. If ``make`` raises, the claim is freed for the client's retry."""
         slot = f"dexfactory:idempotency:{self.kind}:{tenant}:{hashlib.sha256(key.encode()).hexdigest()}"
         for _ in range(3):  # again only after taking over the claim of a request that died
-            claim = json.dumps({"id": new_resource_id(self.kind), "request_hash": request_hash})
+            claim = json.dumps({"id": new_run_id(self.kind), "request_hash": request_hash})
             if self.redis.set(slot, claim, nx=True, ex=self.ttl_s):
                 try:
                     earlier = durable()
@@ -92,7 +92,7 @@ class IdempotencyKeys:
             )
         deadline = time.monotonic() + REPLAY_WAIT_S
         while (found := find(claim["id"])) is None:  # the first request may still be writing it
-            if resource_age_s(claim["id"]) > CLAIM_GRACE_S:
+            if run_age_s(claim["id"]) > CLAIM_GRACE_S:
                 return None
             if time.monotonic() > deadline:
                 raise KeyBusyError(f"a request with Idempotency-Key {key!r} is still creating {claim['id']}; retry")

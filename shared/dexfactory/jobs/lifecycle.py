@@ -8,11 +8,11 @@
 - ``sweep`` (a thread of every worker): the store is the truth and Redis may be lost, so every active job
   (a marker under ``active-jobs/``) whose finalize step is missing, or ended without ending the job, gets
   what is missing enqueued again; a killed worker's job is handed back to its queue by RQ's own
-  abandoned-job cleanup, run here every pass. Trainings, BC runs and evaluations (``RUN_TASKS``) have a
-  marker under ``active-runs/`` while a worker runs them and a Redis key that worker renews with its
-  heartbeat: a marker whose key has lapsed (looked at twice, ``RUN_RECHECK_S`` apart, so a Redis flush the
-  next heartbeat repairs is not taken for a death) means its worker died, and its record, if still queued or
-  running, is failed with that said.
+  abandoned-job cleanup, run here every pass. Trainings, BC runs and evaluations
+  (``services.worker.RUN_TASKS``) have a marker under ``active-runs/`` (naming their record) while a worker
+  runs them and a Redis key that worker renews with its heartbeat: a marker whose key has lapsed (looked at
+  twice, ``RUN_RECHECK_S`` apart, so a Redis flush the next heartbeat repairs is not taken for a death)
+  means its worker died, and its record, if still queued or running, is failed with that said.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
@@ -34,22 +33,11 @@ from dexfactory.datasets.spec import AUTO_POLICY, DatasetTarget, GenerationSpec,
 from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.locks import renewed_lock, transition_lock
 from dexfactory.jobs.progress import ShardState, progress_from_store, read_shard_states, shard_errors, summarize
-from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, FINALIZE_ENDED, TRAIN_TASK, JobQueue
+from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue
 from dexfactory.jobs.quota import Quota, tenant_quota
-from dexfactory.jobs.record import (
-    TERMINAL_STATES,
-    JobNotFoundError,
-    JobProgress,
-    JobRecord,
-    JobResult,
-    JobState,
-    load_job,
-    new_resource_id,
-    now,
-    resource_age_s,
-    save_job,
-)
-from dexfactory.rl.policy_record import REFERENCE, default_policy_for, read_policy_record, tenant_policy
+from dexfactory.jobs.record import JobNotFoundError, JobProgress, JobRecord, JobResult, load_job, now, save_job
+from dexfactory.rl.policy_record import REFERENCE, default_policy_for, tenant_policy
+from dexfactory.runs import ENDED, RunStatus, fail_if_active, new_run_id, run_age_s
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
@@ -62,8 +50,6 @@ SWEEP_LOCK = "dexfactory:lock:sweep"
 SWEEP_DUE = "dexfactory:sweep:recent"  # set for an interval after each pass: one pass per interval
 #: Markers of the trainings, BC runs and evaluations a worker is running now (``active-runs/<task id>``).
 ACTIVE_RUNS = "active-runs/"
-#: The tasks recorded that way: what their record is called.
-RUN_TASKS = {TRAIN_TASK: "policy training", BC_TASK: "BC run", EVALUATION_TASK: "evaluation"}
 #: Seconds a run's liveness key lasts; its worker renews it with every heartbeat (every 3 s).
 RUN_ALIVE_TTL_S = 10
 #: Seconds between the two looks that find a run's liveness key missing before its record is failed, and
@@ -103,7 +89,7 @@ class FactoryBusyError(RuntimeError):
 class JobView:
     """A job as it stands: the record's state (``running`` derived from the shards) and live progress."""
 
-    state: JobState
+    state: RunStatus
     progress: JobProgress
     errors: list[str]
 
@@ -132,7 +118,7 @@ class Jobs:
         request with the same Idempotency-Key (and body)."""
         digest = spec_digest(spec)
         if idempotency_key is None:
-            return self._make(new_resource_id("job"), tenant, spec, digest), False
+            return self._make(new_run_id("job"), tenant, spec, digest), False
         return self.keys.create(
             tenant,
             idempotency_key,
@@ -185,7 +171,7 @@ class Jobs:
             claim: dict[str, Any] = self.store.get_json(self._claim_marker(tenant, key))
         except ObjectNotFoundError:
             return None
-        return None if resource_age_s(claim["id"]) > self.settings.idempotency_ttl_s else claim
+        return None if run_age_s(claim["id"]) > self.settings.idempotency_ttl_s else claim
 
     def _forget_durable_claim(self, tenant: str, key: str, job_id: str) -> None:
         """After a POST failed: the store's claim goes unless the record was written after all (a write that
@@ -244,7 +230,7 @@ class Jobs:
             if other == job_id or (appends and target.append):
                 continue
             try:
-                if load_job(self.store, other).state in TERMINAL_STATES:  # ended; its entry is going
+                if load_job(self.store, other).state in ENDED:  # ended; its entry is going
                     continue
             except JobNotFoundError:  # its POST failed before the record
                 continue
@@ -301,11 +287,11 @@ class Jobs:
 
     def view(self, record: JobRecord, *, fresh: bool = False) -> JobView:
         """``fresh``: the job was created just now, so no shard has a state to look up yet."""
-        if record.state in TERMINAL_STATES and record.progress is not None:
+        if record.state in ENDED and record.progress is not None:
             return JobView(record.state, record.progress, record.errors)
         states = {} if fresh else self._shard_states(record)
-        running = record.state == JobState.queued and bool(states)
-        state = JobState.running if running else record.state
+        running = record.state == RunStatus.queued and bool(states)
+        state = RunStatus.running if running else record.state
         return JobView(state, summarize(record, states), record.errors or shard_errors(states))
 
     def _shard_states(self, record: JobRecord) -> dict[int, ShardState]:
@@ -316,18 +302,18 @@ class Jobs:
     def cancel(self, tenant: str, job_id: str) -> JobRecord:
         """Cancel a job before its finalize step claims it; after that it ends on its own (a conflict)."""
         record = self.get(tenant, job_id)
-        if record.state in TERMINAL_STATES:  # no lock for the common refusal
+        if record.state in ENDED:  # no lock for the common refusal
             raise JobConflictError(f"job {job_id} has already {record.state.value}")
         with transition_lock(self.redis, job_id):  # the finalize step takes it too before it starts writing
             record = load_job(self.store, job_id)
-            if record.state in TERMINAL_STATES:
+            if record.state in ENDED:
                 raise JobConflictError(f"job {job_id} has already {record.state.value}")
             if self.store.exists(layout.finalizing_key(job_id)):
                 raise JobConflictError(
                     f"job {job_id} is being finalized (its dataset is being written) and can no longer be "
                     "cancelled; it ends on its own"
                 )
-            cancelled = self._end(record, JobState.cancelled)  # first: shards of an ended job do nothing
+            cancelled = self._end(record, RunStatus.cancelled)  # first: shards of an ended job do nothing
         try:
             self.queue.cancel(cancelled)
         except RedisError:  # the record says cancelled: whatever still runs stops at its next look
@@ -337,22 +323,22 @@ class Jobs:
     def claim_finalize(self, record: JobRecord) -> bool:
         """Mark the job as finalizing, unless it has ended first (the transition lock orders the two)."""
         with transition_lock(self.redis, record.job_id):
-            if load_job(self.store, record.job_id).state in TERMINAL_STATES:
+            if load_job(self.store, record.job_id).state in ENDED:
                 return False
             self.store.put_json(layout.finalizing_key(record.job_id), {"at": time.time()})
             return True
 
     def succeed(self, record: JobRecord, result: JobResult) -> JobRecord:
-        return self._end(record, JobState.succeeded, result=result)
+        return self._end(record, RunStatus.succeeded, result=result)
 
     def fail(self, record: JobRecord, errors: list[str]) -> JobRecord:
-        return self._end(record, JobState.failed, errors=errors)
+        return self._end(record, RunStatus.failed, errors=errors)
 
-    def _end(self, record: JobRecord, state: JobState, **changes: Any) -> JobRecord:
+    def _end(self, record: JobRecord, state: RunStatus, **changes: Any) -> JobRecord:
         """Write the job's final record with a progress snapshot (unless it has ended already: the first
         end stands), then retire it from the queue's books and the sweep's."""
         latest = load_job(self.store, record.job_id)
-        if latest.state not in TERMINAL_STATES:
+        if latest.state not in ENDED:
             states = self._shard_states(latest)
             errors = changes.pop("errors", None) or shard_errors(states)
             latest = latest.with_state(state, progress=summarize(latest, states), errors=errors, **changes)
@@ -412,42 +398,25 @@ class Jobs:
                 continue
             marker = markers[task_id]
             try:
-                failed += self._fail_lost_run(str(marker.get("task")), str(marker.get("id")), float(marker["at"]))
+                failed += self._fail_lost_run(marker)
             except Exception:
                 log.exception("failing the lost run %s failed; the next pass tries again", task_id)
                 continue
             self.store.delete(run_marker_key(task_id))
         return failed
 
-    def _fail_lost_run(self, task: str, run_id: str, started: float) -> int:
-        """End a lost run's record ``failed`` if it is still queued or running; 1 if it did."""
-        from dexfactory.bc.evaluation_record import read_evaluation, update_evaluation
-        from dexfactory.bc.record import read_bc_run, update_bc_run
-        from dexfactory.rl.policy_record import update_policy_record
-
-        what = RUN_TASKS.get(task)
-        if what is None:
-            return 0
-        readers: dict[str, Callable[[], Any]] = {
-            TRAIN_TASK: lambda: read_policy_record(self.store, run_id),
-            BC_TASK: lambda: read_bc_run(self.store, run_id),
-            EVALUATION_TASK: lambda: read_evaluation(self.store, run_id),
-        }
-        writers: dict[str, Callable[..., Any]] = {
-            TRAIN_TASK: lambda **f: update_policy_record(self.store, run_id, **f),
-            BC_TASK: lambda **f: update_bc_run(self.store, run_id, **f),
-            EVALUATION_TASK: lambda **f: update_evaluation(self.store, run_id, **f),
-        }
-        record = readers[task]()
-        if record is None or record.status not in {"queued", "running"}:
-            return 0
-        since = datetime.fromtimestamp(started, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+    def _fail_lost_run(self, marker: dict[str, Any]) -> int:
+        """End a lost run's record ``failed`` if it is still queued or running; 1 if it did. The marker
+        says where the record is and what the run is called (``services.worker`` writes it)."""
+        run_id, noun = str(marker.get("id")), str(marker.get("noun", "run"))
+        since = datetime.fromtimestamp(float(marker["at"]), UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
         error = (
-            f"the worker running this {what} (since {since}) was lost (killed or crashed) before it ended; "
+            f"the worker running this {noun} (since {since}) was lost (killed or crashed) before it ended; "
             "nothing runs it any more: submit it again"
         )
-        writers[task](status="failed", error=error, finished_at=datetime.now(UTC))
-        log.warning("sweep: %s %s failed: its worker was lost", what, run_id)
+        if "record" not in marker or not fail_if_active(self.store, str(marker["record"]), error):
+            return 0
+        log.warning("sweep: %s %s failed: its worker was lost", noun, run_id)
         return 1
 
     def _recover(self, job_id: str) -> str | None:
@@ -461,13 +430,13 @@ class Jobs:
                 record = load_job(self.store, job_id)
             except JobNotFoundError:
                 gone = not self.store.exists(layout.job_record_key(job_id))  # not merely unreadable here
-                if gone and resource_age_s(job_id) > SWEEP_GRACE_S:  # its POST died before the record
+                if gone and run_age_s(job_id) > SWEEP_GRACE_S:  # its POST died before the record
                     self.store.delete(layout.active_job_key(job_id))
                 return None
-            if record.state in TERMINAL_STATES:  # its end was written, the marker not yet removed
+            if record.state in ENDED:  # its end was written, the marker not yet removed
                 self._end(record, record.state)
                 return "retired"
-            if status is None and (resource_age_s(job_id) < SWEEP_GRACE_S or self._finalizing_recently(job_id)):
+            if status is None and (run_age_s(job_id) < SWEEP_GRACE_S or self._finalizing_recently(job_id)):
                 return None  # its POST may be enqueueing it, or a finalize Redis forgot may still be running
             if status is not None:  # the finalize step ended without ending the job (its worker was lost)
                 tries = int(self.redis.incr(_recoveries_key(job_id)))

@@ -1,6 +1,6 @@
 """The job record: the durable truth about a generation job, ``jobs/<job_id>/job.json`` in the object store.
 
-``dexfactory.jobs.lifecycle`` writes it for the services, ``dexfactory.jobs.embedded`` for a job run in one
+``dexfactory.jobs.lifecycle`` writes it for the services, ``dexfactory.generation.embedded`` for a job run in one
 process: when the job is created (``queued``) and when it ends (``succeeded``, ``failed`` or
 ``cancelled``, with a final progress snapshot). Everything in between (which
 shards run, how many episodes were accepted) is live progress in Redis, so workers never race on the
@@ -10,29 +10,16 @@ record. ``running`` is therefore derived, never stored: a queued job whose shard
 from __future__ import annotations
 
 import logging
-import secrets
-import time
 from datetime import UTC, datetime
-from enum import StrEnum
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.spec import GenerationSpec
-from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+from dexfactory.runs import RunKind, RunStatus, ids
+from dexfactory.storage.base import ObjectStore
 
 log = logging.getLogger(__name__)
-
-
-class JobState(StrEnum):
-    queued = "queued"
-    running = "running"
-    succeeded = "succeeded"
-    failed = "failed"
-    cancelled = "cancelled"
-
-
-TERMINAL_STATES = frozenset({JobState.succeeded, JobState.failed, JobState.cancelled})
 
 
 class JobProgress(BaseModel):
@@ -71,7 +58,7 @@ class JobRecord(BaseModel):
 
     job_id: str
     tenant: str
-    state: JobState = JobState.queued
+    state: RunStatus = RunStatus.queued
     spec: GenerationSpec
     request_hash: str = Field(description="SHA-256 of the canonical spec: what Idempotency-Key replays compare")
     idempotency_key: str | None = None
@@ -86,7 +73,7 @@ class JobRecord(BaseModel):
         """The dataset's id at store level: datasets/<tenant>/<dataset_id>/."""
         return layout.tenant_dataset_id(self.tenant, self.spec.target.id)
 
-    def with_state(self, state: JobState, **changes: object) -> JobRecord:
+    def with_state(self, state: RunStatus, **changes: object) -> JobRecord:
         return self.model_copy(update={"state": state, "updated_at": now(), **changes})
 
 
@@ -98,25 +85,23 @@ def now() -> datetime:
     return datetime.now(UTC)
 
 
-def new_resource_id(kind: str) -> str:
-    """``<kind>-<ms since epoch, hex>-<random>``: unique, and sorting by id sorts by creation time."""
-    return f"{kind}-{int(time.time() * 1000):012x}-{secrets.token_hex(4)}"
-
-
-def resource_age_s(resource_id: str) -> float:
-    """Seconds since a ``new_resource_id`` was made (from the time in it)."""
-    return time.time() - int(resource_id.split("-")[1], 16) / 1000
-
-
-def save_job(store: ObjectStore, record: JobRecord) -> None:
-    store.put_json(layout.job_record_key(record.job_id), record.model_dump(mode="json", by_alias=True))
+JOBS = RunKind(
+    prefix=ids.JOB,
+    folder=layout.JOBS.rstrip("/"),
+    file=layout.JOB_RECORD,
+    record=JobRecord,
+    id_field="job_id",
+    noun="job",
+)
+save_job = JOBS.write
 
 
 def load_job(store: ObjectStore, job_id: str) -> JobRecord:
     try:
-        return JobRecord.model_validate(store.get_json(layout.job_record_key(job_id)))
-    except ObjectNotFoundError:
-        raise JobNotFoundError(f"no job {job_id!r}") from None
+        record = JOBS.read(store, job_id)
     except ValueError as exc:  # written by another code version: a 404 to clients, the details in the log
         log.error("job %s: unreadable record: %s", job_id, exc)
-        raise JobNotFoundError(f"no job {job_id!r}") from None
+        record = None
+    if record is None:
+        raise JobNotFoundError(f"no job {job_id!r}")
+    return record

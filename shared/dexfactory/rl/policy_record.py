@@ -15,15 +15,15 @@ import json
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.rl.spec import TrainingSpec
+from dexfactory.runs import RunKind, RunStatus, ids
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.skill.version import REFERENCE_SKILL_VERSION
 from dexfactory.storage.base import ObjectStore
-from dexfactory.storage.records import is_record_id, read_record, update_record
 
 REFERENCE = "reference"
 DEFAULT_POLICY_ID = "default"
@@ -34,9 +34,6 @@ SHIPPED_POLICIES: dict[str, Path] = {
     "default-lite": _CHECKPOINTS / "default-lite",
 }
 SHIPPED_DEFAULT = SHIPPED_POLICIES[DEFAULT_POLICY_ID]
-
-
-PolicyStatus = Literal["queued", "running", "succeeded", "failed"]
 
 
 class CheckpointRef(BaseModel):
@@ -55,7 +52,7 @@ class PolicyRecord(BaseModel):
 
     policy_id: str
     tenant: str | None = Field(None, description="the owner; None only for the shipped default")
-    status: PolicyStatus
+    status: RunStatus
     spec: TrainingSpec
     created_at: datetime | None = None
     started_at: datetime | None = None
@@ -107,8 +104,19 @@ class PolicyRecord(BaseModel):
         return bool(measured.get("residual_success", 0) > measured.get("reference_success", 1))
 
 
-def policy_record_key(policy_id: str) -> str:
-    return f"policies/{policy_id}/policy.json"
+POLICIES = RunKind(
+    prefix=ids.POLICY,
+    folder="policies",
+    file="policy.json",
+    record=PolicyRecord,
+    id_field="policy_id",
+    noun="policy training",
+)
+policy_record_key = POLICIES.key
+write_policy_record = POLICIES.write
+#: Read-modify-write of a policy's record (created from its fields when there is none: the local commands'
+#: trainings), so fields another writer owns, such as the API's ``tenant``, survive.
+update_policy_record = POLICIES.upsert
 
 
 def read_policy_record(store: ObjectStore | None, policy_id: str) -> PolicyRecord | None:
@@ -116,9 +124,7 @@ def read_policy_record(store: ObjectStore | None, policy_id: str) -> PolicyRecor
     none."""
     if policy_id in SHIPPED_POLICIES:
         return shipped_record(policy_id)
-    if store is None or not is_record_id(policy_id):
-        return None
-    return read_record(store, policy_record_key(policy_id), PolicyRecord)
+    return None if store is None else POLICIES.read(store, policy_id)
 
 
 def tenant_policy(store: ObjectStore | None, policy_id: str, tenant: str) -> PolicyRecord | None:
@@ -160,9 +166,3 @@ def default_policy_for(hand: str, timing: SkillTiming) -> str:
         if shipped is not None and shipped.beats_reference() and shipped.mismatch(hand, timing) is None:
             return policy_id
     return REFERENCE
-
-
-def update_policy_record(store: ObjectStore, policy_id: str, /, **fields: Any) -> PolicyRecord:
-    """Read-modify-write of a policy's record in the store (created from ``fields`` when there is none), so
-    fields another writer owns, such as the API's ``tenant``, survive."""
-    return update_record(store, policy_record_key(policy_id), PolicyRecord, fields, new={"policy_id": policy_id})

@@ -14,21 +14,23 @@ import logging
 from typing import Annotated
 
 from dexfactory.bc.record import (
+    BC_RUNS,
     BCRunRecord,
     bc_run_evaluations_prefix,
-    bc_run_key,
     init_from_problem,
     read_bc_run,
     update_bc_run,
+    write_bc_run,
 )
-from dexfactory.bc.spec import BC_RUN_ID, BCRunSpec, BCRunStatus, decoded_bytes
+from dexfactory.bc.spec import BC_RUN_ID, BCRunSpec, decoded_bytes
 from dexfactory.datasets import layout
 from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import spec_json_digest
 from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.queue import bc_task_id
 from dexfactory.jobs.quota import Quota, live_records, tenant_quota
-from dexfactory.jobs.record import new_resource_id, now
+from dexfactory.jobs.record import now
+from dexfactory.runs import ACTIVE, RunStatus
 from dexfactory.storage.base import StorageError
 from fastapi import HTTPException, Path, Query, Response, status
 from pydantic import ValidationError
@@ -49,7 +51,6 @@ BCRunIdPath = Annotated[str, Path(pattern=BC_RUN_ID, description="a BC run id, a
 #: What the record of a run that could not be queued says (its tenant reads it: no hosts, no exception text).
 NOT_QUEUED = "not queued: the queue or the object store was unavailable; submit it again"
 #: A run in one of these states counts against the tenant's limit and can be cancelled.
-ACTIVE: frozenset[BCRunStatus] = frozenset({"queued", "running"})
 
 
 def _owned(ctx: ServiceContext, tenant: str, run_id: str) -> BCRunRecord | None:
@@ -114,7 +115,7 @@ def _make(ctx: ServiceContext, tenant: str, run_id: str, spec: BCRunSpec) -> BCR
     )  # fmt: skip
     with tenant_quota(ctx.redis, "bc-runs", tenant, [quota], s.busy_retry_after_s):
         record = BCRunRecord(run_id=run_id, tenant=tenant, status="queued", spec=spec, created_at=now())
-        ctx.store.put_json(bc_run_key(run_id), record.model_dump(mode="json"))
+        write_bc_run(ctx.store, record)
         try:
             ctx.store.put_json(layout.tenant_marker_key(tenant, "bc-runs", run_id), {"run_id": run_id})
             ctx.queue.submit_bc(run_id)
@@ -131,7 +132,7 @@ def _make(ctx: ServiceContext, tenant: str, run_id: str, spec: BCRunSpec) -> BCR
 def _create(ctx: ServiceContext, tenant: str, spec: BCRunSpec, key: str | None) -> tuple[BCRunRecord, bool]:
     """The new run, or the one an earlier request with the same Idempotency-Key and body made (then True)."""
     if key is None:
-        return _make(ctx, tenant, new_resource_id("bc"), spec), False
+        return _make(ctx, tenant, BC_RUNS.new_id(), spec), False
     keys = IdempotencyKeys(ctx.redis, "bc", ctx.settings.idempotency_ttl_s)
     digest = spec_json_digest(spec.model_dump_json())
     return keys.create(
@@ -171,7 +172,7 @@ def create_bc_run(
 def list_bc_runs(
     tenant: TenantDep,
     ctx: ContextDep,
-    status_: Annotated[BCRunStatus | None, Query(alias="status", description="only runs in this state")] = None,
+    status_: Annotated[RunStatus | None, Query(alias="status", description="only runs in this state")] = None,
     limit: Annotated[int, Query(ge=1, le=100)] = 20,
     cursor: Annotated[str | None, Query(pattern=BC_RUN_ID, description="next_cursor of the previous page")] = None,
 ) -> BCRunList:

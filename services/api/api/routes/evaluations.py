@@ -18,8 +18,8 @@ import logging
 from typing import Annotated
 
 from dexfactory.bc.evaluation_record import (
-    ACTIVE_EVALUATION,
     EVALUATION_ID,
+    EVALUATIONS,
     EvaluationProgress,
     EvaluationRecord,
     EvaluationSpec,
@@ -33,8 +33,9 @@ from dexfactory.datasets import layout
 from dexfactory.jobs.lifecycle import JobRejectedError
 from dexfactory.jobs.queue import evaluation_task_id
 from dexfactory.jobs.quota import Quota, live_records, tenant_quota
-from dexfactory.jobs.record import new_resource_id, now
+from dexfactory.jobs.record import now
 from dexfactory.rl.policy_record import tenant_policy
+from dexfactory.runs import ACTIVE
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage.base import StorageError
 from fastapi import HTTPException, Path, Query, Response, status
@@ -97,7 +98,7 @@ def _active_evaluations(ctx: ServiceContext, tenant: str) -> int:
 
     def task(evaluation_id: str) -> str | None:
         record = _owned(ctx, tenant, evaluation_id)
-        active = record is not None and record.status in ACTIVE_EVALUATION
+        active = record is not None and record.status in ACTIVE
         return evaluation_task_id(evaluation_id) if active else None
 
     return live_records(ctx.store, ctx.queue, layout.tenant_prefix(tenant, "evaluations"), task)
@@ -112,7 +113,7 @@ def _make(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> EvaluationR
         lambda: _active_evaluations(ctx, tenant),
     )  # fmt: skip
     with tenant_quota(ctx.redis, "evaluations", tenant, [quota], s.busy_retry_after_s):
-        evaluation_id = new_resource_id("eval")
+        evaluation_id = EVALUATIONS.new_id()
         record = EvaluationRecord(
             evaluation_id=evaluation_id, tenant=tenant, spec=spec, status="queued", created_at=now(),
             progress=EvaluationProgress(trials_total=spec.total_trials),
@@ -211,7 +212,7 @@ def cancel_evaluation(evaluation_id: EvaluationIdPath, tenant: TenantDep, ctx: C
     record = _owned(ctx, tenant, evaluation_id)
     if record is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no evaluation {evaluation_id!r}")
-    if record.status not in ACTIVE_EVALUATION:
+    if record.status not in ACTIVE:
         raise HTTPException(
             status.HTTP_409_CONFLICT,
             f"evaluation {evaluation_id} has already ended ({record.status}): nothing to cancel",

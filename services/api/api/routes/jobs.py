@@ -9,7 +9,8 @@ from typing import Annotated
 
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.jobs.lifecycle import Jobs
-from dexfactory.jobs.record import JobNotFoundError, JobRecord, JobState
+from dexfactory.jobs.record import JOBS, JobNotFoundError, JobRecord
+from dexfactory.runs import RunStatus
 from fastapi import Path, Query, Response, status
 
 from services.api.api.deps import ContextDep, IdempotencyKeyHeader, JobsDep, TenantDep
@@ -19,7 +20,7 @@ from services.api.pagination import page
 
 router = api_router(prefix="/jobs", tags=["jobs"], responses={401: {"model": ErrorMessage}})
 
-JOB_ID = r"^job-[0-9a-f]{12}-[0-9a-f]{8}$"
+JOB_ID = JOBS.id_pattern
 JobIdPath = Annotated[str, Path(pattern=JOB_ID, description="a job id, as POST /jobs returned it")]
 
 
@@ -84,7 +85,7 @@ def create_job(
 def list_jobs(
     tenant: TenantDep,
     jobs: JobsDep,
-    state: Annotated[JobState | None, Query(description="only jobs in this state")] = None,
+    state: Annotated[RunStatus | None, Query(description="only jobs in this state")] = None,
     limit: Annotated[int, Query(ge=1, le=100)] = 20,
     cursor: Annotated[str | None, Query(pattern=JOB_ID, description="next_cursor of the previous page")] = None,
 ) -> JobList:

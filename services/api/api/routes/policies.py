@@ -13,9 +13,10 @@ from typing import Annotated
 from dexfactory.datasets import layout
 from dexfactory.jobs.queue import train_task_id
 from dexfactory.jobs.quota import Quota, live_records, tenant_quota
-from dexfactory.jobs.record import new_resource_id, now
-from dexfactory.rl.policy_record import PolicyRecord, policy_record_key
+from dexfactory.jobs.record import now
+from dexfactory.rl.policy_record import POLICIES, PolicyRecord, policy_record_key, write_policy_record
 from dexfactory.rl.spec import TrainingSpec
+from dexfactory.runs import ACTIVE
 from dexfactory.storage.base import ObjectNotFoundError
 from fastapi import HTTPException, Path, Query, status
 from pydantic import ValidationError
@@ -30,7 +31,7 @@ from services.api.pagination import page
 log = logging.getLogger(__name__)
 router = api_router(prefix="/policies", tags=["policies"], responses={401: {"model": ErrorMessage}})
 
-POLICY_ID = r"^pol-[0-9a-f]{12}-[0-9a-f]{8}$"
+POLICY_ID = POLICIES.id_pattern
 PolicyIdPath = Annotated[str, Path(pattern=POLICY_ID, description="a policy id, as POST /policies returned it")]
 
 
@@ -48,7 +49,6 @@ def _owned_record(ctx: ServiceContext, tenant: str, policy_id: str) -> PolicyRec
 
 
 #: A training in one of these states counts against the tenant's limit.
-ACTIVE = frozenset({"queued", "running"})
 
 
 def _check_cost(ctx: ServiceContext, spec: TrainingSpec) -> None:
@@ -118,9 +118,9 @@ def create_policy(spec: TrainingSpec, tenant: TenantDep, ctx: ContextDep) -> Pol
         lambda: _active_trainings(ctx, tenant),
     )  # fmt: skip
     with tenant_quota(ctx.redis, "policies", tenant, [quota], s.busy_retry_after_s):
-        policy_id = new_resource_id("pol")
+        policy_id = POLICIES.new_id()
         record = PolicyRecord(policy_id=policy_id, tenant=tenant, status="queued", spec=spec, created_at=now())
-        ctx.store.put_json(policy_record_key(policy_id), record.model_dump(mode="json"))
+        write_policy_record(ctx.store, record)
         ctx.store.put_json(layout.tenant_marker_key(tenant, "policies", policy_id), {"policy_id": policy_id})
         ctx.queue.submit_training(policy_id, spec.model_dump(mode="json"))
     ctx.metrics.policies_created.inc()

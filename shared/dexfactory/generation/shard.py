@@ -32,9 +32,9 @@ from dexfactory.datasets.features import (
     TIMESTAMP,
     EpisodeSchema,
 )
-from dexfactory.datasets.hand_schema import episode_schema
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.datasets.stats import image_moments
+from dexfactory.generation.hand_schema import episode_schema
 from dexfactory.sim.render import FrameRenderer, renderer_for
 from dexfactory.sim.rollout import Episode, rollout
 from dexfactory.sim.simulation import GraspSimulation

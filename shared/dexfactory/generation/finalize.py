@@ -9,22 +9,20 @@ written, is what makes a dataset (or its new version) exist.
 from __future__ import annotations
 
 import hashlib
-import subprocess
 from datetime import UTC, datetime
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-import dexfactory
+from dexfactory.code_version import code_version
 from dexfactory.datasets import layout
 from dexfactory.datasets.arrow import feature_values, parquet_bytes, read_parquet_bytes
-from dexfactory.datasets.hand_schema import episode_schema
 from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import GenerationSpec, rejected_dataset_id
 from dexfactory.datasets.stats import aggregate_image_moments, vector_stats
+from dexfactory.generation.hand_schema import episode_schema
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 #: Shard-record fields that are not episode metadata (LeRobot's rows carry the length and locations).
@@ -33,21 +31,6 @@ _SHARD_LOCAL = {"image_moments", "length", "from_frame"}
 
 class FinalizeError(RuntimeError):
     """The job cannot be finalized (missing shards, a dataset that exists, incompatible append)."""
-
-
-def code_version() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            cwd=Path(__file__).resolve().parent,
-        )
-        commit = out.stdout.strip() if out.returncode == 0 else ""
-    except (OSError, subprocess.SubprocessError):
-        commit = ""
-    return f"dexfactory {dexfactory.__version__}" + (f" ({commit})" if commit else "")
 
 
 def finalize_job(

@@ -19,7 +19,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from dexfactory.datasets.finalize import code_version
+from stable_baselines3 import PPO
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from dexfactory.code_version import code_version
 from dexfactory.rl.checkpoints import SB3ResidualPolicy, checkpoint_key, stored_checkpoint_bytes
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import eval_cases, evaluate, validate
@@ -29,11 +35,6 @@ from dexfactory.rl.spec import PPOParams, TrainingSpec
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.version import REFERENCE_SKILL_VERSION
 from dexfactory.storage.base import ObjectStore
-from stable_baselines3 import PPO
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 ProgressFn = Callable[[int, int, dict[str, Any]], None]  # (timesteps done, total, latest evaluation)
 #: How often the record's ``timesteps_done`` follows training between evaluations, seconds.

@@ -12,22 +12,15 @@ from dataclasses import dataclass
 from typing import Any
 
 from dexfactory.datasets import layout
-from dexfactory.datasets.finalize import FinalizeError, finalize_job
 from dexfactory.datasets.manifest import load_manifest
-from dexfactory.datasets.shard import ShardProgress, run_shard
-from dexfactory.datasets.spec import GenerationSpec, rejected_dataset_id, spec_digest
+from dexfactory.datasets.spec import GenerationSpec, spec_digest
+from dexfactory.generation.finalize import FinalizeError
+from dexfactory.generation.job_datasets import write_job_datasets
+from dexfactory.generation.shard import ShardProgress, run_shard
 from dexfactory.jobs.lifecycle import resolved
-from dexfactory.jobs.record import (
-    JobNotFoundError,
-    JobRecord,
-    JobResult,
-    JobState,
-    load_job,
-    new_resource_id,
-    now,
-    save_job,
-)
+from dexfactory.jobs.record import JOBS, JobNotFoundError, JobRecord, load_job, now, save_job
 from dexfactory.rl.checkpoints import load_policy
+from dexfactory.runs import RunStatus
 from dexfactory.sim.render import renderer_for
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.grasp_skill import ResidualPolicy
@@ -79,26 +72,19 @@ def run_job(
     if policy is None:
         policy = load_policy(store, spec.policy)
     sim, renderer = GraspSimulation(spec.sim_config), renderer_for(spec.render)
-    reused = attempted = accepted = rejected = 0
+    reused = attempted = accepted = 0
     for index in range(spec.num_shards):
         done_before = store.exists(layout.shard_record_key(job_id, index))
         shard = run_shard(spec, job_id, index, store, policy=policy, sim=sim, renderer=renderer, progress=on_progress)
-        rejected += sum(not e["accepted"] for e in shard["episodes"])
         if done_before:
             reused += 1
         else:
             attempted, accepted = attempted + shard["attempted"], accepted + shard["accepted"]
-    if rejected and spec.keep_rejected:  # first: it is worth keeping even when nothing was accepted
-        finalize_job(spec, job_id, store, accepted=False, dataset_id=rejected_dataset_id(spec.target.id))
-    manifest = finalize_job(spec, job_id, store)
-    job = next(j for j in manifest["jobs"] if j["job_id"] == job_id)
-    result = JobResult(
-        dataset_id=spec.target.id, dataset_episodes=manifest["info"]["total_episodes"],
-        accepted=job["accepted"], attempted=job["attempted"],
-    )  # fmt: skip
-    if record.state != JobState.succeeded:
-        record = record.with_state(JobState.succeeded, result=result)
+    written = write_job_datasets(record, store, in_store=lambda dataset_id: dataset_id)  # no tenant folders
+    if record.state != RunStatus.succeeded:
+        record = record.with_state(RunStatus.succeeded, result=written.result)
         save_job(store, record)
+    manifest = written.manifests[spec.target.id]
     return EmbeddedRun(record, manifest, reused, attempted, accepted, time.perf_counter() - start)
 
 
@@ -110,7 +96,7 @@ def _job_for(spec: GenerationSpec, store: ObjectStore) -> JobRecord:
         return load_job(store, store.get_json(marker)["job_id"])
     except (ObjectNotFoundError, JobNotFoundError):
         pass
-    job_id, t = new_resource_id("job"), now()
+    job_id, t = JOBS.new_id(), now()
     record = JobRecord(
         job_id=job_id, tenant=LOCAL_TENANT, spec=resolved(spec, job_id), request_hash=digest,
         created_at=t, updated_at=t,
