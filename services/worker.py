@@ -33,7 +33,7 @@ from typing import Any, NoReturn
 
 from dexfactory.bc.evaluation_record import EVALUATIONS
 from dexfactory.bc.record import BC_RUNS
-from dexfactory.jobs.lifecycle import RUN_ALIVE_TTL_S, Jobs, run_alive_key, run_marker_key
+from dexfactory.jobs.lifecycle import RUN_ALIVE_TTL_S, Jobs, run_alive_key, run_marker, run_marker_key
 from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, TRAIN_TASK, JobQueue
 from dexfactory.rl.policy_record import POLICIES
 from dexfactory.runs import RunKind
@@ -131,14 +131,7 @@ class FactoryWorker(SimpleWorker):
         run_id = str(job.args[0]) if job.args else job.id
         try:
             self.connection.set(run_alive_key(job.id), self.name, ex=RUN_ALIVE_TTL_S)
-            kind = RUN_TASKS[str(job.func_name)]
-            marker = {
-                "task": job.func_name,
-                "id": run_id,
-                "at": time.time(),
-                "record": kind.key(run_id),
-                "noun": kind.noun,
-            }
+            marker = run_marker(str(job.func_name), RUN_TASKS[str(job.func_name)], run_id, time.time())
             store.put_json(run_marker_key(job.id), marker)
         except Exception:  # the store or Redis failing: the task itself will say so
             self.log.warning("Worker %s: could not mark run %s active", self.name, job.id, exc_info=True)

@@ -7,7 +7,6 @@ from typing import Any
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.manifest import load_manifest, write_dataset_marker
-from dexfactory.generation.finalize import FinalizeError
 from dexfactory.generation.job_datasets import job_result, write_job_datasets
 from dexfactory.generation.shard import run_shard
 from dexfactory.jobs.locks import renewed_lock
@@ -127,14 +126,13 @@ def _merge(record: JobRecord) -> JobRecord:
     A rejected dataset is a dataset of the tenant's like any other (the API reserves its suffix, so the id
     is never a user's)."""
     ctx = worker_context()
-    try:
-        written = write_job_datasets(
-            record, ctx.store, in_store=lambda dataset_id: layout.tenant_dataset_id(record.tenant, dataset_id)
-        )
-    except FinalizeError as exc:
-        return ctx.jobs.fail(record, [str(exc)])
+    written = write_job_datasets(
+        record, ctx.store, in_store=lambda dataset_id: layout.tenant_dataset_id(record.tenant, dataset_id)
+    )
     for dataset_id, manifest in written.manifests.items():
         write_dataset_marker(ctx.store, record.tenant, dataset_id, manifest)
+    if written.result is None:
+        return ctx.jobs.fail(record, [written.error or "finalize wrote no dataset"])
     return ctx.jobs.succeed(record, written.result)
 
 

@@ -5,14 +5,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from dexfactory.rl import train as trainer
 from dexfactory.rl.policy_record import PolicyRecord, policy_record_key, read_policy_record
 from dexfactory.rl.spec import PPOParams, TrainingSpec
 from dexfactory.rl.train import _learning_rate, train
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.storage import LocalStore
 from pydantic import ValidationError
-
-from services.rl_trainer import trainer
 
 #: One rollout of 256 steps is 4× the total: PPO alone would run 256 steps and evaluate 4 times.
 OVERSHOOT = TrainingSpec(

@@ -231,14 +231,14 @@ def test_a_training_whose_worker_died_is_failed_not_left_running(
     """A run marker (written by the worker running a training) whose liveness key its heartbeat no longer
     renews: the sweep fails the record with a clear error, once, and retires the marker. A run whose key is
     renewed, or whose record ended on its own, is left alone."""
-    from dexfactory.jobs.lifecycle import run_alive_key, run_marker_key
+    from dexfactory.jobs.lifecycle import run_alive_key, run_marker, run_marker_key
     from dexfactory.jobs.queue import TRAIN_TASK, train_task_id
-    from dexfactory.rl.policy_record import read_policy_record
+    from dexfactory.rl.policy_record import POLICIES, read_policy_record
 
     monkeypatch.setattr(lifecycle, "RUN_RECHECK_S", 0.05)
     for policy_id in ("pol-dead", "pol-alive", "pol-ended"):
         _policy_running(s3_store, policy_id)
-        marker = {"task": TRAIN_TASK, "id": policy_id, "at": time.time() - 60}
+        marker = run_marker(TRAIN_TASK, POLICIES, policy_id, time.time() - 60)
         s3_store.put_json(run_marker_key(train_task_id(policy_id)), marker)
     redis_db.set(run_alive_key(train_task_id("pol-alive")), b"worker-1", ex=10)
     from dexfactory.rl.policy_record import update_policy_record
@@ -259,13 +259,13 @@ def test_a_flushed_redis_is_not_taken_for_a_dead_trainer(
 ) -> None:
     """The liveness key is gone (Redis flushed) but the worker's next heartbeat writes it again before the
     second look: the training goes on, its record untouched."""
-    from dexfactory.jobs.lifecycle import run_alive_key, run_marker_key
+    from dexfactory.jobs.lifecycle import run_alive_key, run_marker, run_marker_key
     from dexfactory.jobs.queue import TRAIN_TASK, train_task_id
-    from dexfactory.rl.policy_record import read_policy_record
+    from dexfactory.rl.policy_record import POLICIES, read_policy_record
 
     _policy_running(s3_store, "pol-busy")
     task = train_task_id("pol-busy")
-    s3_store.put_json(run_marker_key(task), {"task": TRAIN_TASK, "id": "pol-busy", "at": time.time() - 60})
+    s3_store.put_json(run_marker_key(task), run_marker(TRAIN_TASK, POLICIES, "pol-busy", time.time() - 60))
     real_sleep = time.sleep
 
     def heartbeat_meanwhile(seconds: float) -> None:

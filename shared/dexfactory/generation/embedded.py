@@ -81,6 +81,8 @@ def run_job(
         else:
             attempted, accepted = attempted + shard["attempted"], accepted + shard["accepted"]
     written = write_job_datasets(record, store, in_store=lambda dataset_id: dataset_id)  # no tenant folders
+    if written.error is not None:
+        raise FinalizeError(written.error)
     if record.state != RunStatus.succeeded:
         record = record.with_state(RunStatus.succeeded, result=written.result)
         save_job(store, record)

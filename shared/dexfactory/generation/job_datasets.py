@@ -19,16 +19,18 @@ from dexfactory.storage.base import ObjectStore
 
 @dataclass(frozen=True)
 class JobDatasets:
-    """What finalizing wrote: the job's result and each dataset's manifest, by the owner's dataset id."""
+    """What finalizing wrote: each dataset's manifest, by the owner's dataset id, and the job's result, or
+    the ``error`` that kept the accepted dataset from being written (the rejected one may still have been)."""
 
-    result: JobResult
     manifests: dict[str, dict[str, Any]]
+    result: JobResult | None = None
+    error: str | None = None
 
 
 def write_job_datasets(record: JobRecord, store: ObjectStore, in_store: Callable[[str], str]) -> JobDatasets:
     """Write the rejected dataset (with ``keep_rejected``, when there are rejected episodes) and then the
     dataset. ``in_store`` maps the owner's dataset id to the store's. Rejected first: they are kept even
-    when no episode was accepted. A ``FinalizeError`` says where the kept rejected episodes went."""
+    when no episode was accepted, and the error then says where they went."""
     spec, manifests = record.spec, {}
     rejected_id = rejected_dataset_id(spec.target.id) if spec.keep_rejected and _any_rejected(record, store) else None
     if rejected_id is not None:
@@ -39,9 +41,9 @@ def write_job_datasets(record: JobRecord, store: ObjectStore, in_store: Callable
         manifest = finalize_job(spec, record.job_id, store, dataset_id=in_store(spec.target.id))
     except FinalizeError as exc:
         kept = f"; the rejected episodes are in dataset {rejected_id!r}" if rejected_id else ""
-        raise FinalizeError(f"{exc}{kept}") from exc
+        return JobDatasets(manifests, error=f"{exc}{kept}")
     manifests[spec.target.id] = manifest
-    return JobDatasets(job_result(record, manifest, rejected_id), manifests)
+    return JobDatasets(manifests, result=job_result(record, manifest, rejected_id))
 
 
 def job_result(record: JobRecord, manifest: dict[str, Any], rejected_id: str | None = None) -> JobResult:

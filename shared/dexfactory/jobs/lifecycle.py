@@ -37,7 +37,7 @@ from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue
 from dexfactory.jobs.quota import Quota, tenant_quota
 from dexfactory.jobs.record import JobNotFoundError, JobProgress, JobRecord, JobResult, load_job, now, save_job
 from dexfactory.rl.policy_record import REFERENCE, default_policy_for, tenant_policy
-from dexfactory.runs import ENDED, RunStatus, fail_if_active, new_run_id, run_age_s
+from dexfactory.runs import ENDED, RunKind, RunStatus, fail_if_active, new_run_id, run_age_s
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
@@ -59,6 +59,12 @@ RUN_RECHECK_S = 5.0
 
 def run_marker_key(task_id: str) -> str:
     return f"{ACTIVE_RUNS}{task_id}"
+
+
+def run_marker(task: str, kind: RunKind[Any], run_id: str, at: float) -> dict[str, Any]:
+    """The marker of a run a worker started at ``at`` (epoch seconds): where its record is and what it is
+    called, so the sweep can fail it without knowing its kind."""
+    return {"task": task, "id": run_id, "at": at, "record": kind.key(run_id), "noun": kind.noun}
 
 
 def run_alive_key(task_id: str) -> str:

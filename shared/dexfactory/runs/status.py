@@ -14,6 +14,9 @@ class RunStatus(StrEnum):
     failed = "failed"
     cancelled = "cancelled"
 
+    def __repr__(self) -> str:  # messages quote a status as the API spells it: 'queued'
+        return repr(self.value)
+
 
 #: Still to end: counts against the tenant's limits, can be cancelled, is watched by the recovery sweep.
 ACTIVE: frozenset[RunStatus] = frozenset({RunStatus.queued, RunStatus.running})
