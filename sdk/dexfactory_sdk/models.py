@@ -283,8 +283,10 @@ class EvaluatedObject(ApiModel):
         Annotated[float, Field(ge=0.0, le=1.0)],
     ]
     shape: Shape
-    density_kg_m3: float = Field(default=150.0, le=5000.0, gt=0.0)
-    friction: float = Field(default=1.0, le=3.0, gt=0.0, description="object sliding friction (generation: 1.0)")
+    density_kg_m3: float = Field(
+        default=650.0, le=5000.0, gt=0.0, description="default: the middle of generation's range"
+    )
+    friction: float = Field(default=1.0, le=3.0, gt=0.0, description="default: generation's")
 
 
 class EvaluationProgress(ApiModel):

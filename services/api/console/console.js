@@ -3,7 +3,7 @@
 
 const KEY_STORE = "dexfactory.apiKey";
 const VIEWS = ["new-job", "jobs", "datasets", "policies", "bc-runs", "evaluations"];
-const ACTIVE = new Set(["queued", "running"]);
+const ACTIVE = new Set(["queued", "running"]); // dexfactory.runs.ACTIVE (tests/unit/test_runs.py checks)
 const KINDS = {
   constant: ["value"],
   uniform: ["low", "high"],

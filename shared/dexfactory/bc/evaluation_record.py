@@ -13,6 +13,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
 
 from dexfactory.bc.domains import DomainName, VisualDomain
+from dexfactory.config import SceneConfig
 from dexfactory.distributions import SkillDistribution
 from dexfactory.geometry.superquadric import EPS_MAX, SEMI_AXIS_MAX_M, SEMI_AXIS_MIN_M, ShapeParams
 from dexfactory.runs import RunKind, RunStatus, ids, run_id_pattern
@@ -20,6 +21,10 @@ from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.timing import SkillTiming
 
 MAX_OBJECTS = 32
+#: An evaluated object's physics unless it says otherwise: generation's (one density, where generation draws
+#: one per episode: the middle of its range).
+GENERATION_SCENE = SceneConfig()
+GENERATION_DENSITY_KG_M3 = sum(GENERATION_SCENE.object_density_kg_m3.support) / 2
 EVALUATION_ID = run_id_pattern(ids.EVALUATION)
 #: The reference trajectory's duration (approach, close, lift, hold) at the skill's timing, seconds.
 REFERENCE_DURATION_S = sum(getattr(SkillTiming(), f) for f in ("approach_s", "close_s", "lift_s", "hold_s"))
@@ -84,8 +89,10 @@ class EvaluatedObject(_Spec):
     group: Group
     shape: Shape
     rgb: tuple[UnitFloat, UnitFloat, UnitFloat] = Field(strict=False)
-    density_kg_m3: float = Field(150.0, gt=0.0, le=5000.0)
-    friction: float = Field(1.0, gt=0.0, le=3.0, description="object sliding friction (generation: 1.0)")
+    density_kg_m3: float = Field(
+        GENERATION_DENSITY_KG_M3, gt=0.0, le=5000.0, description="default: the middle of generation's range"
+    )
+    friction: float = Field(GENERATION_SCENE.object_friction, gt=0.0, le=3.0, description="default: generation's")
 
     @field_validator("rgb")
     @classmethod

@@ -33,7 +33,6 @@ SHIPPED_POLICIES: dict[str, Path] = {
     DEFAULT_POLICY_ID: _CHECKPOINTS / DEFAULT_POLICY_ID,
     "default-lite": _CHECKPOINTS / "default-lite",
 }
-SHIPPED_DEFAULT = SHIPPED_POLICIES[DEFAULT_POLICY_ID]
 
 
 class CheckpointRef(BaseModel):

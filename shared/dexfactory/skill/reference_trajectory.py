@@ -91,12 +91,6 @@ class HandPose:
     p: FloatArray
     q: FloatArray
 
-    @property
-    def grasp_site(self) -> FloatArray:
-        """World position of the palm's grasp site for this wrist pose, metres."""
-        result: FloatArray = self.p + self.R @ GRASP_SITE_IN_WRIST_M
-        return result
-
 
 def finger_targets(hand: HandInfo, table: tuple[tuple[str, float], ...]) -> FloatArray:
     """The hand variant's finger actuator targets, in its actuator order, from a name → value table."""
