@@ -43,6 +43,8 @@ from rq import Queue, SimpleWorker, get_current_job
 from rq.executions import Execution
 from rq.job import Job
 
+from services.tasks import TASKS
+
 #: Seconds between RQ maintenance passes (RQ's default is 600); the sweep cleans up abandoned jobs sooner.
 MAINTENANCE_INTERVAL_S = 30
 #: Seconds a running job's heartbeat lasts: a killed worker's job counts as abandoned this long after, and
@@ -55,7 +57,11 @@ PUBSUB_POLL_S = 1.0
 
 #: The tasks that run one run each (its id the first argument), and the kind of run: what their
 #: markers point the sweep to (the record to fail when the worker is lost).
-RUN_TASKS: dict[str, RunKind[Any]] = {TRAIN_TASK: POLICIES, BC_TASK: BC_RUNS, EVALUATION_TASK: EVALUATIONS}
+RUN_TASKS: dict[str, RunKind[Any]] = {
+    TASKS[TRAIN_TASK]: POLICIES,
+    TASKS[BC_TASK]: BC_RUNS,
+    TASKS[EVALUATION_TASK]: EVALUATIONS,
+}
 
 _stopping = threading.Event()
 _handed_back: set[str] = set()
@@ -199,7 +205,7 @@ def main(queue: str, warm_up: Callable[[], None], argv: list[str] | None = None)
         logging.getLogger(__name__).warning("warm-up failed", exc_info=True)
     settings = get_settings()
     redis = Redis.from_url(settings.redis_url)
-    jobs = Jobs(redis, settings.open_store(), JobQueue(redis, settings), settings)
+    jobs = Jobs(redis, settings.open_store(), JobQueue(redis, settings, TASKS), settings)
     stop = threading.Event()
     sweeper = threading.Thread(target=_sweep_until, args=(jobs, stop), name="sweep", daemon=True)
     sweeper.start()

@@ -15,13 +15,14 @@ from dexfactory.storage.s3 import S3Store
 from redis import Redis
 
 from services.api.metrics import ApiMetrics
+from services.tasks import TASKS
 
 
 class ServiceContext:
     def __init__(self, settings: Settings, store: ObjectStore | None = None) -> None:
         self.settings = settings
         self.redis = Redis.from_url(settings.redis_url, socket_timeout=5, socket_connect_timeout=2)
-        self.queue = JobQueue(self.redis, settings)
+        self.queue = JobQueue(self.redis, settings, TASKS)
         self.metrics = ApiMetrics(self.queue)
         self._store = store
         self._lock = threading.Lock()

@@ -1,6 +1,6 @@
 """The ``rl`` queue's job: train a residual policy named by the API (``POST /policies``).
 
-The API enqueues ``services.rl_trainer.worker.train_policy`` by its dotted path, so it never imports torch.
+The API enqueues the policy's id (``services.tasks``), so it never imports torch; the spec is the record's.
 Its worker is ``python -m services.rl_trainer`` (what ``make up`` and compose.yaml run): it
 renews the job's heartbeat while training runs. A worker asked to stop (SIGTERM) stops PPO at its next step,
 closes the environments' subprocesses and hands the training back to the queue (its record ``queued``).
@@ -12,24 +12,23 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from dexfactory.rl.policy_record import update_policy_record
-from dexfactory.rl.spec import TrainingSpec
+from dexfactory.rl.policy_record import read_policy_record
 from dexfactory.rl.train import TrainingInterrupted, train
 from dexfactory.settings import get_settings
 
 from services.worker import hand_back, stopping
 
 
-def train_policy(policy_id: str, spec: dict[str, Any]) -> dict[str, Any]:
-    """Train, checkpoint and record policy ``policy_id``; returns a summary of the final record."""
+def train_policy(policy_id: str) -> dict[str, Any]:
+    """Train, checkpoint and record policy ``policy_id`` (its spec is its record's); returns a summary of the
+    final record."""
     from rq import get_current_job
 
     store = get_settings().open_store()
-    try:
-        training = TrainingSpec.model_validate(spec)
-    except ValueError as exc:
-        update_policy_record(store, policy_id, status="failed", error=f"invalid training spec: {exc}")
-        raise
+    queued = read_policy_record(store, policy_id)
+    if queued is None:
+        raise LookupError(f"policy {policy_id!r} has no record to train from")
+    training = queued.spec
     job = get_current_job()
 
     def progress(done: int, total: int, latest: dict[str, Any]) -> None:

@@ -15,6 +15,8 @@ from dexfactory.settings import Settings, get_settings
 from dexfactory.storage.base import ObjectStore
 from redis import Redis
 
+from services.tasks import TASKS
+
 if TYPE_CHECKING:
     from dexfactory.config import RenderConfig, SimConfig
     from dexfactory.sim.render import FrameRenderer
@@ -34,7 +36,7 @@ class WorkerContext:
         self.settings = settings
         self.store: ObjectStore = settings.open_store()
         self.redis = Redis.from_url(settings.redis_url)
-        self.jobs = Jobs(self.redis, self.store, JobQueue(self.redis, settings), settings)
+        self.jobs = Jobs(self.redis, self.store, JobQueue(self.redis, settings, TASKS), settings)
         self._sims = LRUCache[str, "GraspSimulation"](CACHE_SIZE)
         self._renderers = LRUCache[tuple[int, int, bool], "FrameRenderer"](CACHE_SIZE, on_evict=_close_renderer)
         self._policies = LRUCache[str, "ResidualPolicy"](CACHE_SIZE)

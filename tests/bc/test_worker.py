@@ -11,6 +11,7 @@ from redis import Redis
 from rq import Queue, SimpleWorker
 
 from services.local_stack import settings_env
+from services.tasks import TASKS
 from tests.bc.conftest import TENANT, run_id, small_spec
 
 REDIS_URL = "redis://127.0.0.1:6379/9"
@@ -37,7 +38,7 @@ def queue_run(store: LocalStore, redis: Redis, n: int) -> str:
     rid = run_id(n)
     record = BCRunRecord(run_id=rid, tenant=TENANT, status="queued", spec=small_spec(), created_at=datetime.now(UTC))
     store.put_json(bc_run_key(rid), record.model_dump(mode="json"))
-    Queue(BC_QUEUE, connection=redis).enqueue(BC_TASK, rid, job_id=f"{rid}-train")
+    Queue(BC_QUEUE, connection=redis).enqueue(TASKS[BC_TASK], rid, job_id=f"{rid}-train")
     return rid
 
 

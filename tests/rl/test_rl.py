@@ -8,9 +8,10 @@ import pytest
 from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.datasets import DatasetTarget, GenerationSpec
 from dexfactory.generation.shard import run_shard
+from dexfactory.jobs.queue import TRAIN_TASK
 from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy
 from dexfactory.rl.env import GraspResidualEnv
-from dexfactory.rl.policy_record import policy_record_key
+from dexfactory.rl.policy_record import policy_record_key, update_policy_record
 from dexfactory.rl.reward import r_dist, r_force, r_pick, r_success
 from dexfactory.rl.spec import PPOParams, RewardWeights, TrainingSpec
 from dexfactory.sim.rollout import rollout
@@ -20,6 +21,8 @@ from gymnasium.utils.env_checker import check_env
 from redis import Redis
 from rq import Queue, SimpleWorker
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from services.tasks import TASKS
 
 TINY = TrainingSpec(
     total_timesteps=128,
@@ -198,9 +201,9 @@ def test_training_through_the_rl_queue_writes_a_usable_checkpoint(
         redis = Redis.from_url("redis://127.0.0.1:6379/14")
         # A queue of its own (not the whole DB), so concurrent test runs never see each other's jobs.
         queue = Queue(f"rl-test-{uuid.uuid4().hex[:12]}", connection=redis)
-        job = queue.enqueue(
-            "services.rl_trainer.worker.train_policy", "tiny", TINY.model_dump(mode="json"), job_timeout=600
-        )
+        # As the API does: the record first (queued, with its spec), then only the id on the queue.
+        update_policy_record(LocalStore(tmp_path / "store"), "tiny", status="queued", spec=TINY.model_dump(mode="json"))
+        job = queue.enqueue(TASKS[TRAIN_TASK], "tiny", job_timeout=600)
         SimpleWorker([queue], connection=redis).work(burst=True)
         job.refresh()
         assert job.get_status() == "finished", job.latest_result()

@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 from dexfactory.datasets import layout
-from dexfactory.jobs.queue import FINALIZE_TASK, SHARD_TASK, finalize_task_id, shard_task_id
+from dexfactory.jobs.queue import FINALIZE_TASK, SHARD_TASK, TRAIN_TASK, finalize_task_id, shard_task_id
 from dexfactory.rl.policy_record import PolicyRecord, default_policy_for
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.skill.timing import SkillTiming
@@ -19,6 +19,7 @@ from redis import Redis
 from rq import Queue
 from rq.job import Job, JobStatus
 
+from services.tasks import TASKS
 from tests.services.conftest import auth, job_body
 
 
@@ -57,9 +58,9 @@ def test_create_writes_the_record_and_queues_shards_then_finalize(
     sim = Queue("sim", connection=redis_db)
     assert sim.job_ids == [shard_task_id(job["job_id"], i) for i in range(3)]
     shard = Job.fetch(sim.job_ids[0], connection=redis_db)
-    assert shard.func_name == SHARD_TASK and shard.args == (job["job_id"], 0) and shard.retries_left == 1
+    assert shard.func_name == TASKS[SHARD_TASK] and shard.args == (job["job_id"], 0) and shard.retries_left == 1
     finalize = Job.fetch(finalize_task_id(job["job_id"]), connection=redis_db)
-    assert finalize.func_name == FINALIZE_TASK and finalize.get_status() == JobStatus.DEFERRED
+    assert finalize.func_name == TASKS[FINALIZE_TASK] and finalize.get_status() == JobStatus.DEFERRED
     assert set(finalize.dependency_ids) == set(sim.job_ids)
 
 
@@ -212,8 +213,8 @@ def test_policies_are_queued_for_the_rl_worker(client: TestClient, s3_store: S3S
     record = s3_store.get_json(f"policies/{policy['policy_id']}/policy.json")
     assert record["tenant"] == "alpha" and record["status"] == "queued"
     (train,) = Queue("rl", connection=redis_db).jobs
-    assert train.func_name == "services.rl_trainer.worker.train_policy"
-    assert train.args == (policy["policy_id"], record["spec"])
+    assert train.func_name == TASKS[TRAIN_TASK] == "services.rl_trainer.worker.train_policy"
+    assert train.args == (policy["policy_id"],)  # only the id travels: the spec is the record's
     assert client.get(f"/policies/{policy['policy_id']}", headers=auth()).json() == policy
     assert [p["policy_id"] for p in client.get("/policies", headers=auth()).json()["items"]] == [policy["policy_id"]]
     # A queued policy cannot generate yet.

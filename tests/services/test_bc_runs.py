@@ -17,6 +17,7 @@ from redis import Redis
 from rq import Queue
 from rq.job import Job, JobStatus
 
+from services.tasks import TASKS
 from tests.services.conftest import auth
 
 
@@ -72,7 +73,7 @@ def test_create_writes_the_record_and_marker_and_queues_the_run(
     assert s3_store.exists(layout.tenant_marker_key("alpha", "bc-runs", run["run_id"]))
     assert Queue(BC_QUEUE, connection=redis_db).job_ids == [bc_task_id(run["run_id"])]
     job = Job.fetch(bc_task_id(run["run_id"]), connection=redis_db)
-    assert (job.func_name, job.args, job.origin) == (BC_TASK, (run["run_id"],), "bc")
+    assert (job.func_name, job.args, job.origin) == (TASKS[BC_TASK], (run["run_id"],), "bc")
     assert job.timeout == settings.bc_timeout_s
     assert client.get(f"/bc-runs/{run['run_id']}", headers=auth()).json() == run
 

@@ -7,13 +7,14 @@ from collections.abc import Iterator
 
 import pytest
 from dexfactory.datasets.spec import DatasetTarget, GenerationSpec
-from dexfactory.jobs import queue as queue_module
-from dexfactory.jobs.queue import JobQueue, shard_task_id
+from dexfactory.jobs.queue import FINALIZE_TASK, SHARD_TASK, JobQueue, shard_task_id
 from dexfactory.jobs.record import JobRecord, now
 from dexfactory.settings import Settings
 from redis import Redis
 from rq import SimpleWorker
 from rq.job import Job, JobStatus
+
+from services.tasks import TASKS
 
 REDIS_URL = "redis://127.0.0.1:6379/6"
 RAN = "test:fair:ran"
@@ -27,10 +28,12 @@ def fake_finalize(job_id: str) -> None:
     Redis.from_url(REDIS_URL).rpush(RAN, f"{job_id} finalize")
 
 
+#: The real task table with shards and finalize steps that only say they ran.
+FAKE_TASKS = {**TASKS, SHARD_TASK: f"{__name__}.fake_shard", FINALIZE_TASK: f"{__name__}.fake_finalize"}
+
+
 @pytest.fixture
-def redis(monkeypatch: pytest.MonkeyPatch) -> Iterator[Redis]:
-    monkeypatch.setattr(queue_module, "SHARD_TASK", f"{__name__}.fake_shard")
-    monkeypatch.setattr(queue_module, "FINALIZE_TASK", f"{__name__}.fake_finalize")
+def redis() -> Iterator[Redis]:
     connection = Redis.from_url(REDIS_URL)
     connection.flushdb()
     yield connection
@@ -48,7 +51,7 @@ def _record(job_id: str, tenant: str, trajectories: int, shard_size: int) -> Job
 
 def test_a_small_job_of_tenant_b_finishes_while_tenant_a_s_big_job_is_far_from_done(redis: Redis) -> None:
     settings = Settings(redis_url=REDIS_URL, tenant_shard_concurrency=4, shard_retries=0)
-    queue = JobQueue(redis, settings)
+    queue = JobQueue(redis, settings, FAKE_TASKS)
     big = _record("job-a", "alpha", trajectories=100_000, shard_size=1000)  # 100 shards
     small = _record("job-b", "beta", trajectories=10, shard_size=5)  # 2 shards
     queue.submit(big)
@@ -75,7 +78,7 @@ def test_a_small_job_of_tenant_b_finishes_while_tenant_a_s_big_job_is_far_from_d
 def test_without_a_limit_b_would_wait_for_all_of_a(redis: Redis) -> None:
     """The control: with places for all of A's shards, B's job ends after every one of them."""
     settings = Settings(redis_url=REDIS_URL, tenant_shard_concurrency=1000, shard_retries=0)
-    queue = JobQueue(redis, settings)
+    queue = JobQueue(redis, settings, FAKE_TASKS)
     queue.submit(_record("job-a", "alpha", trajectories=20_000, shard_size=1000))
     queue.submit(_record("job-b", "beta", trajectories=10, shard_size=5))
     SimpleWorker([queue.sim], connection=redis).work(burst=True)
@@ -85,7 +88,7 @@ def test_without_a_limit_b_would_wait_for_all_of_a(redis: Redis) -> None:
 
 def test_cancel_takes_rate_limited_shards_off_too(redis: Redis) -> None:
     settings = Settings(redis_url=REDIS_URL, tenant_shard_concurrency=2, shard_retries=0)
-    queue = JobQueue(redis, settings)
+    queue = JobQueue(redis, settings, FAKE_TASKS)
     record = _record("job-a", "alpha", trajectories=10_000, shard_size=1000)  # 10 shards, 8 wait
     queue.submit(record)
     assert queue.active_jobs("alpha") == 1
@@ -108,10 +111,10 @@ def flaky_shard(job_id: str, shard_index: int) -> None:
     redis.rpush(RAN, f"{job_id} shard {shard_index}")
 
 
-def test_a_retried_shard_keeps_its_tenant_s_places_flowing(redis: Redis, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_retried_shard_keeps_its_tenant_s_places_flowing(redis: Redis) -> None:
     """A failed try frees its place and goes back to the waiting set: with one place, every shard still runs."""
-    monkeypatch.setattr(queue_module, "SHARD_TASK", f"{__name__}.flaky_shard")
-    queue = JobQueue(redis, Settings(redis_url=REDIS_URL, tenant_shard_concurrency=1, shard_retries=1))
+    tasks = {**FAKE_TASKS, SHARD_TASK: f"{__name__}.flaky_shard"}
+    queue = JobQueue(redis, Settings(redis_url=REDIS_URL, tenant_shard_concurrency=1, shard_retries=1), tasks)
     queue.submit(_record("job-a", "alpha", trajectories=5_000, shard_size=1000))  # 5 shards
     SimpleWorker([queue.sim], connection=redis).work(burst=True)
     ran = [entry.decode() for entry in redis.lrange(RAN, 0, -1)]

@@ -17,6 +17,7 @@ from redis import Redis
 from rq import SimpleWorker
 
 from services.sim_worker.reporter import JobCancelledError, ShardReporter
+from services.tasks import TASKS
 from tests.services.conftest import auth, job_body
 
 
@@ -34,7 +35,7 @@ def test_failing_shards_are_retried_then_the_job_fails_with_their_errors(
     # A policy that vanished after the job was accepted: every try of every shard fails, before simulating.
     record = make_record(policy="vanished-policy")
     save_job(s3_store, record)
-    JobQueue(redis_db, worker_settings).submit(record)
+    JobQueue(redis_db, worker_settings, TASKS).submit(record)
     SimpleWorker(["sim"], connection=redis_db).work(burst=True)
     states = read_shard_states(redis_db, record.job_id)
     assert [s.tries for s in states.values()] == [2, 2]  # 1 + shard_retries
@@ -47,7 +48,7 @@ def test_failing_shards_are_retried_then_the_job_fails_with_their_errors(
 def test_a_cancelled_job_runs_no_shard(worker_settings: Settings, s3_store: S3Store, redis_db: Redis) -> None:
     record = make_record()
     save_job(s3_store, record)
-    queue = JobQueue(redis_db, worker_settings)
+    queue = JobQueue(redis_db, worker_settings, TASKS)
     queue.submit(record)
     mark_cancelled(redis_db, record.job_id, 60)  # as if cancelled between dequeue and start
     from services.sim_worker.tasks import finalize_task, run_shard_task
@@ -140,7 +141,7 @@ def test_an_unexpected_finalize_error_fails_the_record_on_the_last_try(
     record = make_record(num_trajectories=1, shard_size=1)
     save_job(s3_store, record)
     s3_store.put_json(layout.shard_record_key(record.job_id, 0), {"target": 1, "episodes": []})  # corrupt
-    JobQueue(redis_db, worker_settings).submit(record, skip_shards=frozenset({0}))
+    JobQueue(redis_db, worker_settings, TASKS).submit(record, skip_shards=frozenset({0}))
     worker = SimpleWorker(["sim"], connection=redis_db)
     worker.work(burst=True, max_jobs=1)
     assert load_job(s3_store, record.job_id).state == RunStatus.queued  # its retry is coming

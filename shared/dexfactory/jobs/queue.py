@@ -1,7 +1,9 @@
 """The queues on Redis + RQ: a job is one RQ job per shard on ``sim`` plus a finalize job that depends on all
 of them; a policy is one training job on ``rl``; a BC run one on ``bc``.
 
-Tasks are enqueued by dotted path, so the API never imports the simulator or torch. RQ job ids derive from
+Tasks have names here (``SHARD_TASK``, …); the services give the queue the function each name runs
+(``tasks``: name → dotted path, ``services.tasks``), so neither the library nor the API imports a worker. Only
+ids travel: every task reads its spec from its record in the store. RQ job ids derive from
 the job id, so cancelling or inspecting needs nothing but the job record. The finalize job depends on the
 shards with ``allow_failure``: it runs once every shard has succeeded or used up its retries, and it is the
 one place that decides whether the job succeeded. Beside RQ's keys, a set per tenant (and one for all)
@@ -18,7 +20,7 @@ instead of behind the whole job: the tenants' shards interleave.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
 
 from redis import Redis
 from rq import Queue, Retry
@@ -33,11 +35,8 @@ from dexfactory.settings import Settings
 SIM_QUEUE = "sim"
 RL_QUEUE = "rl"
 BC_QUEUE = "bc"
-SHARD_TASK = "services.sim_worker.tasks.run_shard_task"
-FINALIZE_TASK = "services.sim_worker.tasks.finalize_task"
-TRAIN_TASK = "services.rl_trainer.worker.train_policy"
-BC_TASK = "services.bc_trainer.worker.train_bc_run"
-EVALUATION_TASK = "services.bc_trainer.evaluation_task.run_evaluation"
+SHARD_TASK, FINALIZE_TASK, TRAIN_TASK, BC_TASK, EVALUATION_TASK = "shard", "finalize", "train", "bc", "evaluation"
+TASK_NAMES = frozenset({SHARD_TASK, FINALIZE_TASK, TRAIN_TASK, BC_TASK, EVALUATION_TASK})
 #: RQ states of a job that has not started: cancelling removes these from the queue.
 PENDING = frozenset({JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED, JobStatus.RATE_LIMITED})
 #: RQ states of a finalize job that has ended (whether or not it ended its job's record).
@@ -102,10 +101,14 @@ def evaluation_cancel_key(evaluation_id: str) -> str:
 
 
 class JobQueue:
-    """Puts jobs and policies on the queues and takes them off again."""
+    """Puts jobs and runs on the queues and takes them off again.
 
-    def __init__(self, redis: Redis, settings: Settings) -> None:
-        self.redis, self.settings = redis, settings
+    :param tasks: the function each task name runs, as RQ imports it (dotted path; ``services.tasks``)."""
+
+    def __init__(self, redis: Redis, settings: Settings, tasks: Mapping[str, str]) -> None:
+        if missing := TASK_NAMES - set(tasks):
+            raise ValueError(f"no function given for the tasks {sorted(missing)}")
+        self.redis, self.settings, self.tasks = redis, settings, dict(tasks)
         self.sim = Queue(SIM_QUEUE, connection=redis)
         self.rl = Queue(RL_QUEUE, connection=redis)
         self.bc = Queue(BC_QUEUE, connection=redis)
@@ -123,7 +126,7 @@ class JobQueue:
         fair = RateLimit(tenant_rate_limit_key(record.tenant), s.tenant_shard_concurrency)
         shards = [
             self.sim.create_job(
-                SHARD_TASK, args=(job_id, i), job_id=ids[i], timeout=s.shard_timeout_s,
+                self.tasks[SHARD_TASK], args=(job_id, i), job_id=ids[i], timeout=s.shard_timeout_s,
                 # A retried shard (its worker died, or it failed) goes first: it had its turn in the queue.
                 retry=Retry(max=s.shard_retries, enqueue_at_front=True) if s.shard_retries else None, rate_limit=fair,
                 description=f"{job_id} shard {i}", result_ttl=s.progress_ttl_s, failure_ttl=s.progress_ttl_s,
@@ -135,7 +138,8 @@ class JobQueue:
         if finalize not in known or known[finalize].get_status() in FINALIZE_ENDED:
             batch.append(
                 Queue.prepare_data(
-                    FINALIZE_TASK, args=(job_id,), job_id=finalize, timeout=s.finalize_timeout_s, retry=Retry(max=1),
+                    self.tasks[FINALIZE_TASK], args=(job_id,), job_id=finalize, timeout=s.finalize_timeout_s,
+                    retry=Retry(max=1),
                     depends_on=Dependency(jobs=[ids[i] for i in todo], allow_failure=True, enqueue_at_front=True)
                     if todo else None,
                     description=f"{job_id} finalize", result_ttl=s.progress_ttl_s, failure_ttl=s.progress_ttl_s,
@@ -235,11 +239,11 @@ class JobQueue:
             except NoSuchJobError:  # expired or removed meanwhile
                 continue
 
-    def submit_training(self, policy_id: str, spec: dict[str, Any]) -> None:
+    def submit_training(self, policy_id: str) -> None:
+        """Queue a residual training on ``rl``; the trainer reads its spec from the policy's record."""
         self.rl.enqueue(
-            TRAIN_TASK,
+            self.tasks[TRAIN_TASK],
             policy_id,
-            spec,
             job_id=train_task_id(policy_id),
             job_timeout=self.settings.rl_timeout_s,
             result_ttl=self.settings.progress_ttl_s,
@@ -250,7 +254,7 @@ class JobQueue:
     def submit_bc(self, run_id: str) -> None:
         """Queue a BC run on ``bc``; the trainer reads everything else from the run's record."""
         self.bc.enqueue(
-            BC_TASK,
+            self.tasks[BC_TASK],
             run_id,
             job_id=bc_task_id(run_id),
             job_timeout=self.settings.bc_timeout_s,
@@ -262,7 +266,7 @@ class JobQueue:
     def submit_evaluation(self, evaluation_id: str) -> None:
         """Queue a closed-loop evaluation on ``bc``; the worker reads its spec from the evaluation's record."""
         self.bc.enqueue(
-            EVALUATION_TASK,
+            self.tasks[EVALUATION_TASK],
             evaluation_id,
             job_id=evaluation_task_id(evaluation_id),
             job_timeout=self.settings.evaluation_timeout_s,

@@ -1,7 +1,7 @@
 """Residual policies: queue a PPO training job on ``rl``, follow it, list the tenant's policies.
 
 The API writes the initial ``queued`` record (``PolicyRecord``, with the tenant); the rl worker
-(``services.rl_trainer.worker.train_policy``) updates it read-modify-write and keeps the fields it does not
+(``services.rl_trainer.worker.train_policy``, by its id) updates it read-modify-write and keeps the fields it does not
 own, such as ``tenant``.
 """
 
@@ -122,7 +122,7 @@ def create_policy(spec: TrainingSpec, tenant: TenantDep, ctx: ContextDep) -> Pol
         record = PolicyRecord(policy_id=policy_id, tenant=tenant, status="queued", spec=spec, created_at=now())
         write_policy_record(ctx.store, record)
         ctx.store.put_json(layout.tenant_marker_key(tenant, "policies", policy_id), {"policy_id": policy_id})
-        ctx.queue.submit_training(policy_id, spec.model_dump(mode="json"))
+        ctx.queue.submit_training(policy_id)
     ctx.metrics.policies_created.inc()
     return _view(record)
 
