@@ -6,16 +6,21 @@ from __future__ import annotations
 
 import threading
 from functools import cached_property
+from typing import TypeVar
 
 from dexfactory.jobs.lifecycle import Jobs
 from dexfactory.jobs.queue import JobQueue
+from dexfactory.jobs.run_service import RunService, RunType
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectStore
 from dexfactory.storage.s3 import S3Store
+from pydantic import BaseModel
 from redis import Redis
 
 from services.api.metrics import ApiMetrics
 from services.tasks import TASKS
+
+R = TypeVar("R", bound=BaseModel)
 
 
 class ServiceContext:
@@ -39,6 +44,10 @@ class ServiceContext:
     @cached_property
     def jobs(self) -> Jobs:
         return Jobs(self.redis, self.store, self.queue, self.settings)
+
+    def runs(self, run_type: RunType[R]) -> RunService[R]:
+        """The service for runs of ``run_type`` (trainings, BC runs, evaluations)."""
+        return RunService(run_type, self.store, self.redis, self.queue, self.settings)
 
     @cached_property
     def presigner(self) -> ObjectStore:

@@ -13,6 +13,7 @@ from dexfactory.jobs.idempotency import KeyBusyError, KeyReusedError
 from dexfactory.jobs.lifecycle import FactoryBusyError, JobConflictError, JobRejectedError
 from dexfactory.jobs.quota import QuotaExceededError
 from dexfactory.jobs.record import JobNotFoundError
+from dexfactory.jobs.run_service import RunEndedError, RunNotFoundError
 from dexfactory.settings import Settings, get_settings
 from dexfactory.storage.base import ObjectStore, StorageError
 from fastapi import FastAPI, Request, status
@@ -119,8 +120,13 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
         return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT, headers={"Retry-After": "1"})
 
     @app.exception_handler(JobConflictError)
-    async def job_conflict(request: Request, exc: JobConflictError) -> JSONResponse:
+    @app.exception_handler(RunEndedError)
+    async def conflict(request: Request, exc: JobConflictError | RunEndedError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
+
+    @app.exception_handler(RunNotFoundError)
+    async def run_not_found(request: Request, exc: RunNotFoundError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status.HTTP_404_NOT_FOUND)
 
     @app.exception_handler(FactoryBusyError)
     @app.exception_handler(QuotaExceededError)

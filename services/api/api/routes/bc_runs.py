@@ -18,22 +18,16 @@ from dexfactory.bc.record import (
     BCRunRecord,
     bc_run_evaluations_prefix,
     init_from_problem,
-    read_bc_run,
-    update_bc_run,
-    write_bc_run,
 )
 from dexfactory.bc.spec import BC_RUN_ID, BCRunSpec, decoded_bytes
 from dexfactory.datasets import layout
 from dexfactory.datasets.manifest import load_manifest
 from dexfactory.datasets.spec import spec_json_digest
-from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.queue import bc_task_id
-from dexfactory.jobs.quota import Quota, live_records, tenant_quota
 from dexfactory.jobs.record import now
-from dexfactory.runs import ACTIVE, RunStatus
-from dexfactory.storage.base import StorageError
-from fastapi import HTTPException, Path, Query, Response, status
-from pydantic import ValidationError
+from dexfactory.jobs.run_service import RunType
+from dexfactory.runs import RunStatus
+from fastapi import Path, Query, Response, status
 
 from services.api.api.deps import ContextDep, IdempotencyKeyHeader, TenantDep
 from services.api.api.json_body import api_router
@@ -48,19 +42,14 @@ router = api_router(prefix="/bc-runs", tags=["bc-runs"], responses={401: {"model
 
 BCRunIdPath = Annotated[str, Path(pattern=BC_RUN_ID, description="a BC run id, as POST /bc-runs returned it")]
 
-#: What the record of a run that could not be queued says (its tenant reads it: no hosts, no exception text).
-NOT_QUEUED = "not queued: the queue or the object store was unavailable; submit it again"
-#: A run in one of these states counts against the tenant's limit and can be cancelled.
-
-
-def _owned(ctx: ServiceContext, tenant: str, run_id: str) -> BCRunRecord | None:
-    """The tenant's run; None when it does not exist, is unreadable, or is another tenant's."""
-    try:
-        record = read_bc_run(ctx.store, run_id)
-    except ValidationError:  # a record no model reads: as good as missing to a client
-        log.warning("BC run %s: unreadable record", run_id, exc_info=True)
-        return None
-    return record if record is not None and record.tenant == tenant else None
+BC_RUN = RunType(
+    kind=BC_RUNS,
+    noun="BC run",
+    task_id=bc_task_id,
+    submit=lambda queue, run_id: queue.submit_bc(run_id),
+    cancel=lambda queue, run_id: queue.cancel_bc(run_id),
+    quota=("BC runs are queued or running", "max_bc_runs_per_tenant"),
+)
 
 
 def _view(record: BCRunRecord) -> BCRun:
@@ -89,55 +78,10 @@ def _check(ctx: ServiceContext, tenant: str, spec: BCRunSpec) -> None:
             f"the server's bc_max_decoded_gb ({limit_gb:g}): lower inputs.image_size or train on fewer datasets",
             [m.id for m in spec.datasets],
         )
-    problem = init_from_problem(_owned(ctx, tenant, spec.init_from) if spec.init_from else None, spec, tenant)
+    earlier = ctx.runs(BC_RUN).owned(tenant, spec.init_from) if spec.init_from else None
+    problem = init_from_problem(earlier, spec, tenant)
     if problem:
         raise rejected(("body", "init_from"), problem, spec.init_from)
-
-
-def _active_runs(ctx: ServiceContext, tenant: str) -> int:
-    """The tenant's BC runs that hold a place (queued or running, their RQ job alive)."""
-
-    def task(run_id: str) -> str | None:
-        record = _owned(ctx, tenant, run_id)
-        return bc_task_id(record.run_id) if record is not None and record.status in ACTIVE else None
-
-    return live_records(ctx.store, ctx.queue, layout.tenant_prefix(tenant, "bc-runs"), task)
-
-
-def _make(ctx: ServiceContext, tenant: str, run_id: str, spec: BCRunSpec) -> BCRunRecord:
-    """Check, count, write the record and the marker, enqueue. Under the tenant's creation lock, so two
-    POSTs cannot both take the last place."""
-    _check(ctx, tenant, spec)
-    s = ctx.settings
-    quota = Quota(
-        "BC runs are queued or running", "max_bc_runs_per_tenant", s.max_bc_runs_per_tenant,
-        lambda: _active_runs(ctx, tenant),
-    )  # fmt: skip
-    with tenant_quota(ctx.redis, "bc-runs", tenant, [quota], s.busy_retry_after_s):
-        record = BCRunRecord(run_id=run_id, tenant=tenant, status="queued", spec=spec, created_at=now())
-        write_bc_run(ctx.store, record)
-        try:
-            ctx.store.put_json(layout.tenant_marker_key(tenant, "bc-runs", run_id), {"run_id": run_id})
-            ctx.queue.submit_bc(run_id)
-        except BaseException:  # no run without its marker and queue entry: end it, then answer 503
-            log.error("BC run %s: not queued", run_id, exc_info=True)  # what failed where: the log, not the record
-            try:
-                update_bc_run(ctx.store, run_id, status="failed", finished_at=now(), error=NOT_QUEUED)
-            except (StorageError, ValidationError):
-                log.warning("BC run %s: could not end the record of a run never queued", run_id, exc_info=True)
-            raise
-    return record
-
-
-def _create(ctx: ServiceContext, tenant: str, spec: BCRunSpec, key: str | None) -> tuple[BCRunRecord, bool]:
-    """The new run, or the one an earlier request with the same Idempotency-Key and body made (then True)."""
-    if key is None:
-        return _make(ctx, tenant, BC_RUNS.new_id(), spec), False
-    keys = IdempotencyKeys(ctx.redis, "bc", ctx.settings.idempotency_ttl_s)
-    digest = spec_json_digest(spec.model_dump_json())
-    return keys.create(
-        tenant, key, digest, make=lambda run_id: _make(ctx, tenant, run_id, spec), find=lambda i: _owned(ctx, tenant, i)
-    )
 
 
 @router.post(
@@ -161,7 +105,14 @@ def create_bc_run(
     """Queue behaviour cloning on a weighted mix of the tenant's datasets (optionally continuing an earlier
     run). When this answers 202 the run's record is in the object store and it is queued on ``bc``;
     ``Location`` is its URL: poll it for progress, curves and, once it has succeeded, the checkpoint."""
-    record, replayed = _create(ctx, tenant, spec, idempotency_key)
+
+    def new_record(run_id: str) -> BCRunRecord:  # checked as it is made: a replay answers what it answered
+        _check(ctx, tenant, spec)
+        return BCRunRecord(run_id=run_id, tenant=tenant, status="queued", spec=spec, created_at=now())
+
+    record, replayed = ctx.runs(BC_RUN).create(
+        tenant, new_record, idempotency_key=idempotency_key, request_hash=spec_json_digest(spec.model_dump_json())
+    )
     response.headers["Location"] = f"/bc-runs/{record.run_id}"
     if replayed:
         response.headers["Idempotent-Replayed"] = "true"
@@ -179,7 +130,7 @@ def list_bc_runs(
     """The tenant's BC runs, newest first."""
 
     def load(run_id: str) -> BCRun | None:
-        record = _owned(ctx, tenant, run_id)
+        record = ctx.runs(BC_RUN).owned(tenant, run_id)
         return _view(record) if record is not None and status_ in (None, record.status) else None
 
     items, next_cursor = page(ctx.store, tenant, "bc-runs", limit=limit, cursor=cursor, load=load)
@@ -194,9 +145,7 @@ def list_bc_runs(
 )
 def get_bc_run(run_id: BCRunIdPath, tenant: TenantDep, ctx: ContextDep) -> BCRun:
     """State, progress, loss curves, the manifests it trained on, the checkpoint and its evaluations."""
-    record = _owned(ctx, tenant, run_id)
-    if record is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no BC run {run_id!r}")
+    record = ctx.runs(BC_RUN).get(tenant, run_id)
     prefix = bc_run_evaluations_prefix(run_id)
     evaluations = sorted(key.removeprefix(prefix) for key in ctx.store.list(prefix))
     return _view(record).model_copy(update={"evaluations": evaluations})
@@ -215,14 +164,4 @@ def cancel_bc_run(run_id: BCRunIdPath, tenant: TenantDep, ctx: ContextDep) -> BC
     """A queued run is taken off the queue and ends ``cancelled`` at once; a running one stops at the
     trainer's next look at its cancel flag, which then writes ``cancelled`` (a run whose trainer is gone ends
     ``cancelled`` at once too). An ended run is a 409."""
-    record = _owned(ctx, tenant, run_id)
-    if record is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no BC run {run_id!r}")
-    if record.status not in ACTIVE:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"BC run {run_id} has already ended ({record.status})")
-    ctx.queue.cancel_bc(run_id)  # the flag first: whatever the record says next, the trainer stops
-    latest = _owned(ctx, tenant, run_id) or record
-    (alive,) = ctx.queue.alive([bc_task_id(run_id)])
-    if latest.status == "queued" or (latest.status == "running" and not alive):
-        latest = update_bc_run(ctx.store, run_id, status="cancelled", finished_at=now())
-    return _view(latest)
+    return _view(ctx.runs(BC_RUN).cancel(tenant, run_id))

@@ -14,7 +14,6 @@ queue and writes it ``cancelled``; an ended one is a 409.
 
 from __future__ import annotations
 
-import logging
 from typing import Annotated
 
 from dexfactory.bc.evaluation_record import (
@@ -24,22 +23,15 @@ from dexfactory.bc.evaluation_record import (
     EvaluationRecord,
     EvaluationSpec,
     bc_mismatch,
-    read_evaluation,
-    update_evaluation,
-    write_evaluation,
 )
 from dexfactory.bc.record import bc_run_evaluations_prefix, read_bc_run
-from dexfactory.datasets import layout
 from dexfactory.jobs.lifecycle import JobRejectedError
 from dexfactory.jobs.queue import evaluation_task_id
-from dexfactory.jobs.quota import Quota, live_records, tenant_quota
 from dexfactory.jobs.record import now
+from dexfactory.jobs.run_service import RunType
 from dexfactory.rl.policy_record import tenant_policy
-from dexfactory.runs import ACTIVE
 from dexfactory.skill.timing import SkillTiming
-from dexfactory.storage.base import StorageError
-from fastapi import HTTPException, Path, Query, Response, status
-from pydantic import ValidationError
+from fastapi import Path, Query, Response, status
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.api.json_body import api_router
@@ -47,26 +39,20 @@ from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Evaluation, EvaluationList
 from services.api.pagination import page
 
-log = logging.getLogger(__name__)
-
 router = api_router(prefix="/evaluations", tags=["evaluations"], responses={401: {"model": ErrorMessage}})
 
-#: What the record of an evaluation that could not be queued says (its tenant reads it: no hosts, no exception).
-NOT_QUEUED = "not queued: the queue or the object store was unavailable; submit it again"
+EVALUATION = RunType(
+    kind=EVALUATIONS,
+    noun="evaluation",
+    task_id=evaluation_task_id,
+    submit=lambda queue, evaluation_id: queue.submit_evaluation(evaluation_id),
+    cancel=lambda queue, evaluation_id: queue.cancel_evaluation(evaluation_id),
+    quota=("evaluations are queued or running", "max_evaluations_per_tenant"),
+)
 
 EvaluationIdPath = Annotated[
     str, Path(pattern=EVALUATION_ID, description="an evaluation id, as POST /evaluations returned it")
 ]
-
-
-def _owned(ctx: ServiceContext, tenant: str, evaluation_id: str) -> EvaluationRecord | None:
-    """The tenant's evaluation; None when it does not exist, is unreadable, or is another tenant's."""
-    try:
-        record = read_evaluation(ctx.store, evaluation_id)
-    except ValidationError:
-        log.warning("evaluation %s: unreadable record", evaluation_id, exc_info=True)
-        return None
-    return record if record is not None and record.tenant == tenant else None
 
 
 def _view(record: EvaluationRecord) -> Evaluation:
@@ -93,49 +79,6 @@ def _policy_problem(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> s
     return f"policy {ref.id!r} cannot be evaluated here: {problem}" if problem else None
 
 
-def _active_evaluations(ctx: ServiceContext, tenant: str) -> int:
-    """The tenant's evaluations that hold a place (queued or running, their RQ job alive)."""
-
-    def task(evaluation_id: str) -> str | None:
-        record = _owned(ctx, tenant, evaluation_id)
-        active = record is not None and record.status in ACTIVE
-        return evaluation_task_id(evaluation_id) if active else None
-
-    return live_records(ctx.store, ctx.queue, layout.tenant_prefix(tenant, "evaluations"), task)
-
-
-def _make(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> EvaluationRecord:
-    """Count, write the record and the markers, enqueue: under the tenant's creation lock, so two POSTs
-    cannot both take the last place."""
-    s = ctx.settings
-    quota = Quota(
-        "evaluations are queued or running", "max_evaluations_per_tenant", s.max_evaluations_per_tenant,
-        lambda: _active_evaluations(ctx, tenant),
-    )  # fmt: skip
-    with tenant_quota(ctx.redis, "evaluations", tenant, [quota], s.busy_retry_after_s):
-        evaluation_id = EVALUATIONS.new_id()
-        record = EvaluationRecord(
-            evaluation_id=evaluation_id, tenant=tenant, spec=spec, status="queued", created_at=now(),
-            progress=EvaluationProgress(trials_total=spec.total_trials),
-        )  # fmt: skip
-        write_evaluation(ctx.store, record)
-        try:
-            ctx.store.put_json(
-                layout.tenant_marker_key(tenant, "evaluations", evaluation_id), {"evaluation_id": evaluation_id}
-            )
-            if spec.policy.kind == "bc":
-                ctx.store.put_json(bc_run_evaluations_prefix(spec.policy.id or "") + evaluation_id, {})
-            ctx.queue.submit_evaluation(evaluation_id)
-        except BaseException:  # no evaluation without its marker and queue entry: end it, then answer 503
-            log.error("evaluation %s: not queued", evaluation_id, exc_info=True)  # details: the log, not the record
-            try:
-                update_evaluation(ctx.store, evaluation_id, status="failed", finished_at=now(), error=NOT_QUEUED)
-            except (StorageError, ValidationError):
-                log.warning("evaluation %s: could not end the record of one never queued", evaluation_id, exc_info=True)
-            raise
-    return record
-
-
 @router.post(
     "",
     operation_id="create_evaluation",
@@ -160,7 +103,18 @@ def create_evaluation(spec: EvaluationSpec, tenant: TenantDep, ctx: ContextDep, 
     problem = _policy_problem(ctx, tenant, spec)
     if problem:
         raise JobRejectedError(("policy", "id"), problem, spec.policy.id)
-    record = _make(ctx, tenant, spec)
+
+    def new_record(evaluation_id: str) -> EvaluationRecord:
+        return EvaluationRecord(
+            evaluation_id=evaluation_id, tenant=tenant, spec=spec, status="queued", created_at=now(),
+            progress=EvaluationProgress(trials_total=spec.total_trials),
+        )  # fmt: skip
+
+    def listed_under_its_bc_run(evaluation_id: str) -> None:
+        if spec.policy.kind == "bc":
+            ctx.store.put_json(bc_run_evaluations_prefix(spec.policy.id or "") + evaluation_id, {})
+
+    record, _ = ctx.runs(EVALUATION).create(tenant, new_record, also_write=listed_under_its_bc_run)
     response.headers["Location"] = f"/evaluations/{record.evaluation_id}"
     return _view(record)
 
@@ -175,7 +129,7 @@ def list_evaluations(
     """The tenant's evaluations, newest first."""
 
     def load(evaluation_id: str) -> Evaluation | None:
-        record = _owned(ctx, tenant, evaluation_id)
+        record = ctx.runs(EVALUATION).owned(tenant, evaluation_id)
         return _view(record) if record is not None else None
 
     items, next_cursor = page(ctx.store, tenant, "evaluations", limit=limit, cursor=cursor, load=load)
@@ -190,10 +144,7 @@ def list_evaluations(
 )
 def get_evaluation(evaluation_id: EvaluationIdPath, tenant: TenantDep, ctx: ContextDep) -> Evaluation:
     """Progress (trials done of all) and, once it has succeeded, ``results``: per object and per group."""
-    record = _owned(ctx, tenant, evaluation_id)
-    if record is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no evaluation {evaluation_id!r}")
-    return _view(record)
+    return _view(ctx.runs(EVALUATION).get(tenant, evaluation_id))
 
 
 @router.post(
@@ -209,17 +160,4 @@ def cancel_evaluation(evaluation_id: EvaluationIdPath, tenant: TenantDep, ctx: C
     """A queued evaluation is taken off the queue and ends ``cancelled`` at once; a running one stops after
     its current trial, when the worker writes ``cancelled`` with the trials done (one whose worker is gone
     ends ``cancelled`` at once too). An ended evaluation is a 409."""
-    record = _owned(ctx, tenant, evaluation_id)
-    if record is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no evaluation {evaluation_id!r}")
-    if record.status not in ACTIVE:
-        raise HTTPException(
-            status.HTTP_409_CONFLICT,
-            f"evaluation {evaluation_id} has already ended ({record.status}): nothing to cancel",
-        )
-    ctx.queue.cancel_evaluation(evaluation_id)  # the flag first: whatever the record says next, the worker stops
-    latest = _owned(ctx, tenant, evaluation_id) or record
-    (alive,) = ctx.queue.alive([evaluation_task_id(evaluation_id)])
-    if latest.status == "queued" or (latest.status == "running" and not alive):
-        latest = update_evaluation(ctx.store, evaluation_id, status="cancelled", finished_at=now())
-    return _view(latest)
+    return _view(ctx.runs(EVALUATION).cancel(tenant, evaluation_id))

@@ -10,16 +10,12 @@ from __future__ import annotations
 import logging
 from typing import Annotated
 
-from dexfactory.datasets import layout
 from dexfactory.jobs.queue import train_task_id
-from dexfactory.jobs.quota import Quota, live_records, tenant_quota
 from dexfactory.jobs.record import now
-from dexfactory.rl.policy_record import POLICIES, PolicyRecord, policy_record_key, write_policy_record
+from dexfactory.jobs.run_service import RunType
+from dexfactory.rl.policy_record import POLICIES, PolicyRecord
 from dexfactory.rl.spec import TrainingSpec
-from dexfactory.runs import ACTIVE
-from dexfactory.storage.base import ObjectNotFoundError
-from fastapi import HTTPException, Path, Query, status
-from pydantic import ValidationError
+from fastapi import Path, Query, status
 
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.api.json_body import api_router
@@ -35,20 +31,13 @@ POLICY_ID = POLICIES.id_pattern
 PolicyIdPath = Annotated[str, Path(pattern=POLICY_ID, description="a policy id, as POST /policies returned it")]
 
 
-def _owned_record(ctx: ServiceContext, tenant: str, policy_id: str) -> PolicyRecord | None:
-    """The tenant's policy; None when it does not exist, is unreadable, or is another tenant's (one damaged
-    record must not break the tenant's listing, its quota count or its other policies)."""
-    try:
-        record = PolicyRecord.model_validate(ctx.store.get_json(policy_record_key(policy_id)))
-    except ObjectNotFoundError:
-        return None
-    except ValidationError:
-        log.warning("policy %s: unreadable record", policy_id, exc_info=True)
-        return None
-    return record if record.tenant == tenant else None
-
-
-#: A training in one of these states counts against the tenant's limit.
+POLICY = RunType(
+    kind=POLICIES,
+    noun="policy",
+    task_id=train_task_id,
+    submit=lambda queue, policy_id: queue.submit_training(policy_id),
+    quota=("trainings are queued or running", "max_trainings_per_tenant"),
+)
 
 
 def _check_cost(ctx: ServiceContext, spec: TrainingSpec) -> None:
@@ -81,16 +70,6 @@ def _check_cost(ctx: ServiceContext, spec: TrainingSpec) -> None:
         )
 
 
-def _active_trainings(ctx: ServiceContext, tenant: str) -> int:
-    """The tenant's trainings that hold a place (queued or running, their RQ job alive)."""
-
-    def task(policy_id: str) -> str | None:
-        record = _owned_record(ctx, tenant, policy_id)
-        return train_task_id(policy_id) if record is not None and record.status in ACTIVE else None
-
-    return live_records(ctx.store, ctx.queue, layout.tenant_prefix(tenant, "policies"), task)
-
-
 def _view(record: PolicyRecord) -> Policy:
     return Policy.model_validate(record.model_dump(include=set(Policy.model_fields)))
 
@@ -112,17 +91,11 @@ def create_policy(spec: TrainingSpec, tenant: TenantDep, ctx: ContextDep) -> Pol
     ``max_training_eval_episodes`` evaluation episodes (a 422 names the limit); a tenant has at most
     ``max_trainings_per_tenant`` trainings queued or running (429 with ``Retry-After``)."""
     _check_cost(ctx, spec)
-    s = ctx.settings
-    quota = Quota(
-        "trainings are queued or running", "max_trainings_per_tenant", s.max_trainings_per_tenant,
-        lambda: _active_trainings(ctx, tenant),
-    )  # fmt: skip
-    with tenant_quota(ctx.redis, "policies", tenant, [quota], s.busy_retry_after_s):
-        policy_id = POLICIES.new_id()
-        record = PolicyRecord(policy_id=policy_id, tenant=tenant, status="queued", spec=spec, created_at=now())
-        write_policy_record(ctx.store, record)
-        ctx.store.put_json(layout.tenant_marker_key(tenant, "policies", policy_id), {"policy_id": policy_id})
-        ctx.queue.submit_training(policy_id)
+
+    def new_record(policy_id: str) -> PolicyRecord:
+        return PolicyRecord(policy_id=policy_id, tenant=tenant, status="queued", spec=spec, created_at=now())
+
+    record, _ = ctx.runs(POLICY).create(tenant, new_record)
     ctx.metrics.policies_created.inc()
     return _view(record)
 
@@ -137,7 +110,7 @@ def list_policies(
     """The tenant's policies, newest first."""
 
     def load(policy_id: str) -> Policy | None:
-        record = _owned_record(ctx, tenant, policy_id)
+        record = ctx.runs(POLICY).owned(tenant, policy_id)
         return _view(record) if record is not None else None
 
     items, next_cursor = page(ctx.store, tenant, "policies", limit=limit, cursor=cursor, load=load)
@@ -151,7 +124,4 @@ def list_policies(
     responses={404: {"model": ErrorMessage}},
 )
 def get_policy(policy_id: PolicyIdPath, tenant: TenantDep, ctx: ContextDep) -> Policy:
-    record = _owned_record(ctx, tenant, policy_id)
-    if record is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no policy {policy_id!r}")
-    return _view(record)
+    return _view(ctx.runs(POLICY).get(tenant, policy_id))
