@@ -50,6 +50,7 @@ import httpx
 import pyarrow as pa
 import pyarrow.parquet as pq
 from dexfactory.datasets import open as open_dataset
+from dexfactory.jobs.redis_keys import shards_key
 from dexfactory_sdk import Client
 from fuzz import fuzz_section  # bench/fuzz.py, beside this script
 from redis import Redis
@@ -130,7 +131,7 @@ class Bench:
 
     def shard_states(self, job_id: str) -> dict[int, dict[str, Any]]:
         try:
-            raw = self.redis.hgetall(f"dexfactory:job:{job_id}:shards")
+            raw = self.redis.hgetall(shards_key(job_id))
         except Exception:
             return {}
         return {int(k): json.loads(v) for k, v in raw.items()}

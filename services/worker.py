@@ -33,8 +33,9 @@ from typing import Any, NoReturn
 
 from dexfactory.bc.evaluation_record import EVALUATIONS
 from dexfactory.bc.record import BC_RUNS
-from dexfactory.jobs.lifecycle import RUN_ALIVE_TTL_S, Jobs, run_alive_key, run_marker, run_marker_key
+from dexfactory.jobs.lifecycle import Jobs, run_marker, run_marker_key
 from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, TRAIN_TASK, JobQueue
+from dexfactory.jobs.redis_keys import HEARTBEAT_INTERVAL_S, HEARTBEAT_TTL_S, run_alive_key
 from dexfactory.rl.policy_record import POLICIES
 from dexfactory.runs import RunKind
 from dexfactory.settings import get_settings
@@ -47,11 +48,6 @@ from services.tasks import TASKS
 
 #: Seconds between RQ maintenance passes (RQ's default is 600); the sweep cleans up abandoned jobs sooner.
 MAINTENANCE_INTERVAL_S = 30
-#: Seconds a running job's heartbeat lasts: a killed worker's job counts as abandoned this long after, and
-#: the next sweep hands it back to the queue.
-HEARTBEAT_TTL_S = 10
-#: Seconds between the heartbeats the worker sends while a job runs (well inside ``HEARTBEAT_TTL_S``).
-HEARTBEAT_INTERVAL_S = 3
 #: Seconds the command listener waits per poll: bounds how long a stopping worker waits for it.
 PUBSUB_POLL_S = 1.0
 
@@ -136,7 +132,7 @@ class FactoryWorker(SimpleWorker):
     def _mark_run(self, store: Any, job: Job) -> None:
         run_id = str(job.args[0]) if job.args else job.id
         try:
-            self.connection.set(run_alive_key(job.id), self.name, ex=RUN_ALIVE_TTL_S)
+            self.connection.set(run_alive_key(job.id), self.name, ex=HEARTBEAT_TTL_S)
             marker = run_marker(str(job.func_name), RUN_TASKS[str(job.func_name)], run_id, time.time())
             store.put_json(run_marker_key(job.id), marker)
         except Exception:  # the store or Redis failing: the task itself will say so
@@ -154,7 +150,7 @@ class FactoryWorker(SimpleWorker):
             try:
                 self.maintain_heartbeats(job, execution)
                 if run:
-                    self.connection.set(run_alive_key(job.id), self.name, ex=RUN_ALIVE_TTL_S)
+                    self.connection.set(run_alive_key(job.id), self.name, ex=HEARTBEAT_TTL_S)
             except Exception:  # a Redis hiccup: the next beat (or the job itself) will tell
                 self.log.warning("Worker %s: heartbeat of job %s failed", self.name, job.id, exc_info=True)
 

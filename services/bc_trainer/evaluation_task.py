@@ -22,7 +22,7 @@ from typing import Any
 import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything imports mujoco
 from dexfactory.bc.evaluation import evaluate
 from dexfactory.bc.evaluation_record import EvaluationProgress, EvaluationRecord, read_evaluation, update_evaluation
-from dexfactory.jobs.queue import evaluation_cancel_key
+from dexfactory.jobs.redis_keys import evaluation_cancel_key
 from dexfactory.runs import ENDED
 from dexfactory.settings import get_settings
 from dexfactory.storage.base import ObjectStore

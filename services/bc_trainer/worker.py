@@ -16,7 +16,7 @@ from typing import Any
 import torch
 from dexfactory.bc.record import BCRunRecord, read_bc_run, update_bc_run
 from dexfactory.bc.train import BCRunInterrupted, train_bc
-from dexfactory.jobs.queue import bc_cancel_key
+from dexfactory.jobs.redis_keys import bc_cancel_key
 from dexfactory.settings import get_settings
 from redis import Redis
 

@@ -12,7 +12,8 @@ import time
 from typing import Any
 
 from dexfactory.generation.shard import ShardProgress
-from dexfactory.jobs.progress import ShardState, cancel_key, shards_key
+from dexfactory.jobs.progress import ShardState
+from dexfactory.jobs.redis_keys import cancel_key, shards_key
 from redis import Redis
 from redis.exceptions import RedisError
 

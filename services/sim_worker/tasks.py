@@ -11,6 +11,7 @@ from dexfactory.generation.job_datasets import job_result, write_job_datasets
 from dexfactory.generation.shard import run_shard
 from dexfactory.jobs.locks import renewed_lock
 from dexfactory.jobs.record import JobRecord, load_job
+from dexfactory.jobs.redis_keys import dataset_lock_key
 from dexfactory.runs import ENDED
 from redis.exceptions import RedisError
 from rq import get_current_job
@@ -87,8 +88,7 @@ def finalize_task(job_id: str) -> dict[str, Any]:
     if record.state in ENDED:
         return _summary(record)
     try:
-        # One finalize at a time per dataset: two jobs appending to the same dataset must not interleave.
-        lock = f"dexfactory:lock:dataset:{record.store_dataset_id}"
+        lock = dataset_lock_key(record.store_dataset_id)
         with renewed_lock(ctx.redis, lock, DATASET_LOCK_S, wait_s=ctx.settings.finalize_timeout_s) as held:
             if not held:
                 raise TimeoutError(f"dataset {record.spec.target.id!r} was being finalized by another job throughout")

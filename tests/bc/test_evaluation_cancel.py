@@ -15,8 +15,8 @@ from dexfactory.bc.evaluation_record import (
     update_evaluation,
     write_evaluation,
 )
-from dexfactory.jobs.queue import evaluation_cancel_key
 from dexfactory.jobs.record import now
+from dexfactory.jobs.redis_keys import evaluation_cancel_key
 from dexfactory.storage import LocalStore
 from redis import Redis
 

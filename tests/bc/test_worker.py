@@ -4,7 +4,8 @@ from collections.abc import Iterator
 
 import pytest
 from dexfactory.bc.record import BCRunRecord, bc_run_key, read_bc_run
-from dexfactory.jobs.queue import BC_QUEUE, BC_TASK, bc_cancel_key
+from dexfactory.jobs.queue import BC_QUEUE, BC_TASK
+from dexfactory.jobs.redis_keys import bc_cancel_key
 from dexfactory.settings import Settings, get_settings
 from dexfactory.storage import LocalStore
 from redis import Redis

@@ -9,7 +9,8 @@ import pytest
 from dexfactory.bc.record import BCRunRecord, bc_run_key
 from dexfactory.bc.spec import BCRunSpec
 from dexfactory.datasets import layout
-from dexfactory.jobs.queue import BC_QUEUE, BC_TASK, bc_cancel_key, bc_task_id
+from dexfactory.jobs.queue import BC_QUEUE, BC_TASK, bc_task_id
+from dexfactory.jobs.redis_keys import bc_cancel_key
 from dexfactory.settings import Settings
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient

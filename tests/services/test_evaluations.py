@@ -8,8 +8,9 @@ from typing import Any
 from dexfactory.bc.evaluation_record import EvaluationRecord, evaluation_key
 from dexfactory.bc.record import BCRunRecord, bc_run_key
 from dexfactory.bc.spec import BCRunSpec
-from dexfactory.jobs.queue import BC_QUEUE, evaluation_cancel_key, evaluation_task_id
+from dexfactory.jobs.queue import BC_QUEUE, evaluation_task_id
 from dexfactory.jobs.record import now
+from dexfactory.jobs.redis_keys import evaluation_cancel_key
 from dexfactory.settings import Settings
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient

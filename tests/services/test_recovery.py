@@ -10,8 +10,9 @@ from typing import Any
 import dexfactory.jobs.lifecycle as lifecycle
 import pytest
 from dexfactory.datasets import layout
-from dexfactory.jobs.lifecycle import SWEEP_DUE, SWEEP_LOCK, Jobs
+from dexfactory.jobs.lifecycle import Jobs
 from dexfactory.jobs.queue import finalize_task_id, shard_task_id
+from dexfactory.jobs.redis_keys import SWEEP_DUE, SWEEP_LOCK
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
 from redis import Redis
@@ -231,8 +232,9 @@ def test_a_training_whose_worker_died_is_failed_not_left_running(
     """A run marker (written by the worker running a training) whose liveness key its heartbeat no longer
     renews: the sweep fails the record with a clear error, once, and retires the marker. A run whose key is
     renewed, or whose record ended on its own, is left alone."""
-    from dexfactory.jobs.lifecycle import run_alive_key, run_marker, run_marker_key
+    from dexfactory.jobs.lifecycle import run_marker, run_marker_key
     from dexfactory.jobs.queue import TRAIN_TASK, train_task_id
+    from dexfactory.jobs.redis_keys import run_alive_key
     from dexfactory.rl.policy_record import POLICIES, read_policy_record
 
     monkeypatch.setattr(lifecycle, "RUN_RECHECK_S", 0.05)
@@ -259,8 +261,9 @@ def test_a_flushed_redis_is_not_taken_for_a_dead_trainer(
 ) -> None:
     """The liveness key is gone (Redis flushed) but the worker's next heartbeat writes it again before the
     second look: the training goes on, its record untouched."""
-    from dexfactory.jobs.lifecycle import run_alive_key, run_marker, run_marker_key
+    from dexfactory.jobs.lifecycle import run_marker, run_marker_key
     from dexfactory.jobs.queue import TRAIN_TASK, train_task_id
+    from dexfactory.jobs.redis_keys import run_alive_key
     from dexfactory.rl.policy_record import POLICIES, read_policy_record
 
     _policy_running(s3_store, "pol-busy")

@@ -17,6 +17,7 @@ from typing import Any, TypeVar
 from redis import Redis
 from redis.exceptions import WatchError
 
+from dexfactory.jobs.redis_keys import idempotency_slot
 from dexfactory.runs import new_run_id, run_age_s
 
 T = TypeVar("T")
@@ -59,7 +60,7 @@ class IdempotencyKeys:
 
         ``find(id)``: the resource if it exists. ``durable()``: a claim kept outside Redis, which a Redis loss
         does not lose. If ``make`` raises, the claim is freed for the client's retry."""
-        slot = f"dexfactory:idempotency:{self.kind}:{tenant}:{hashlib.sha256(key.encode()).hexdigest()}"
+        slot = idempotency_slot(self.kind, tenant, hashlib.sha256(key.encode()).hexdigest())
         for _ in range(3):  # again only after taking over the claim of a request that died
             claim = json.dumps({"id": new_run_id(self.kind), "request_hash": request_hash})
             if self.redis.set(slot, claim, nx=True, ex=self.ttl_s):

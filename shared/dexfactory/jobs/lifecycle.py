@@ -36,6 +36,7 @@ from dexfactory.jobs.progress import ShardState, progress_from_store, read_shard
 from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue
 from dexfactory.jobs.quota import Quota, tenant_quota
 from dexfactory.jobs.record import JobNotFoundError, JobProgress, JobRecord, JobResult, load_job, now, save_job
+from dexfactory.jobs.redis_keys import SWEEP_DUE, SWEEP_LOCK, recoveries_key, run_alive_key
 from dexfactory.rl.policy_record import REFERENCE, default_policy_for, tenant_policy
 from dexfactory.runs import ENDED, RunKind, RunStatus, fail_if_active, new_run_id, run_age_s
 from dexfactory.settings import Settings
@@ -46,12 +47,8 @@ log = logging.getLogger(__name__)
 #: Seconds after which a job with no finalize step queued counts as abandoned by its POST (which has long
 #: timed out by then): the sweep takes it up.
 SWEEP_GRACE_S = 15.0
-SWEEP_LOCK = "dexfactory:lock:sweep"
-SWEEP_DUE = "dexfactory:sweep:recent"  # set for an interval after each pass: one pass per interval
 #: Markers of the trainings, BC runs and evaluations a worker is running now (``active-runs/<task id>``).
 ACTIVE_RUNS = "active-runs/"
-#: Seconds a run's liveness key lasts; its worker renews it with every heartbeat (every 3 s).
-RUN_ALIVE_TTL_S = 10
 #: Seconds between the two looks that find a run's liveness key missing before its record is failed, and
 #: the least age of a marker the sweep judges (its worker sets the key just before writing it).
 RUN_RECHECK_S = 5.0
@@ -65,10 +62,6 @@ def run_marker(task: str, kind: RunKind[Any], run_id: str, at: float) -> dict[st
     """The marker of a run a worker started at ``at`` (epoch seconds): where its record is and what it is
     called, so the sweep can fail it without knowing its kind."""
     return {"task": task, "id": run_id, "at": at, "record": kind.key(run_id), "noun": kind.noun}
-
-
-def run_alive_key(task_id: str) -> str:
-    return f"dexfactory:run:{task_id}:alive"
 
 
 class JobRejectedError(ValueError):
@@ -350,7 +343,7 @@ class Jobs:
             latest = latest.with_state(state, progress=summarize(latest, states), errors=errors, **changes)
             save_job(self.store, latest)
         self.queue.forget(latest)
-        self.redis.delete(_recoveries_key(latest.job_id))
+        self.redis.delete(recoveries_key(latest.job_id))
         self.store.delete(layout.active_job_key(latest.job_id))
         return latest
 
@@ -445,8 +438,8 @@ class Jobs:
             if status is None and (run_age_s(job_id) < SWEEP_GRACE_S or self._finalizing_recently(job_id)):
                 return None  # its POST may be enqueueing it, or a finalize Redis forgot may still be running
             if status is not None:  # the finalize step ended without ending the job (its worker was lost)
-                tries = int(self.redis.incr(_recoveries_key(job_id)))
-                self.redis.expire(_recoveries_key(job_id), self.settings.progress_ttl_s)
+                tries = int(self.redis.incr(recoveries_key(job_id)))
+                self.redis.expire(recoveries_key(job_id), self.settings.progress_ttl_s)
                 if tries > self.settings.max_recoveries:
                     self.fail(record, [f"the finalize step ended {status.value} without ending the job {tries} times"])
                     return "failed"
@@ -461,7 +454,3 @@ class Jobs:
         except ObjectNotFoundError:
             return False
         return time.time() - claimed_at < self.settings.finalize_timeout_s
-
-
-def _recoveries_key(job_id: str) -> str:
-    return f"dexfactory:job:{job_id}:recoveries"

@@ -13,6 +13,8 @@ from redis import Redis
 from redis.exceptions import LockError, RedisError
 from redis.lock import Lock
 
+from dexfactory.jobs.redis_keys import transition_lock_key
+
 log = logging.getLogger(__name__)
 
 #: Seconds a job's transition lock lives without renewal (and how long a taker waits for it).
@@ -60,7 +62,7 @@ def transition_lock(redis: Redis, job_id: str) -> Iterator[None]:
     """The lock taken before deciding a queued job's fate: a cancel (API), the finalize step's claim
     (worker) and the sweep's recovery. Whoever gets it first decides; the others then find the record
     ended, or the finalizing marker. Raises ``LockError`` when it is not free within ``TRANSITION_LOCK_S``."""
-    with renewed_lock(redis, f"dexfactory:lock:job:{job_id}", TRANSITION_LOCK_S, wait_s=TRANSITION_LOCK_S) as held:
+    with renewed_lock(redis, transition_lock_key(job_id), TRANSITION_LOCK_S, wait_s=TRANSITION_LOCK_S) as held:
         if not held:
             raise LockError(f"job {job_id}: its transition lock was not free within {TRANSITION_LOCK_S} s")
         yield

@@ -18,6 +18,7 @@ from redis import Redis
 
 from dexfactory.datasets import layout
 from dexfactory.jobs.record import JobProgress, JobRecord
+from dexfactory.jobs.redis_keys import cancel_key, shards_key
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
 ShardStatus = Literal["running", "done", "failed", "cancelled"]
@@ -32,14 +33,6 @@ class ShardState(BaseModel):
     error: str | None = None
     started_at: float = Field(description="Unix time of the shard's first try")
     updated_at: float
-
-
-def shards_key(job_id: str) -> str:
-    return f"dexfactory:job:{job_id}:shards"
-
-
-def cancel_key(job_id: str) -> str:
-    return f"dexfactory:job:{job_id}:cancelled"
 
 
 def read_shard_states(redis: Redis, job_id: str) -> dict[int, ShardState]:

@@ -30,6 +30,15 @@ from rq.rate_limit import RateLimit
 
 from dexfactory.jobs.progress import mark_cancelled
 from dexfactory.jobs.record import JobRecord
+from dexfactory.jobs.redis_keys import (
+    ALL_PENDING_SHARDS,
+    bc_cancel_key,
+    evaluation_cancel_key,
+    tenant_active_jobs,
+    tenant_active_targets,
+    tenant_pending_shards,
+    tenant_pending_trajectories,
+)
 from dexfactory.settings import Settings
 
 SIM_QUEUE = "sim"
@@ -41,28 +50,8 @@ TASK_NAMES = frozenset({SHARD_TASK, FINALIZE_TASK, TRAIN_TASK, BC_TASK, EVALUATI
 PENDING = frozenset({JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED, JobStatus.RATE_LIMITED})
 #: RQ states of a finalize job that has ended (whether or not it ended its job's record).
 FINALIZE_ENDED = frozenset({JobStatus.FINISHED, JobStatus.FAILED, JobStatus.STOPPED, JobStatus.CANCELED})
-ALL_PENDING_SHARDS = "dexfactory:pending-shards"
 #: Shards written to Redis per pipeline when a job is submitted.
 ENQUEUE_BATCH = 500
-
-
-def tenant_pending_shards(tenant: str) -> str:
-    return f"{ALL_PENDING_SHARDS}:{tenant}"
-
-
-def tenant_pending_trajectories(tenant: str) -> str:
-    """Hash: pending shard id → its trajectories (the shard's target)."""
-    return f"dexfactory:pending-trajectories:{tenant}"
-
-
-def tenant_active_jobs(tenant: str) -> str:
-    """Set: the tenant's jobs queued and not yet ended."""
-    return f"dexfactory:active-jobs:{tenant}"
-
-
-def tenant_active_targets(tenant: str) -> str:
-    """Hash: the tenant's job queued and not yet ended → the dataset it writes (``"<append 0|1>:<dataset id>"``)."""
-    return f"dexfactory:active-targets:{tenant}"
 
 
 def tenant_rate_limit_key(tenant: str) -> str:
@@ -88,16 +77,6 @@ def bc_task_id(run_id: str) -> str:
 
 def evaluation_task_id(evaluation_id: str) -> str:
     return f"{evaluation_id}-evaluate"
-
-
-def bc_cancel_key(run_id: str) -> str:
-    """The flag a BC run's trainer looks for between steps: set, it stops the run as ``cancelled``."""
-    return f"dexfactory:bc-run:{run_id}:cancelled"
-
-
-def evaluation_cancel_key(evaluation_id: str) -> str:
-    """The flag an evaluation's worker looks for between trials: set, it stops the evaluation as ``cancelled``."""
-    return f"dexfactory:evaluation:{evaluation_id}:cancelled"
 
 
 class JobQueue:

@@ -18,6 +18,7 @@ from redis import Redis
 from redis.exceptions import LockError
 
 from dexfactory.jobs.locks import renewed_lock
+from dexfactory.jobs.redis_keys import tenant_lock_key
 
 if TYPE_CHECKING:
     from dexfactory.jobs.queue import JobQueue
@@ -63,7 +64,7 @@ def check_quotas(quotas: Sequence[Quota], retry_after_s: int) -> None:
 def tenant_quota(redis: Redis, kind: str, tenant: str, quotas: Sequence[Quota], retry_after_s: int) -> Iterator[None]:
     """Check ``quotas`` under the tenant's lock for ``kind``; the block (which creates the resource) runs
     while the lock is held."""
-    with renewed_lock(redis, f"dexfactory:lock:{kind}:{tenant}", QUOTA_LOCK_S, wait_s=QUOTA_LOCK_S) as held:
+    with renewed_lock(redis, tenant_lock_key(kind, tenant), QUOTA_LOCK_S, wait_s=QUOTA_LOCK_S) as held:
         if not held:
             raise LockError(f"tenant {tenant}: another request creating {kind} held the lock for {QUOTA_LOCK_S} s")
         check_quotas(quotas, retry_after_s)
