@@ -1,21 +1,27 @@
-"""What the sync and the async client share: the retry policy, how a call is built and its answer read,
-and what each kind of long-running resource looks like while one waits for it."""
+"""How a call is built and sent, once for the sync and the async client.
+
+An operation is written as a generator of *steps* (sans-IO): it yields a ``Call`` and is sent back the
+``httpx.Response`` (or the ``httpx.TransportError`` the request raised), or yields a ``Sleep`` and is sent back
+nothing. ``Client`` performs the steps with ``httpx.Client`` and ``time.sleep``, ``AsyncClient`` awaits them
+with ``httpx.AsyncClient`` and ``asyncio.sleep``; what is sent, retried, waited for and answered is written
+here and in ``dexfactory_sdk.table`` only once.
+"""
 
 from __future__ import annotations
 
 import random
 import uuid
-from collections.abc import Callable
+from collections.abc import Generator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 from urllib.parse import quote
 
 import httpx
 from pydantic import BaseModel
 
-from dexfactory_sdk import models
-from dexfactory_sdk.errors import ApiError, InvalidIdError
-from dexfactory_sdk.progress import duration
+from dexfactory_sdk.errors import ApiConnectionError, ApiError, InvalidIdError, error_for
+
+T = TypeVar("T")
 
 #: Per-call timeout: seconds, an ``httpx.Timeout``, or None for the client's own (``Client(timeout=...)``).
 Timeout = float | httpx.Timeout | None
@@ -57,6 +63,8 @@ class Retry:
 
 @dataclass
 class Call:
+    """One request: a step that is answered with its ``httpx.Response`` or the transport error it raised."""
+
     method: str
     path: str
     params: dict[str, Any] | None = None
@@ -64,6 +72,7 @@ class Call:
     #: True when repeating the request cannot do the thing twice (GET, or a POST deduplicated by its key).
     repeatable: bool = True
     headers: dict[str, str] = field(default_factory=dict)
+    timeout: Timeout = None
 
     def retryable(self, error: ApiError | httpx.TransportError) -> bool:
         if isinstance(error, httpx.TransportError):
@@ -71,6 +80,45 @@ class Call:
         if error.status_code in REFUSED or (error.status_code == 409 and error.retry_after is not None):
             return True
         return self.repeatable and error.status_code in TRANSIENT
+
+    def request(self, auth: dict[str, str]) -> dict[str, Any]:
+        """The arguments of ``httpx.Client.request`` (and of ``httpx.AsyncClient.request``)."""
+        timeout = self.timeout if self.timeout is not None else httpx.USE_CLIENT_DEFAULT
+        headers = {**auth, **self.headers}
+        return dict(
+            method=self.method, url=self.path, params=self.params, json=self.body, headers=headers, timeout=timeout
+        )
+
+
+@dataclass(frozen=True)
+class Sleep:
+    """A step: wait this long (answered with nothing)."""
+
+    seconds: float
+
+
+#: What an operation is: steps to perform, then its answer.
+Steps = Generator[Call | Sleep, Any, T]
+
+
+def send(call: Call, retry: Retry) -> Steps[httpx.Response]:
+    """The one way a call goes out: tried up to ``retry.attempts`` times, an error answer as a typed error."""
+    attempts = max(1, retry.attempts)
+    for attempt in range(attempts):
+        answer = yield call
+        if isinstance(answer, httpx.TransportError):
+            if attempt + 1 < attempts and call.retryable(answer):
+                yield Sleep(retry.delay(attempt, None))
+                continue
+            raise ApiConnectionError(f"{call.method} {call.path}: {answer!r} ({attempt + 1} tries)") from answer
+        if answer.is_success:
+            return answer  # type: ignore[no-any-return]
+        error = error_for(answer)
+        if attempt + 1 < attempts and call.retryable(error):
+            yield Sleep(retry.delay(attempt, error.retry_after))
+            continue
+        raise error
+    raise AssertionError("unreachable")
 
 
 def body_json(body: Any) -> Any:
@@ -81,10 +129,18 @@ def body_json(body: Any) -> Any:
     return body
 
 
-def post(path: str, body: Any = None, *, idempotency_key: str | None = None, deduplicated: bool = False) -> Call:
+def post(
+    path: str,
+    body: Any = None,
+    *,
+    idempotency_key: str | None = None,
+    deduplicated: bool = False,
+    timeout: Timeout = None,
+) -> Call:
     """A POST with an ``Idempotency-Key`` (the caller's, else a new one reused by every retry of this call)."""
     key = idempotency_key or str(uuid.uuid4())
-    return Call("POST", path, body=body_json(body), repeatable=deduplicated, headers={"Idempotency-Key": key})
+    headers = {"Idempotency-Key": key}
+    return Call("POST", path, body=body_json(body), repeatable=deduplicated, headers=headers, timeout=timeout)
 
 
 def segment(kind: str, value: str) -> str:
@@ -103,85 +159,3 @@ def segment(kind: str, value: str) -> str:
 
 def params(**values: Any) -> dict[str, Any]:
     return {k: v for k, v in values.items() if v is not None}
-
-
-@dataclass(frozen=True)
-class Progress:
-    fraction: float | None
-    text: str
-
-
-@dataclass(frozen=True)
-class WaitSpec:
-    """A long-running resource as a waiter sees it."""
-
-    kind: str
-    state: Callable[[Any], str]
-    ok: str
-    terminal: frozenset[str]
-    reason: Callable[[Any], str]
-    progress: Callable[[Any], Progress]
-
-
-def _ratio(done: float, total: float) -> float | None:
-    return done / total if total > 0 else None
-
-
-def _job_progress(job: models.Job) -> Progress:
-    p = job.progress
-    eta = f" · ETA {duration(p.eta_s)}" if p.eta_s is not None and job.state == "running" else ""
-    text = f"{job.state}: {p.accepted}/{p.target} accepted · {p.attempted} attempts · yield {p.yield_:.0%}{eta}"
-    return Progress(_ratio(p.accepted, p.target), text)
-
-
-def _policy_progress(policy: models.Policy) -> Progress:
-    total = policy.spec.total_timesteps
-    return Progress(_ratio(policy.timesteps_done, total), f"{policy.status}: {policy.timesteps_done}/{total} timesteps")
-
-
-def _bc_progress(run: models.BCRun) -> Progress:
-    epochs = run.spec.optimisation.epochs
-    return Progress(run.progress, f"{run.status}: epoch {run.epochs_done}/{epochs} · {run.samples_seen} samples")
-
-
-def _evaluation_progress(evaluation: models.Evaluation) -> Progress:
-    p = evaluation.progress
-    return Progress(
-        _ratio(p.trials_done, p.trials_total), f"{evaluation.status}: {p.trials_done}/{p.trials_total} trials"
-    )
-
-
-WAITS = {
-    "job": WaitSpec(
-        "job",
-        lambda r: r.state,
-        "succeeded",
-        frozenset({"succeeded", "failed", "cancelled"}),
-        lambda r: "; ".join(r.errors),
-        _job_progress,
-    ),
-    "policy": WaitSpec(
-        "policy",
-        lambda r: r.status,
-        "succeeded",
-        frozenset({"succeeded", "failed"}),
-        lambda r: r.error or "",
-        _policy_progress,
-    ),
-    "bc_run": WaitSpec(
-        "BC run",
-        lambda r: r.status,
-        "succeeded",
-        frozenset({"succeeded", "failed", "cancelled"}),
-        lambda r: r.error or "",
-        _bc_progress,
-    ),
-    "evaluation": WaitSpec(
-        "evaluation",
-        lambda r: r.status,
-        "succeeded",
-        frozenset({"succeeded", "failed", "cancelled"}),
-        lambda r: r.error or "",
-        _evaluation_progress,
-    ),
-}

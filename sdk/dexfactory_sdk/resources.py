@@ -2,278 +2,101 @@
 the server, a handle back to the client: ``job.wait(progress=True)``, ``job.refresh()``, ``job.cancel()``.
 
 ``Job``, ``Policy``, ``BCRun`` and ``Evaluation`` come from ``Client``; ``AsyncJob`` … from ``AsyncClient``,
-whose methods are coroutines. Each is its model (same fields), so it compares, dumps and prints as one.
+whose methods are coroutines. Each is its model (same fields), so it compares, dumps and prints as one. What a
+handle can do is its row's in ``dexfactory_sdk.table``.
 """
 
 from __future__ import annotations
 
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
-from typing import TYPE_CHECKING, Any, Generic, TypeVar
+from typing import Any, ClassVar, Generic, Self, TypeVar, Unpack, cast
 
 from pydantic import PrivateAttr
 
 from dexfactory_sdk import models
-
-if TYPE_CHECKING:
-    from dexfactory_sdk.aio import AsyncClient
-    from dexfactory_sdk.client import Client
+from dexfactory_sdk.table import BC_RUNS, EVALUATIONS, JOBS, POLICIES, Resource, WaitOptions
 
 T = TypeVar("T")
 
-OnProgress = Callable[[Any], None]
 
+class Handle(models.ApiModel):
+    """A resource bound to the client that answered it. Each kind names its row of the table, which says what
+    it can do: ``class Job(Cancellable, models.Job, resource=JOBS)``."""
 
-class _Sync(models.ApiModel):
-    _client: Client | None = PrivateAttr(default=None)
+    resource: ClassVar[Resource]
+    aio: ClassVar[bool] = False
+    _client: Any = PrivateAttr(default=None)
 
-    def _bound(self) -> Client:
+    def __init_subclass__(cls, resource: Resource | None = None, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if resource is not None:  # a handle: the clients answer its row with it
+            assert hasattr(cls, "cancel") == resource.cancel, cls
+            cls.resource = resource
+            resource.handles[cls.aio] = cls
+
+    @property
+    def id(self) -> str:
+        return str(getattr(self, self.resource.id_field))
+
+    def _method(self, op: str) -> Any:
         if self._client is None:
-            raise RuntimeError("not bound to a client: get it through dexfactory_sdk.Client")
-        return self._client
+            client = "AsyncClient" if self.aio else "Client"
+            raise RuntimeError(f"not bound to a client: get it through dexfactory_sdk.{client}")
+        return getattr(self._client, self.resource.method(op))
 
 
-class _Async(models.ApiModel):
-    _client: AsyncClient | None = PrivateAttr(default=None)
+class SyncHandle(Handle):
+    def refresh(self) -> Self:
+        return cast(Self, self._method("get")(self.id))
 
-    def _bound(self) -> AsyncClient:
-        if self._client is None:
-            raise RuntimeError("not bound to a client: get it through dexfactory_sdk.AsyncClient")
-        return self._client
-
-
-class Job(_Sync, models.Job):
-    @property
-    def id(self) -> str:
-        return self.job_id
-
-    def refresh(self) -> Job:
-        return self._bound().get_job(self.job_id)
-
-    def cancel(self) -> Job:
-        return self._bound().cancel_job(self.job_id)
-
-    def wait(
-        self,
-        *,
-        progress: bool = False,
-        timeout: float | None = None,
-        poll_s: float = 1.0,
-        on_progress: OnProgress | None = None,
-        raise_on_failure: bool = True,
-    ) -> Job:
-        """Poll until the job ends (see ``Client.wait_for_job``)."""
-        return self._bound().wait_for_job(
-            self.job_id,
-            progress=progress,
-            timeout=timeout,
-            poll_s=poll_s,
-            on_progress=on_progress,
-            raise_on_failure=raise_on_failure,
-        )
+    def wait(self, **options: Unpack[WaitOptions]) -> Self:
+        """Poll until it ends (see ``Client.wait_for_<kind>``: progress, timeout, poll_s, on_progress, ...)."""
+        return cast(Self, self._method("wait")(self.id, **options))
 
 
-class Policy(_Sync, models.Policy):
-    @property
-    def id(self) -> str:
-        return self.policy_id
-
-    def refresh(self) -> Policy:
-        return self._bound().get_policy(self.policy_id)
-
-    def wait(
-        self,
-        *,
-        progress: bool = False,
-        timeout: float | None = None,
-        poll_s: float = 2.0,
-        on_progress: OnProgress | None = None,
-        raise_on_failure: bool = True,
-    ) -> Policy:
-        return self._bound().wait_for_policy(
-            self.policy_id,
-            progress=progress,
-            timeout=timeout,
-            poll_s=poll_s,
-            on_progress=on_progress,
-            raise_on_failure=raise_on_failure,
-        )
+class Cancellable(SyncHandle):
+    def cancel(self) -> Self:
+        return cast(Self, self._method("cancel")(self.id))
 
 
-class BCRun(_Sync, models.BCRun):
-    @property
-    def id(self) -> str:
-        return self.run_id
+class AsyncHandle(Handle):
+    aio = True
 
-    def refresh(self) -> BCRun:
-        return self._bound().get_bc_run(self.run_id)
+    async def refresh(self) -> Self:
+        return cast(Self, await self._method("get")(self.id))
 
-    def cancel(self) -> BCRun:
-        return self._bound().cancel_bc_run(self.run_id)
-
-    def wait(
-        self,
-        *,
-        progress: bool = False,
-        timeout: float | None = None,
-        poll_s: float = 2.0,
-        on_progress: OnProgress | None = None,
-        raise_on_failure: bool = True,
-    ) -> BCRun:
-        return self._bound().wait_for_bc_run(
-            self.run_id,
-            progress=progress,
-            timeout=timeout,
-            poll_s=poll_s,
-            on_progress=on_progress,
-            raise_on_failure=raise_on_failure,
-        )
+    async def wait(self, **options: Unpack[WaitOptions]) -> Self:
+        """Poll until it ends (see ``AsyncClient.wait_for_<kind>``)."""
+        return cast(Self, await self._method("wait")(self.id, **options))
 
 
-class Evaluation(_Sync, models.Evaluation):
-    @property
-    def id(self) -> str:
-        return self.evaluation_id
-
-    def refresh(self) -> Evaluation:
-        return self._bound().get_evaluation(self.evaluation_id)
-
-    def cancel(self) -> Evaluation:
-        return self._bound().cancel_evaluation(self.evaluation_id)
-
-    def wait(
-        self,
-        *,
-        progress: bool = False,
-        timeout: float | None = None,
-        poll_s: float = 2.0,
-        on_progress: OnProgress | None = None,
-        raise_on_failure: bool = True,
-    ) -> Evaluation:
-        return self._bound().wait_for_evaluation(
-            self.evaluation_id,
-            progress=progress,
-            timeout=timeout,
-            poll_s=poll_s,
-            on_progress=on_progress,
-            raise_on_failure=raise_on_failure,
-        )
+class AsyncCancellable(AsyncHandle):
+    async def cancel(self) -> Self:
+        return cast(Self, await self._method("cancel")(self.id))
 
 
-class AsyncJob(_Async, models.Job):
-    @property
-    def id(self) -> str:
-        return self.job_id
-
-    async def refresh(self) -> AsyncJob:
-        return await self._bound().get_job(self.job_id)
-
-    async def cancel(self) -> AsyncJob:
-        return await self._bound().cancel_job(self.job_id)
-
-    async def wait(
-        self,
-        *,
-        progress: bool = False,
-        timeout: float | None = None,
-        poll_s: float = 1.0,
-        on_progress: OnProgress | None = None,
-        raise_on_failure: bool = True,
-    ) -> AsyncJob:
-        return await self._bound().wait_for_job(
-            self.job_id,
-            progress=progress,
-            timeout=timeout,
-            poll_s=poll_s,
-            on_progress=on_progress,
-            raise_on_failure=raise_on_failure,
-        )
+class Job(Cancellable, models.Job, resource=JOBS): ...
 
 
-class AsyncPolicy(_Async, models.Policy):
-    @property
-    def id(self) -> str:
-        return self.policy_id
-
-    async def refresh(self) -> AsyncPolicy:
-        return await self._bound().get_policy(self.policy_id)
-
-    async def wait(
-        self,
-        *,
-        progress: bool = False,
-        timeout: float | None = None,
-        poll_s: float = 2.0,
-        on_progress: OnProgress | None = None,
-        raise_on_failure: bool = True,
-    ) -> AsyncPolicy:
-        return await self._bound().wait_for_policy(
-            self.policy_id,
-            progress=progress,
-            timeout=timeout,
-            poll_s=poll_s,
-            on_progress=on_progress,
-            raise_on_failure=raise_on_failure,
-        )
+class Policy(SyncHandle, models.Policy, resource=POLICIES): ...
 
 
-class AsyncBCRun(_Async, models.BCRun):
-    @property
-    def id(self) -> str:
-        return self.run_id
-
-    async def refresh(self) -> AsyncBCRun:
-        return await self._bound().get_bc_run(self.run_id)
-
-    async def cancel(self) -> AsyncBCRun:
-        return await self._bound().cancel_bc_run(self.run_id)
-
-    async def wait(
-        self,
-        *,
-        progress: bool = False,
-        timeout: float | None = None,
-        poll_s: float = 2.0,
-        on_progress: OnProgress | None = None,
-        raise_on_failure: bool = True,
-    ) -> AsyncBCRun:
-        return await self._bound().wait_for_bc_run(
-            self.run_id,
-            progress=progress,
-            timeout=timeout,
-            poll_s=poll_s,
-            on_progress=on_progress,
-            raise_on_failure=raise_on_failure,
-        )
+class BCRun(Cancellable, models.BCRun, resource=BC_RUNS): ...
 
 
-class AsyncEvaluation(_Async, models.Evaluation):
-    @property
-    def id(self) -> str:
-        return self.evaluation_id
+class Evaluation(Cancellable, models.Evaluation, resource=EVALUATIONS): ...
 
-    async def refresh(self) -> AsyncEvaluation:
-        return await self._bound().get_evaluation(self.evaluation_id)
 
-    async def cancel(self) -> AsyncEvaluation:
-        return await self._bound().cancel_evaluation(self.evaluation_id)
+class AsyncJob(AsyncCancellable, models.Job, resource=JOBS): ...
 
-    async def wait(
-        self,
-        *,
-        progress: bool = False,
-        timeout: float | None = None,
-        poll_s: float = 2.0,
-        on_progress: OnProgress | None = None,
-        raise_on_failure: bool = True,
-    ) -> AsyncEvaluation:
-        return await self._bound().wait_for_evaluation(
-            self.evaluation_id,
-            progress=progress,
-            timeout=timeout,
-            poll_s=poll_s,
-            on_progress=on_progress,
-            raise_on_failure=raise_on_failure,
-        )
+
+class AsyncPolicy(AsyncHandle, models.Policy, resource=POLICIES): ...
+
+
+class AsyncBCRun(AsyncCancellable, models.BCRun, resource=BC_RUNS): ...
+
+
+class AsyncEvaluation(AsyncCancellable, models.Evaluation, resource=EVALUATIONS): ...
 
 
 class Paginator(Generic[T]):
