@@ -1,5 +1,6 @@
 """Command line: ``dexfactory demo`` (the main job, embedded), ``dexfactory pictures`` and the local tools
-(training, export, fitting p(z), ``store-init``); the server's resources are ``remote_cli``'s."""
+(training, export, fitting p(z), ``store-init``). The ``dexfactory`` command is these and the groups that drive
+a server through the SDK (``dexfactory_cli``, which sits on top of this library and the SDK)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 import typer
 from tqdm import tqdm
 
-from dexfactory import remote_cli
+from dexfactory import spec_files
 from dexfactory.config import RenderConfig, SceneConfig
 from dexfactory.sim.hand import HAND_VARIANTS
 
@@ -26,7 +27,6 @@ app = typer.Typer(
     no_args_is_help=True,
     help="dexfactory: dexterous grasp demonstrations from superquadrics in MuJoCo.",
 )
-remote_cli.register(app)  # jobs, datasets, policies, bc-runs, evaluations: a running server, over the SDK
 
 
 def _check_hand(hand: str) -> str:
@@ -45,7 +45,7 @@ def _check_size(size: int) -> int:
         GenerationSpec.model_validate({"render": {"width": size, "height": size}})
     except ValidationError as exc:
         typer.echo(
-            "error: " + "; ".join(remote_cli.field_errors(exc, {"spec": "--size", "render": "--size"})), err=True
+            "error: " + "; ".join(spec_files.field_errors(exc, {"spec": "--size", "render": "--size"})), err=True
         )
         raise typer.Exit(2) from None
     return size
@@ -119,7 +119,7 @@ def demo(
     from dexfactory.storage import LocalStore
 
     if spec_file is not None:
-        spec = remote_cli.demo_spec(spec_file, ctx, count, seed, dataset, hand, size, shard_size, keep_rejected, append)
+        spec = spec_files.demo_spec(spec_file, ctx, count, seed, dataset, hand, size, shard_size, keep_rejected, append)
         count, hand, dataset_id = spec.num_trajectories, spec.scene.hand, spec.dataset.id  # type: ignore[union-attr]
     else:
         dataset_id = dataset or f"demo-n{count}-s{seed}"
@@ -130,7 +130,7 @@ def demo(
                  "dataset": {"id": dataset_id, "append": append}}
             )  # fmt: skip
         except ValidationError as exc:  # each invalid value named by the option that gave it; a usage error
-            typer.echo("error: " + "; ".join(remote_cli.field_errors(exc, remote_cli.DEMO_OPTIONS)), err=True)
+            typer.echo("error: " + "; ".join(spec_files.field_errors(exc, spec_files.DEMO_OPTIONS)), err=True)
             raise typer.Exit(2) from None
     store = LocalStore(out)
     policy = resolved(spec, "job-demo").policy
@@ -374,7 +374,7 @@ def evaluate(
     from dexfactory.storage import LocalStore
 
     # Read and checked as `evaluations submit` reads it: YAML or JSON, each invalid field named (exit code 8).
-    spec = remote_cli.validated(spec_file, EvaluationSpec, remote_cli.read_spec_file(spec_file))
+    spec = spec_files.validated(spec_file, EvaluationSpec, spec_files.read_spec_file(spec_file))
     assert isinstance(spec, EvaluationSpec)
     store = LocalStore(store_dir)
     bar = tqdm(total=spec.total_trials, desc="trials", unit="trial")

@@ -3,7 +3,7 @@
 The specs are strict (a string is not a number), and pydantic's strict ``int`` refuses every float. The
 published schema's ``integer`` does not, and clients send such numbers: a browser's JavaScript, YAML writers,
 a fuzzer. The API reads request bodies this way (``services.api.api.json_body``) and the CLI reads spec files
-this way before its local check (``dexfactory.remote_cli.read_spec_file``), so both accept the same files; a
+this way before its local check (``dexfactory.spec_files.read_spec_file``), so both accept the same files; a
 strict ``float`` field takes the int as well, and nothing else changes.
 """
 

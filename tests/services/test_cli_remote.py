@@ -11,9 +11,11 @@ from typing import Any
 import pytest
 import typer
 import yaml
-from dexfactory.cli import app
-from dexfactory.remote_cli import ExitCode, read_spec_file, results_text
 from dexfactory.settings import Settings
+from dexfactory.spec_files import read_spec_file
+from dexfactory_cli import app
+from dexfactory_cli.groups import results_text
+from dexfactory_cli.remote import ExitCode
 from dexfactory_sdk import models
 from redis import Redis
 from typer.testing import CliRunner, Result
@@ -252,6 +254,24 @@ def test_a_missing_url_or_key_or_an_unreachable_server_says_how_to_set_it(tmp_pa
     assert shown.exit_code == 0 and "sekrit-key-42" not in shown.output and "--wait" in shown.output
 
 
+def test_each_group_has_the_commands_its_row_of_the_table_has() -> None:
+    """The groups are built from the SDK's resource table: a cancel where the row cancels, --wait where it runs."""
+    groups = typer.main.get_command(app).commands  # type: ignore[attr-defined]
+    assert {
+        name: set(groups[name].commands) for name in ("jobs", "datasets", "policies", "bc-runs", "evaluations")
+    } == {
+        "jobs": {"submit", "ls", "get", "cancel"},
+        "datasets": {"ls", "get", "download"},
+        "policies": {"train", "ls", "get"},
+        "bc-runs": {"submit", "ls", "get", "cancel"},
+        "evaluations": {"submit", "ls", "get", "cancel"},
+    }
+    assert {"demo", "pictures", "evaluate", "store-init"} <= set(groups)  # the local commands, beside them
+    waits = {name for name in groups if name in {"jobs", "datasets", "policies"}
+             if any(p.name == "wait" for p in groups[name].commands["get"].params)}  # fmt: skip
+    assert waits == {"jobs", "policies"}
+
+
 def test_an_id_no_url_path_can_carry_is_refused_before_anything_is_sent() -> None:
     """``teleop/episodes`` would reach the episodes route, ``teleop/../teleop2`` another dataset and ``""`` the
     list's redirect: each is one line and exit code 8, with no server at the URL (nothing is sent)."""
@@ -290,7 +310,7 @@ def test_evaluations_print_the_table_form_as_evaluate_does() -> None:
         ],
     }
     assert results_text(models.EvaluationResults.model_validate(data)) == EvaluationResults.model_validate(data).text()
-    from dexfactory.remote_cli import evaluation_text
+    from dexfactory_cli.groups import evaluation_text
 
     evaluation = models.Evaluation.model_validate(
         {
