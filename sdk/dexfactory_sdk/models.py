@@ -31,6 +31,25 @@ class BCCheckpointRef(ApiModel):
     size: int = Field(ge=0, description="bytes")
 
 
+class BCRunProgress(ApiModel):
+    """Where training stands, as a job's progress says it: how far, how fast, how well, how long to go."""
+
+    epochs: int = Field(default=0, ge=0, description="planned")
+    epochs_done: int = Field(default=0, ge=0)
+    eta_s: Annotated[float, Field(ge=0.0)] | None = Field(
+        default=None, description="seconds to the end at the current rate"
+    )
+    fraction: float = Field(
+        default=0.0, ge=0.0, le=1.0, description="of the planned epochs (or of max_wall_s, if further)"
+    )
+    samples_per_s: Annotated[float, Field(ge=0.0)] | None = Field(
+        default=None, description="training samples per second of wall time so far"
+    )
+    samples_seen: int = Field(default=0, ge=0)
+    train_loss: float | None = Field(default=None, description="the latest epoch's mean training loss")
+    val_loss: float | None = Field(default=None, description="the latest epoch's validation loss")
+
+
 class DatasetMix(ApiModel):
     """One dataset of the mix and its share of every batch (weights are normalised over the mix, so 1 and 1
     sample two datasets 50/50 whatever their sizes)."""
@@ -136,7 +155,6 @@ class BCRun(ApiModel):
         default=None,
         description="what the mix's datasets share (hand, fps, cameras, frame size): what the policy serves",
     )
-    epochs_done: int = Field(default=0, ge=0)
     error: str | None = None
     evaluations: list[str] = Field(
         default_factory=list, description="ids of the closed-loop evaluations of this run's policy, oldest first"
@@ -145,8 +163,9 @@ class BCRun(ApiModel):
     manifests: list[ManifestRef] = Field(
         default_factory=list, description="the datasets it trained on, with their manifests' SHA-256"
     )
-    progress: float = Field(default=0.0, ge=0.0, le=1.0, description="fraction of the planned epochs (or wall time)")
-    samples_seen: int = Field(default=0, ge=0)
+    progress: BCRunProgress = Field(
+        default=cast(Any, {"epochs": 0, "epochs_done": 0, "fraction": 0.0, "samples_seen": 0}), validate_default=True
+    )
     started_at: datetime | None = None
     train_samples_per_s: float | None = None
     updated_at: datetime | None = None
@@ -1088,6 +1107,7 @@ __all__ = [
     "BCCheckpointRef",
     "BCRun",
     "BCRunList",
+    "BCRunProgress",
     "BCRunSpec",
     "Choice",
     "Constant",

@@ -110,7 +110,10 @@ def _policy_progress(policy: models.Policy) -> Progress:
 
 def _bc_progress(run: models.BCRun) -> Progress:
     epochs = run.spec.optimisation.epochs
-    return Progress(run.progress, f"{run.status}: epoch {run.epochs_done}/{epochs} · {run.samples_seen} samples")
+    p = run.progress
+    loss = "" if p.train_loss is None else f" · loss {p.train_loss:.4g}"
+    eta = "" if p.eta_s is None or run.status != "running" else f" · {duration(p.eta_s)} to go"
+    return Progress(p.fraction, f"{run.status}: epoch {p.epochs_done}/{epochs} · {p.samples_seen} samples{loss}{eta}")
 
 
 def _evaluation_progress(e: models.Evaluation) -> Progress:

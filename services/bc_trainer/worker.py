@@ -27,7 +27,7 @@ TORCH_THREADS = 2
 #: Seconds between looks at the record for a ``cancelled`` status (the Redis flag is read every step).
 RECORD_POLL_S = 5.0
 #: Fields of the final record the task returns (RQ keeps them as its result).
-SUMMARY = {"run_id", "status", "epochs_done", "samples_seen", "checkpoint", "train_samples_per_s", "error"}
+SUMMARY = {"run_id", "status", "progress", "checkpoint", "train_samples_per_s", "error"}
 
 
 def _summary(record: BCRunRecord) -> dict[str, Any]:

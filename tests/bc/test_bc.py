@@ -61,9 +61,11 @@ def test_a_tiny_run_writes_a_checkpoint_a_policy_loads_and_acts_with(store: Loca
         datasets=[DatasetMix(id="sim"), DatasetMix(id="real")], optimisation={"batch_size": 16, "epochs": 2}
     )
     record = train_bc(spec, run_id(1), store, TENANT, log_dir=None)
-    assert record.status == "succeeded" and record.epochs_done == 2 and record.progress == 1.0
+    p = record.progress
+    assert record.status == "succeeded" and p.epochs_done == p.epochs == 2 and p.fraction == 1.0 and p.eta_s == 0
+    assert p.samples_per_s and p.samples_per_s > 0 and p.train_loss == record.curves[-1]["train_loss"]
     assert [p["epoch"] for p in record.curves] == [1, 2] and all(p["val_loss"] is not None for p in record.curves)
-    assert record.train_samples_per_s and record.train_samples_per_s > 0 and record.samples_seen > 0
+    assert record.train_samples_per_s and record.train_samples_per_s > 0 and p.samples_seen > 0
     assert record.checkpoint is not None and store.size(record.checkpoint.key) == record.checkpoint.size
     assert store.exists(f"bc-runs/{record.run_id}/loss_curve.png")
     assert any("tfevents" in k for k in store.list(f"bc-runs/{record.run_id}/tensorboard/"))

@@ -118,8 +118,10 @@ def _canned() -> dict[str, dict[str, Any]]:
                          "reference": {"successes": 31, "n": 40, "success_rate": 0.775}}],
     }  # fmt: skip
     bc_run = {
-        "run_id": "bc-0123456789ab-01234567", "status": "running", "progress": 0.5, "epochs_done": 2,
-        "samples_seen": 512, "spec": {"datasets": [{"id": "console-grasps", "weight": 1}]}, "evaluations": [],
+        "run_id": "bc-0123456789ab-01234567", "status": "running",
+        "progress": {"fraction": 0.5, "epochs_done": 2, "epochs": 4, "samples_seen": 512, "samples_per_s": 400.0,
+                     "train_loss": 0.25, "val_loss": 0.5, "eta_s": 90},
+        "spec": {"datasets": [{"id": "console-grasps", "weight": 1}]}, "evaluations": [],
         "curves": [{"epoch": 1, "train_loss": 0.9, "val_loss": 1.0}, {"epoch": 2, "train_loss": 0.5, "val_loss": 0.7}],
     }  # fmt: skip
     evaluation = {
@@ -295,6 +297,9 @@ def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
             expect(page.locator("#policies-list table")).to_contain_text("31/40 (77.5%)")
             page.get_by_role("link", name="BC runs").click()
             expect(page.locator("#bc-runs-list svg polyline")).to_have_count(2)
+            bc_card = page.locator("#bc-runs-list")
+            for shown in ("2 / 4", "400 samples/s", "train 0.250, val 0.500", "1 min 30 s"):
+                expect(bc_card).to_contain_text(shown)
             strip = f"{stack}/evaluations/{CANNED['evaluations']['items'][0]['evaluation_id']}/strips/0"
             page.route(strip, lambda route: route.fulfill(body=_png(), content_type="image/png"))
             page.get_by_role("link", name="Evaluations").click()

@@ -547,14 +547,20 @@ const policyCard = (p) => h("article", { class: "card" }, h("h3", {}, p.policy_i
     reference: e.reference ? `${e.reference.successes}/${e.reference.n} (${pct(e.reference.success_rate)})` : "–",
   })), "evaluations during training") || h("p", { class: "muted" }, "None yet."));
 
-const bcCard = (r) => h("article", { class: "card" }, h("h3", {}, r.run_id),
+function bcCard(r) {
+  const p = r.progress;
+  return h("article", { class: "card" }, h("h3", {}, r.run_id),
   h("dl", { class: "stats" }, h("dt", {}, "status"), h("dd", { class: `state state-${r.status}` }, r.status),
-    h("dt", {}, "progress"), h("dd", {}, h("progress", { max: 1, value: r.progress, "aria-label": `training ${pct(r.progress)}` }), ` ${pct(r.progress)}`),
-    h("dt", {}, "epochs"), h("dd", {}, r.epochs_done), h("dt", {}, "samples seen"), h("dd", {}, r.samples_seen),
+    h("dt", {}, "progress"), h("dd", {}, h("progress", { max: 1, value: p.fraction, "aria-label": `training ${pct(p.fraction)}` }), ` ${pct(p.fraction)}`),
+    h("dt", {}, "epochs"), h("dd", {}, `${p.epochs_done} / ${p.epochs}`), h("dt", {}, "samples seen"), h("dd", {}, p.samples_seen),
+    h("dt", {}, "rate"), h("dd", {}, p.samples_per_s == null ? "–" : `${Math.round(p.samples_per_s)} samples/s`),
+    h("dt", {}, "latest losses"), h("dd", {}, p.train_loss == null ? "–" : `train ${p.train_loss.toPrecision(3)}, val ${p.val_loss == null ? "–" : p.val_loss.toPrecision(3)}`),
+    h("dt", {}, "time to go"), h("dd", {}, p.eta_s == null || r.status !== "running" ? "–" : duration(p.eta_s)),
     h("dt", {}, "datasets"), h("dd", {}, (r.spec.datasets || []).map((d) => `${d.id} ×${d.weight}`).join(", ")),
     h("dt", {}, "evaluations"), h("dd", {}, (r.evaluations || []).join(", ") || "–")),
   r.error ? h("p", { class: "errors" }, r.error) : null,
   h("h4", {}, "Loss curves"), curvePlot(r.curves, "epoch", ["train_loss", "val_loss"], "loss curves"));
+}
 
 function evaluationCard(e) {
   const res = e.results;

@@ -30,6 +30,19 @@ class BCCheckpointRef(BaseModel):
     size: int = Field(ge=0, description="bytes")
 
 
+class BCRunProgress(BaseModel):
+    """Where training stands, as a job's progress says it: how far, how fast, how well, how long to go."""
+
+    fraction: float = Field(0.0, ge=0.0, le=1.0, description="of the planned epochs (or of max_wall_s, if further)")
+    epochs_done: int = Field(0, ge=0)
+    epochs: int = Field(0, ge=0, description="planned")
+    samples_seen: int = Field(0, ge=0)
+    samples_per_s: float | None = Field(None, ge=0.0, description="training samples per second of wall time so far")
+    train_loss: float | None = Field(None, description="the latest epoch's mean training loss")
+    val_loss: float | None = Field(None, description="the latest epoch's validation loss")
+    eta_s: float | None = Field(None, ge=0.0, description="seconds to the end at the current rate")
+
+
 class BCRunView(BaseModel):
     """A BC run as its tenant sees it: its spec, where training stands, and once it has succeeded, the
     checkpoint."""
@@ -43,9 +56,7 @@ class BCRunView(BaseModel):
     started_at: datetime | None = None
     finished_at: datetime | None = None
     updated_at: datetime | None = None
-    epochs_done: int = Field(0, ge=0)
-    samples_seen: int = Field(0, ge=0)
-    progress: float = Field(0.0, ge=0.0, le=1.0, description="fraction of the planned epochs (or wall time)")
+    progress: BCRunProgress = BCRunProgress()
     curves: list[dict[str, Any]] = Field(default_factory=list, description="per epoch: train and val loss")
     manifests: list[ManifestRef] = Field(
         default_factory=list, description="the datasets it trained on, with their manifests' SHA-256"

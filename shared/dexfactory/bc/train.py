@@ -30,6 +30,7 @@ from dexfactory.bc.plots import loss_curve_png
 from dexfactory.bc.policy import CHECKPOINT_FORMAT, BCPolicyError, build_net, checkpoint_key, read_checkpoint
 from dexfactory.bc.record import (
     BCCheckpointRef,
+    BCRunProgress,
     BCRunRecord,
     ManifestRef,
     init_from_problem,
@@ -198,6 +199,9 @@ def _train(
     curves: list[dict[str, Any]] = []
     samples, train_s, epochs_done = 0, 0.0, 0
     stopped = out_of_time = False
+    progress_now = BCRunProgress(epochs=opt.epochs)
+    update_bc_run(store, run_id, progress=progress_now)
+    loop_start = time.monotonic()
     net.train()
     try:
         for epoch in range(opt.epochs):
@@ -245,12 +249,8 @@ def _train(
             for name in ("train_loss", "val_loss", "learning_rate"):
                 if point[name] is not None:
                     writer.add_scalar(f"bc/{name}", point[name], epoch + 1)
-            done = (epoch + 1) / opt.epochs
-            if spec.max_wall_s is not None:
-                done = max(done, (time.monotonic() - start) / spec.max_wall_s)
-            update_bc_run(
-                store, run_id, epochs_done=epochs_done, samples_seen=samples, progress=min(done, 1.0), curves=curves
-            )
+            progress_now = _progress(spec, epoch + 1, epochs_done, samples, point, start, loop_start)
+            update_bc_run(store, run_id, progress=progress_now, curves=curves)
             if progress is not None:
                 progress(epochs_done, opt.epochs, point)
             if out_of_time:
@@ -266,16 +266,34 @@ def _train(
     rate = samples / train_s if train_s > 0 else None
     if stopped:
         return update_bc_run(
-            store, run_id, status="cancelled", finished_at=_now(), curves=curves, epochs_done=epochs_done,
-            samples_seen=samples, train_samples_per_s=rate,
+            store, run_id, status="cancelled", finished_at=_now(), curves=curves,
+            progress=progress_now.model_copy(update={"eta_s": None}), train_samples_per_s=rate,
         )  # fmt: skip
     blob = _checkpoint_bytes(net, spec, normalization, data, run_id, tenant, manifests)
     key = checkpoint_key(run_id)
     store.put_bytes(key, blob)
     ref = BCCheckpointRef(key=key, sha256=hashlib.sha256(blob).hexdigest(), size=len(blob))
     return update_bc_run(
-        store, run_id, status="succeeded", finished_at=_now(), progress=1.0, checkpoint=ref.model_dump(),
-        curves=curves, epochs_done=epochs_done, samples_seen=samples, train_samples_per_s=rate,
+        store, run_id, status="succeeded", finished_at=_now(), checkpoint=ref.model_dump(), curves=curves,
+        progress=progress_now.model_copy(update={"fraction": 1.0, "eta_s": 0.0}), train_samples_per_s=rate,
+    )  # fmt: skip
+
+
+def _progress(
+    spec: BCRunSpec, epochs_run: int, epochs_done: int, samples: int, point: dict[str, Any], start: float, loop: float
+) -> BCRunProgress:
+    """Where the run stands after ``epochs_run`` epochs (``epochs_done`` of them whole) of a loop that began
+    at ``loop`` (``start``: the run's start, which the wall-time budget counts from; monotonic seconds)."""
+    planned, now = spec.optimisation.epochs, time.monotonic()
+    per_epoch_s = (now - loop) / epochs_run
+    fraction, eta_s = epochs_run / planned, per_epoch_s * (planned - epochs_run)
+    if spec.max_wall_s is not None:
+        fraction = max(fraction, (now - start) / spec.max_wall_s)
+        eta_s = min(eta_s, max(0.0, spec.max_wall_s - (now - start)))
+    return BCRunProgress(
+        fraction=min(fraction, 1.0), epochs_done=epochs_done, epochs=planned, samples_seen=samples,
+        samples_per_s=samples / (now - loop) if now > loop else None,
+        train_loss=point["train_loss"], val_loss=point["val_loss"], eta_s=eta_s,
     )  # fmt: skip
 
 
