@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -46,12 +46,13 @@ class TrainingInterrupted(RuntimeError):  # noqa: N818 - a stop asked for, not a
     ``queued`` again, for another try from the start."""
 
 
-class _EvalAndCheckpoint(BaseCallback):
-    def __init__(self, trainer: ResidualTrainer) -> None:
+class EpisodeTerms(BaseCallback):
+    """Sums each reward term over every env's episodes and logs their running means (``episode/<term>``);
+    ``terms`` holds each finished episode's sums, success and replay flags."""
+
+    def __init__(self) -> None:
         super().__init__()
-        self.trainer = trainer
-        self.last_eval = 0
-        self._episode_terms: dict[str, list[float]] = {}
+        self.terms: dict[str, list[float]] = {}
         self._running: list[dict[str, float]] = []
 
     def _on_training_start(self) -> None:
@@ -63,26 +64,62 @@ class _EvalAndCheckpoint(BaseCallback):
                 self._running[k][name] = self._running[k].get(name, 0.0) + value
             if done:
                 for name, value in self._running[k].items():
-                    self._episode_terms.setdefault(name, []).append(value)
+                    self.terms.setdefault(name, []).append(value)
                     self._running[k][name] = 0.0
                 if "is_success" in info:
-                    self._episode_terms.setdefault("success", []).append(float(info["is_success"]))
-                    self._episode_terms.setdefault("replayed", []).append(float(info["replayed"]))
-        for name, values in self._episode_terms.items():
+                    self.terms.setdefault("success", []).append(float(info["is_success"]))
+                    self.terms.setdefault("replayed", []).append(float(info["replayed"]))
+        for name, values in self.terms.items():
             if values:
                 self.logger.record(f"episode/{name}", float(np.mean(values[-50:])))
-        t = self.num_timesteps
-        self.trainer.report(t)
-        if self.trainer.should_stop is not None and self.trainer.should_stop():
-            self.trainer.interrupted = True
+        return True
+
+
+class EvaluateEvery(BaseCallback):
+    """Every ``eval_every_timesteps``: the trainer evaluates, checkpoints and records (``evaluate_and_save``)."""
+
+    def __init__(self, trainer: ResidualTrainer, terms: EpisodeTerms) -> None:
+        super().__init__()
+        self.trainer, self.episodes, self.last_eval = trainer, terms, 0
+
+    def _on_step(self) -> bool:
+        if self.trainer.interrupted:  # a stopping worker hands back now, not after one more evaluation
             return False
-        if t - self.last_eval >= self.trainer.spec.eval_every_timesteps:
-            self.last_eval = t
-            self.trainer.evaluate_and_save(self.model, t, self._episode_terms)
-        if t >= self.trainer.spec.total_timesteps:  # PPO would finish its rollout past the total asked for
-            return False  # False stops PPO
-        budget = self.trainer.spec.max_wall_s
-        return budget is None or time.perf_counter() - self.trainer.started < budget
+        if self.num_timesteps - self.last_eval >= self.trainer.spec.eval_every_timesteps:
+            self.last_eval = self.num_timesteps
+            self.trainer.evaluate_and_save(self.model, self.num_timesteps, self.episodes.terms)
+        return True
+
+
+class ReportProgress(BaseCallback):
+    """Timesteps done, to the caller and the record (``ResidualTrainer.report``)."""
+
+    def __init__(self, trainer: ResidualTrainer) -> None:
+        super().__init__()
+        self.trainer = trainer
+
+    def _on_step(self) -> bool:
+        self.trainer.report(self.num_timesteps)
+        return True
+
+
+class StopWhen(BaseCallback):
+    """Stops PPO (False) at ``total_timesteps`` (it would finish its rollout past it), past the wall-time
+    budget, or when the worker is stopping (then the trainer is marked ``interrupted``)."""
+
+    def __init__(self, trainer: ResidualTrainer) -> None:
+        super().__init__()
+        self.trainer = trainer
+
+    def _on_step(self) -> bool:
+        trainer = self.trainer
+        if trainer.should_stop is not None and trainer.should_stop():
+            trainer.interrupted = True
+            return False
+        if self.num_timesteps >= trainer.spec.total_timesteps:
+            return False
+        budget = trainer.spec.max_wall_s
+        return budget is None or time.perf_counter() - trainer.started < budget
 
 
 class ResidualTrainer:
@@ -226,11 +263,14 @@ class ResidualTrainer:
                 tensorboard_log=str(self.log_dir) if self.log_dir else None,
                 policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init},
             )
-            callback = _EvalAndCheckpoint(self)
-            model.learn(total_timesteps=spec.total_timesteps, callback=callback, tb_log_name=self.policy_id)
+            # SB3 runs every callback of the list at each step: the episode's terms are in before an evaluation,
+            # and a stop asked for is seen before it (the step that reaches the total is still evaluated).
+            terms = EpisodeTerms()
+            callbacks = CallbackList([terms, ReportProgress(self), StopWhen(self), EvaluateEvery(self, terms)])
+            model.learn(total_timesteps=spec.total_timesteps, callback=callbacks, tb_log_name=self.policy_id)
         finally:
             env.close()  # the environments' subprocesses end here
-        return model, callback._episode_terms
+        return model, terms.terms
 
     def validate_best(self) -> dict[str, Any] | None:
         """The chosen checkpoint beside the reference skill on the validation shapes (None when there are none)."""
