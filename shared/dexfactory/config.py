@@ -9,24 +9,19 @@ from __future__ import annotations
 import math
 from typing import ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from dexfactory.distributions import Constant, Distribution, Uniform, check_support
 from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.timing import SkillTiming
+from dexfactory.strict_spec import StrictSpec
 
 #: The scene's cameras (``dexfactory.sim.scene`` builds them).
 CAMERA_NAMES = ("left", "right", "overview", "closeup")
 CameraName = Literal["left", "right", "overview", "closeup"]
 
 
-class _Config(BaseModel):
-    # strict: a value of the wrong JSON type is refused, not coerced (true is not 1, 0 is not false), as the
-    # schema says; tuples still come from JSON arrays (Field(strict=False) on them)
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
-
-
-class WristMotionConfig(_Config):
+class WristMotionConfig(StrictSpec):
     """How the arm moves the wrist toward each commanded pose within a control step
     (``dexfactory.sim.wrist_motion``): the target is updated ``update_hz`` times a second, its speed and
     acceleration limited. The defaults are well inside what a UR10e's tool can do (1 m/s; the arm's joints
@@ -40,7 +35,7 @@ class WristMotionConfig(_Config):
     angular_accel_rad_s2: float = Field(20.0, gt=0.0, le=200.0)
 
 
-class SceneConfig(_Config):
+class SceneConfig(StrictSpec):
     """Physical scene. Physics runs at 1 / timestep_s (500 Hz by default).
 
     ``object_density_kg_m3`` is drawn per episode (a number is a constant): the default spans packaged goods,
@@ -68,7 +63,7 @@ class SceneConfig(_Config):
         return self
 
 
-class RenderConfig(_Config):
+class RenderConfig(StrictSpec):
     """Camera images recorded per control step. Shadows are off by default: on the CPU they cost ~30x."""
 
     enabled: bool = True
@@ -88,7 +83,7 @@ class RenderConfig(_Config):
         return self
 
 
-class RandomizationConfig(_Config):
+class RandomizationConfig(StrictSpec):
     """Domain randomization. Each field is a distribution; a constant turns it off.
 
     Object position is relative to the table centre (metres), yaw in degrees; ``standing_prob`` is the
@@ -151,7 +146,7 @@ class RandomizationConfig(_Config):
         )
 
 
-class ShakeConfig(_Config):
+class ShakeConfig(StrictSpec):
     """The shake after the hold: the wrist circles in the vertical plane through its x axis (world frame),
     ``amplitude_m`` at ``frequency_hz`` for ``duration_s`` — briskly, as a robot carrying the object would
     move. An object held by a marginal pinch falls out or slips. Soft contacts can carry an object on the
@@ -165,7 +160,7 @@ class ShakeConfig(_Config):
     max_penetration_m: float = Field(0.005, gt=0.0, le=0.05)
 
 
-class SuccessConfig(_Config):
+class SuccessConfig(StrictSpec):
     """The episode filter: lifted at least ``lift_height_m`` above its resting height and held for
     ``hold_s`` seconds, moving less than ``max_slip_m`` relative to the palm from the start of the lift to
     the end of the hold, and then through the shake (``shake``) still lifted and within ``max_slip_m``."""
@@ -180,7 +175,7 @@ class SuccessConfig(_Config):
         return max(1, math.ceil(self.hold_s * control_hz - 1e-9) + 1)
 
 
-class SimConfig(_Config):
+class SimConfig(StrictSpec):
     """Everything one rollout needs besides the shape, the skill parameters, the seed and the policy."""
 
     scene: SceneConfig = SceneConfig()

@@ -13,10 +13,11 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+from pydantic import Discriminator, Field, Tag, model_validator
 
 from dexfactory.geometry.superquadric import EPS_MAX, ShapeParams
 from dexfactory.skill.params import SkillParams
+from dexfactory.strict_spec import StrictSpec
 
 #: Most values (and weights) one ``Choice`` may list: bounds the size of one request.
 MAX_CHOICES = 1_000
@@ -24,11 +25,7 @@ MAX_CHOICES = 1_000
 EPS_MIN = 0.1
 
 
-class _Dist(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)  # no coercion
-
-
-class Constant(_Dist):
+class Constant(StrictSpec):
     """Always ``value``."""
 
     kind: Literal["constant"] = "constant"
@@ -42,7 +39,7 @@ class Constant(_Dist):
         return self.value, self.value
 
 
-class Uniform(_Dist):
+class Uniform(StrictSpec):
     """Uniform on [low, high]."""
 
     kind: Literal["uniform"] = "uniform"
@@ -63,7 +60,7 @@ class Uniform(_Dist):
         return self.low, self.high
 
 
-class Normal(_Dist):
+class Normal(StrictSpec):
     """Normal(mean, std), optionally clipped to [clip_low, clip_high]."""
 
     kind: Literal["normal"] = "normal"
@@ -93,7 +90,7 @@ class Normal(_Dist):
         return low, high
 
 
-class Choice(_Dist):
+class Choice(StrictSpec):
     """One of ``values``, with optional ``weights`` (normalised)."""
 
     kind: Literal["choice"] = "choice"
@@ -162,7 +159,7 @@ def check_support(name: str, dist: Distribution, low: float, high: float, low_op
         )
 
 
-class ObjectDistribution(_Dist):
+class ObjectDistribution(StrictSpec):
     """p(φ): one distribution per superquadric parameter. Semi-axes in metres. Defaults are the seed's."""
 
     a1: Distribution = Uniform(low=0.02, high=0.05)
@@ -182,7 +179,7 @@ class ObjectDistribution(_Dist):
         return [ShapeParams(**{k: float(v[i]) for k, v in cols.items()}) for i in range(n)]
 
 
-class SkillDistribution(_Dist):
+class SkillDistribution(StrictSpec):
     """p(z): approach elevation above the table (degrees), azimuth (degrees), stand-off distance (metres).
 
     Defaults are the seed's top-down grasps: elevation 80° ± 10°.

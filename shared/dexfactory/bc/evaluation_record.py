@@ -19,6 +19,7 @@ from dexfactory.geometry.superquadric import EPS_MAX, SEMI_AXIS_MAX_M, SEMI_AXIS
 from dexfactory.runs import RunKind, RunStatus, ids, run_id_pattern
 from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.timing import SkillTiming
+from dexfactory.strict_spec import StrictSpec
 
 MAX_OBJECTS = 32
 #: An evaluated object's physics unless it says otherwise: generation's (one density, where generation draws
@@ -33,13 +34,7 @@ PolicyKind = Literal["bc", "residual", "reference"]
 Group = Literal["ID", "OOD"]
 
 
-class _Spec(BaseModel):
-    # strict, as the other specs: a value of the wrong JSON type is refused, not coerced ("2" is not 2, true
-    # is not 1); tuples still come from JSON arrays (Field(strict=False) on them)
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
-
-
-class PolicyRef(_Spec):
+class PolicyRef(StrictSpec):
     """The policy evaluated: a BC run's, a residual policy (on the privileged state, as generation runs it),
     or the reference skill alone."""
 
@@ -55,7 +50,7 @@ class PolicyRef(_Spec):
         return self
 
 
-class Shape(_Spec):
+class Shape(StrictSpec):
     """φ: superquadric semi-axes (metres) and exponents, in ``ShapeParams.BOUNDS``."""
 
     # the bounds in the schema too (the validator below says them in words): a schema-valid shape is valid
@@ -81,7 +76,7 @@ class Shape(_Spec):
 UnitFloat = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
-class EvaluatedObject(_Spec):
+class EvaluatedObject(StrictSpec):
     """One object of the evaluation: its shape, colour, density (kg/m³) and sliding friction coefficient,
     and whether it is in the training distribution (ID) or out of it (OOD)."""
 
@@ -107,7 +102,7 @@ def _domain_tag(value: object) -> str:
     return "preset" if isinstance(value, str) else "custom"
 
 
-class EvaluationSpec(_Spec):
+class EvaluationSpec(StrictSpec):
     """Run a policy in closed loop on the listed objects, ``trials_per_object`` times each, in a visual domain.
 
     Trial k of every object starts from the same draw (object pose, approach z, image noise), derived from

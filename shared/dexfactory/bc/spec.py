@@ -9,22 +9,17 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from dexfactory.datasets.spec import DATASET_ID
 from dexfactory.runs import ids, run_id_pattern
+from dexfactory.strict_spec import StrictSpec
 
 MAX_DATASETS = 16
 BC_RUN_ID = run_id_pattern(ids.BC_RUN)
 
 
-class _Spec(BaseModel):
-    # strict, as the other specs: a value of the wrong JSON type is refused, not coerced ("2" is not 2, true
-    # is not 1); tuples still come from JSON arrays (Field(strict=False) on them)
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
-
-
-class DatasetMix(_Spec):
+class DatasetMix(StrictSpec):
     """One dataset of the mix and its share of every batch (weights are normalised over the mix, so 1 and 1
     sample two datasets 50/50 whatever their sizes)."""
 
@@ -32,7 +27,7 @@ class DatasetMix(_Spec):
     weight: float = Field(1.0, gt=0.0, le=1000.0)
 
 
-class Inputs(_Spec):
+class Inputs(StrictSpec):
     """What the policy observes. Contacts and the image are the seed's inputs; proprioception (wrist pose,
     finger joints, one torque per finger) is on by default, as closed-loop grasping needs it."""
 
@@ -52,14 +47,14 @@ class Inputs(_Spec):
         return self
 
 
-class Augmentation(_Spec):
+class Augmentation(StrictSpec):
     """Image augmentation in training: the random crop always; colour jitter as a fraction of the range."""
 
     brightness: float = Field(0.2, ge=0.0, le=1.0)
     contrast: float = Field(0.2, ge=0.0, le=1.0)
 
 
-class VisionBCModel(_Spec):
+class VisionBCModel(StrictSpec):
     """A ResNet-style image encoder trained from scratch with a spatial-softmax head (robomimic's visual
     core), concatenated with the low-dimensional inputs, then an MLP. Nothing downloads weights."""
 
@@ -80,7 +75,7 @@ class VisionBCModel(_Spec):
     )
 
 
-class Optimisation(_Spec):
+class Optimisation(StrictSpec):
     learning_rate: float = Field(1e-3, gt=0.0, le=1.0)
     weight_decay: float = Field(1e-6, ge=0.0, le=1.0)
     batch_size: int = Field(64, ge=1, le=4096)
@@ -88,7 +83,7 @@ class Optimisation(_Spec):
     validation_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="episodes held out for the val loss")
 
 
-class BCRunSpec(_Spec):
+class BCRunSpec(StrictSpec):
     """Train a vision BC policy on a weighted mix of datasets, optionally continuing an earlier run.
 
     :param init_from: a finished BC run of the tenant's whose weights this one starts from (pretrain on

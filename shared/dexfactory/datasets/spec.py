@@ -6,11 +6,12 @@ import hashlib
 import math
 import re
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
+from pydantic import Field, StrictBool, ValidationError, field_validator, model_validator
 
 from dexfactory.config import RandomizationConfig, RenderConfig, SceneConfig, SimConfig, SuccessConfig
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
 from dexfactory.skill.timing import SkillTiming
+from dexfactory.strict_spec import StrictSpec
 
 #: Largest job one request may ask for; the API can lower it through its settings.
 MAX_TRAJECTORIES = 100_000
@@ -27,10 +28,8 @@ MAX_SEED = 2**53 - 1
 AUTO_POLICY = "auto"
 
 
-class DatasetTarget(BaseModel):
+class DatasetTarget(StrictSpec):
     """Where the episodes go: a new dataset, or appended to an existing one (``append=True``)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     id: str = Field(pattern=DATASET_ID, description="dataset id: lower-case letters, digits, '_' and '-'")
     append: StrictBool = False
@@ -51,7 +50,7 @@ def rejected_dataset_id(dataset_id: str) -> str:
     return dataset_id + REJECTED_SUFFIX
 
 
-class GenerationSpec(BaseModel):
+class GenerationSpec(StrictSpec):
     """``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ), in shards of ``shard_size``.
 
     :param policy: "reference" for the zero residual, a residual policy id, or "auto": when the job is
@@ -61,8 +60,6 @@ class GenerationSpec(BaseModel):
         seeds until a grasp is accepted or the budget is spent (then the job reports the shortfall).
     :param keep_rejected: also store rejected episodes, flagged, for people who study failures.
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)  # no coercion
 
     skill_distribution: SkillDistribution = SkillDistribution()
     object_distribution: ObjectDistribution = ObjectDistribution()

@@ -4,25 +4,24 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, model_validator
+from pydantic import Field, StrictBool, ValidationError, model_validator
 
 from dexfactory.config import RandomizationConfig, RenderConfig, SceneConfig, SimConfig, SuccessConfig
 from dexfactory.distributions import ObjectDistribution, SkillDistribution
 from dexfactory.skill.params import ResidualBounds
 from dexfactory.skill.timing import SkillTiming
+from dexfactory.strict_spec import StrictSpec
 
 MAX_TIMESTEPS = 50_000_000
 #: Widest hidden layer of the policy and value MLPs.
 MAX_LAYER_WIDTH = 4096
 
 
-class PPOParams(BaseModel):
+class PPOParams(StrictSpec):
     """PPO hyperparameters (Schulman et al. 2017; stable-baselines3 names). Defaults are the team's first
     measured recipe: [256, 256] MLP, 2048 steps per update (``n_steps`` is per environment: 1024 × 2 envs),
     batch 256, lr 3e-4 (constant unless ``lr_schedule`` says otherwise), and a small initial action noise
     (std e^-1.6 ≈ 0.2 of the bounds)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
     learning_rate: float = Field(3e-4, gt=0.0, le=1.0)
     lr_schedule: Literal["constant", "linear"] = Field(
@@ -41,19 +40,17 @@ class PPOParams(BaseModel):
     )
 
 
-class HardEpisodeReplay(BaseModel):
+class HardEpisodeReplay(StrictSpec):
     """Replay of episodes the policy failed (after prioritised level replay, Jiang et al. 2021): the reference
     skill already grasps most shapes, so fresh samples teach little; re-drawing a recently failed (φ, z) with
     probability ``prob`` spends the steps where the residual is needed. A replayed case leaves the buffer once
     it succeeds. Evaluation always uses fresh draws from p(φ) and p(z)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
     prob: float = Field(0.5, ge=0.0, le=1.0)
     buffer_size: int = Field(256, ge=1, le=100_000)
 
 
-class RewardWeights(BaseModel):
+class RewardWeights(StrictSpec):
     """Weights of the reward r = r_dist + r_force + r_pick + r_smooth (``dexfactory.rl.reward``).
 
     :param dist: weight of the mean fingertip-to-contact-point distance (per metre).
@@ -65,8 +62,6 @@ class RewardWeights(BaseModel):
     :param action_rate: penalty per step on the mean squared change of the normalised residual since the
         previous step (zero before the first), so the residual — and the demonstrations — move smoothly.
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
     dist: float = Field(2.0, ge=0.0, le=100.0)
     force: float = Field(0.2, ge=0.0, le=100.0)
@@ -84,10 +79,8 @@ class RewardWeights(BaseModel):
         return self
 
 
-class TrainingSpec(BaseModel):
+class TrainingSpec(StrictSpec):
     """Train a residual policy π_θ with PPO on privileged state over the reference grasp skill."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
     skill_distribution: SkillDistribution = SkillDistribution()
     object_distribution: ObjectDistribution = ObjectDistribution()

@@ -9,7 +9,9 @@ from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from dexfactory.strict_spec import StrictSpec
 
 
 class SkillParamsError(ValueError):
@@ -54,11 +56,9 @@ class SkillParams:
         return asdict(self)
 
 
-class ResidualBounds(BaseModel):
+class ResidualBounds(StrictSpec):
     """Largest residual per component: wrist position (m), wrist rotation (rad, rotation vector in the
     wrist frame), finger actuator targets (rad)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     wrist_position_m: float = Field(0.02, ge=0.0, le=0.1)
     wrist_rotation_rad: float = Field(0.2, ge=0.0, le=1.0)

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from dexfactory.strict_spec import StrictSpec
 
 
-class SkillTiming(BaseModel):
+class SkillTiming(StrictSpec):
     """Phases of the reference grasp skill, seconds, and the lift height in metres."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
     control_hz: float = Field(10.0, ge=1.0, le=100.0)
     approach_s: float = Field(1.5, gt=0.0, le=10.0)
