@@ -18,7 +18,8 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from dexfactory.bc.data import Normalization, center_crop, resize_frames, to_model_images
+from dexfactory.bc.data import Normalization
+from dexfactory.bc.images import center_crop, resize_frames, to_model_images
 from dexfactory.bc.modeling_vision_bc import VisionBCNet
 from dexfactory.bc.record import BCRunRecord, read_bc_run
 from dexfactory.bc.spec import BCRunSpec
