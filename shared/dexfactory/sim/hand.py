@@ -71,8 +71,8 @@ def _remove_little_finger(spec: mujoco.MjSpec) -> None:
     spec.delete(spec.body("rh_lfmetacarpal"))
 
 
-#: Visual meshes above this many triangles get a decimated copy for rendering. On the CPU (llvmpipe) the
-#: hand's 46k visual triangles cost ~9 ms a frame (≈5 ms decimated); collision geoms keep the originals.
+#: Visual meshes above this many triangles get a decimated copy for rendering: on the CPU (llvmpipe) the
+#: hand's 46k visual triangles dominate a frame's cost. Collision geoms keep the originals.
 VISUAL_LOD_FACES = 600
 #: Thin open shells that quadric decimation tears into a cage; rendered as they are.
 KEEP_FULL_DETAIL = frozenset({"forearm_1.obj"})

@@ -2,8 +2,8 @@
 
 Each renderer owns one OpenGL context (EGL or OSMesa through ``MUJOCO_GL``) and one MuJoCo render
 context. Scenes of different shapes differ only in the object mesh, so switching scenes re-uploads that
-mesh (~1 ms) instead of rebuilding the render context. Shadows and reflections are off unless asked
-for: on the CPU they cost ~30x.
+mesh instead of rebuilding the render context (every hand mesh and texture). Shadows and reflections are
+off unless asked for: on the CPU they cost far more than the rest of a frame (``bench/sim.py`` measures).
 """
 
 from __future__ import annotations
@@ -48,8 +48,8 @@ class FrameRenderer:
             return
         self._gl.make_current()
         if self._model is not None and self._mjr is not None and _same_assets_but_meshes(self._model, model):
-            # Scenes of different shapes differ only in the object's mesh: upload that (~1 ms) instead of
-            # rebuilding the whole context (~60 ms: every hand mesh and texture).
+            # Scenes of different shapes differ only in the object's mesh: upload that instead of rebuilding
+            # the whole context (every hand mesh and texture).
             for mesh_id in _changed_meshes(self._model, model):
                 mujoco.mjr_uploadMesh(model, self._mjr, mesh_id)
             self._model = model
