@@ -16,7 +16,7 @@ from dexfactory.bc.domains import DomainName, VisualDomain
 from dexfactory.config import SceneConfig
 from dexfactory.distributions import SkillDistribution
 from dexfactory.geometry.superquadric import EPS_MAX, SEMI_AXIS_MAX_M, SEMI_AXIS_MIN_M, ShapeParams
-from dexfactory.runs import RunKind, RunStatus, ids, run_id_pattern
+from dexfactory.runs import RunKind, RunTimes, ids, run_id_pattern
 from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.strict_spec import StrictSpec
@@ -185,7 +185,7 @@ class EvaluationProgress(BaseModel):
     trials_total: int = Field(0, ge=0)
 
 
-class EvaluationView(BaseModel):
+class EvaluationView(RunTimes):
     """An evaluation as its tenant sees it: its request, where it stands and, once it has succeeded, its
     results."""
 
@@ -193,11 +193,7 @@ class EvaluationView(BaseModel):
 
     evaluation_id: str
     spec: EvaluationSpec
-    status: RunStatus
     created_at: datetime
-    started_at: datetime | None = None
-    finished_at: datetime | None = None
-    updated_at: datetime | None = None
     progress: EvaluationProgress = EvaluationProgress()
     results: EvaluationResults | None = None
     error: str | None = None

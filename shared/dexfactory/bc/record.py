@@ -12,7 +12,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.bc.spec import BCRunSpec
-from dexfactory.runs import RunKind, RunStatus, ids
+from dexfactory.runs import RunKind, RunTimes, ids
 
 
 class ManifestRef(BaseModel):
@@ -43,19 +43,15 @@ class BCRunProgress(BaseModel):
     eta_s: float | None = Field(None, ge=0.0, description="seconds to the end at the current rate")
 
 
-class BCRunView(BaseModel):
+class BCRunView(RunTimes):
     """A BC run as its tenant sees it: its spec, where training stands, and once it has succeeded, the
     checkpoint."""
 
     model_config = ConfigDict(extra="forbid")
 
     run_id: str
-    status: RunStatus
     spec: BCRunSpec
     created_at: datetime
-    started_at: datetime | None = None
-    finished_at: datetime | None = None
-    updated_at: datetime | None = None
     progress: BCRunProgress = BCRunProgress()
     curves: list[dict[str, Any]] = Field(default_factory=list, description="per epoch: train and val loss")
     manifests: list[ManifestRef] = Field(

@@ -20,7 +20,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from dexfactory.rl.spec import TrainingSpec
-from dexfactory.runs import RunKind, RunStatus, ids
+from dexfactory.runs import RunKind, RunTimes, ids
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.skill.version import REFERENCE_SKILL_VERSION
 from dexfactory.storage.base import ObjectStore
@@ -44,19 +44,15 @@ class CheckpointRef(BaseModel):
     size: int | None = Field(None, ge=0, description="bytes")
 
 
-class PolicyRecord(BaseModel):
+class PolicyRecord(RunTimes):
     """A residual-policy training run and, once it has succeeded, the checkpoint jobs generate with."""
 
     model_config = ConfigDict(extra="forbid")
 
     policy_id: str
     tenant: str | None = Field(None, description="the owner; None only for the shipped default")
-    status: RunStatus
     spec: TrainingSpec
     created_at: datetime | None = None
-    started_at: datetime | None = None
-    finished_at: datetime | None = None
-    updated_at: datetime | None = None
     timesteps_done: int = Field(0, ge=0)
     learning_curve: list[dict[str, Any]] = Field(default_factory=list)
     evaluations: list[dict[str, Any]] = Field(default_factory=list)
@@ -70,7 +66,6 @@ class PolicyRecord(BaseModel):
     reference_skill_version: int | None = Field(
         None, ge=1, description="the reference skill's version it was trained over (None: not yet, or 1)"
     )
-    error: str | None = None
     note: str | None = Field(None, description="set when a checkpoint is exported before training ended")
 
     def not_trained(self) -> str | None:

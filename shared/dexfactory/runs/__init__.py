@@ -3,7 +3,7 @@ evaluations. One status vocabulary (``status``), one id format (``ids``) and one
 (``kind.RunKind``); each resource adds its spec, its record model and its key."""
 
 from dexfactory.runs.ids import is_run_id, new_run_id, run_age_s, run_id_pattern
-from dexfactory.runs.kind import RunKind, RunState, fail_if_active
+from dexfactory.runs.kind import RunKind, RunState, RunTimes, fail_if_active
 from dexfactory.runs.status import ACTIVE, ENDED, RunStatus
 
 __all__ = [
@@ -12,6 +12,7 @@ __all__ = [
     "RunKind",
     "RunState",
     "RunStatus",
+    "RunTimes",
     "fail_if_active",
     "is_run_id",
     "new_run_id",

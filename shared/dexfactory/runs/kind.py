@@ -21,6 +21,17 @@ from dexfactory.storage.records import is_record_id, read_record, update_record
 R = TypeVar("R", bound=BaseModel)
 
 
+class RunTimes(BaseModel):
+    """What every run's record says of where it stands, whatever its kind: its status, when it started,
+    finished and was last written, and the error that ended it (each kind says when it was made)."""
+
+    status: RunStatus
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    updated_at: datetime | None = None
+    error: str | None = None
+
+
 class RunState(BaseModel):
     """What every run's record has, whatever its kind: enough to end a lost run's record without knowing
     its model (every other field is kept as stored)."""
