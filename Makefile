@@ -49,7 +49,7 @@ bench-sim: $(STAMP)
 clean:
 	rm -rf $(VENV) .venv-peer .mypy_cache .ruff_cache .pytest_cache
 
-# The factory as local processes (Redis, S3 via moto_server, the API on 127.0.0.1:8000, WORKERS sim workers,
+# The factory as local processes (Redis, S3 via SeaweedFS, the API on 127.0.0.1:8000, WORKERS sim workers,
 # an rl and a bc worker); `make down` stops exactly what `make up` started (pid files under .dexfactory/).
 .PHONY: up down openapi
 WORKERS ?= 2

@@ -1,12 +1,13 @@
 """The whole factory as local processes (``make up WORKERS=n`` / ``make down``): the compose topology for
 people without docker, and for tests and benchmarks. A development tool, not part of the core library.
 
-Redis (the one on 127.0.0.1:6379 when it answers, else a ``redis-server`` started here), the S3 endpoint
-(``moto_server`` on loopback, in memory: its objects go with ``make down``), the API on 127.0.0.1:8000, n sim
-workers and an rl worker. Each service starts as the leader of its own session and process group, recorded in
-``.dexfactory/pids/<name>.json`` (pid, start time, command line); ``down`` stops exactly those groups, the
-processes a service started included (PPO's environment subprocesses ignore SIGTERM), and only while the
-recorded pid is still the process that was started.
+Redis (the one on 127.0.0.1:6379 when it answers, else a ``redis-server`` started here), the S3 server
+(SeaweedFS on loopback, ``services.seaweedfs``: its objects stay in ``.dexfactory/s3`` from one ``make up`` to
+the next; the services' identity and the presign identity get fresh random keys at each), the API on
+127.0.0.1:8000, n sim workers, an rl and a bc worker. Each service starts as the leader of its own session
+and process group, recorded in ``.dexfactory/pids/<name>.json`` (pid, start time, command line); ``down``
+stops exactly those groups, the processes a service started included (PPO's environment subprocesses ignore
+SIGTERM), and only while the recorded pid is still the process that was started.
 """
 
 from __future__ import annotations
@@ -29,10 +30,17 @@ from typing import Any
 from urllib.parse import urlparse
 
 from dexfactory.settings import Settings
+from pydantic import SecretStr
+
+from services import seaweedfs
+from services.ports import free_port as free_port
+from services.ports import wait_until_listening as wait_until_listening
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 STATE_DIR = REPO_ROOT / ".dexfactory"
 DEV_TENANT = "dev"
+#: The store ``up`` gives the factory: s3://BUCKET/PREFIX on its SeaweedFS.
+BUCKET, PREFIX = "dexfactory", "factory"
 #: Services the others use: ``down`` stops them last.
 INFRASTRUCTURE = frozenset({"s3", "redis"})
 
@@ -59,25 +67,10 @@ def sim_env() -> dict[str, str]:
     return env
 
 
-def wait_until_listening(port: int, timeout_s: float = 30.0, host: str = "127.0.0.1") -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex((host, port)) == 0:
-                return
-        time.sleep(0.1)
-    raise TimeoutError(f"nothing listening on {host}:{port} after {timeout_s:g} s")
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port nothing listens on right now."""
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
 def moto_command(port: int) -> list[str]:
-    """An in-memory S3 endpoint (moto_server) on loopback: this environment's, not a shim on PATH."""
+    """An in-memory S3 endpoint (moto_server) on loopback: this environment's, not a shim on PATH. What
+    ``FaultStack`` and the benchmarks still start (their move to SeaweedFS is the rest of issue 31); ``make up``
+    and the tests run SeaweedFS."""
     moto = str(Path(sys.executable).with_name("moto_server"))
     if not Path(moto).is_file():
         moto = shutil.which("moto_server") or "moto_server"
@@ -105,12 +98,13 @@ def bc_worker_command() -> list[str]:
 @dataclass(frozen=True)
 class Stopped:
     """One service ``stop`` ended: its name and pid, every process of its group seen meanwhile (the pid and
-    what it started), and those still there after the SIGTERM grace period, which took SIGKILL."""
+    what it started), and those still there after the SIGTERM grace period (``grace_s``), which took SIGKILL."""
 
     name: str
     pid: int
     pids: tuple[int, ...]
     killed: tuple[int, ...]
+    grace_s: float
 
     def __str__(self) -> str:
         children = [p for p in self.pids if p != self.pid]
@@ -146,11 +140,12 @@ class ProcessGroup:
         """SIGTERM every recorded service's process group (workers finish their rollout or hand their task
         back), SIGKILL the groups that still have processes after ``timeout_s``, and forget the pid files.
         The services that use the others go first, then what they use (``INFRASTRUCTURE``: the S3 endpoint
-        and Redis), so a stopping worker can still hand its task back. Returns what was stopped."""
+        and Redis, which get ``seaweedfs.STOP_S`` at least: SeaweedFS needs about 16 s), so a stopping worker
+        can still hand its task back. Returns what was stopped."""
         entries = self._entries()
         infrastructure = {p: e for p, e in entries.items() if p.stem in INFRASTRUCTURE}
         users = {p: e for p, e in entries.items() if p not in infrastructure}
-        stopped = [*self._stop(users, timeout_s), *self._stop(infrastructure, timeout_s)]
+        stopped = [*self._stop(users, timeout_s), *self._stop(infrastructure, max(timeout_s, seaweedfs.STOP_S))]
         for path in entries:
             path.unlink()
         return stopped
@@ -167,7 +162,13 @@ class ProcessGroup:
             _signal_group(entries[path], signal.SIGKILL)
         self._wait_gone(entries, seen, timeout_s=5.0)
         return [
-            Stopped(path.stem, int(str(entries[path]["pid"])), tuple(sorted(pids)), tuple(sorted(left.get(path, ()))))
+            Stopped(
+                path.stem,
+                int(str(entries[path]["pid"])),
+                tuple(sorted(pids)),
+                tuple(sorted(left.get(path, ()))),
+                timeout_s,
+            )
             for path, pids in seen.items()
         ]
 
@@ -275,12 +276,18 @@ def up(workers: int, api_port: int, s3_port: int, redis_url: str, state_dir: Pat
         port = redis_port(redis_url)
         group.start("redis", [server, "--port", str(port), "--bind", "127.0.0.1", "--save", ""], {})
         wait_until_listening(port)
-    group.start("s3", moto_command(s3_port), {})
-    wait_until_listening(s3_port)
+    # The services' identity (read and write in the bucket) and the presign identity (reads the datasets' files).
+    services, presign = seaweedfs.services_identity(BUCKET), seaweedfs.presign_identity(BUCKET, PREFIX)
+    s3 = seaweedfs.SeaweedFS(state_dir / "s3", [services, presign], s3_port, log=group.logs / "s3.log")
+    s3.wait_ready(group.start("s3", s3.command(), seaweedfs.ENV))
     key = dev_api_key(state_dir)
     settings = Settings(
-        store_uri="s3://dexfactory/factory",
-        s3_endpoint=f"127.0.0.1:{s3_port}",
+        store_uri=f"s3://{BUCKET}/{PREFIX}",
+        s3_endpoint=s3.endpoint,
+        s3_access_key=services.access_key,
+        s3_secret_key=SecretStr(services.secret_key),
+        s3_presign_access_key=presign.access_key,
+        s3_presign_secret_key=SecretStr(presign.secret_key),
         redis_url=redis_url,
         api_keys={key: DEV_TENANT},
     )
@@ -298,6 +305,7 @@ def up(workers: int, api_port: int, s3_port: int, redis_url: str, state_dir: Pat
     print(f"development API key (tenant {DEV_TENANT!r}, also in {state_dir / 'dev-api-key'}):")
     print(f"  {key}")
     print(f"  curl -H 'Authorization: Bearer {key}' http://127.0.0.1:{api_port}/jobs")
+    print(f"S3 on {s3.endpoint} (SeaweedFS; its data and identities in {s3.folder})")
     print(f"logs in {group.logs}; stop with `make down`")
 
 
@@ -392,7 +400,8 @@ def descendants(pids: set[int]) -> set[int]:
 
 
 class FaultStack:
-    """The stack as ``up`` starts it (Redis, moto S3, the API, sim workers, an rl and a bc worker), each a
+    """The stack as ``up`` starts it (Redis, S3, the API, sim workers, an rl and a bc worker; S3 is moto_server
+    here still, in memory, until the store's own faults come to ``bench/faults.py``: issue 31), each a
     process group, on ports of its own and a Redis server of its own (so it can be killed and restarted
     without touching anyone else's), with the S3 endpoint behind a ``TcpProxy`` that can be switched off.
     Services can be killed, stopped and started again by name. For fault tests and ``bench/faults.py``."""
@@ -509,17 +518,18 @@ def down(state_dir: Path = STATE_DIR, timeout_s: float = 15.0) -> None:
     stopped = ProcessGroup(state_dir).stop(timeout_s)
     if not stopped:
         print("nothing was running")
-        return
-    print(f"stopped {', '.join(map(str, stopped))}")
+    else:
+        print(f"stopped {', '.join(map(str, stopped))}")
     for service in stopped:
         if service.killed:
-            print(f"  {service.name}: SIGKILL after {timeout_s:g} s for pid(s) {_pid_list(service.killed)}")
+            print(f"  {service.name}: SIGKILL after {service.grace_s:g} s for pid(s) {_pid_list(service.killed)}")
+    seaweedfs.stopped(state_dir / "s3")  # its sockets in /tmp; nothing left on its ports
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="the dexfactory stack as local processes")
     sub = parser.add_subparsers(dest="command", required=True)
-    start = sub.add_parser("up", help="start Redis (unless running), S3 (moto), the API and the workers")
+    start = sub.add_parser("up", help="start Redis (unless running), S3 (SeaweedFS), the API and the workers")
     start.add_argument("--workers", type=int, default=2, help="sim workers")
     start.add_argument("--api-port", type=int, default=8000)
     start.add_argument("--s3-port", type=int, default=9000)

@@ -448,7 +448,7 @@ def store_init(
 
     from dexfactory.settings import get_settings
     from dexfactory.storage.base import StorageError
-    from dexfactory.storage.presign_access import provision_minio_presigner
+    from dexfactory.storage.presign_access import presign_scope, provision_minio_presigner
 
     settings = get_settings()
     try:
@@ -465,14 +465,17 @@ def store_init(
         return
     try:
         done = provision_minio_presigner(settings.s3_settings(), presign)
-    except MinioAdminException as exc:
+    except (MinioAdminException, OSError) as exc:  # OSError: an answer that is not MinIO's (it cannot decrypt it)
         typer.echo(
             f"error: the S3 server refused to set up the presign key {presign.access_key}: {exc}. On MinIO the "
             "store's key must be an admin; elsewhere create a read-only key yourself and pass --no-presign-user",
             err=True,
         )
         raise typer.Exit(1) from exc
-    typer.echo(f"presigned URLs are signed with {presign.access_key}: {done}, reads under {settings.store_uri} only")
+    typer.echo(
+        f"presigned URLs are signed with {presign.access_key}: {done}, reads "
+        f"s3://{presign_scope(presign.bucket, presign.prefix)} only"
+    )
 
 
 if __name__ == "__main__":

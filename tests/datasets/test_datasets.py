@@ -21,6 +21,8 @@ from dexfactory.generation.finalize import FinalizeError, finalize_job
 from dexfactory.generation.shard import run_shard
 from dexfactory.storage import LocalStore, ObjectStore
 
+from tests.conftest import S3Server
+
 SMALL = RenderConfig(width=64, height=64)
 
 
@@ -232,10 +234,11 @@ def test_rejected_episodes_are_kept_apart_when_asked(tmp_path: Path) -> None:
 
 
 def test_s3_dataset_opens_through_the_reader(
-    s3_store: ObjectStore, s3_endpoint: str, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+    s3_store: ObjectStore, s3_server: S3Server, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
     manifest = run_job(spec(n=1, shard_size=1, dataset="remote"), s3_store).manifest
-    monkeypatch.setenv("DEXFACTORY_S3_ENDPOINT", s3_endpoint)
+    for name, value in s3_server.env().items():
+        monkeypatch.setenv(name, value)
     monkeypatch.setenv("DEXFACTORY_CACHE", str(tmp_path / "cache"))
     ds = datasets.open(f"{s3_store.uri}/datasets/remote")
     assert ds.num_episodes == 1 and ds.manifest["files"] == manifest["files"]

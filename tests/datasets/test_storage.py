@@ -1,12 +1,14 @@
-"""The same storage tests on the local backend and on a real S3 endpoint (moto_server)."""
+"""The same storage tests on the local backend and on a real S3 server (SeaweedFS)."""
 
 import hashlib
 from pathlib import Path
 
 import httpx
 import pytest
-from dexfactory.storage import LocalStore, ObjectStore, S3Settings, S3Store, open_store
+from dexfactory.storage import LocalStore, ObjectStore, S3Store, open_store
 from dexfactory.storage.base import ObjectNotFoundError
+
+from tests.conftest import S3Server
 
 
 @pytest.fixture(params=["local", "s3"])
@@ -91,10 +93,10 @@ def test_large_objects_go_up_in_parts(store: ObjectStore, tmp_path: Path) -> Non
     assert hashlib.sha256(back).digest() == hashlib.sha256(data).digest()
 
 
-def test_presigned_urls_are_signed_for_the_public_endpoint(s3_endpoint: str) -> None:
-    port = s3_endpoint.rsplit(":", 1)[1]
+def test_presigned_urls_are_signed_for_the_public_endpoint(s3_server: S3Server) -> None:
+    port = s3_server.endpoint.rsplit(":", 1)[1]
     public = f"localhost:{port}"  # what a browser would use; the services talk to 127.0.0.1
-    store = S3Store(S3Settings(endpoint=s3_endpoint, bucket="public-url", public_endpoint=public))
+    store = S3Store(s3_server.settings("public-url", public_endpoint=public))
     store.put_bytes("k.txt", b"via public")
     url = store.presign_get("k.txt")
     assert url.startswith(f"http://{public}/public-url/k.txt?")
@@ -120,7 +122,7 @@ def test_local_writes_are_atomic(tmp_path: Path) -> None:
     assert [p.name for p in (tmp_path / "x").iterdir()] == ["obj"]
 
 
-def test_open_store_uris(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, s3_endpoint: str) -> None:
+def test_open_store_uris(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, s3_server: S3Server) -> None:
     assert isinstance(open_store(tmp_path / "s"), LocalStore)
     assert isinstance(open_store((tmp_path / "f").as_uri()), LocalStore)
     with pytest.raises(ValueError, match="unsupported scheme 'gs'"):
@@ -128,6 +130,7 @@ def test_open_store_uris(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, s3_end
     monkeypatch.delenv("DEXFACTORY_S3_ENDPOINT", raising=False)
     with pytest.raises(ValueError, match="DEXFACTORY_S3_ENDPOINT"):
         open_store("s3://bucket/prefix")
-    monkeypatch.setenv("DEXFACTORY_S3_ENDPOINT", s3_endpoint)
+    for name, value in s3_server.env().items():
+        monkeypatch.setenv(name, value)
     s3 = open_store("s3://uri-bucket/some/prefix")
     assert isinstance(s3, S3Store) and s3.uri == "s3://uri-bucket/some/prefix"

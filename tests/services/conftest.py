@@ -1,4 +1,4 @@
-"""Service tests: a real Redis (DB 13, flushed around each test) and the real S3 endpoint (moto_server)."""
+"""Service tests: a real Redis (DB 13, flushed around each test) and the real S3 server (SeaweedFS)."""
 
 from collections.abc import Iterator
 from typing import Any
@@ -7,9 +7,11 @@ import pytest
 from dexfactory.settings import Settings, get_settings
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
+from pydantic import SecretStr
 from redis import Redis
 
 from services.local_stack import settings_env
+from tests.conftest import S3Server
 
 REDIS_URL = "redis://127.0.0.1:6379/13"
 KEYS = {"alpha": "key-alpha-0123456789", "beta": "key-beta-0123456789"}
@@ -43,10 +45,12 @@ def redis_db() -> Iterator[Redis]:
 
 
 @pytest.fixture
-def settings(s3_endpoint: str, s3_store: S3Store, redis_db: Redis) -> Settings:
+def settings(s3_server: S3Server, s3_store: S3Store, redis_db: Redis) -> Settings:
     return Settings(
         store_uri=f"s3://{s3_store.settings.bucket}/{s3_store.settings.prefix}",
-        s3_endpoint=s3_endpoint,
+        s3_endpoint=s3_server.endpoint,
+        s3_access_key=s3_server.admin.access_key,
+        s3_secret_key=SecretStr(s3_server.admin.secret_key),
         redis_url=REDIS_URL,
         api_keys={key: tenant for tenant, key in KEYS.items()},
         max_trajectories=MAX_TRAJECTORIES,

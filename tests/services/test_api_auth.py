@@ -10,6 +10,7 @@ import re
 from collections.abc import Iterator
 from typing import Any
 
+import httpx
 import pytest
 from dexfactory.datasets import layout
 from dexfactory.settings import Settings, hash_api_key
@@ -19,6 +20,7 @@ from fastapi.testclient import TestClient
 from pydantic import SecretStr, ValidationError
 
 from services.local_stack import settings_env
+from tests.conftest import S3Server
 from tests.services.conftest import KEYS, REDIS_URL, auth, job_body
 
 #: Routes anyone may call: liveness and readiness. /metrics has a token of its own (tested below).
@@ -214,7 +216,7 @@ def test_a_run_that_could_not_be_queued_names_no_host(
 
 
 def test_presigned_urls_expire_soon_and_may_be_signed_by_other_credentials(
-    client: TestClient, settings: Settings, s3_store: S3Store
+    client: TestClient, settings: Settings, s3_store: S3Store, s3_server: S3Server
 ) -> None:
     assert Settings.model_fields["presign_expiry_s"].default == 900
     with pytest.raises(ValidationError):
@@ -224,13 +226,15 @@ def test_presigned_urls_expire_soon_and_may_be_signed_by_other_credentials(
     assert "X-Amz-Expires=900" in url
     from services.api.main import create_app
 
+    reader = s3_server.reader  # reads, nothing else
     scoped = settings.model_copy(
-        update={"s3_presign_access_key": "reader-grasps", "s3_presign_secret_key": SecretStr("reader-secret")}
+        update={"s3_presign_access_key": reader.access_key, "s3_presign_secret_key": SecretStr(reader.secret_key)}
     )
     with TestClient(create_app(scoped)) as signer:
         files = signer.get("/datasets/grasps/files", headers=auth()).json()["files"]
-    assert all("X-Amz-Credential=reader-grasps%2F" in f["url"] for f in files)
+    assert all(f"X-Amz-Credential={reader.access_key}%2F" in f["url"] for f in files)
     assert not any(settings.s3_access_key in f["url"] for f in files)
+    assert [httpx.get(f["url"]).status_code for f in files] == [200] * len(files)
 
 
 def _put_dataset(s3_store: S3Store, tenant: str, dataset_id: str) -> None:

@@ -7,9 +7,10 @@ from collections.abc import Iterator
 import pytest
 import schemathesis
 from dexfactory.settings import Settings
-from dexfactory.storage import S3Settings, S3Store
+from dexfactory.storage import S3Store
 from fastapi import FastAPI
 from hypothesis import HealthCheck, settings
+from pydantic import SecretStr
 from redis import Redis
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
@@ -19,6 +20,7 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
+from tests.conftest import S3Server
 from tests.services.conftest import KEYS, REDIS_URL, auth
 
 CHECKS = [
@@ -31,16 +33,18 @@ CHECKS = [
 
 
 @pytest.fixture(scope="module")
-def contract_app(s3_endpoint: str) -> Iterator[FastAPI]:
+def contract_app(s3_server: S3Server) -> Iterator[FastAPI]:
     from services.api.main import create_app
 
     redis = Redis.from_url(REDIS_URL)
     redis.flushdb()
-    store = S3Store(S3Settings(endpoint=s3_endpoint, bucket="contract-tests", prefix="factory"))
+    store = S3Store(s3_server.settings("contract-tests", prefix="factory"))
     app = create_app(
         Settings(
             store_uri="s3://contract-tests/factory",
-            s3_endpoint=s3_endpoint,
+            s3_endpoint=s3_server.endpoint,
+            s3_access_key=s3_server.admin.access_key,
+            s3_secret_key=SecretStr(s3_server.admin.secret_key),
             redis_url=REDIS_URL,
             api_keys={key: tenant for tenant, key in KEYS.items()},
             max_trajectories=1000,

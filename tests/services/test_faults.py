@@ -15,13 +15,14 @@ from typing import Any
 import httpx
 import pytest
 from dexfactory.datasets import open as open_dataset
-from dexfactory.storage import S3Settings, S3Store, StorageError
+from dexfactory.storage import S3Store, StorageError
 from dexfactory_sdk import Client
 from redis import Redis
 from rq import Queue, Worker
 from rq.job import Job
 
 from services.local_stack import FaultStack, TcpProxy, descendants
+from tests.conftest import S3Server
 
 pytestmark = pytest.mark.faults  # minutes each: not in the default suite (make test-faults)
 
@@ -115,18 +116,19 @@ def busy_shard(stack: FaultStack, job_id: str, timeout_s: float = 120) -> tuple[
     raise TimeoutError(f"no worker ran a shard of {job_id}")
 
 
-def test_s3_calls_retry_through_an_outage_and_a_refusal_is_not_retried(s3_endpoint: str) -> None:
+def test_s3_calls_retry_through_an_outage_and_a_refusal_is_not_retried(s3_server: S3Server) -> None:
     """The store's calls wait out an endpoint that refuses connections for 3 s; a 4xx fails at once."""
-    proxy = TcpProxy(int(s3_endpoint.rsplit(":", 1)[1]))
+    proxy = TcpProxy(int(s3_server.endpoint.rsplit(":", 1)[1]))
     try:
-        store = S3Store(S3Settings(endpoint=f"127.0.0.1:{proxy.port}", bucket="t-outage", prefix="factory"))
+        through = {"endpoint": f"127.0.0.1:{proxy.port}"}
+        store = S3Store(s3_server.settings("t-outage", prefix="factory").model_copy(update=through))
         store.put_bytes("before", b"1")
         proxy.down()
         threading.Timer(3.0, proxy.up).start()
         t0 = time.monotonic()
         store.put_bytes("during", b"2")  # retried with backoff until the endpoint is back
         assert 2.5 < time.monotonic() - t0 < 20 and store.get_bytes("during") == b"2"
-        no_bucket = S3Store(S3Settings(endpoint=f"127.0.0.1:{proxy.port}", bucket="t-none"), create_bucket=False)
+        no_bucket = S3Store(s3_server.settings("t-none").model_copy(update=through), create_bucket=False)
         t0 = time.monotonic()
         with pytest.raises(StorageError, match="NoSuchBucket"):
             no_bucket.put_bytes("x", b"3")

@@ -2,9 +2,11 @@
 
 A presigned URL is checked against the permissions of the key that signed it, and the API holds that key
 to sign every download it hands out. Were it the store's own key (in compose, MinIO's root), a mistake in
-what the API signs, or a leak of the key, would reach everything on the server. ``read_only_policy`` is the
+what the API signs, or a leak of the key, would reach everything on the server. The key may read what the
+API presigns, the datasets' files (``presign_scope``), and nothing else. ``read_only_policy`` is that as the
 IAM policy (the language of AWS and MinIO alike) the signing key gets; ``provision_minio_presigner`` gives it
 to a key on a MinIO server, as a service account of the store's user (``dexfactory store-init`` runs it).
+SeaweedFS says the same with an identity's actions (``services.seaweedfs.presign_identity``).
 """
 
 from __future__ import annotations
@@ -17,11 +19,21 @@ from dexfactory.storage.s3 import S3Settings
 PRESIGNER_NAME = "dexfactory-presign"
 
 
+#: What the API presigns: the datasets' files (``dexfactory.datasets.layout.dataset_prefix``), below the store's
+#: prefix. The presign key may read there and nowhere else.
+PRESIGNED_PREFIX = "datasets/"
+
+
+def presign_scope(bucket: str, prefix: str = "") -> str:
+    """``bucket/prefix/datasets/``: where the objects the presign key may read lie (a store at ``prefix`` in
+    ``bucket``)."""
+    return "/".join(part for part in (bucket, prefix.strip("/"), PRESIGNED_PREFIX) if part)
+
+
 def read_only_policy(bucket: str, prefix: str = "") -> dict[str, Any]:
-    """An IAM policy allowing ``s3:GetObject`` (GET and HEAD) on the objects under ``prefix`` in ``bucket``:
-    no listing, no writes, no other prefix or bucket."""
-    under = prefix.strip("/")
-    resource = f"arn:aws:s3:::{bucket}/{under}/*" if under else f"arn:aws:s3:::{bucket}/*"
+    """An IAM policy allowing ``s3:GetObject`` (GET and HEAD) on the objects under ``presign_scope``: no
+    listing, no writes, no other prefix or bucket."""
+    resource = f"arn:aws:s3:::{presign_scope(bucket, prefix)}*"
     return {
         "Version": "2012-10-17",
         "Statement": [{"Effect": "Allow", "Action": ["s3:GetObject"], "Resource": [resource]}],
@@ -51,7 +63,7 @@ def provision_minio_presigner(store: S3Settings, presign: S3Settings) -> str:
             access_key=presign.access_key,
             secret_key=presign.secret_key,
             name=PRESIGNER_NAME,
-            description="signs dexfactory's presigned download URLs: read-only, this bucket's prefix",
+            description="signs dexfactory's presigned download URLs: read-only, the datasets' files",
             policy=policy,
         )
         return "created"

@@ -191,14 +191,26 @@ class S3Store(ObjectStore):
 
     def list(self, prefix: str = "", start_after: str = "") -> Iterator[str]:
         full = (f"{self.prefix}/" if self.prefix else "") + prefix
-        after = self._name(start_after) if start_after else None
+        after = self._name(start_after) if start_after else ""
+        if after < full:  # every key under the prefix sorts after it
+            after = ""
+        elif not after.startswith(full):  # none does
+            return
+        names = self._names(full, after)
+        if after:  # SeaweedFS (4.48) skips the keys under ``after + "/"`` where ``after`` names a folder
+            names |= self._names(after + "/", "")
+        strip = len(self.prefix) + 1 if self.prefix else 0
+        yield from sorted(name[strip:] for name in names if name > after)
+
+    def _names(self, prefix: str, start_after: str) -> set[str]:
         objects = self._call(
             lambda: list(
-                self._client.list_objects(self.settings.bucket, prefix=full, recursive=True, start_after=after)
+                self._client.list_objects(
+                    self.settings.bucket, prefix=prefix, recursive=True, start_after=start_after or None
+                )
             )
         )
-        strip = len(self.prefix) + 1 if self.prefix else 0
-        yield from sorted(o.object_name[strip:] for o in objects)
+        return {o.object_name for o in objects}
 
     def ping(self) -> None:
         try:
