@@ -2,8 +2,11 @@
 unless opted in, healthchecks, a non-root image with the robot models baked in, pinned images, the bucket made
 once. Structure only: `make compose-smoke` (deploy/compose_smoke.sh) runs the stack for real."""
 
+import json
+import os
 import re
 import subprocess
+from dataclasses import replace
 from pathlib import Path
 
 import yaml
@@ -132,3 +135,22 @@ def test_gen_env_writes_every_secret_fresh(tmp_path: Path) -> None:
     assert key in values["DEXFACTORY_API_KEYS"]
     assert len(set(values.values())) == len(SECRETS)  # the presign key is not the store's
     assert out.stat().st_mode & 0o077 == 0
+
+
+def test_gen_env_writes_the_same_keys_as_seaweedfs_identities(tmp_path: Path) -> None:
+    from services.seaweedfs import presign_identity, services_identity
+
+    env = {**os.environ, "DEXFACTORY_STORE_URI": "s3://grasps/team/a/"}
+    subprocess.run(["bash", str(ROOT / "deploy" / "gen-env.sh"), str(tmp_path / "c.env")], env=env, check=True)
+    values = dict(line.split("=", 1) for line in (tmp_path / "c.env").read_text().splitlines() if "=" in line)
+    written = tmp_path / "c.s3-identities.json"
+    assert written.stat().st_mode & 0o077 == 0
+    services, presign = json.loads(written.read_text())["identities"]
+    expected = (services_identity("grasps"), values["DEXFACTORY_S3_ACCESS_KEY"], values["DEXFACTORY_S3_SECRET_KEY"])
+    expected_presign = (presign_identity("grasps", "team/a"), values["DEXFACTORY_S3_PRESIGN_ACCESS_KEY"],
+                        values["DEXFACTORY_S3_PRESIGN_SECRET_KEY"])  # fmt: skip
+    for identity, (made, access, secret) in ((services, expected), (presign, expected_presign)):
+        assert identity == replace(made, access_key=access, secret_key=secret).to_json()
+    assert presign["actions"] == ["Read:grasps/team/a/datasets/*"]
+    again = subprocess.run(["bash", str(ROOT / "deploy" / "gen-env.sh"), str(tmp_path / "c.env")], capture_output=True)
+    assert again.returncode == 1  # never overwritten
