@@ -446,12 +446,6 @@ class FaultStack:
     def api_url(self) -> str:
         return f"http://127.0.0.1:{self.api_port}"
 
-    def direct_store(self) -> Any:
-        """The stack's object store, reached without the proxy (whatever the proxy's state)."""
-        from dexfactory.storage import S3Settings, S3Store
-
-        return S3Store(S3Settings(endpoint=f"127.0.0.1:{self.s3_port}", bucket="dexfactory", prefix="factory"))
-
     def _redis_argv(self) -> list[str]:
         server = shutil.which("redis-server") or "redis-server"
         return [server, "--port", str(self.redis_port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no"]
