@@ -11,6 +11,7 @@ from dexfactory.bc.spec import BCRunSpec
 from dexfactory.jobs.queue import BC_QUEUE, evaluation_task_id
 from dexfactory.jobs.record import now
 from dexfactory.jobs.redis_keys import evaluation_cancel_key
+from dexfactory.runs import RunStatus
 from dexfactory.settings import Settings
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
@@ -144,11 +145,11 @@ def test_cancel_a_running_evaluation_sets_its_flag_and_an_ended_one_is_409(
 ) -> None:
     running, lost, done = (create(client)["evaluation_id"] for _ in range(3))
     for evaluation_id in (running, lost):
-        record = stored(s3_store, evaluation_id).model_copy(update={"status": "running", "started_at": now()})
+        record = stored(s3_store, evaluation_id).model_copy(update={"status": RunStatus.running, "started_at": now()})
         s3_store.put_json(evaluation_key(evaluation_id), record.model_dump(mode="json"))
     Job.fetch(evaluation_task_id(running), connection=redis_db).set_status(JobStatus.STARTED)  # a worker runs it
     Job.fetch(evaluation_task_id(lost), connection=redis_db).delete()  # its worker was killed, Redis lost it
-    finished = stored(s3_store, done).model_copy(update={"status": "succeeded", "finished_at": now()})
+    finished = stored(s3_store, done).model_copy(update={"status": RunStatus.succeeded, "finished_at": now()})
     s3_store.put_json(evaluation_key(done), finished.model_dump(mode="json"))
 
     response = client.post(f"/evaluations/{running}/cancel", headers=auth())
