@@ -8,6 +8,7 @@ from typing import Any
 import pytest
 from dexfactory.datasets import layout
 from dexfactory.jobs.queue import FINALIZE_TASK, SHARD_TASK, TRAIN_TASK, finalize_task_id, shard_task_id
+from dexfactory.jobs.record import JOBS
 from dexfactory.rl.policy_record import PolicyRecord, default_policy_for
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.skill.timing import SkillTiming
@@ -53,7 +54,7 @@ def test_create_writes_the_record_and_queues_shards_then_finalize(
     assert job["state"] == "queued" and job["dataset_id"] == "grasps"
     assert job["spec"]["policy"] == default_policy_for("shadow_hand", SkillTiming())  # "auto", resolved
     assert job["progress"] == {**job["progress"], "shards_total": 3, "shards_done": 0, "target": 10, "accepted": 0}
-    record = s3_store.get_json(layout.job_record_key(job["job_id"]))
+    record = s3_store.get_json(JOBS.key(job["job_id"]))
     assert record["tenant"] == "alpha" and record["spec"]["num_trajectories"] == 10
     sim = Queue("sim", connection=redis_db)
     assert sim.job_ids == [shard_task_id(job["job_id"], i) for i in range(3)]
@@ -88,7 +89,7 @@ def test_cancel_removes_the_pending_shards(client: TestClient, s3_store: S3Store
     assert [i for i in sim.job_ids if i.startswith(other["job_id"])]  # ...another job's are not
     finalize = Job.fetch(finalize_task_id(job["job_id"]), connection=redis_db)
     assert finalize.get_status() == JobStatus.CANCELED
-    assert s3_store.get_json(layout.job_record_key(job["job_id"]))["state"] == "cancelled"
+    assert s3_store.get_json(JOBS.key(job["job_id"]))["state"] == "cancelled"
     again = client.post(f"/jobs/{job['job_id']}/cancel", headers=auth())
     assert again.status_code == 409 and "already cancelled" in again.json()["detail"]
 
@@ -362,7 +363,7 @@ def test_polling_a_job_shows_its_end(client: TestClient, s3_store: S3Store) -> N
     job = create(client)
     for _ in range(2):
         assert client.get(f"/jobs/{job['job_id']}", headers=auth()).json()["state"] == "queued"
-    record = JobRecord.model_validate(s3_store.get_json(layout.job_record_key(job["job_id"])))
+    record = JobRecord.model_validate(s3_store.get_json(JOBS.key(job["job_id"])))
     save_job(s3_store, record.with_state(RunStatus.failed, errors=["shards [0] did not finish"]))
     ended = client.get(f"/jobs/{job['job_id']}", headers=auth()).json()
     assert ended["state"] == "failed" and ended["errors"] == ["shards [0] did not finish"]

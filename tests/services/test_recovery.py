@@ -12,6 +12,7 @@ import pytest
 from dexfactory.datasets import layout
 from dexfactory.jobs.lifecycle import Jobs
 from dexfactory.jobs.queue import finalize_task_id, shard_task_id
+from dexfactory.jobs.record import JOBS
 from dexfactory.jobs.redis_keys import SWEEP_DUE, SWEEP_LOCK
 from dexfactory.storage import S3Store
 from fastapi.testclient import TestClient
@@ -115,7 +116,7 @@ def test_a_job_whose_finalize_worker_was_lost_is_retried_then_failed(
             assert sweep(jobs)["resubmitted"] == 0  # a finalize that can still run is left alone
     assert done["failed"] == 1
     assert client.get(f"/jobs/{job_id}", headers=auth()).json()["state"] == "failed"
-    record = s3_store.get_json(layout.job_record_key(job_id))
+    record = s3_store.get_json(JOBS.key(job_id))
     assert record["state"] == "failed" and "without ending the job 3 times" in record["errors"][-1]
     assert not s3_store.exists(layout.active_job_key(job_id))  # no longer swept
 
@@ -177,7 +178,7 @@ def test_a_cancel_whose_queue_cleanup_fails_still_ends_the_job(
     assert client.post(f"/jobs/{job_id}/cancel", headers=auth()).json()["state"] == "cancelled"
     assert jobs.queue.pending_shards("alpha") == (0, 0)
     assert sweep(jobs) == {"resubmitted": 0, "failed": 0, "retired": 0, "runs_failed": 0}
-    assert s3_store.get_json(layout.job_record_key(job_id))["state"] == "cancelled"
+    assert s3_store.get_json(JOBS.key(job_id))["state"] == "cancelled"
 
 
 def test_a_claim_whose_request_died_frees_its_key(client: TestClient, jobs: Jobs, redis_db: Redis) -> None:

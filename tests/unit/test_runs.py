@@ -13,7 +13,17 @@ from dexfactory.bc.evaluation_record import EVALUATIONS
 from dexfactory.bc.record import BC_RUNS
 from dexfactory.jobs.record import JOBS
 from dexfactory.rl.policy_record import POLICIES
-from dexfactory.runs import ACTIVE, ENDED, RunKind, RunStatus, fail_if_active, ids, is_run_id, new_run_id, run_age_s
+from dexfactory.runs import (
+    ACTIVE,
+    ENDED,
+    RunKind,
+    RunStatus,
+    fail_if_active,
+    ids,
+    new_run_id,
+    run_age_s,
+    run_id_pattern,
+)
 from dexfactory.storage import LocalStore
 from dexfactory.storage.base import ObjectNotFoundError
 
@@ -37,13 +47,15 @@ def test_ids_carry_their_kind_and_age_and_sort_by_creation() -> None:
     first = new_run_id(ids.BC_RUN)
     time.sleep(0.002)
     second = new_run_id(ids.BC_RUN)
-    assert first < second and is_run_id(first, ids.BC_RUN) and not is_run_id(first, ids.JOB)
+    assert (
+        first < second and re.match(run_id_pattern(ids.BC_RUN), first) and not re.match(run_id_pattern(ids.JOB), first)
+    )
     assert 0 <= run_age_s(first) < 5
     assert {kind.prefix for kind in KINDS} == {ids.JOB, ids.POLICY, ids.BC_RUN, ids.EVALUATION}
     for kind in KINDS:
         made = kind.new_id()
-        assert kind.is_id(made) and re.match(kind.id_pattern, made)
-        assert not any(other.is_id(made) for other in KINDS if other is not kind)
+        assert re.match(kind.id_pattern, made)
+        assert not any(re.match(other.id_pattern, made) for other in KINDS if other is not kind)
 
 
 @pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.folder)

@@ -36,10 +36,6 @@ def job_prefix(job_id: str) -> str:
     return f"{JOBS}{job_id}/"
 
 
-def job_record_key(job_id: str) -> str:
-    return job_prefix(job_id) + JOB_RECORD
-
-
 def finalizing_key(job_id: str) -> str:
     """Written when the job's finalize step claims it: from then on a cancel is refused."""
     return job_prefix(job_id) + "finalizing.json"

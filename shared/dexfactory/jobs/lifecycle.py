@@ -35,10 +35,10 @@ from dexfactory.jobs.locks import renewed_lock, transition_lock
 from dexfactory.jobs.progress import ShardState, progress_from_store, read_shard_states, shard_errors, summarize
 from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue
 from dexfactory.jobs.quota import Quota, tenant_quota
-from dexfactory.jobs.record import JobNotFoundError, JobProgress, JobRecord, JobResult, load_job, now, save_job
+from dexfactory.jobs.record import JOBS, JobNotFoundError, JobProgress, JobRecord, JobResult, load_job, now, save_job
 from dexfactory.jobs.redis_keys import SWEEP_DUE, SWEEP_LOCK, recoveries_key, run_alive_key
 from dexfactory.rl.policy_record import REFERENCE, default_policy_for, tenant_policy
-from dexfactory.runs import ENDED, RunKind, RunStatus, fail_if_active, new_run_id, run_age_s
+from dexfactory.runs import ENDED, RunKind, RunStatus, fail_if_active, run_age_s
 from dexfactory.settings import Settings
 from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
 
@@ -117,7 +117,7 @@ class Jobs:
         request with the same Idempotency-Key (and body)."""
         digest = spec_digest(spec)
         if idempotency_key is None:
-            return self._make(new_run_id("job"), tenant, spec, digest), False
+            return self._make(JOBS.new_id(), tenant, spec, digest), False
         return self.keys.create(
             tenant,
             idempotency_key,
@@ -176,7 +176,7 @@ class Jobs:
         """After a POST failed: the store's claim goes unless the record was written after all (a write that
         timed out but happened: the client's retry then replays the job)."""
         try:
-            if not self.store.exists(layout.job_record_key(job_id)):
+            if not self.store.exists(JOBS.key(job_id)):
                 self.store.delete(self._claim_marker(tenant, key))
         except Exception:  # the store is failing: a retry finds the claim stale after CLAIM_GRACE_S
             log.warning("job %s: could not remove the Idempotency-Key's store claim", job_id, exc_info=True)
@@ -428,7 +428,7 @@ class Jobs:
             try:
                 record = load_job(self.store, job_id)
             except JobNotFoundError:
-                gone = not self.store.exists(layout.job_record_key(job_id))  # not merely unreadable here
+                gone = not self.store.exists(JOBS.key(job_id))  # not merely unreadable here
                 if gone and run_age_s(job_id) > SWEEP_GRACE_S:  # its POST died before the record
                     self.store.delete(layout.active_job_key(job_id))
                 return None

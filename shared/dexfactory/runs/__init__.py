@@ -2,7 +2,7 @@
 evaluations. One status vocabulary (``status``), one id format (``ids``) and one typed record in the store
 (``kind.RunKind``); each resource adds its spec, its record model and its key."""
 
-from dexfactory.runs.ids import is_run_id, new_run_id, run_age_s, run_id_pattern
+from dexfactory.runs.ids import new_run_id, run_age_s, run_id_pattern
 from dexfactory.runs.kind import RunKind, RunState, RunTimes, fail_if_active
 from dexfactory.runs.status import ACTIVE, ENDED, RunStatus
 
@@ -14,7 +14,6 @@ __all__ = [
     "RunStatus",
     "RunTimes",
     "fail_if_active",
-    "is_run_id",
     "new_run_id",
     "run_age_s",
     "run_id_pattern",

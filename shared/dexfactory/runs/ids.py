@@ -8,7 +8,6 @@ from __future__ import annotations
 import re
 import secrets
 import time
-from functools import cache
 
 #: The id prefix of each kind of run.
 JOB, POLICY, BC_RUN, EVALUATION = "job", "pol", "bc", "eval"
@@ -22,16 +21,6 @@ def new_run_id(prefix: str) -> str:
 def run_id_pattern(prefix: str) -> str:
     """The regular expression an id of kind ``prefix`` matches (what the API's path parameters declare)."""
     return rf"^{re.escape(prefix)}-[0-9a-f]{{12}}-[0-9a-f]{{8}}$"
-
-
-@cache
-def _compiled(prefix: str) -> re.Pattern[str]:
-    return re.compile(run_id_pattern(prefix))
-
-
-def is_run_id(value: str, prefix: str) -> bool:
-    """Whether ``value`` is an id of kind ``prefix`` (one a user typed that is not is simply not found)."""
-    return bool(_compiled(prefix).match(value))
 
 
 def run_age_s(run_id: str) -> float:

@@ -13,7 +13,7 @@ from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict
 
-from dexfactory.runs.ids import is_run_id, new_run_id, run_id_pattern
+from dexfactory.runs.ids import new_run_id, run_id_pattern
 from dexfactory.runs.status import ACTIVE, RunStatus
 from dexfactory.storage.base import ObjectStore
 from dexfactory.storage.records import is_record_id, read_record, update_record
@@ -32,16 +32,11 @@ class RunTimes(BaseModel):
     error: str | None = None
 
 
-class RunState(BaseModel):
-    """What every run's record has, whatever its kind: enough to end a lost run's record without knowing
-    its model (every other field is kept as stored)."""
+class RunState(RunTimes):
+    """Any run's record read as ``RunTimes`` alone: enough to end a lost run's record without knowing its
+    model (every other field is kept as stored)."""
 
     model_config = ConfigDict(extra="allow")
-
-    status: RunStatus
-    error: str | None = None
-    finished_at: datetime | None = None
-    updated_at: datetime | None = None
 
 
 def fail_if_active(store: ObjectStore, key: str, error: str) -> bool:
@@ -75,9 +70,6 @@ class RunKind(Generic[R]):
 
     def new_id(self) -> str:
         return new_run_id(self.prefix)
-
-    def is_id(self, value: str) -> bool:
-        return is_run_id(value, self.prefix)
 
     def prefix_key(self, run_id: str) -> str:
         """The run's folder in the store, ``<folder>/<run_id>/``: its record and whatever else it writes."""

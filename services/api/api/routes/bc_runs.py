@@ -10,7 +10,6 @@ stops a run whose cancel flag (``dexfactory.jobs.queue.bc_cancel_key``) is set o
 
 from __future__ import annotations
 
-import logging
 from typing import Annotated
 
 from dexfactory.bc.record import (
@@ -35,8 +34,6 @@ from services.api.api.rejection import rejected
 from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, BCRun, BCRunList, ErrorMessage
 from services.api.pagination import page
-
-log = logging.getLogger(__name__)
 
 router = api_router(prefix="/bc-runs", tags=["bc-runs"], responses={401: {"model": ErrorMessage}})
 

@@ -7,7 +7,6 @@ own, such as ``tenant``.
 
 from __future__ import annotations
 
-import logging
 from typing import Annotated
 
 from dexfactory.jobs.queue import train_task_id
@@ -24,7 +23,6 @@ from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage, Policy, PolicyList
 from services.api.pagination import page
 
-log = logging.getLogger(__name__)
 router = api_router(prefix="/policies", tags=["policies"], responses={401: {"model": ErrorMessage}})
 
 POLICY_ID = POLICIES.id_pattern
