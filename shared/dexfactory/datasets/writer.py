@@ -142,7 +142,9 @@ class DatasetWriter:
             {"task_index": np.arange(len(self.tasks), dtype=np.int64)}, index=pd.Index(self.tasks, name="task")
         )
         self._put(layout.TASKS_PATH, parquet_bytes(pa.Table.from_pandas(tasks)), PARQUET)
-        self._put(layout.STATS_PATH, _json(self._stats()), "application/json")
+        old_moments = old["image_moments"] if old else {c: [] for c in cameras}
+        moments = {c: [*old_moments[c], *self.moments[c]] for c in cameras}
+        self._put(layout.STATS_PATH, _json(self._stats(moments)), "application/json")
         info = {
             "codebase_version": "v3.0", "robot_type": robot_type,
             "total_episodes": self.episode, "total_frames": self.frame, "total_tasks": len(self.tasks),
@@ -176,19 +178,15 @@ class DatasetWriter:
             "signature": self.signature,
             "tasks": self.tasks,
             "jobs": jobs,
-            "image_moments": self._all_moments(),
+            "image_moments": moments,
             "files": dict(sorted(self.files.items())),
         }
         self.store.put_json(self.prefix + layout.MANIFEST_PATH, manifest)  # last: the dataset (version) now exists
         return manifest
 
-    def _all_moments(self) -> dict[str, list[dict[str, list[float]]]]:
-        old = self.old
-        return {c: [*(old["image_moments"][c] if old else []), *self.moments[c]] for c in self.cameras}
-
-    def _stats(self) -> dict[str, Any]:
+    def _stats(self, moments: dict[str, list[dict[str, list[float]]]]) -> dict[str, Any]:
         """Statistics over the whole dataset: earlier data files are read back (cheap: arrays only); image
-        statistics combine the per-episode moments kept in the manifest."""
+        statistics combine every episode's ``moments`` (kept in the manifest)."""
         columns = {k: list(v) for k, v in self.columns.items()}
         for n in range(self.data_file0):
             chunk, fi = layout.chunk_file(n)
@@ -197,9 +195,9 @@ class DatasetWriter:
             for name in self.schema.stats_keys:
                 columns[name].append(feature_values(table, self.schema[name]))
         stats: dict[str, Any] = {k: vector_stats(np.concatenate(v)) for k, v in columns.items() if v}
-        for camera, moments in self._all_moments().items():
-            if moments:
-                stats[layout.image_key(camera)] = aggregate_image_moments(moments)
+        for camera, per_episode in moments.items():
+            if per_episode:
+                stats[layout.image_key(camera)] = aggregate_image_moments(per_episode)
         return stats
 
 
