@@ -5,7 +5,6 @@ import io
 import numpy as np
 import pytest
 import trimesh
-
 from dexfactory.objects import object_file
 from dexfactory.objects.object_file import ObjectFileError, ObjectTooLargeError, Units, read_object_file
 from dexfactory.objects.shapes import box_with_hole, can

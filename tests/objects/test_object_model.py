@@ -4,7 +4,6 @@ fitted and pictured."""
 import numpy as np
 import pytest
 import trimesh
-
 from dexfactory.objects.object_file import ObjectFile, ObjectFileError
 from dexfactory.objects.object_model import DEFAULT_DENSITY_KG_M3, ObjectModel, build_object_model
 from dexfactory.objects.pictures import PANEL_PX, object_panels

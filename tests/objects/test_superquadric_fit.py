@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
-
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.objects.point_clouds import surface_cloud, view_cloud
 from dexfactory.objects.superquadric_fit import FitError, fit_superquadric
+from scipy.spatial.transform import Rotation
 
 KNOWN = [ShapeParams(0.03, 0.05, 0.07, 0.4, 1.2), ShapeParams(0.06, 0.035, 0.045, 1.3, 0.5)]
 
