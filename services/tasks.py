@@ -4,7 +4,7 @@ these strings, so it never imports a worker, the simulator or torch."""
 
 from __future__ import annotations
 
-from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, FINALIZE_TASK, SHARD_TASK, TRAIN_TASK
+from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, FINALIZE_TASK, OBJECT_TASK, SHARD_TASK, TRAIN_TASK
 
 TASKS: dict[str, str] = {
     SHARD_TASK: "services.sim_worker.tasks.run_shard_task",
@@ -12,4 +12,5 @@ TASKS: dict[str, str] = {
     TRAIN_TASK: "services.rl_trainer.worker.train_policy",
     BC_TASK: "services.bc_trainer.worker.train_bc_run",
     EVALUATION_TASK: "services.bc_trainer.evaluation_task.run_evaluation",
+    OBJECT_TASK: "services.sim_worker.tasks.import_object_task",
 }

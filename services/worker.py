@@ -12,7 +12,7 @@ training at its next step (``stopping()``), handing itself back (``hand_back()``
 without using one of its retries, for another worker to run from the start. A second SIGTERM, or SIGKILL,
 ends the worker at once; what it ran is then recovered as for a killed worker.
 
-A training, BC run or evaluation (``RUN_TASKS``) is recorded while it runs: a marker in the store
+A training, BC run, evaluation or object import (``RUN_TASKS``) is recorded while it runs: a marker in the store
 (``active-runs/<task id>``) and a key in Redis renewed with the heartbeat. The sweep fails the record of a
 run whose worker died (marker without a live key), so no record stays ``running`` forever.
 """
@@ -34,8 +34,9 @@ from typing import Any, NoReturn
 from dexfactory.bc.evaluation_record import EVALUATIONS
 from dexfactory.bc.record import BC_RUNS
 from dexfactory.jobs.lifecycle import Jobs, run_marker, run_marker_key
-from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, TRAIN_TASK, JobQueue
+from dexfactory.jobs.queue import BC_TASK, EVALUATION_TASK, OBJECT_TASK, TRAIN_TASK, JobQueue
 from dexfactory.jobs.redis_keys import HEARTBEAT_INTERVAL_S, HEARTBEAT_TTL_S, run_alive_key
+from dexfactory.objects.record import OBJECTS
 from dexfactory.rl.policy_record import POLICIES
 from dexfactory.runs import RunKind
 from dexfactory.settings import get_settings
@@ -57,6 +58,7 @@ RUN_TASKS: dict[str, RunKind[Any]] = {
     TASKS[TRAIN_TASK]: POLICIES,
     TASKS[BC_TASK]: BC_RUNS,
     TASKS[EVALUATION_TASK]: EVALUATIONS,
+    TASKS[OBJECT_TASK]: OBJECTS,
 }
 
 _stopping = threading.Event()

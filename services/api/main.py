@@ -25,7 +25,7 @@ from fastapi.routing import APIRoute, iter_route_contexts
 from redis.exceptions import LockError, RedisError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from services.api.api.routes import bc_runs, console, datasets, evaluations, health, jobs, policies
+from services.api.api.routes import bc_runs, console, datasets, evaluations, health, jobs, objects, policies
 from services.api.context import ServiceContext
 from services.api.limits import BodyLimitMiddleware, allowed_methods
 from services.api.metrics import MetricsMiddleware
@@ -33,6 +33,8 @@ from services.api.models import ErrorMessage
 from services.api.openapi_links import add_links
 
 log = logging.getLogger(__name__)
+#: A multipart form's fields and boundaries beside its file: what POST /objects may send past max_object_bytes.
+UPLOAD_FORM_OVERHEAD_BYTES = 64 * 1024
 
 DESCRIPTION = """Generate datasets of successful, camera-annotated dexterous grasps (MuJoCo Shadow Hand,
 superquadric objects) and train the residual policies that generate them.
@@ -72,12 +74,17 @@ def create_app(settings: Settings | None = None, *, store: ObjectStore | None = 
         lifespan=lifespan,
     )
     app.state.context = context
-    for router in (jobs.router, datasets.router, policies.router, bc_runs.router, evaluations.router, console.router):
+    routers = (jobs, datasets, policies, bc_runs, evaluations, objects, console)
+    for router in (module.router for module in routers):
         app.include_router(router, responses=_UNAVAILABLE)
     console.mount(app)  # the web console at /, and /docs and /redoc without a CDN
     app.include_router(health.router)
     app.add_middleware(MetricsMiddleware, metrics=context.metrics)
-    app.add_middleware(BodyLimitMiddleware, max_body_bytes=context.settings.max_body_bytes)  # outermost: 413 first
+    app.add_middleware(  # outermost: 413 first; an upload's form may carry a file of max_object_bytes
+        BodyLimitMiddleware,
+        max_body_bytes=context.settings.max_body_bytes,
+        path_limits={"/objects": context.settings.max_object_bytes + UPLOAD_FORM_OVERHEAD_BYTES},
+    )
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> Response:

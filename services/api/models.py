@@ -11,6 +11,7 @@ from dexfactory.bc.record import BCRunView
 from dexfactory.datasets.spec import DATASET_ID, GenerationSpec
 from dexfactory.distributions import SkillDistribution
 from dexfactory.jobs.record import JobProgress, JobResult
+from dexfactory.objects.record import ObjectView
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.runs import RunStatus
 from pydantic import BaseModel, ConfigDict, Field
@@ -193,4 +194,9 @@ class Evaluation(EvaluationView):
 
 class EvaluationList(BaseModel):
     items: list[Evaluation]
+    next_cursor: str | None = Field(None, description="pass as ?cursor= for the next page; null on the last")
+
+
+class ObjectList(BaseModel):
+    items: list[ObjectView]
     next_cursor: str | None = Field(None, description="pass as ?cursor= for the next page; null on the last")

@@ -1,4 +1,4 @@
-"""The sim queue's tasks: one shard, and a job's finalize step."""
+"""The sim queue's tasks: one shard, a job's finalize step, and a library object's import."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from dexfactory.generation.shard import run_shard
 from dexfactory.jobs.locks import renewed_lock
 from dexfactory.jobs.record import JobRecord, load_job
 from dexfactory.jobs.redis_keys import dataset_lock_key
+from dexfactory.objects.import_object import import_object
 from dexfactory.runs import ENDED
 from redis.exceptions import RedisError
 from rq import get_current_job
@@ -138,3 +139,9 @@ def _merge(record: JobRecord) -> JobRecord:
 
 def _summary(record: JobRecord) -> dict[str, Any]:
     return {"job_id": record.job_id, "state": record.state.value}
+
+
+def import_object_task(object_id: str) -> dict[str, Any]:
+    """Import one library object (its model and pictures); its record says how it ended."""
+    record = import_object(worker_context().store, object_id)
+    return {"object_id": object_id, "status": record.status.value, "error": record.error}

@@ -82,6 +82,13 @@ class Settings(BaseSettings):
         2_000, ge=1, description="POST /evaluations refuses more trials in all (objects × trials_per_object)"
     )
     evaluation_timeout_s: int = Field(24 * 3_600, ge=60, description="RQ's limit on one closed-loop evaluation")
+    max_object_bytes: int = Field(
+        64 * 1024**2, ge=1024, description="POST /objects answers 413 for a larger file (bytes)"
+    )
+    max_object_imports_per_tenant: int = Field(
+        4, ge=1, description="POST /objects answers 429 while a tenant has this many objects being imported"
+    )
+    object_timeout_s: int = Field(1_800, ge=60, description="RQ's limit on one object import")
     presign_expiry_s: int = Field(900, ge=60, le=12 * 3_600, description="lifetime of a presigned URL (at most 12 h)")
     idempotency_ttl_s: int = Field(24 * 3_600, ge=60, description="how long an Idempotency-Key names its job")
     progress_ttl_s: int = Field(7 * 24 * 3_600, ge=60, description="how long Redis keeps a job's live progress")

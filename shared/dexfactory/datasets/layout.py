@@ -91,3 +91,20 @@ def active_job_key(job_id: str) -> str:
 def idempotency_key_marker(tenant: str, key_sha256: str) -> str:
     """The job an Idempotency-Key named, by the key's SHA-256: replays survive a lost Redis."""
     return tenant_marker_key(tenant, "idempotency", key_sha256)
+
+
+# A library object's content, by the SHA-256 of its file: what a dataset or a policy names keeps working after
+# the object's record is deleted. Its model (and pictures) depend on the physical settings too: ``model_id``.
+OBJECT_CONTENT = "object-content/"
+
+
+def object_source_key(content_sha256: str, file_format: str) -> str:
+    return f"{OBJECT_CONTENT}{content_sha256}/source.{file_format}"
+
+
+def object_model_key(content_sha256: str, model_id: str) -> str:
+    return f"{OBJECT_CONTENT}{content_sha256}/{model_id}/model.npz"
+
+
+def object_pictures_key(content_sha256: str, model_id: str) -> str:
+    return f"{OBJECT_CONTENT}{content_sha256}/{model_id}/pictures.png"

@@ -45,7 +45,8 @@ SIM_QUEUE = "sim"
 RL_QUEUE = "rl"
 BC_QUEUE = "bc"
 SHARD_TASK, FINALIZE_TASK, TRAIN_TASK, BC_TASK, EVALUATION_TASK = "shard", "finalize", "train", "bc", "evaluation"
-TASK_NAMES = frozenset({SHARD_TASK, FINALIZE_TASK, TRAIN_TASK, BC_TASK, EVALUATION_TASK})
+OBJECT_TASK = "object"
+TASK_NAMES = frozenset({SHARD_TASK, FINALIZE_TASK, TRAIN_TASK, BC_TASK, EVALUATION_TASK, OBJECT_TASK})
 #: RQ states of a job that has not started: cancelling removes these from the queue.
 PENDING = frozenset({JobStatus.QUEUED, JobStatus.DEFERRED, JobStatus.SCHEDULED, JobStatus.RATE_LIMITED})
 #: RQ states of a finalize job that has ended (whether or not it ended its job's record).
@@ -73,6 +74,10 @@ def train_task_id(policy_id: str) -> str:
 
 def bc_task_id(run_id: str) -> str:
     return f"{run_id}-train"
+
+
+def object_task_id(object_id: str) -> str:
+    return f"object-{object_id}"
 
 
 def evaluation_task_id(evaluation_id: str) -> str:
@@ -252,6 +257,18 @@ class JobQueue:
             result_ttl=self.settings.progress_ttl_s,
             failure_ttl=self.settings.progress_ttl_s,
             description=f"evaluate {evaluation_id}",
+        )
+
+    def submit_object(self, object_id: str) -> None:
+        """Queue a library object's import on ``sim`` (the worker with the simulator and its renderer)."""
+        self.sim.enqueue(
+            self.tasks[OBJECT_TASK],
+            object_id,
+            job_id=object_task_id(object_id),
+            job_timeout=self.settings.object_timeout_s,
+            result_ttl=self.settings.progress_ttl_s,
+            failure_ttl=self.settings.progress_ttl_s,
+            description=f"import {object_id}",
         )
 
     def cancel_bc(self, run_id: str) -> bool:

@@ -18,7 +18,7 @@ class MeshRepairError(ValueError):
 
 @dataclass(frozen=True)
 class MeshRepair:
-    """:param watertight_before: whether the file's mesh was closed as read.
+    """:param watertight_before: whether the file's mesh was closed as read (its duplicate vertices merged).
     :param actions: what was changed, in words ("merged 120 duplicate vertices")."""
 
     watertight_before: bool
@@ -32,13 +32,13 @@ def repair_mesh(mesh: trimesh.Trimesh, name: str) -> tuple[trimesh.Trimesh, Mesh
     """A closed, outward-wound copy of ``mesh`` and what was done to it; ``MeshRepairError`` when it stays open
     or encloses no volume."""
     mesh = mesh.copy()
-    watertight_before = bool(mesh.is_watertight)
     actions: list[str] = []
-
     vertices = len(mesh.vertices)
     mesh.merge_vertices()
     if len(mesh.vertices) < vertices:
         actions.append(f"merged {vertices - len(mesh.vertices)} duplicate vertices")
+    # Closed once its corners are shared: an STL repeats each corner in every triangle, and is still closed.
+    watertight_before = bool(mesh.is_watertight)
     unique = np.zeros(len(mesh.faces), dtype=bool)
     unique[
         trimesh.grouping.unique_rows(  # type: ignore[no-untyped-call]

@@ -10,7 +10,7 @@ import secrets
 import time
 
 #: The id prefix of each kind of run.
-JOB, POLICY, BC_RUN, EVALUATION = "job", "pol", "bc", "eval"
+JOB, POLICY, BC_RUN, EVALUATION, OBJECT = "job", "pol", "bc", "eval", "obj"
 
 
 def new_run_id(prefix: str) -> str:

@@ -1,0 +1,143 @@
+"""The object library over HTTP: an upload checked at once (every bad file a 4xx naming what was measured),
+imported by a real RQ worker on ``sim`` into a model and pictures; another tenant's object is a 404; deleting
+keeps the content."""
+
+import io
+
+import numpy as np
+import pytest
+import trimesh
+from dexfactory.datasets import layout
+from dexfactory.jobs.queue import SIM_QUEUE
+from dexfactory.objects.object_model import ObjectModel
+from dexfactory.objects.shapes import box_with_hole, can
+from dexfactory.settings import Settings
+from dexfactory.storage import S3Store
+from fastapi.testclient import TestClient
+from PIL import Image
+from redis import Redis
+from rq import SimpleWorker
+
+from tests.services.conftest import auth
+
+
+def _stl(mesh: trimesh.Trimesh, scale: float = 1.0) -> bytes:
+    mesh = mesh.copy()
+    mesh.apply_scale(scale)
+    data: bytes = mesh.export(file_type="stl")
+    return data
+
+
+def _upload(client: TestClient, name: str, data: bytes, tenant: str = "alpha", **fields: str):
+    return client.post("/objects", files={"file": (name, data)}, data=fields, headers=auth(tenant))
+
+
+def test_an_upload_round_trip_mesh_record_model_pictures(
+    worker_settings: Settings, client: TestClient, s3_store: S3Store, redis_db: Redis
+) -> None:
+    response = _upload(client, "block.stl", _stl(box_with_hole(), 1000.0), units="mm", density_kg_m3="800")
+    assert response.status_code == 202, response.text
+    created = response.json()
+    object_id = created["object_id"]
+    assert response.headers["Location"] == f"/objects/{object_id}"
+    assert created["status"] == "queued" and created["kind"] == "mesh" and created["name"] == "block"
+    assert created["properties"]["units"] == "mm" and "tenant" not in created and "source_key" not in created
+    assert client.get(f"/objects/{object_id}/pictures", headers=auth()).status_code == 404  # not yet
+
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+
+    done = client.get(f"/objects/{object_id}", headers=auth()).json()
+    assert done["status"] == "succeeded", done
+    results = done["results"]
+    assert results["extents_m"] == pytest.approx([0.10, 0.06, 0.05], abs=1e-6)
+    assert results["mass_kg"] == pytest.approx(800.0 * box_with_hole().volume, rel=1e-4)
+    assert results["watertight"] is True and results["collision"]["parts"] >= 2
+    assert results["superquadric"]["rms_error_m"] < 0.01
+    pictures = client.get(f"/objects/{object_id}/pictures", headers=auth())
+    assert pictures.status_code == 200 and pictures.headers["content-type"] == "image/png"
+    assert Image.open(io.BytesIO(pictures.content)).size == (768, 256)
+    record = s3_store.get_json(f"objects/{object_id}/object.json")
+    model = ObjectModel.from_npz(s3_store.get_bytes(record["model_key"]))
+    assert len(model.parts) == results["collision"]["parts"]
+    listed = client.get("/objects", headers=auth()).json()
+    assert [o["object_id"] for o in listed["items"]] == [object_id]
+
+
+def test_a_point_cloud_is_imported_as_its_superquadric(
+    worker_settings: Settings, client: TestClient, redis_db: Redis
+) -> None:
+    buffer = io.BytesIO()
+    np.save(buffer, can().sample(1500) * 100.0)
+    response = _upload(client, "scan.npy", buffer.getvalue(), units="cm")
+    assert response.status_code == 202, response.text
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+    done = client.get(f"/objects/{response.json()['object_id']}", headers=auth()).json()
+    assert done["status"] == "succeeded" and done["kind"] == "point_cloud" and done["results"]["collision"] is None
+    axes = sorted(done["results"]["superquadric"]["shape"][a] for a in ("a1", "a2", "a3"))
+    assert axes == pytest.approx([0.033, 0.033, 0.06], rel=0.1)
+
+
+def _open_box() -> bytes:
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.04)
+    mesh.update_faces(mesh.vertices[mesh.faces].mean(axis=1)[:, 2] < 0.01)
+    return _stl(mesh)
+
+
+def _nan_obj() -> bytes:
+    return b"v 0 0 0\nv 0.05 0 0\nv nan 0.05 0\nv 0 0 0.05\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
+
+
+def _sparse_cloud() -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, can().sample(12))
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize(
+    ("name", "data", "fields", "message"),
+    [
+        ("part.step", b"solid", {}, "unknown object file type 'step'"),
+        ("part.glb", _stl(can())[:200], {}, "not a readable GLB"),
+        ("part.stl", _stl(can())[:150], {}, "not a readable STL|holds no triangles"),
+        ("part.obj", _nan_obj(), {}, "1 of 4 vertices are not finite"),
+        ("can.stl", _stl(can(), 1000.0), {}, r"did you mean units=mm\?"),
+        ("cup.stl", _open_box(), {}, "not a closed surface"),
+        ("scan.npy", _sparse_cloud(), {}, "12 points, too few"),
+        ("can.stl", _stl(can()), {"density_kg_m3": "500", "mass_kg": "0.2"}, "not both"),
+        ("can.stl", _stl(can()), {"units": "inch"}, "Input should be 'm', 'cm' or 'mm'"),
+        ("can.stl", _stl(can()), {"rgba": "1,0,0"}, "rgba"),
+    ],
+)
+def test_bad_uploads_are_a_422_naming_what_was_measured(
+    client: TestClient, s3_store: S3Store, name: str, data: bytes, fields: dict[str, str], message: str
+) -> None:
+    response = _upload(client, name, data, **fields)
+    assert response.status_code == 422, response.text
+    assert any(__import__("re").search(message, e["msg"]) for e in response.json()["detail"]), response.text
+    assert list(s3_store.list("objects/")) == []  # no half object
+
+
+def test_a_file_over_the_byte_limit_is_a_413(settings: Settings) -> None:
+    from services.api.main import create_app
+
+    small = settings.model_copy(update={"max_object_bytes": 2048})
+    with TestClient(create_app(small)) as client:
+        response = _upload(client, "can.stl", _stl(can()))
+    assert response.status_code == 413 and "max_object_bytes" in response.json()["detail"]
+
+
+def test_another_tenants_object_is_a_404_and_delete_keeps_the_content(
+    worker_settings: Settings, client: TestClient, s3_store: S3Store, redis_db: Redis
+) -> None:
+    created = _upload(client, "can.stl", _stl(can())).json()
+    object_id = created["object_id"]
+    for method, path in [("get", ""), ("get", "/pictures"), ("delete", "")]:
+        response = client.request(method, f"/objects/{object_id}{path}", headers=auth("beta"))
+        assert response.status_code == 404, (method, path)
+    assert client.get("/objects", headers=auth("beta")).json()["items"] == []
+    assert client.delete(f"/objects/{object_id}", headers=auth()).status_code == 409  # still being imported
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+    model_key = s3_store.get_json(f"objects/{object_id}/object.json")["model_key"]
+    assert client.delete(f"/objects/{object_id}", headers=auth()).status_code == 204
+    assert client.get(f"/objects/{object_id}", headers=auth()).status_code == 404
+    assert s3_store.exists(model_key) and s3_store.exists(layout.object_source_key(created["content_sha256"], "stl"))
