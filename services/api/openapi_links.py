@@ -18,6 +18,7 @@ RESOURCES: dict[str, tuple[str, str]] = {
     "policy_id": ("create_policy", "list_policies"),
     "run_id": ("create_bc_run", "list_bc_runs"),
     "evaluation_id": ("create_evaluation", "list_evaluations"),
+    "object_id": ("create_object", "list_objects"),
 }
 
 #: Path parameters besides the id, which no create or list response holds: a value every resource has.

@@ -25,6 +25,7 @@ from dexfactory.bc.evaluation_record import evaluation_key, strip_key
 from dexfactory.bc.record import BCRunRecord, bc_run_key
 from dexfactory.bc.spec import BCRunSpec
 from dexfactory.datasets import layout
+from dexfactory.objects.record import OBJECTS, ObjectRecord
 from dexfactory.rl.policy_record import PolicyRecord, policy_record_key
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.settings import Settings
@@ -40,6 +41,7 @@ DATA_FILE = "data/chunk-000/file-000.parquet"
 POLICY = "pol-a1a1a1a1a1a1-a1a1a1a1"
 OWNERLESS = "pol-0000000000aa-00000000"
 BC_RUN = "bc-a1a1a1a1a1a1-a1a1a1a1"
+OBJECT = "obj-a1a1a1a1a1a1-a1a1a1a1"
 BOX = {"a1": 0.045, "a2": 0.02, "a3": 0.05, "eps1": 0.1, "eps2": 0.1}
 
 #: Ids of the right form that no tenant has: what beta must not be able to tell alpha's resources from.
@@ -49,6 +51,7 @@ NOBODYS = {
     "policy": "pol-999999999999-99999999",
     "bc_run": "bc-999999999999-99999999",
     "evaluation": "eval-999999999999-99999999",
+    "object": "obj-999999999999-99999999",
 }
 #: Path parameter → the resource kind it names.
 PARAM_KINDS = {
@@ -57,6 +60,7 @@ PARAM_KINDS = {
     "policy_id": "policy",
     "run_id": "bc_run",
     "evaluation_id": "evaluation",
+    "object_id": "object",
 }
 #: Path parameters that pick something inside the resource: a value alpha's resource has.
 INNER = {"path": DATA_FILE, "object_index": "0"}
@@ -147,7 +151,18 @@ def world(client: TestClient, s3_store: S3Store) -> World:
     )  # fmt: skip
     s3_store.put_json(evaluation_key(evaluation_id), record)
 
-    ids = {"job": job_id, "dataset": "grasps", "policy": POLICY, "bc_run": BC_RUN, "evaluation": evaluation_id}
+    obj = ObjectRecord.model_validate(  # imported, as the sim worker leaves it
+        {"object_id": OBJECT, "tenant": "alpha", "status": "succeeded", "name": "mug", "filename": "mug.stl",
+         "format": "stl", "kind": "mesh", "content_sha256": "0" * 64, "size_bytes": 4, "properties": {},
+         "created_at": "2026-01-01T00:00:00Z", "source_key": "object-content/0/source.stl",
+         "model_key": "object-content/0/m/model.npz", "pictures_key": "object-content/0/m/pictures.png"}
+    )  # fmt: skip
+    OBJECTS.write(s3_store, obj)
+    s3_store.put_bytes(obj.pictures_key, b"\x89PNG\r\n\x1a\n")
+    s3_store.put_json(layout.tenant_marker_key("alpha", OBJECTS.folder, OBJECT), {"object_id": OBJECT})
+
+    ids = {"job": job_id, "dataset": "grasps", "policy": POLICY, "bc_run": BC_RUN, "evaluation": evaluation_id,
+           "object": OBJECT}  # fmt: skip
     return World(client, s3_store, ids)
 
 
@@ -194,7 +209,8 @@ def path_case(w: World, method: str, path: str, route: APIRoute) -> None:
         text = text.replace(w.ids[kind], NOBODYS[kind])
     assert text == fake.text, f"{method} {path}: beta can tell alpha's resource from a missing one"
     assert w.manifest() == before
-    own = w.client.request(method, theirs, headers=auth("alpha"))  # the control: alpha's resource is there
+    # The control: alpha's resource is there (seen, not deleted: the other cases still need it).
+    own = w.client.request("GET" if method == "DELETE" else method, theirs, headers=auth("alpha"))
     assert own.status_code != 404, f"{method} {theirs} as alpha: {own.text}"
     if method == "GET" and route.path_format.endswith("/jobs/{job_id}"):
         assert own.json()["state"] == "queued"  # beta's cancel did not reach it
@@ -203,7 +219,7 @@ def path_case(w: World, method: str, path: str, route: APIRoute) -> None:
 def list_case(kind: str) -> Callable[[World], None]:
     def check(w: World) -> None:
         path = {"job": "/jobs", "dataset": "/datasets", "policy": "/policies", "bc_run": "/bc-runs",
-                "evaluation": "/evaluations"}[kind]  # fmt: skip
+                "evaluation": "/evaluations", "object": "/objects"}[kind]  # fmt: skip
         beta = w.client.get(path, headers=auth("beta"))
         assert beta.status_code == 200 and beta.json()["items"] == []
         after = w.client.get(path, params={"cursor": w.ids[kind]}, headers=auth("beta"))  # a cursor of alpha's id
@@ -311,6 +327,8 @@ CASES: dict[tuple[str, str], Callable[[World], None]] = {
     ("GET", "/bc-runs"): list_case("bc_run"),
     ("POST", "/evaluations"): create_evaluation_case,
     ("GET", "/evaluations"): list_case("evaluation"),
+    ("POST", "/objects"): no_resource,  # an upload refers to nothing stored
+    ("GET", "/objects"): list_case("object"),
     ("POST", "/previews/shapes"): no_resource,  # draws from a distribution in the body
     ("GET", "/healthz"): no_resource,
     ("GET", "/readyz"): no_resource,
@@ -323,7 +341,7 @@ def exercise(method: str, path: str, route: APIRoute) -> Callable[[World], None]
     if (method, path) in CASES:
         return CASES[method, path]
     names = [p.name for p in route.dependant.path_params]
-    plain = method == "GET" or (method == "POST" and route.body_field is None)
+    plain = method in ("GET", "DELETE") or (method == "POST" and route.body_field is None)
     known = all(n in PARAM_KINDS or n in INNER for n in names)
     if names and plain and known and any(n in PARAM_KINDS for n in names):
         return lambda w: path_case(w, method, path, route)

@@ -66,7 +66,7 @@ def test_the_links_are_the_resources_creates_and_lists_to_every_operation_that_t
             assert code in (("201", "202") if source.startswith(("create_", "import_")) else ("200",)), source
             expected[source, code] = takes_id
     assert linked == expected
-    assert sum(len(targets) for targets in linked.values()) == 28
+    assert sum(len(targets) for targets in linked.values()) == 34
 
 
 def test_every_link_names_an_operation_with_its_path_parameters_and_a_field_of_the_response() -> None:
@@ -97,7 +97,7 @@ def test_every_operation_that_takes_a_path_parameter_is_reached_by_a_link() -> N
     takes_one = {name for name, op in OPERATIONS.items() if _path_parameters(op)}
     reached = {link["operationId"] for _, _, _, link in _links()}
     assert takes_one == reached
-    assert len(takes_one) == 14
+    assert len(takes_one) == 17
 
 
 def test_schemathesis_stateful_phase_reads_every_link() -> None:
