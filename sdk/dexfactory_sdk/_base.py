@@ -73,6 +73,9 @@ class Call:
     repeatable: bool = True
     headers: dict[str, str] = field(default_factory=dict)
     timeout: Timeout = None
+    #: A multipart form instead of a JSON body: its files (name → (file name, bytes)) and its text fields.
+    files: dict[str, tuple[str, bytes]] | None = None
+    form: dict[str, str] | None = None
 
     def retryable(self, error: ApiError | httpx.TransportError) -> bool:
         if isinstance(error, httpx.TransportError):
@@ -85,6 +88,11 @@ class Call:
         """The arguments of ``httpx.Client.request`` (and of ``httpx.AsyncClient.request``)."""
         timeout = self.timeout if self.timeout is not None else httpx.USE_CLIENT_DEFAULT
         headers = {**auth, **self.headers}
+        if self.files is not None:
+            return dict(
+                method=self.method, url=self.path, params=self.params, files=self.files, data=self.form,
+                headers=headers, timeout=timeout,
+            )  # fmt: skip
         return dict(
             method=self.method, url=self.path, params=self.params, json=self.body, headers=headers, timeout=timeout
         )

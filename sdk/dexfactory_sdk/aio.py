@@ -5,14 +5,15 @@ from __future__ import annotations
 
 import asyncio
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, Unpack
 
 import httpx
 
 from dexfactory_sdk import models
 from dexfactory_sdk._base import Call, Sleep, Steps, Timeout
-from dexfactory_sdk.client import Core
+from dexfactory_sdk.client import Core, ObjectProperties
 from dexfactory_sdk.download import Downloader, DownloadReport
+from dexfactory_sdk.resources import AsyncObject
 
 T = TypeVar("T")
 
@@ -53,6 +54,20 @@ class AsyncClient(Core[httpx.AsyncClient]):
     async def import_dataset(self, source: str, dataset_id: str, *, timeout: Timeout = None) -> models.DatasetManifest:
         """Import a LeRobot v3.0 dataset from ``source`` (see ``POST /datasets/import``)."""
         return await self._run(self._import(source, dataset_id, timeout))
+
+    async def upload_object(
+        self, path: str | Path, *, timeout: Timeout = None, **properties: Unpack[ObjectProperties]
+    ) -> AsyncObject:
+        """Upload a mesh or point cloud file to the object library (``POST /objects``)."""
+        return await self._run(self._upload(path, dict(properties), timeout))
+
+    async def object_pictures(self, object_id: str, *, timeout: Timeout = None) -> bytes:
+        """The PNG of an imported object: its mesh, collision parts and fitted superquadric side by side."""
+        return await self._run(self._pictures(object_id, timeout))
+
+    async def delete_object(self, object_id: str, *, timeout: Timeout = None) -> None:
+        """Delete an object from the library (its content stays for the datasets that name it)."""
+        await self._run(self._delete_object(object_id, timeout))
 
     async def download_dataset(
         self, dataset_id: str, target: str | Path, *, workers: int = 8, progress: bool = False

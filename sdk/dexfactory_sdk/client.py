@@ -13,17 +13,17 @@ from __future__ import annotations
 import time
 from collections.abc import Coroutine
 from pathlib import Path
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, TypedDict, TypeVar, Unpack
 
 import httpx
 
 from dexfactory_sdk import models
 from dexfactory_sdk import resources as res
 from dexfactory_sdk import table as ops
-from dexfactory_sdk._base import Call, Retry, Sleep, Steps, Timeout, params, post, send
+from dexfactory_sdk._base import Call, Retry, Sleep, Steps, Timeout, params, post, segment, send
 from dexfactory_sdk.download import Downloader, DownloadReport
 from dexfactory_sdk.errors import ApiError
-from dexfactory_sdk.table import BC_RUNS, DATASETS, EVALUATIONS, JOBS, POLICIES, Op, Resource
+from dexfactory_sdk.table import BC_RUNS, DATASETS, EVALUATIONS, JOBS, OBJECTS, POLICIES, Op, Resource
 
 T = TypeVar("T")
 U = TypeVar("U")
@@ -39,6 +39,17 @@ Paging = Op[ops.Listing[res.Paginator[T]], ops.Listing[res.AsyncPaginator[U]]]
 PagingByState = Op[ops.ListingByState[res.Paginator[T]], ops.ListingByState[res.AsyncPaginator[U]]]
 PagingByStatus = Op[ops.ListingByStatus[res.Paginator[T]], ops.ListingByStatus[res.AsyncPaginator[U]]]
 Polling = Op[ops.Waiter[S, T], ops.Waiter[S, Coroutine[Any, Any, U]]]
+
+
+class ObjectProperties(TypedDict, total=False):
+    """What an upload may say of its object (``POST /objects``'s form fields)."""
+
+    name: str
+    units: str  # "m", "cm" or "mm"
+    density_kg_m3: float
+    mass_kg: float
+    friction: float
+    rgba: tuple[float, float, float, float]
 
 
 class Core(Generic[HTTP]):
@@ -108,6 +119,22 @@ class Core(Generic[HTTP]):
         response = yield from send(post("/datasets/import", body, timeout=timeout), self.retry)
         return models.DatasetManifest.model_validate(response.json())
 
+    def _upload(self, path: str | Path, properties: dict[str, Any], timeout: Timeout) -> Steps[Any]:
+        file = Path(path)
+        form = {k: ",".join(map(str, v)) if k == "rgba" else str(v) for k, v in properties.items() if v is not None}
+        call = Call("POST", "/objects", files={"file": (file.name, file.read_bytes())}, form=form, repeatable=False,
+                    timeout=timeout)  # fmt: skip
+        response = yield from send(call, self.retry)
+        return self._item(OBJECTS, response.json())
+
+    def _pictures(self, object_id: str, timeout: Timeout) -> Steps[bytes]:
+        call = Call("GET", f"/objects/{segment('object', object_id)}/pictures", timeout=timeout)
+        response = yield from send(call, self.retry)
+        return bytes(response.content)
+
+    def _delete_object(self, object_id: str, timeout: Timeout) -> Steps[None]:
+        yield from send(Call("DELETE", f"/objects/{segment('object', object_id)}", timeout=timeout), self.retry)
+
     # Jobs
     create_job: CreatingOnce[models.GenerationSpec, res.Job, res.AsyncJob] = ops.create(JOBS)
     get_job: Reading[res.Job, res.AsyncJob] = ops.get(JOBS)
@@ -153,6 +180,11 @@ class Core(Generic[HTTP]):
     cancel_evaluation: Reading[res.Evaluation, res.AsyncEvaluation] = ops.cancel(EVALUATIONS)
     wait_for_evaluation: Polling[models.Evaluation, res.Evaluation, res.AsyncEvaluation] = ops.wait_for(EVALUATIONS)
 
+    # Objects (uploaded with ``upload_object``)
+    get_object: Reading[res.Object, res.AsyncObject] = ops.get(OBJECTS)
+    list_objects: Paging[res.Object, res.AsyncObject] = ops.listing(OBJECTS)
+    wait_for_object: Polling[models.ObjectView, res.Object, res.AsyncObject] = ops.wait_for(OBJECTS)
+
     # Health
     health: Fetching[models.Health] = ops.fetch("/healthz", models.Health, "``/healthz``: the API is up.")
     readiness: Fetching[models.Readiness] = ops.fetch(
@@ -196,6 +228,21 @@ class Client(Core[httpx.Client]):
     def import_dataset(self, source: str, dataset_id: str, *, timeout: Timeout = None) -> models.DatasetManifest:
         """Import a LeRobot v3.0 dataset from ``source`` (see ``POST /datasets/import``)."""
         return self._run(self._import(source, dataset_id, timeout))
+
+    def upload_object(
+        self, path: str | Path, *, timeout: Timeout = None, **properties: Unpack[ObjectProperties]
+    ) -> res.Object:
+        """Upload a mesh or point cloud file to the object library (``POST /objects``); ``.wait()`` on the
+        answer waits for its import."""
+        return self._run(self._upload(path, dict(properties), timeout))  # type: ignore[no-any-return]
+
+    def object_pictures(self, object_id: str, *, timeout: Timeout = None) -> bytes:
+        """The PNG of an imported object: its mesh, collision parts and fitted superquadric side by side."""
+        return self._run(self._pictures(object_id, timeout))
+
+    def delete_object(self, object_id: str, *, timeout: Timeout = None) -> None:
+        """Delete an object from the library (its content stays for the datasets that name it)."""
+        self._run(self._delete_object(object_id, timeout))
 
     def download_dataset(
         self, dataset_id: str, target: str | Path, *, workers: int = 8, progress: bool = False

@@ -186,6 +186,14 @@ class Choice(ApiModel):
     )
 
 
+class CollisionSummary(ApiModel):
+    hull_vertices: int
+    input_faces: int = Field(description="faces of the mesh decomposed (after decimation)")
+    parts: int
+    seconds: float
+    settings: dict[str, float | int]
+
+
 class Constant(ApiModel):
     """Always ``value``."""
 
@@ -516,6 +524,14 @@ class EvaluationList(ApiModel):
     next_cursor: str | None = Field(default=None, description="pass as ?cursor= for the next page; null on the last")
 
 
+class FittedSuperquadric(ApiModel):
+    centre_m: list[float]
+    points: int
+    rms_error_m: float = Field(description="RMS distance of the object's surface to the fitted one")
+    rotation: list[list[float]] = Field(description="3×3, columns the superquadric's axes in the object frame")
+    shape: dict[str, float] = Field(description="a1, a2, a3 (m), eps1, eps2")
+
+
 class ObjectDistribution(ApiModel):
     """p(φ): one distribution per superquadric parameter. Semi-axes in metres. Defaults are the seed's."""
 
@@ -829,6 +845,65 @@ class JobList(ApiModel):
     next_cursor: str | None = Field(default=None, description="pass as ?cursor= for the next page; null on the last")
 
 
+Units = Literal["m", "cm", "mm"]
+
+
+class ObjectProperties(ApiModel):
+    """The physical properties a tenant gives its object (density or mass, not both; neither: 650 kg/m³)."""
+
+    density_kg_m3: Annotated[float, Field(le=25000.0, gt=10.0)] | None = Field(
+        default=None, description="kg/m³; or give mass_kg"
+    )
+    friction: float = Field(default=1.0, le=3.0, gt=0.05, description="sliding friction against the hand")
+    mass_kg: Annotated[float, Field(le=20.0, gt=0.001)] | None = Field(
+        default=None, description="kg; sets the density from the volume"
+    )
+    rgba: tuple[float, float, float, float] | None = Field(
+        default=None, description="colour, each 0–1; none: the file's own colours, or the factory's default"
+    )
+    units: Units = Field(default="m", description="the unit of the file's coordinates")
+
+
+class ObjectResults(ApiModel):
+    """What the import made: measured sizes, mass, repairs, the collision model and the fitted superquadric."""
+
+    collision: CollisionSummary | None = Field(description="the convex parts (none: a cloud's superquadric)")
+    density_kg_m3: float
+    extents_m: list[float]
+    import_s: float
+    mass_kg: float
+    repairs: list[str] = Field(description="what the import changed to make it a closed solid")
+    rest_poses: int = Field(description="stable poses lying objects are drawn from")
+    superquadric: FittedSuperquadric
+    volume_m3: float
+    watertight: bool = Field(description="whether the file's mesh was closed as uploaded (a cloud: false)")
+
+
+class ObjectView(ApiModel):
+    """A library object as its tenant sees it."""
+
+    content_sha256: str
+    created_at: datetime
+    filename: str
+    format: str
+    kind: Literal["mesh", "point_cloud"]
+    name: str
+    object_id: str
+    properties: ObjectProperties
+    size_bytes: int
+    status: RunStatus
+    error: str | None = None
+    finished_at: datetime | None = None
+    results: ObjectResults | None = None
+    started_at: datetime | None = None
+    updated_at: datetime | None = None
+
+
+class ObjectList(ApiModel):
+    items: list[ObjectView]
+    next_cursor: str | None = Field(default=None, description="pass as ?cursor= for the next page; null on the last")
+
+
 class PPOParams(ApiModel):
     """PPO hyperparameters (Schulman et al. 2017; stable-baselines3 names). Defaults are the team's first
     measured recipe: [256, 256] MLP, 2048 steps per update (``n_steps`` is per environment: 1024 × 2 envs),
@@ -1110,6 +1185,7 @@ __all__ = [
     "BCRunProgress",
     "BCRunSpec",
     "Choice",
+    "CollisionSummary",
     "Constant",
     "DatasetFile",
     "DatasetFiles",
@@ -1128,6 +1204,7 @@ __all__ = [
     "EvaluationResults",
     "EvaluationSpec",
     "FileInfo",
+    "FittedSuperquadric",
     "GenerationSpec",
     "GroupResult",
     "HTTPValidationError",
@@ -1141,7 +1218,11 @@ __all__ = [
     "ManifestRef",
     "Normal",
     "ObjectDistribution",
+    "ObjectList",
+    "ObjectProperties",
     "ObjectResult",
+    "ObjectResults",
+    "ObjectView",
     "Optimisation",
     "PPOParams",
     "Policy",
@@ -1163,6 +1244,7 @@ __all__ = [
     "SuccessConfig",
     "TrainingSpec",
     "Uniform",
+    "Units",
     "ValidationError",
     "VisionBCModel",
     "VisualDomain",

@@ -14,7 +14,7 @@ from typing import Any, ClassVar, Generic, Self, TypeVar, Unpack, cast
 from pydantic import PrivateAttr
 
 from dexfactory_sdk import models
-from dexfactory_sdk.table import BC_RUNS, EVALUATIONS, JOBS, POLICIES, Resource, WaitOptions
+from dexfactory_sdk.table import BC_RUNS, EVALUATIONS, JOBS, OBJECTS, POLICIES, Resource, WaitOptions
 
 T = TypeVar("T")
 
@@ -87,6 +87,9 @@ class BCRun(Cancellable, models.BCRun, resource=BC_RUNS): ...
 class Evaluation(Cancellable, models.Evaluation, resource=EVALUATIONS): ...
 
 
+class Object(SyncHandle, models.ObjectView, resource=OBJECTS): ...
+
+
 class AsyncJob(AsyncCancellable, models.Job, resource=JOBS): ...
 
 
@@ -143,3 +146,6 @@ class AsyncPaginator(Generic[T]):
 
     async def to_list(self) -> list[T]:
         return [item async for item in self]
+
+
+class AsyncObject(AsyncHandle, models.ObjectView, resource=OBJECTS): ...

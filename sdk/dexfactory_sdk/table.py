@@ -121,6 +121,10 @@ def _evaluation_progress(e: models.Evaluation) -> Progress:
     return Progress(_ratio(p.trials_done, p.trials_total), f"{e.status}: {p.trials_done}/{p.trials_total} trials")
 
 
+def _object_progress(o: models.ObjectView) -> Progress:
+    return Progress(1.0 if o.status == "succeeded" else None, f"{o.status}: {o.name} ({o.filename})")
+
+
 ENDED = frozenset({"succeeded", "failed", "cancelled"})
 
 JOBS = Resource(
@@ -146,7 +150,12 @@ EVALUATIONS = Resource(
     spec=models.EvaluationSpec, cancel=True, wait=Waiting(ENDED, lambda e: e.error or "", _evaluation_progress),
 )  # fmt: skip
 
-TABLE = (JOBS, DATASETS, POLICIES, BC_RUNS, EVALUATIONS)
+OBJECTS = Resource(  # created by an upload (``Client.upload_object``): a multipart form, not a spec
+    name="object", kind="object", path="/objects", id_field="object_id", model=models.ObjectView,
+    wait=Waiting(ENDED, lambda o: o.error or "", _object_progress, poll_s=1.0),
+)  # fmt: skip
+
+TABLE = (JOBS, DATASETS, POLICIES, BC_RUNS, EVALUATIONS, OBJECTS)
 
 
 # The operations, each written once for every row and both clients: steps that ``client._run`` performs.

@@ -191,7 +191,11 @@ def _order(schemas: dict[str, Any]) -> list[str]:
 
 
 def render(document: dict[str, Any]) -> str:
-    schemas: dict[str, Any] = document["components"]["schemas"]
+    # FastAPI names a multipart form's schema Body_<operation>: a form, which the client sends field by field
+    # (``Client.upload_object``), not a model.
+    schemas: dict[str, Any] = {
+        name: schema for name, schema in document["components"]["schemas"].items() if not name.startswith("Body_")
+    }
     parts = [HEADER]
     for name in _order(schemas):
         schema = schemas[name]

@@ -22,7 +22,9 @@ def test_the_generated_models_are_current() -> None:
     assert done.returncode == 0, done.stderr
 
 
-@pytest.mark.parametrize("name", sorted(n for n, s in SCHEMAS.items() if s.get("type") == "object"))
+@pytest.mark.parametrize(
+    "name", sorted(n for n, s in SCHEMAS.items() if s.get("type") == "object" and not n.startswith("Body_"))
+)  # a Body_ schema is a multipart form: the client sends its fields, it has no model
 def test_every_model_has_the_schema_fields_and_required_ones(name: str) -> None:
     model = getattr(models, name)
     assert isinstance(model, type) and issubclass(model, BaseModel)
@@ -58,7 +60,10 @@ def test_importing_the_sdk_pulls_in_no_simulator_learner_or_factory() -> None:
 
 
 #: Operations of the contract the SDK answers under another name, or leaves to the browser console.
-RENAMED = {"list_dataset_files": "dataset_files", "get_health": "health", "get_readiness": "readiness"}
+RENAMED = {
+    "list_dataset_files": "dataset_files", "get_health": "health", "get_readiness": "readiness",
+    "create_object": "upload_object", "get_object_pictures": "object_pictures",
+}  # fmt: skip
 CONSOLE_ONLY = {
     "get_metrics", "preview_shapes", "get_dataset_file", "list_dataset_attempts", "list_dataset_episodes",
     "get_evaluation_strip",

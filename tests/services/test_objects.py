@@ -141,3 +141,27 @@ def test_another_tenants_object_is_a_404_and_delete_keeps_the_content(
     assert client.delete(f"/objects/{object_id}", headers=auth()).status_code == 204
     assert client.get(f"/objects/{object_id}", headers=auth()).status_code == 404
     assert s3_store.exists(model_key) and s3_store.exists(layout.object_source_key(created["content_sha256"], "stl"))
+
+
+def test_the_sdk_uploads_waits_reads_the_pictures_and_deletes(
+    worker_settings: Settings, client: TestClient, redis_db: Redis, tmp_path
+) -> None:
+    from dexfactory_sdk import Client, Object, ValidationError
+
+    from tests.services.conftest import KEYS
+
+    sdk = Client("http://testserver", KEYS["alpha"], http=client)
+    path = tmp_path / "can.stl"
+    path.write_bytes(_stl(can(), 100.0))
+    uploaded = sdk.upload_object(path, units="cm", mass_kg=0.35, rgba=(0.2, 0.4, 0.9, 1.0))
+    assert isinstance(uploaded, Object) and uploaded.status == "queued" and uploaded.properties.mass_kg == 0.35
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+    done = uploaded.wait(timeout=30)
+    assert done.status == "succeeded" and done.results is not None and done.results.mass_kg == pytest.approx(0.35)
+    assert sdk.object_pictures(done.object_id).startswith(b"\x89PNG")
+    assert [o.object_id for o in sdk.list_objects()] == [done.object_id]
+    path.write_bytes(_stl(can(), 1000.0))  # millimetres, said to be centimetres
+    with pytest.raises(ValidationError, match=r"did you mean units=mm\?"):
+        sdk.upload_object(path, units="cm")
+    sdk.delete_object(done.object_id)
+    assert list(sdk.list_objects()) == []
