@@ -35,6 +35,7 @@ PATH_VALUES = {
     "evaluation_id": "eval-000000000000-00000000",
     "path": "manifest.json",
     "object_index": "0",
+    "object_id": "obj-000000000000-00000000",
 }
 
 
