@@ -532,6 +532,33 @@ class FittedSuperquadric(ApiModel):
     shape: dict[str, float] = Field(description="a1, a2, a3 (m), eps1, eps2")
 
 
+class LibraryObjectRef(ApiModel):
+    """One of the tenant's library objects (``POST /objects``), and how often it is drawn."""
+
+    id: str = Field(pattern="^obj-[0-9a-f]{12}-[0-9a-f]{8}$", description="an object id, as POST /objects returned it")
+    content_sha256: Annotated[str, Field(pattern="^[0-9a-f]{64}$")] | None = Field(
+        default=None, description="set by the server: the object's file as the job grasps it"
+    )
+    model_id: Annotated[str, Field(pattern="^[0-9a-f]{16}$")] | None = Field(
+        default=None, description="set by the server: its model"
+    )
+    weight: float = Field(
+        default=1.0, le=1000000.0, gt=0.0, description="relative frequency (normalised over the objects)"
+    )
+
+
+class LibraryObjects(ApiModel):
+    """p(φ) over the tenant's own objects: each drawn by weight, scaled by a draw of ``scale``, placed standing
+    as its file stands it or lying in its most stable rest pose."""
+
+    kind: Literal["library"]
+    objects: list[LibraryObjectRef] = Field(min_length=1, max_length=64)
+    pose: Literal["rest", "standing"] = "rest"
+    scale: Constant | Uniform | Normal | Choice = Field(
+        default=cast(Any, {"kind": "constant", "value": 1.0}), validate_default=True
+    )
+
+
 class ObjectDistribution(ApiModel):
     """p(φ): one distribution per superquadric parameter. Semi-axes in metres. Defaults are the seed's."""
 
@@ -665,7 +692,7 @@ class GenerationSpec(ApiModel):
     keep_rejected: bool = False
     max_attempts_per_trajectory: int = Field(default=8, ge=1, le=100)
     num_trajectories: int = Field(default=24, ge=1, le=100000)
-    object_distribution: ObjectDistribution = Field(
+    object_distribution: ObjectDistribution | LibraryObjects = Field(
         default=cast(
             Any,
             {
@@ -971,7 +998,7 @@ class TrainingSpec(ApiModel):
         default=None, description="stop training after this many seconds (then a last evaluation), if sooner"
     )
     n_envs: int = Field(default=2, ge=1, le=64)
-    object_distribution: ObjectDistribution = Field(
+    object_distribution: ObjectDistribution | LibraryObjects = Field(
         default=cast(
             Any,
             {
@@ -1215,6 +1242,8 @@ __all__ = [
     "JobList",
     "JobProgress",
     "JobResult",
+    "LibraryObjectRef",
+    "LibraryObjects",
     "ManifestRef",
     "Normal",
     "ObjectDistribution",

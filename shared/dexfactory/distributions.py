@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from pydantic import Discriminator, Field, Tag, model_validator
 
 from dexfactory.geometry.superquadric import EPS_MAX, ShapeParams
+from dexfactory.runs import ids, run_id_pattern
 from dexfactory.skill.params import SkillParams
 from dexfactory.strict_spec import StrictSpec
 
@@ -177,6 +178,57 @@ class ObjectDistribution(StrictSpec):
     def sample(self, rng: np.random.Generator, n: int) -> list[ShapeParams]:
         cols = {k: getattr(self, k).sample(rng, n) for k in ("a1", "a2", "a3", "eps1", "eps2")}
         return [ShapeParams(**{k: float(v[i]) for k, v in cols.items()}) for i in range(n)]
+
+
+#: Most objects one library distribution may name.
+MAX_LIBRARY_OBJECTS = 64
+#: A library object may be scaled within this range (1: as uploaded).
+SCALE_RANGE = (0.5, 2.0)
+
+
+class LibraryObjectRef(StrictSpec):
+    """One of the tenant's library objects (``POST /objects``), and how often it is drawn."""
+
+    id: str = Field(pattern=run_id_pattern(ids.OBJECT), description="an object id, as POST /objects returned it")
+    weight: float = Field(1.0, gt=0.0, le=1e6, description="relative frequency (normalised over the objects)")
+    content_sha256: str | None = Field(
+        None, pattern="^[0-9a-f]{64}$", description="set by the server: the object's file as the job grasps it"
+    )
+    model_id: str | None = Field(None, pattern="^[0-9a-f]{16}$", description="set by the server: its model")
+
+
+class LibraryObjects(StrictSpec):
+    """p(φ) over the tenant's own objects: each drawn by weight, scaled by a draw of ``scale``, placed standing
+    as its file stands it or lying in its most stable rest pose."""
+
+    kind: Literal["library"]
+    objects: list[LibraryObjectRef] = Field(min_length=1, max_length=MAX_LIBRARY_OBJECTS)
+    scale: Distribution = Constant(value=1.0)
+    pose: Literal["rest", "standing"] = "rest"
+
+    @model_validator(mode="after")
+    def _in_range(self) -> LibraryObjects:
+        check_support("scale", self.scale, *SCALE_RANGE)
+        return self
+
+    def sample(self, rng: np.random.Generator, n: int) -> list[tuple[LibraryObjectRef, float]]:
+        """``n`` draws of (object, scale)."""
+        weights = np.array([o.weight for o in self.objects])
+        picks = rng.choice(len(self.objects), size=n, p=weights / weights.sum())
+        scales = self.scale.sample(rng, n)
+        return [(self.objects[int(i)], float(scales[k])) for k, i in enumerate(picks)]
+
+
+def _object_distribution_kind(value: Any) -> str:
+    kind = value.get("kind") if isinstance(value, dict) else getattr(value, "kind", None)
+    return "library" if kind == "library" else "superquadric"
+
+
+#: p(φ): superquadrics drawn per parameter (the default), or the tenant's library objects.
+AnyObjectDistribution = Annotated[
+    Annotated[ObjectDistribution, Tag("superquadric")] | Annotated[LibraryObjects, Tag("library")],
+    Discriminator(_object_distribution_kind),
+]
 
 
 class SkillDistribution(StrictSpec):

@@ -6,10 +6,24 @@ from __future__ import annotations
 
 import typer
 from dexfactory_sdk import models
-from dexfactory_sdk.table import BC_RUNS, DATASETS, EVALUATIONS, JOBS, POLICIES
+from dexfactory_sdk.table import BC_RUNS, DATASETS, EVALUATIONS, JOBS, OBJECTS, POLICIES
 from pydantic import BaseModel
 
-from dexfactory_cli.remote import DOWNLOAD, View, command, download, fields, group, when
+from dexfactory_cli.remote import (
+    DOWNLOAD,
+    PICTURES,
+    RM,
+    UPLOAD,
+    View,
+    command,
+    download,
+    fields,
+    group,
+    pictures,
+    remove,
+    upload,
+    when,
+)  # fmt: skip
 
 
 def _size(n: float) -> str:
@@ -121,6 +135,29 @@ def _policy_of(e: models.Evaluation) -> str:
     return e.spec.policy.kind + (f" {e.spec.policy.id}" if e.spec.policy.id else "")
 
 
+def object_text(o: models.ObjectView) -> str:
+    head = [("object", o.object_id), ("name", o.name), ("status", o.status), ("file", f"{o.filename} ({o.kind})"),
+            ("units", o.properties.units), ("created", when(o.created_at)), ("error", o.error)]  # fmt: skip
+    r = o.results
+    if r is None:
+        return fields(head)
+    sq = r.superquadric
+    shape = sq.shape
+    return fields([
+        *head,
+        ("extents", " × ".join(f"{e * 100:.1f}" for e in r.extents_m) + " cm"),
+        ("mass", f"{r.mass_kg * 1000:.0f} g ({r.density_kg_m3:.0f} kg/m³, {r.volume_m3 * 1e6:.1f} cm³)"),
+        ("watertight", "yes" if r.watertight else "no"),
+        ("repairs", "; ".join(r.repairs) or "none"),
+        ("collision", f"{r.collision.parts} parts, {r.collision.hull_vertices} hull vertices" if r.collision else
+         "its fitted superquadric (a point cloud)"),
+        ("superquadric", f"a = {shape['a1'] * 100:.1f}, {shape['a2'] * 100:.1f}, {shape['a3'] * 100:.1f} cm, "
+         f"ε = {shape['eps1']:.2f}, {shape['eps2']:.2f} (RMS error {sq.rms_error_m * 1000:.1f} mm)"),
+        ("rest poses", r.rest_poses),
+        ("pictures", f"dexfactory objects pictures {o.object_id} > {o.name}.png"),
+    ])  # fmt: skip
+
+
 def evaluation_text(e: models.Evaluation) -> str:
     head = fields(
         [
@@ -140,6 +177,23 @@ def _generation_spec() -> type[BaseModel]:
     from dexfactory.datasets import GenerationSpec  # the library's own: its rules across fields too
 
     return GenerationSpec
+
+
+OBJECT_VIEW = View(
+    OBJECTS,
+    "Your object library on a server: meshes and point clouds to grasp.",
+    {
+        "object": lambda o: o.object_id,
+        "name": lambda o: o.name,
+        "status": lambda o: o.status,
+        "kind": lambda o: o.kind,
+        "parts": lambda o: o.results.collision.parts if o.results and o.results.collision else "",
+        "created": lambda o: when(o.created_at),
+    },
+    object_text,
+    {"get": "An object: its sizes, mass, repairs, collision parts and fitted superquadric (--wait: once imported)."},
+    id_hint="obj-…",
+)
 
 
 VIEWS = (
@@ -240,6 +294,7 @@ VIEWS = (
             "cancel": "Cancel an evaluation: a queued one at once, a running one between trials (ended: exit code 7).",
         },
     ),
+    OBJECT_VIEW,
 )
 
 
@@ -254,4 +309,12 @@ def register(app: typer.Typer) -> None:
                 "folder then opens with dexfactory.datasets.open(folder) or LeRobotDataset."
             )
             command(group_app, "download", doc, DOWNLOAD, download)
+        if view.row is OBJECTS:
+            doc = (
+                "Upload a mesh (OBJ, STL, PLY, GLB/glTF, OFF) or a point cloud (PLY, NPY, NPZ) to your library; a "
+                "bad file is refused at once with what was measured. --wait waits for its import."
+            )
+            command(group_app, "upload", doc, UPLOAD, upload)
+            command(group_app, "pictures", "Write an object's pictures (PNG) to a file or stdout.", PICTURES, pictures)
+            command(group_app, "rm", "Delete an object (its content stays for the datasets that name it).", RM, remove)
         app.add_typer(group_app, name=view.row.path.strip("/"))

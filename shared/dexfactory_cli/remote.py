@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field
@@ -364,6 +365,53 @@ def download(session: Session, as_json: bool, dataset_id: str, dest: Path | None
             ),
         )
 
+
+def upload(session: Session, as_json: bool, file: Path, wait: bool, wait_timeout: float | None, progress: bool,
+           **properties: Any) -> None:  # fmt: skip
+    if not file.is_file():
+        raise typer.BadParameter(f"no file {str(file)!r}", param_hint="FILE")
+    given = {k: v for k, v in properties.items() if v is not None}
+    with session() as client:
+        item = client.upload_object(file, **given)
+        typer.echo(f"uploaded {item.id} ({item.status})", err=True)
+        if wait:
+            item = item.wait(progress=progress, timeout=wait_timeout)
+        emit(as_json, item, lambda: f"object {item.id} {item.status}" + (f": {item.error}" if item.error else ""))
+
+
+def pictures(session: Session, as_json: bool, object_id: str, out: Path | None) -> None:
+    with session() as client:
+        png = client.object_pictures(object_id)
+    if out is None:
+        sys.stdout.buffer.write(png)
+    else:
+        out.write_bytes(png)
+        typer.echo(f"wrote {out}", err=True)
+
+
+def remove(session: Session, as_json: bool, object_id: str) -> None:
+    with session() as client:
+        client.delete_object(object_id)
+    emit(as_json, {"object_id": object_id, "deleted": True}, lambda: f"deleted {object_id}")
+
+
+ObjectId = Annotated[str, typer.Argument(help="the object's id (obj-…)")]
+UPLOAD = [
+    ("file", Annotated[Path, typer.Argument(help="the mesh or point cloud file")], Parameter.empty),
+    ("units", Annotated[str, typer.Option(help="the file's length unit: m, cm or mm")], "m"),
+    ("name", Annotated[str | None, typer.Option(help="a label (default: the file's name)")], None),
+    ("density_kg_m3", Annotated[float | None, typer.Option("--density", help="kg/m³ (or --mass)")], None),
+    ("mass_kg", Annotated[float | None, typer.Option("--mass", help="kg")], None),
+    ("friction", Annotated[float | None, typer.Option(help="sliding friction against the hand")], None),
+    ("wait", Wait, False),
+    ("wait_timeout", WaitTimeout, None),
+    ("progress", Progress, True),
+]
+PICTURES = [
+    ("object_id", ObjectId, Parameter.empty),
+    ("out", Annotated[Path | None, typer.Option("--out", "-o", help="PNG file (default: stdout)")], None),
+]
+RM = [("object_id", ObjectId, Parameter.empty)]
 
 DOWNLOAD = [
     ("dataset_id", Annotated[str, typer.Argument(help="the dataset's id")], Parameter.empty),

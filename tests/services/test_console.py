@@ -334,3 +334,44 @@ def test_console_submits_a_job_and_opens_its_dataset(stack: str) -> None:
     allowed_out = {u for u in foreign if refused.get(u) in {"csp", "net::ERR_BLOCKED_BY_CSP"}}
     assert set(foreign) == allowed_out, f"the console asked elsewhere for {foreign}: {refused}"
     assert not page_errors, page_errors
+
+
+@pytest.mark.skipif(_browser_missing() is not None, reason=_browser_missing() or "")
+def test_console_uploads_a_mesh_and_shows_its_pictures(stack: str, tmp_path: Path) -> None:
+    """A mesh chosen in the Objects page is uploaded, imported by the sim worker, and shown with its pictures;
+    a file in the wrong units is refused with the server's words."""
+    from dexfactory.objects.shapes import box_with_hole
+    from playwright.sync_api import expect, sync_playwright
+
+    mesh = box_with_hole()
+    good, wrong = tmp_path / "block.stl", tmp_path / "huge.stl"
+    good.write_bytes(mesh.export(file_type="stl"))
+    mesh.apply_scale(1000.0)
+    wrong.write_bytes(mesh.export(file_type="stl"))
+    page_errors: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=["--no-sandbox", "--disable-gpu"])
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            page.on("pageerror", lambda e: page_errors.append(str(e)))
+            page.goto(stack + "/#objects")
+            expect(page.locator("body[data-ready=true]")).to_have_count(1)
+            page.get_by_label("API key").fill(KEYS["alpha"])
+            page.get_by_role("button", name="Use key").click()
+            page.get_by_label("Mesh or point cloud file").set_input_files(str(wrong))
+            page.get_by_role("button", name="Upload").click()
+            expect(page.locator("#object-form-errors li")).to_contain_text("did you mean units=mm?")
+            page.get_by_label("Mesh or point cloud file").set_input_files(str(good))
+            page.get_by_label("Density (kg/m³, optional)").fill("800")
+            page.get_by_role("button", name="Upload").click()
+            card = page.locator("#objects-list article", has_text="block")
+            expect(card.locator(".state")).to_have_text("succeeded", timeout=60_000)
+            expect(card).to_contain_text("convex parts")
+            picture = card.locator("figure.object-pictures img")
+            expect(picture).to_have_count(1, timeout=10_000)
+            page.wait_for_function("document.querySelector('figure.object-pictures img').naturalWidth === 768")
+            ARTIFACTS.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "console-objects.png"), full_page=True)
+            assert page_errors == []
+        finally:
+            browser.close()

@@ -154,7 +154,7 @@ def world(client: TestClient, s3_store: S3Store) -> World:
     obj = ObjectRecord.model_validate(  # imported, as the sim worker leaves it
         {"object_id": OBJECT, "tenant": "alpha", "status": "succeeded", "name": "mug", "filename": "mug.stl",
          "format": "stl", "kind": "mesh", "content_sha256": "0" * 64, "size_bytes": 4, "properties": {},
-         "created_at": "2026-01-01T00:00:00Z", "source_key": "object-content/0/source.stl",
+         "created_at": "2026-01-01T00:00:00Z", "model_id": "0" * 16, "source_key": "object-content/0/source.stl",
          "model_key": "object-content/0/m/model.npz", "pictures_key": "object-content/0/m/pictures.png"}
     )  # fmt: skip
     OBJECTS.write(s3_store, obj)

@@ -165,3 +165,38 @@ def test_the_sdk_uploads_waits_reads_the_pictures_and_deletes(
         sdk.upload_object(path, units="cm")
     sdk.delete_object(done.object_id)
     assert list(sdk.list_objects()) == []
+
+
+def test_a_job_on_library_objects_grasps_them_and_its_episodes_name_them(
+    worker_settings: Settings, client: TestClient, s3_store: S3Store, redis_db: Redis
+) -> None:
+    import pyarrow.parquet as pq
+
+    from tests.services.conftest import job_body
+
+    can_id = _upload(client, "can.stl", _stl(can())).json()["object_id"]
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+    library = {"kind": "library", "objects": [{"id": can_id}], "scale": {"kind": "uniform", "low": 0.9, "high": 1.1}}
+    body = job_body(num_trajectories=2, shard_size=2, policy="reference", object_distribution=library,
+                    render={"enabled": False})  # fmt: skip
+    # Another tenant cannot name it: the answer is that of an id nobody has.
+    theirs = client.post("/jobs", json={**body, "dataset": {"id": "x"}}, headers=auth("beta"))
+    assert theirs.status_code == 422 and f"no object {can_id!r}" in theirs.text
+    response = client.post("/jobs", json=body, headers=auth())
+    assert response.status_code == 202, response.text
+    job = response.json()
+    resolved = job["spec"]["object_distribution"]["objects"][0]
+    sha = s3_store.get_json(f"objects/{can_id}/object.json")["content_sha256"]
+    assert resolved["content_sha256"] == sha and len(resolved["model_id"]) == 16
+    client.delete(f"/objects/{can_id}", headers=auth())  # the job still finds the content
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+    done = client.get(f"/jobs/{job['job_id']}", headers=auth()).json()
+    assert done["state"] == "succeeded", done
+    key = layout.dataset_prefix(layout.tenant_dataset_id("alpha", "grasps")) + "meta/dexfactory/episodes-000.parquet"
+    episodes = pq.read_table(io.BytesIO(s3_store.get_bytes(key))).to_pylist()
+    assert len(episodes) == done["result"]["dataset_episodes"] >= 1
+    for episode in episodes:
+        shape = (
+            episode["shape"] if "shape" in episode else {k[6:]: v for k, v in episode.items() if k.startswith("shape.")}
+        )
+        assert shape["object_id"] == can_id and shape["content_sha256"] == sha and 0.9 <= shape["scale"] <= 1.1

@@ -2,8 +2,10 @@
 // The job form's fields and defaults come from the API's own OpenAPI document (GenerationSpec).
 
 const KEY_STORE = "dexfactory.apiKey";
-const VIEWS = ["new-job", "jobs", "datasets", "policies", "bc-runs", "evaluations"];
-const ACTIVE = new Set(["queued", "running"]); // dexfactory.runs.ACTIVE (tests/unit/test_runs.py checks)
+import { refreshObjects, setUpObjects } from "./objects.js";
+
+const VIEWS = ["new-job", "jobs", "datasets", "policies", "bc-runs", "evaluations", "objects"];
+export const ACTIVE = new Set(["queued", "running"]); // dexfactory.runs.ACTIVE (tests/unit/test_runs.py checks)
 const KINDS = {
   constant: ["value"],
   uniform: ["low", "high"],
@@ -16,10 +18,10 @@ const LABELS = {
   eps1: "ε1 z profile", eps2: "ε2 cross-section",
 };
 
-const $ = (sel, root = document) => root.querySelector(sel);
+export const $ = (sel, root = document) => root.querySelector(sel);
 
 /** An element: h("td", {class: "x"}, "text", child). Strings become text nodes (never HTML). */
-function h(tag, attrs = {}, ...children) {
+export function h(tag, attrs = {}, ...children) {
   const el = document.createElement(tag);
   for (const [k, v] of Object.entries(attrs || {})) {
     if (v === undefined || v === null || v === false) continue;
@@ -49,10 +51,12 @@ class ApiError extends Error {
   }
 }
 
-async function api(path, { method = "GET", body, headers = {}, as = "json" } = {}) {
+export async function api(path, { method = "GET", body, headers = {}, as = "json" } = {}) {
   if (!key()) throw new ApiError(401, "enter an API key first");
   const init = { method, headers: { Authorization: `Bearer ${key()}`, ...headers } };
-  if (body !== undefined) {
+  if (body instanceof FormData) {
+    init.body = body; // multipart: the browser writes its Content-Type and boundary
+  } else if (body !== undefined) {
     init.body = JSON.stringify(body);
     init.headers["Content-Type"] = "application/json";
   }
@@ -72,7 +76,7 @@ function notice(message) {
   el.hidden = !message;
 }
 
-function errorText(err) {
+export function errorText(err) {
   if (err instanceof ApiError && Array.isArray(err.detail)) {
     return err.detail.map((d) => `${(d.loc || []).filter((x) => x !== "body").join(".")}: ${d.msg}`).join("; ");
   }
@@ -88,7 +92,7 @@ function duration(seconds) {
   if (seconds < 3600) return `${Math.floor(seconds / 60)} min ${Math.round(seconds % 60)} s`;
   return `${(seconds / 3600).toFixed(1)} h`;
 }
-const when = (iso) => (iso ? new Date(iso).toLocaleString() : "–");
+export const when = (iso) => (iso ? new Date(iso).toLocaleString() : "–");
 const stateCell = (state) => h("td", { class: `state state-${state}` }, state);
 
 // ------------------------------------------------------------------------------------ the job form
@@ -524,7 +528,7 @@ function recordTable(rows, caption) {
     h("tbody", {}, ...rows.map((r) => h("tr", {}, ...cols.map((c) => h("td", {}, num(r[c]))))))));
 }
 
-async function listInto(root, path, render, empty) {
+export async function listInto(root, path, render, empty) {
   if (!key()) return;
   try {
     const items = (await api(path)).items;
@@ -613,6 +617,7 @@ function route(event) {
   if (view === "policies") listInto($("#policies-list"), "/policies?limit=50", policyCard, "No policies yet.");
   if (view === "bc-runs") listInto($("#bc-runs-list"), "/bc-runs?limit=50", bcCard, "No BC runs yet.");
   if (view === "evaluations") listInto($("#evaluations-list"), "/evaluations?limit=50", evaluationCard, "No evaluations yet.");
+  if (view === "objects") refreshObjects();
 }
 
 function showKeyState() {
@@ -641,6 +646,7 @@ async function main() {
   }
   fillForm();
   $("#job-form").addEventListener("submit", submitJob);
+  setUpObjects();
   $("#reset-job").addEventListener("click", () => { fillForm(); schedulePreview(); });
   $("#object-fields").addEventListener("input", schedulePreview);
   $("#preview-button").addEventListener("click", drawPreview);

@@ -9,7 +9,7 @@ import re
 from pydantic import Field, StrictBool, ValidationError, field_validator, model_validator
 
 from dexfactory.config import RandomizationConfig, RenderConfig, SceneConfig, SimConfig, SuccessConfig
-from dexfactory.distributions import ObjectDistribution, SkillDistribution
+from dexfactory.distributions import AnyObjectDistribution, ObjectDistribution, SkillDistribution
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.strict_spec import StrictSpec
 
@@ -62,7 +62,7 @@ class GenerationSpec(StrictSpec):
     """
 
     skill_distribution: SkillDistribution = SkillDistribution()
-    object_distribution: ObjectDistribution = ObjectDistribution()
+    object_distribution: AnyObjectDistribution = ObjectDistribution()
     num_trajectories: int = Field(24, ge=1, le=MAX_TRAJECTORIES)
     policy: str = Field(AUTO_POLICY, min_length=1, max_length=128)
     scene: SceneConfig = SceneConfig()

@@ -34,7 +34,9 @@ from dexfactory.datasets.features import (
 )
 from dexfactory.datasets.spec import GenerationSpec
 from dexfactory.datasets.stats import image_moments
+from dexfactory.distributions import LibraryObjects
 from dexfactory.generation.hand_schema import episode_schema
+from dexfactory.objects.library import ObjectLibrary, draw_objects
 from dexfactory.sim.render import FrameRenderer, renderer_for
 from dexfactory.sim.rollout import Episode, rollout
 from dexfactory.sim.simulation import GraspSimulation
@@ -141,9 +143,10 @@ def generate_shard(
     sim: GraspSimulation | None = None,
     renderer: FrameRenderer | None = None,
     progress: ProgressCallback | None = None,
+    library: ObjectLibrary | None = None,
 ) -> ShardEpisodes:
     """Roll out the shard's trajectory slots; each slot retries with its own seeds until one grasp is
-    accepted or its attempt budget is spent."""
+    accepted or its attempt budget is spent. ``library``: where a job on library objects finds them."""
     config = spec.sim_config
     sim = sim or GraspSimulation(config)
     renderer = renderer or renderer_for(config.render)
@@ -153,7 +156,7 @@ def generate_shard(
     for slot in range(first_slot, first_slot + out.target):
         rng = np.random.default_rng(slot_seed_sequence(spec.seed, slot))
         for attempt in range(spec.max_attempts_per_trajectory):  # counted per slot: independent of sharding
-            shape = spec.object_distribution.sample(rng, 1)[0]
+            shape = draw_objects(spec.object_distribution, rng, 1, library)[0]
             z = spec.skill_distribution.sample(rng, 1)[0]
             ep_seed = int(rng.integers(0, 2**31 - 1))
             ep = rollout(sim, shape, z, ep_seed, grasp_skill=skill, renderer=renderer)
@@ -232,5 +235,8 @@ def run_shard(
     if store.exists(record_key):
         existing: dict[str, Any] = store.get_json(record_key)
         return existing
-    episodes = generate_shard(spec, shard_index, policy=policy, sim=sim, renderer=renderer, progress=progress)
+    library = ObjectLibrary(store) if isinstance(spec.object_distribution, LibraryObjects) else None
+    episodes = generate_shard(
+        spec, shard_index, policy=policy, sim=sim, renderer=renderer, progress=progress, library=library
+    )
     return write_shard(spec, job_id, episodes, store)

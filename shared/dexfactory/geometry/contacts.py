@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from dexfactory.geometry.mesh_object import GraspedObject
 from dexfactory.geometry.object_geometry import ObjectGeometry
-from dexfactory.geometry.superquadric import ShapeParams
 
 FloatArray = NDArray[np.float64]
 
@@ -24,7 +24,7 @@ _RAY_START_M = 0.5
 
 
 def predicted_contact_points(
-    shape: ShapeParams, obj: ObjectGeometry, wrist_R: FloatArray, n_fingers: int
+    shape: GraspedObject, obj: ObjectGeometry, wrist_R: FloatArray, n_fingers: int
 ) -> FloatArray:
     """World positions (n_fingers, 3) of the desired contacts, fingers first and the thumb last.
 

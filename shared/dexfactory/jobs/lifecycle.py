@@ -30,6 +30,7 @@ from rq.registry import StartedJobRegistry
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.spec import AUTO_POLICY, DatasetTarget, GenerationSpec, spec_digest
+from dexfactory.distributions import LibraryObjects
 from dexfactory.jobs.idempotency import IdempotencyKeys
 from dexfactory.jobs.locks import renewed_lock, transition_lock
 from dexfactory.jobs.progress import ShardState, progress_from_store, read_shard_states, shard_errors, summarize
@@ -37,6 +38,7 @@ from dexfactory.jobs.queue import FINALIZE_ENDED, JobQueue
 from dexfactory.jobs.quota import Quota, tenant_quota
 from dexfactory.jobs.record import JOBS, JobNotFoundError, JobProgress, JobRecord, JobResult, load_job, now, save_job
 from dexfactory.jobs.redis_keys import SWEEP_DUE, SWEEP_LOCK, recoveries_key, run_alive_key
+from dexfactory.objects.library import ObjectRefError, resolve_objects
 from dexfactory.rl.policy_record import REFERENCE, default_policy_for, tenant_policy
 from dexfactory.runs import ENDED, RunKind, RunStatus, fail_if_active, run_age_s
 from dexfactory.settings import Settings
@@ -67,7 +69,7 @@ def run_marker(task: str, kind: RunKind[Any], run_id: str, at: float) -> dict[st
 class JobRejectedError(ValueError):
     """The request cannot make a job: ``field`` (a path in the body, or a header) and what to do."""
 
-    def __init__(self, field: tuple[str, ...], message: str, value: object, where: str = "body") -> None:
+    def __init__(self, field: tuple[str | int, ...], message: str, value: object, where: str = "body") -> None:
         super().__init__(message)
         self.loc, self.value = (where, *field), value
 
@@ -208,6 +210,8 @@ class Jobs:
                 "(max_attempts_per_job): ask for fewer trajectories or attempts",
                 spec.max_attempts_per_trajectory,
             )
+        if isinstance(spec.object_distribution, LibraryObjects):
+            spec = self._with_library_objects(tenant, spec, spec.object_distribution)
         if spec.policy != REFERENCE:
             problem = self._policy_problem(tenant, spec)
             if problem:
@@ -219,6 +223,16 @@ class Jobs:
             )
         self._check_backlog(tenant, spec.num_shards)  # last: a request that cannot succeed is told so at once
         return spec
+
+    def _with_library_objects(self, tenant: str, spec: GenerationSpec, library: LibraryObjects) -> GenerationSpec:
+        """The spec with its library objects resolved to their content: the job grasps what the tenant
+        imported, even if an object is deleted meanwhile."""
+        try:
+            resolved_library = resolve_objects(self.store, tenant, library)
+        except ObjectRefError as error:
+            where = ("object_distribution", "objects", error.index, "id")
+            raise JobRejectedError(where, str(error), error.object_id) from error
+        return spec.model_copy(update={"object_distribution": resolved_library})
 
     def _check_no_other_writer(self, tenant: str, spec: GenerationSpec, job_id: str) -> None:
         """409 while another of the tenant's jobs, queued and not yet ended, writes the same dataset and either

@@ -16,6 +16,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
+from dexfactory.geometry.mesh_object import MeshObject
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.objects.collision_model import CollisionModel, DecompositionSettings, decompose
 from dexfactory.objects.object_file import ObjectFile, ObjectFileError
@@ -171,3 +172,28 @@ def _rest_poses(mesh: trimesh.Trimesh, seed: int) -> tuple[FloatArray, FloatArra
         return np.eye(3)[None], np.ones(1)
     p = np.asarray(probabilities, dtype=np.float64)[keep]
     return np.asarray(transforms)[keep, :3, :3], p / p.sum()
+
+
+def mesh_object(
+    model: ObjectModel,
+    *,
+    object_id: str,
+    content_sha256: str,
+    model_id: str,
+    scale: float = 1.0,
+    standing: bool = False,
+) -> MeshObject:
+    """The model as the simulator grasps it, scaled by ``scale`` (about its centre of mass)."""
+    mesh = model.mesh.copy()
+    mesh.apply_scale(scale)  # type: ignore[no-untyped-call]
+    parts = []
+    for part in model.parts:
+        scaled = part.copy()
+        scaled.apply_scale(scale)  # type: ignore[no-untyped-call]
+        parts.append(scaled)
+    fit = model.fit.shape
+    superquadric = ShapeParams(fit.a1 * scale, fit.a2 * scale, fit.a3 * scale, fit.eps1, fit.eps2)
+    return MeshObject(
+        object_id=object_id, content_sha256=content_sha256, model_id=model_id, scale=scale, mesh=mesh,
+        parts=tuple(parts), superquadric=superquadric, rest_poses=model.rest_poses, standing=standing,
+    )  # fmt: skip

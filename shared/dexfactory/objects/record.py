@@ -94,6 +94,7 @@ class ObjectRecord(ObjectView):
     """The stored record: the view, its owner and where its content is."""
 
     tenant: str
+    model_id: str = Field(description="what its model depends on besides the file (ObjectProperties.model_id)")
     source_key: str
     model_key: str
     pictures_key: str

@@ -17,7 +17,9 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+from dexfactory.geometry.mesh_object import GraspedObject
 from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.objects.library import ObjectLibrary, draw_objects
 from dexfactory.rl.reward import reward_terms
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.sim.grasp_task import GraspTask
@@ -31,8 +33,10 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     metadata = {"render_modes": []}  # noqa: RUF012 - gymnasium's class attribute
 
-    def __init__(self, spec: TrainingSpec | None = None) -> None:
+    def __init__(self, spec: TrainingSpec | None = None, library: ObjectLibrary | None = None) -> None:
+        """:param library: where the spec's library objects are found (a preloaded one: ``ObjectLibrary.preloaded``)."""
         self.training = spec or TrainingSpec()
+        self.library = library
         self.task = GraspTask(GraspSimulation(self.training.sim_config), self.training.bounds)
         # One reset to learn the sizes of this hand variant's observation and action.
         self.task.reset(ShapeParams(0.03, 0.03, 0.06, 1.0, 1.0), SkillParams(), 0)
@@ -40,8 +44,8 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         n_action = self.training.bounds.action_size(self.task.trajectory.xg.q.shape[0])
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=obs.shape, dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_action,), dtype=np.float32)
-        self._hard: list[tuple[ShapeParams, SkillParams]] = []  # failed cases to replay, oldest first
-        self._case: tuple[ShapeParams, SkillParams] | None = None
+        self._hard: list[tuple[GraspedObject, SkillParams]] = []  # failed cases to replay, oldest first
+        self._case: tuple[GraspedObject, SkillParams] | None = None
         self._replayed = False
         self._previous_action = np.zeros(n_action)
 
@@ -57,7 +61,7 @@ class GraspResidualEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self._replayed:
             shape, skill = self._hard[int(rng.integers(len(self._hard)))]
         else:
-            shape = options.get("shape") or self.training.object_distribution.sample(rng, 1)[0]
+            shape = options.get("shape") or draw_objects(self.training.object_distribution, rng, 1, self.library)[0]
             skill = options.get("skill") or self.training.skill_distribution.sample(rng, 1)[0]
         episode_seed = int(options.get("episode_seed", rng.integers(0, 2**31 - 1)))
         self.task.reset(shape, skill, episode_seed)

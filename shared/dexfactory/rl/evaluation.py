@@ -7,7 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.geometry.mesh_object import GraspedObject
+from dexfactory.objects.library import ObjectLibrary, draw_objects
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.sim.rollout import rollout
 from dexfactory.sim.simulation import GraspSimulation
@@ -17,16 +18,19 @@ from dexfactory.skill.params import SkillParams
 
 @dataclass(frozen=True)
 class EvalCase:
-    shape: ShapeParams
+    shape: GraspedObject
     skill: SkillParams
     episode_seed: int
 
 
-def eval_cases(spec: TrainingSpec, n: int | None = None, seed: int | None = None) -> list[EvalCase]:
-    """A fixed held-out set drawn from the training distributions with the eval seed (not the training seed)."""
+def eval_cases(
+    spec: TrainingSpec, n: int | None = None, seed: int | None = None, library: ObjectLibrary | None = None
+) -> list[EvalCase]:
+    """A fixed held-out set drawn from the training distributions with the eval seed (not the training seed);
+    ``library`` finds a spec's library objects."""
     n = spec.eval_shapes if n is None else n
     rng = np.random.default_rng(spec.eval_seed if seed is None else seed)
-    shapes = spec.object_distribution.sample(rng, n)
+    shapes = draw_objects(spec.object_distribution, rng, n, library)
     skills = spec.skill_distribution.sample(rng, n)
     seeds = rng.integers(0, 2**31 - 1, n)
     return [EvalCase(s, z, int(e)) for s, z, e in zip(shapes, skills, seeds, strict=True)]
@@ -53,10 +57,10 @@ def evaluate(
     }
 
 
-def validate(policy: ResidualPolicy, spec: TrainingSpec) -> dict[str, Any]:
+def validate(policy: ResidualPolicy, spec: TrainingSpec, library: ObjectLibrary | None = None) -> dict[str, Any]:
     """The chosen residual and the reference skill on ``spec.validation_shapes`` fresh shapes that checkpoint
     selection never saw (the selection's own figure is the best of many tries, so it flatters the residual)."""
-    cases = eval_cases(spec, n=spec.validation_shapes, seed=spec.validation_seed)
+    cases = eval_cases(spec, n=spec.validation_shapes, seed=spec.validation_seed, library=library)
     sim = GraspSimulation(spec.sim_config)
     reference, residual = evaluate(None, cases, spec, sim), evaluate(policy, cases, spec, sim)
     fixed, lost = fixed_and_lost(reference, residual)

@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 from pydantic import Field, StrictBool, ValidationError, model_validator
 
 from dexfactory.config import RandomizationConfig, RenderConfig, SceneConfig, SimConfig, SuccessConfig
-from dexfactory.distributions import ObjectDistribution, SkillDistribution
+from dexfactory.distributions import AnyObjectDistribution, ObjectDistribution, SkillDistribution
 from dexfactory.skill.params import ResidualBounds
 from dexfactory.skill.timing import SkillTiming
 from dexfactory.strict_spec import StrictSpec
@@ -83,7 +83,7 @@ class TrainingSpec(StrictSpec):
     """Train a residual policy π_θ with PPO on privileged state over the reference grasp skill."""
 
     skill_distribution: SkillDistribution = SkillDistribution()
-    object_distribution: ObjectDistribution = ObjectDistribution()
+    object_distribution: AnyObjectDistribution = ObjectDistribution()
     scene: SceneConfig = SceneConfig()
     randomization: RandomizationConfig = Field(
         RandomizationConfig(), description="the generation jobs' own by default: train where the data is made"

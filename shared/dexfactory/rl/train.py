@@ -26,6 +26,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from dexfactory.code_version import code_version
+from dexfactory.distributions import LibraryObjects
+from dexfactory.objects.library import ObjectLibrary
 from dexfactory.rl.checkpoints import SB3ResidualPolicy, checkpoint_key, stored_checkpoint_bytes
 from dexfactory.rl.env import GraspResidualEnv
 from dexfactory.rl.evaluation import eval_cases, evaluate, validate
@@ -138,7 +140,9 @@ class ResidualTrainer:
         self.log_dir = log_dir
         self.should_stop = should_stop
         self.interrupted = False
-        self.cases = eval_cases(spec)
+        library = spec.object_distribution if isinstance(spec.object_distribution, LibraryObjects) else None
+        self.library = ObjectLibrary(store).preloaded(library) if library is not None else None
+        self.cases = eval_cases(spec, library=self.library)
         self.eval_sim = GraspSimulation(spec.sim_config)
         self.curve: list[dict[str, Any]] = []
         self.evaluations: list[dict[str, Any]] = []
@@ -242,7 +246,7 @@ class ResidualTrainer:
             n_envs=spec.n_envs,
             seed=spec.seed,
             vec_env_cls=vec_cls,
-            env_kwargs={"spec": spec},
+            env_kwargs={"spec": spec, "library": self.library},
             vec_env_kwargs=vec_kwargs,
         )
         try:
@@ -318,7 +322,8 @@ def validate_checkpoint(
     """``rl.evaluation.validate`` of one of the policy's checkpoints (its record's ``{key, sha256, ...}``),
     unpickled only once the stored bytes match the recorded SHA-256 (``CheckpointIntegrityError`` if not)."""
     model = PPO.load(io.BytesIO(stored_checkpoint_bytes(store, policy_id, checkpoint)), device="cpu")
-    return validate(SB3ResidualPolicy(model, policy_id, spec), spec)
+    library = ObjectLibrary(store) if isinstance(spec.object_distribution, LibraryObjects) else None
+    return validate(SB3ResidualPolicy(model, policy_id, spec), spec, library)
 
 
 def train(

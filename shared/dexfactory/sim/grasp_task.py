@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.geometry.mesh_object import GraspedObject
 from dexfactory.geometry.transforms import matrix_from_rotvec, rotvec_from_matrix
 from dexfactory.sim.observation import privileged_state, proprioception
 from dexfactory.sim.render import FrameRenderer
@@ -107,7 +107,7 @@ class GraspTask:
         self._shake: ShakeMeasurement | None = None
 
     # ------------------------------------------------------------------ hooks
-    def reset(self, shape: ShapeParams, skill: SkillParams, seed: int) -> ReferenceTrajectory:
+    def reset(self, shape: GraspedObject, skill: SkillParams, seed: int) -> ReferenceTrajectory:
         """Build the scene for φ and z, randomized by the seed, and plan ξ; the hand waits at x0."""
         trajectory = self.sim.reset(shape, skill, np.random.default_rng(seed))
         self._lift, self._in_palm = [], []

@@ -13,7 +13,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.geometry.mesh_object import GraspedObject
 from dexfactory.sim.hand import HAND_INFO, HandVariant, hand_spec
 from dexfactory.sim.simulation import ContactReading, GraspSimulation
 
@@ -95,7 +95,7 @@ def privileged_state(sim: GraspSimulation, contacts: ContactReading) -> NDArray[
     return np.concatenate(parts).astype(np.float32)
 
 
-def policy_input(privileged: NDArray[np.float32], shape: ShapeParams, with_shape: bool) -> NDArray[np.float32]:
+def policy_input(privileged: NDArray[np.float32], shape: GraspedObject, with_shape: bool) -> NDArray[np.float32]:
     """What a residual policy reads: s_t, then, for a policy trained with ``shape_in_observation``, the
     shape φ (semi-axes a1, a2, a3 in metres, exponents ε1, ε2). Appended, so s_t keeps its layout."""
     if not with_shape:

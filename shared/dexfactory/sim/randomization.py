@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from dexfactory.config import RandomizationConfig
 from dexfactory.distributions import Distribution
+from dexfactory.geometry.mesh_object import GraspedObject, MeshObject
 from dexfactory.geometry.transforms import quat_from_matrix, rot_x, rot_y, rot_z
 from dexfactory.sim.scene import NOMINAL_OBJECT_RGBA, NOMINAL_TABLE_RGBA, REFERENCE_DENSITY_KG_M3, Scene
 
@@ -44,10 +45,14 @@ class RandomizationDraw:
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
 
-    def object_rotation(self, vertices: FloatArray) -> FloatArray:
-        """Initial object orientation for the object's mesh ``vertices`` (object frame, metres): standing on
-        its a3 axis, or lying with a3 horizontal in its stable rest (``resting_roll_deg``)."""
-        base = np.eye(3) if self.standing else _lying(resting_roll_deg(vertices))
+    def object_rotation(self, obj: GraspedObject) -> FloatArray:
+        """Initial object orientation: a superquadric standing on its a3 axis, or lying with a3 horizontal in
+        its stable rest (``resting_roll_deg``); a mesh object as its job's pose says (``MeshObject.standing``:
+        as the file stands it, else its most stable lying rest pose), whatever the draw's ``standing``."""
+        if isinstance(obj, MeshObject):
+            base = np.eye(3) if obj.standing else obj.lying_rotation
+        else:
+            base = np.eye(3) if self.standing else _lying(resting_roll_deg(obj.mesh.vertices))
         result: FloatArray = rot_z(math.radians(self.object_yaw_deg)) @ base
         return result
 
@@ -148,7 +153,7 @@ def apply_physics(scene: Scene, d: RandomizationDraw) -> None:
 
 def place_object(scene: Scene, data: mujoco.MjData, d: RandomizationDraw) -> None:
     """Put the object on the table at the draw's position and orientation, just above the surface."""
-    R = d.object_rotation(scene.shape.mesh.vertices)
+    R = d.object_rotation(scene.shape)
     lowest = float(np.min((scene.shape.mesh.vertices @ R.T)[:, 2]))
     adr = scene.index.object_qpos
     data.qpos[adr : adr + 3] = [d.object_x_m, d.object_y_m, -lowest + 0.002]

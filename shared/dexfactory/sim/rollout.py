@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.geometry.mesh_object import GraspedObject
 from dexfactory.geometry.transforms import quat_from_matrix
 from dexfactory.sim.grasp_task import GraspObservation, GraspTask
 from dexfactory.sim.observation import policy_input
@@ -30,7 +30,7 @@ from dexfactory.skill.reference_trajectory import HandPose
 class Episode:
     """One recorded grasp attempt. Arrays are indexed by control step (length T)."""
 
-    shape: ShapeParams
+    shape: GraspedObject
     skill: SkillParams
     seed: int
     draw: RandomizationDraw
@@ -56,7 +56,7 @@ class Episode:
 
 def rollout(
     sim: GraspSimulation,
-    shape: ShapeParams,
+    shape: GraspedObject,
     skill: SkillParams,
     seed: int,
     grasp_skill: GraspSkill | None = None,

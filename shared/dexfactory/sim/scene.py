@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dexfactory.config import CAMERA_NAMES
-from dexfactory.geometry.superquadric import ShapeParams
+from dexfactory.geometry.mesh_object import GraspedObject, MeshObject
 from dexfactory.geometry.transforms import look_at, quat_from_matrix
 from dexfactory.lru import LRUCache
 from dexfactory.sim.hand import HAND_INFO, WRIST_IN_MODEL_M, HandInfo, hand_spec, use_visual_lod
@@ -59,7 +59,7 @@ CAMERA_POSES = _camera_poses()
 
 
 def build_spec(
-    shape: ShapeParams,
+    shape: GraspedObject,
     hand: str,
     *,
     timestep_s: float,
@@ -169,16 +169,27 @@ def build_spec(
     spec.add_mesh(name="object_mesh", uservert=mesh.vertices.flatten().tolist(), userface=mesh.faces.flatten().tolist())
     obj = world.add_body(name="object", pos=[0.0, 0.0, shape.a3 + 0.01])
     obj.add_freejoint(name="object_free")
-    obj.add_geom(
-        name="object",
-        type=mujoco.mjtGeom.mjGEOM_MESH,
-        meshname="object_mesh",
-        density=REFERENCE_DENSITY_KG_M3,
-        material="object_plain",
-        condim=6,
-        priority=1,
-        friction=[object_friction, 0.01, 0.003],
-    )
+    contact = dict(condim=6, priority=1, friction=[object_friction, 0.01, 0.003])
+    if isinstance(shape, MeshObject):
+        # Seen as its mesh, colliding through its convex parts (MuJoCo collides a mesh as its hull), weighed
+        # as the closed mesh (the parts overlap).
+        obj.add_geom(name="object", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object_mesh", material="object_plain",
+                     contype=0, conaffinity=0, density=0.0)  # fmt: skip
+        for i, part in enumerate(shape.parts):
+            name = f"object_part{i}"
+            spec.add_mesh(name=name, uservert=part.vertices.flatten().tolist(), userface=part.faces.flatten().tolist())
+            obj.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, group=3, density=0.0, **contact)
+        solid = mesh.copy()
+        solid.density = REFERENCE_DENSITY_KG_M3
+        obj.explicitinertial = True
+        obj.mass = float(solid.mass)
+        obj.ipos = [float(v) for v in solid.center_mass]
+        obj.fullinertia = [
+            float(solid.moment_inertia[i, j]) for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+        ]
+    else:
+        obj.add_geom(name="object", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object_mesh",
+                     density=REFERENCE_DENSITY_KG_M3, material="object_plain", **contact)  # fmt: skip
 
     # Floating wrist: its frame is the wrist frame (x fingers, z palm normal), origin at the hand's wrist.
     wrist = world.add_body(name="wrist", pos=HIDDEN_POS_M.tolist(), gravcomp=1.0)
@@ -218,7 +229,9 @@ class SceneIndex:
 
     hand: HandInfo
     object_body: int
-    object_geom: int
+    object_geom: int  # the geom the object is rendered as
+    #: For every geom, whether the object collides through it (a superquadric's one geom; a mesh's parts).
+    object_collides: NDArray[np.bool_]
     object_qpos: int  # address of the object's free joint in qpos (7 values)
     object_dof: int
     wrist_body: int
@@ -266,10 +279,15 @@ class SceneIndex:
         hand_geom = np.array([int(model.geom_bodyid[g]) in hand_bodies for g in range(model.ngeom)])
         hand_joints = [j for j in range(model.njnt) if model.joint(j).name.startswith(HAND_PREFIX)]
         obj_jnt, wrist_jnt = joint("object_free"), joint("wrist_free")
+        object_body = body("object")
+        object_collides = (model.geom_bodyid == object_body) & (
+            (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+        )
         return cls(
             hand=hand,
-            object_body=body("object"),
+            object_body=object_body,
             object_geom=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "object")),
+            object_collides=object_collides,
             object_qpos=int(model.jnt_qposadr[obj_jnt]),
             object_dof=int(model.jnt_dofadr[obj_jnt]),
             wrist_body=body("wrist"),
@@ -300,7 +318,7 @@ class SceneIndex:
 class Scene:
     """A compiled scene for one shape: the model, its ids, and the nominal values randomization perturbs."""
 
-    shape: ShapeParams
+    shape: GraspedObject
     model: mujoco.MjModel
     index: SceneIndex
     nominal_cam_pos: FloatArray
@@ -326,7 +344,7 @@ class SceneCache:
 
     def get(
         self,
-        shape: ShapeParams,
+        shape: GraspedObject,
         hand: str,
         *,
         timestep_s: float,

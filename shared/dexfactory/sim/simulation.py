@@ -15,8 +15,8 @@ from numpy.typing import NDArray
 
 from dexfactory.config import SimConfig
 from dexfactory.geometry.contacts import predicted_contact_points
+from dexfactory.geometry.mesh_object import GraspedObject
 from dexfactory.geometry.object_geometry import ObjectGeometry
-from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.geometry.transforms import matrix_from_quat, quat_from_matrix
 from dexfactory.sim import randomization
 from dexfactory.sim.randomization import RandomizationDraw
@@ -69,7 +69,7 @@ class GraspSimulation:
         self.data: mujoco.MjData | None = None
         self.trajectory: ReferenceTrajectory | None = None
         self.draw: RandomizationDraw | None = None
-        self.shape: ShapeParams | None = None
+        self.shape: GraspedObject | None = None
         self.skill: SkillParams | None = None
         self.t = 0
         self.rest_height_m = 0.0
@@ -79,7 +79,7 @@ class GraspSimulation:
         self.wrist = WristMotion(self.config.scene.wrist_motion)
 
     # ------------------------------------------------------------------ episode lifecycle
-    def load(self, shape: ShapeParams) -> Scene:
+    def load(self, shape: GraspedObject) -> Scene:
         sc = self.config.scene
         scene = self.cache.get(
             shape,
@@ -92,7 +92,7 @@ class GraspSimulation:
         self.data = scene.data
         return scene
 
-    def reset(self, shape: ShapeParams, skill: SkillParams, rng: np.random.Generator) -> ReferenceTrajectory:
+    def reset(self, shape: GraspedObject, skill: SkillParams, rng: np.random.Generator) -> ReferenceTrajectory:
         """Build (or reuse) the scene, randomize it, let the object settle, plan ξ, put the hand at x0."""
         scene = self.load(shape)
         m, d, idx = scene.model, self.data, scene.index
@@ -207,10 +207,10 @@ class GraspSimulation:
         ncon = d.ncon
         if ncon:
             geoms = d.contact.geom[:ncon]
-            obj = idx.object_geom
-            for i in np.nonzero((geoms[:, 0] == obj) | (geoms[:, 1] == obj))[0]:
+            on_object = idx.object_collides[geoms]
+            for i in np.nonzero(on_object[:, 0] | on_object[:, 1])[0]:
                 g1, g2 = int(geoms[i, 0]), int(geoms[i, 1])
-                other = g2 if g1 == obj else g1
+                other = g1 if on_object[i, 1] else g2
                 if not idx.hand_geom[other]:
                     continue
                 penetration = max(penetration, -float(d.contact.dist[i]))
@@ -222,7 +222,7 @@ class GraspSimulation:
                 frame = d.contact.frame[i].reshape(3, 3)
                 f_world = frame.T @ self._force6[:3]
                 # The force acts on geom2 along the contact normal (which points from geom1 to geom2).
-                force[tip] += f_world if g2 == obj else -f_world
+                force[tip] += f_world if on_object[i, 1] else -f_world
         return ContactReading(touching=touching, force=force, penetration_m=penetration)
 
     # ------------------------------------------------------------------ internals

@@ -128,7 +128,7 @@ def create_object(
         return ObjectRecord(
             object_id=object_id, tenant=tenant, name=label, filename=filename, format=fmt, kind=kind,
             content_sha256=sha, size_bytes=len(data), properties=properties, status="queued", created_at=now(),
-            source_key=source_key, model_key=layout.object_model_key(sha, model_id),
+            model_id=model_id, source_key=source_key, model_key=layout.object_model_key(sha, model_id),
             pictures_key=layout.object_pictures_key(sha, model_id),
         )  # fmt: skip
 

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
+from dexfactory.distributions import LibraryObjects
 from dexfactory.jobs.queue import train_task_id
 from dexfactory.jobs.record import now
 from dexfactory.jobs.run_service import RunType
+from dexfactory.objects.library import ObjectRefError, resolve_objects
 from dexfactory.rl.policy_record import POLICIES, PolicyRecord
 from dexfactory.rl.spec import TrainingSpec
 from fastapi import Path, Query, status
@@ -89,6 +91,15 @@ def create_policy(spec: TrainingSpec, tenant: TenantDep, ctx: ContextDep) -> Pol
     ``max_training_eval_episodes`` evaluation episodes (a 422 names the limit); a tenant has at most
     ``max_trainings_per_tenant`` trainings queued or running (429 with ``Retry-After``)."""
     _check_cost(ctx, spec)
+    if isinstance(spec.object_distribution, LibraryObjects):  # trains on what the tenant imported, by content
+        try:
+            spec = spec.model_copy(
+                update={"object_distribution": resolve_objects(ctx.store, tenant, spec.object_distribution)}
+            )
+        except ObjectRefError as error:
+            raise rejected(
+                ("body", "object_distribution", "objects", error.index, "id"), str(error), error.object_id
+            ) from error
 
     def new_record(policy_id: str) -> PolicyRecord:
         return PolicyRecord(policy_id=policy_id, tenant=tenant, status="queued", spec=spec, created_at=now())
