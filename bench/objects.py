@@ -8,8 +8,14 @@
   relative semi-axis error and the largest ε error of each fit (a1 and a2 matched either way round), medians
   over fits, for a full surface cloud with 1 mm noise and for one camera's view (0.5 m away) with 1 mm depth noise.
 
-The realistic-set figures (grasp success of the reference, shipped and trained residuals on library objects)
-come once jobs run on library objects; until then their keys are null. Last line: JSON.
+- On the realistic set (``dexfactory.objects.shapes``: mug, bowl, bottle, can, box with a hole, banana),
+  ``--slots`` per shape under generation conditions (randomization on, the left camera at ``--size`` px; scale
+  U[0.9, 1.1]; standing on even slots, lying in the most stable rest pose on odd ones): the reference skill's
+  and the shipped residual's success on the same slots and seeds, and accepted demonstrations per core-minute
+  against superquadrics from the default p(φ) (the same number of slots, the reference skill), in this run.
+  ``trained_residual_success`` stays null until a residual trained for the set is shipped.
+
+Last line: JSON.
 """
 
 from __future__ import annotations
@@ -24,13 +30,21 @@ import time
 
 import numpy as np
 import trimesh
+from dexfactory.config import RenderConfig, SimConfig
+from dexfactory.distributions import ObjectDistribution, SkillDistribution
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.objects.object_file import ObjectFile
-from dexfactory.objects.object_model import build_object_model
+from dexfactory.objects.object_model import build_object_model, mesh_object
 from dexfactory.objects.pictures import object_panels
 from dexfactory.objects.point_clouds import surface_cloud, view_cloud
 from dexfactory.objects.shapes import SHAPES, mug
 from dexfactory.objects.superquadric_fit import fit_superquadric
+from dexfactory.rl.checkpoints import load_policy
+from dexfactory.rl.policy_record import default_policy_for
+from dexfactory.sim.render import FrameRenderer
+from dexfactory.sim.rollout import rollout
+from dexfactory.sim.simulation import GraspSimulation
+from dexfactory.skill.grasp_skill import GraspSkill
 from scipy.spatial.transform import Rotation
 
 
@@ -83,10 +97,60 @@ def fit_accuracy(n: int, seed: int) -> dict[str, float]:
     }
 
 
+def realistic_set(slots: int, seed: int, size: int) -> dict[str, object]:
+    """Reference and shipped residual on the realistic shapes, and accepted per core-minute against
+    superquadrics, all with the same renderer in this process."""
+    config = SimConfig(render=RenderConfig(width=size, height=size))
+    renderer = FrameRenderer(size, size)
+    sim = GraspSimulation(config)
+    policy = load_policy(None, default_policy_for(config.scene.hand, config.timing))
+    assert policy is not None and policy.training is not None
+    residual = GraspSkill(policy, policy.training.bounds)
+    rng = np.random.default_rng(seed)
+    models = {name: build_object_model(ObjectFile("stl", mesh=make()), name).model for name, make in SHAPES.items()}
+    cases = []
+    for name, model in models.items():
+        for slot in range(slots):
+            obj = mesh_object(model, object_id=name, content_sha256=name, model_id="bench",
+                              scale=float(rng.uniform(0.9, 1.1)), standing=slot % 2 == 0)  # fmt: skip
+            cases.append((name, obj, SkillDistribution().sample(rng, 1)[0], int(rng.integers(2**31 - 1))))
+    outcome: dict[str, dict[str, list[bool]]] = {name: {"reference": [], "residual": []} for name in models}
+    reference_s = 0.0
+    for name, obj, skill, episode_seed in cases:
+        started = time.process_time()
+        ok = rollout(sim, obj, skill, episode_seed, renderer=renderer).success
+        reference_s += time.process_time() - started
+        outcome[name]["reference"].append(ok)
+        outcome[name]["residual"].append(rollout(sim, obj, skill, episode_seed, grasp_skill=residual).success)
+    shapes = ObjectDistribution().sample(rng, len(cases))
+    superquadric_s, superquadric_ok = 0.0, 0
+    for k, shape in enumerate(shapes):
+        started = time.process_time()
+        superquadric_ok += rollout(sim, shape, cases[k][2], cases[k][3], renderer=renderer).success
+        superquadric_s += time.process_time() - started
+    renderer.close()
+
+    def rate(policy_name: str) -> float:
+        return sum(sum(v[policy_name]) for v in outcome.values()) / len(cases)
+
+    accepted = sum(sum(v["reference"]) for v in outcome.values())
+    return {
+        "objects": len(models),
+        "reference_success": round(rate("reference"), 4),
+        "shipped_residual_success": round(rate("residual"), 4),
+        "trained_residual_success": None,
+        "per_object": {n: {p: f"{sum(v[p])}/{len(v[p])}" for p in v} for n, v in outcome.items()},
+        "accepted_per_core_min": round(accepted / (reference_s / 60.0), 1),
+        "superquadric_accepted_per_core_min": round(superquadric_ok / (superquadric_s / 60.0), 1),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--fits", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--slots", type=int, default=20, help="slots per realistic shape")
+    parser.add_argument("--size", type=int, default=128, help="image size of generation, px")
     args = parser.parse_args()
 
     import_s = {}
@@ -97,16 +161,10 @@ def main() -> None:
     started = time.perf_counter()
     accuracy = fit_accuracy(args.fits, args.seed)
     print(f"fit: {2 * args.fits} fits in {time.perf_counter() - started:.0f} s: {accuracy}")
-    result = {
-        "import_s": import_s,
-        **{k: round(v, 4) for k, v in accuracy.items()},
-        "objects": len(SHAPES),
-        "reference_success": None,
-        "shipped_residual_success": None,
-        "trained_residual_success": None,
-        "accepted_per_core_min": None,
-        "superquadric_accepted_per_core_min": None,
-    }
+    started = time.perf_counter()
+    realistic = realistic_set(args.slots, args.seed, args.size)
+    print(f"realistic set: {time.perf_counter() - started:.0f} s: {realistic}")
+    result = {"import_s": import_s, **{k: round(v, 4) for k, v in accuracy.items()}, **realistic}
     print(json.dumps(result))
 
 

@@ -69,6 +69,17 @@ class AsyncClient(Core[httpx.AsyncClient]):
         """Delete an object from the library (its content stays for the datasets that name it)."""
         await self._run(self._delete_object(object_id, timeout))
 
+    async def fit_object_distribution(
+        self,
+        objects: list[str] | dict[str, float],
+        *,
+        axis_spread: float = 0.1,
+        eps_spread: float = 0.1,
+        timeout: Timeout = None,
+    ) -> models.ObjectDistributionFit:
+        """p(φ) around the fitted superquadrics of library objects (see ``Client.fit_object_distribution``)."""
+        return await self._run(self._fit_objects(objects, axis_spread, eps_spread, timeout))
+
     async def download_dataset(
         self, dataset_id: str, target: str | Path, *, workers: int = 8, progress: bool = False
     ) -> Path:

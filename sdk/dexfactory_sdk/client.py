@@ -132,6 +132,15 @@ class Core(Generic[HTTP]):
         response = yield from send(call, self.retry)
         return bytes(response.content)
 
+    def _fit_objects(
+        self, objects: list[str] | dict[str, float], axis_spread: float, eps_spread: float, timeout: Timeout
+    ) -> Steps[models.ObjectDistributionFit]:
+        weights = objects if isinstance(objects, dict) else dict.fromkeys(objects, 1.0)
+        body = {"objects": [{"id": k, "weight": w} for k, w in weights.items()],
+                "axis_spread": axis_spread, "eps_spread": eps_spread}  # fmt: skip
+        response = yield from send(Call("POST", "/objects/fit-distribution", body=body, timeout=timeout), self.retry)
+        return models.ObjectDistributionFit.model_validate(response.json())
+
     def _delete_object(self, object_id: str, timeout: Timeout) -> Steps[None]:
         yield from send(Call("DELETE", f"/objects/{segment('object', object_id)}", timeout=timeout), self.retry)
 
@@ -243,6 +252,18 @@ class Client(Core[httpx.Client]):
     def delete_object(self, object_id: str, *, timeout: Timeout = None) -> None:
         """Delete an object from the library (its content stays for the datasets that name it)."""
         self._run(self._delete_object(object_id, timeout))
+
+    def fit_object_distribution(
+        self,
+        objects: list[str] | dict[str, float],
+        *,
+        axis_spread: float = 0.1,
+        eps_spread: float = 0.1,
+        timeout: Timeout = None,
+    ) -> models.ObjectDistributionFit:
+        """p(φ) around the fitted superquadrics of library objects (ids, or ids → weights): its
+        ``object_distribution`` is a job's."""
+        return self._run(self._fit_objects(objects, axis_spread, eps_spread, timeout))
 
     def download_dataset(
         self, dataset_id: str, target: str | Path, *, workers: int = 8, progress: bool = False

@@ -272,6 +272,21 @@ class DatasetTarget(ApiModel):
     append: bool = False
 
 
+class ObjectWeight(ApiModel):
+    id: str = Field(pattern="^obj-[0-9a-f]{12}-[0-9a-f]{8}$", description="an object id, as POST /objects returned it")
+    weight: float = Field(
+        default=1.0, le=1000000.0, gt=0.0, description="relative frequency (normalised over the objects)"
+    )
+
+
+class DistributionFitRequest(ApiModel):
+    """``POST /objects/fit-distribution``: the objects p(φ) is fitted to, and how far it spreads around them."""
+
+    objects: list[ObjectWeight] = Field(min_length=1, max_length=64)
+    axis_spread: float = Field(default=0.1, ge=0.0, le=0.5, description="relative σ of each semi-axis")
+    eps_spread: float = Field(default=0.1, ge=0.0, le=0.5, description="σ of each exponent")
+
+
 class ErrorMessage(ApiModel):
     """Every error other than a validation error: what went wrong, in words."""
 
@@ -288,6 +303,24 @@ class EstimateSpread(ApiModel):
     std: float
 
 
+class EvaluatedLibraryObject(ApiModel):
+    """One of the tenant's library objects, at a scale, standing as its file stands it or lying in its most
+    stable rest pose."""
+
+    id: str = Field(pattern="^obj-[0-9a-f]{12}-[0-9a-f]{8}$", description="an object id, as POST /objects returned it")
+    content_sha256: Annotated[str, Field(pattern="^[0-9a-f]{64}$")] | None = Field(
+        default=None, description="set by the server: the object's file as the job grasps it"
+    )
+    model_id: Annotated[str, Field(pattern="^[0-9a-f]{16}$")] | None = Field(
+        default=None, description="set by the server: its model"
+    )
+    pose: Literal["rest", "standing"] = "rest"
+    scale: float = Field(default=1.0, ge=0.5, le=2.0)
+    weight: float = Field(
+        default=1.0, le=1000000.0, gt=0.0, description="relative frequency (normalised over the objects)"
+    )
+
+
 class Shape(ApiModel):
     """φ: superquadric semi-axes (metres) and exponents, in ``ShapeParams.BOUNDS``."""
 
@@ -299,8 +332,9 @@ class Shape(ApiModel):
 
 
 class EvaluatedObject(ApiModel):
-    """One object of the evaluation: its shape, colour, density (kg/m³) and sliding friction coefficient,
-    and whether it is in the training distribution (ID) or out of it (OOD)."""
+    """One object of the evaluation: its shape (a superquadric, or one of the tenant's ``library_object``),
+    colour, density (kg/m³) and sliding friction coefficient, and whether it is in the training distribution
+    (ID) or out of it (OOD)."""
 
     group: Literal["ID", "OOD"]
     name: str = Field(min_length=1, max_length=64, pattern="^[A-Za-z0-9_.-]+$")
@@ -309,11 +343,12 @@ class EvaluatedObject(ApiModel):
         Annotated[float, Field(ge=0.0, le=1.0)],
         Annotated[float, Field(ge=0.0, le=1.0)],
     ]
-    shape: Shape
     density_kg_m3: float = Field(
         default=650.0, le=5000.0, gt=0.0, description="default: the middle of generation's range"
     )
     friction: float = Field(default=1.0, le=3.0, gt=0.0, description="default: generation's")
+    library_object: EvaluatedLibraryObject | None = None
+    shape: Shape | None = None
 
 
 class EvaluationProgress(ApiModel):
@@ -532,6 +567,12 @@ class FittedSuperquadric(ApiModel):
     shape: dict[str, float] = Field(description="a1, a2, a3 (m), eps1, eps2")
 
 
+class FittedObject(ApiModel):
+    name: str
+    object_id: str
+    superquadric: FittedSuperquadric
+
+
 class LibraryObjectRef(ApiModel):
     """One of the tenant's library objects (``POST /objects``), and how often it is drawn."""
 
@@ -676,6 +717,28 @@ class SuccessConfig(ApiModel):
     )
 
 
+class MixtureComponent(ApiModel):
+    """One superquadric of a mixture (semi-axes in metres) and its relative frequency."""
+
+    a1: float = Field(le=1.0, gt=0.005)
+    a2: float = Field(le=1.0, gt=0.005)
+    a3: float = Field(le=1.0, gt=0.005)
+    eps1: float = Field(ge=0.1, le=2.0)
+    eps2: float = Field(ge=0.1, le=2.0)
+    weight: float = Field(default=1.0, le=1000000.0, gt=0.0)
+
+
+class SuperquadricMixture(ApiModel):
+    """p(φ) as superquadrics drawn around given ones (``POST /objects/fit-distribution`` fits it to library
+    objects): a component by weight, its semi-axes scaled by exp(N(0, ``axis_spread``)), its exponents moved by
+    N(0, ``eps_spread``), each clipped to its allowed range."""
+
+    components: list[MixtureComponent] = Field(min_length=1, max_length=64)
+    kind: Literal["mixture"]
+    axis_spread: float = Field(default=0.1, ge=0.0, le=0.5, description="relative σ of each semi-axis")
+    eps_spread: float = Field(default=0.1, ge=0.0, le=0.5, description="σ of each exponent")
+
+
 class GenerationSpec(ApiModel):
     """``num_trajectories`` accepted grasp demonstrations from p(z) and p(φ), in shards of ``shard_size``.
 
@@ -692,7 +755,7 @@ class GenerationSpec(ApiModel):
     keep_rejected: bool = False
     max_attempts_per_trajectory: int = Field(default=8, ge=1, le=100)
     num_trajectories: int = Field(default=24, ge=1, le=100000)
-    object_distribution: ObjectDistribution | LibraryObjects = Field(
+    object_distribution: ObjectDistribution | SuperquadricMixture | LibraryObjects = Field(
         default=cast(
             Any,
             {
@@ -872,6 +935,13 @@ class JobList(ApiModel):
     next_cursor: str | None = Field(default=None, description="pass as ?cursor= for the next page; null on the last")
 
 
+class ObjectDistributionFit(ApiModel):
+    """p(φ) fitted to library objects: a job's (or a training's) ``object_distribution``, and each object's fit."""
+
+    object_distribution: SuperquadricMixture
+    objects: list[FittedObject]
+
+
 Units = Literal["m", "cm", "mm"]
 
 
@@ -998,7 +1068,7 @@ class TrainingSpec(ApiModel):
         default=None, description="stop training after this many seconds (then a last evaluation), if sooner"
     )
     n_envs: int = Field(default=2, ge=1, le=64)
-    object_distribution: ObjectDistribution | LibraryObjects = Field(
+    object_distribution: ObjectDistribution | SuperquadricMixture | LibraryObjects = Field(
         default=cast(
             Any,
             {
@@ -1222,8 +1292,10 @@ __all__ = [
     "DatasetMix",
     "DatasetSummary",
     "DatasetTarget",
+    "DistributionFitRequest",
     "ErrorMessage",
     "EstimateSpread",
+    "EvaluatedLibraryObject",
     "EvaluatedObject",
     "Evaluation",
     "EvaluationList",
@@ -1231,6 +1303,7 @@ __all__ = [
     "EvaluationResults",
     "EvaluationSpec",
     "FileInfo",
+    "FittedObject",
     "FittedSuperquadric",
     "GenerationSpec",
     "GroupResult",
@@ -1245,13 +1318,16 @@ __all__ = [
     "LibraryObjectRef",
     "LibraryObjects",
     "ManifestRef",
+    "MixtureComponent",
     "Normal",
     "ObjectDistribution",
+    "ObjectDistributionFit",
     "ObjectList",
     "ObjectProperties",
     "ObjectResult",
     "ObjectResults",
     "ObjectView",
+    "ObjectWeight",
     "Optimisation",
     "PPOParams",
     "Policy",
@@ -1271,6 +1347,7 @@ __all__ = [
     "SkillDistributionFit",
     "SkillTiming",
     "SuccessConfig",
+    "SuperquadricMixture",
     "TrainingSpec",
     "Uniform",
     "Units",

@@ -9,9 +9,9 @@ from typing import Any, Literal
 from dexfactory.bc.evaluation_record import EvaluationProgress, EvaluationView
 from dexfactory.bc.record import BCRunView
 from dexfactory.datasets.spec import DATASET_ID, GenerationSpec
-from dexfactory.distributions import SkillDistribution
+from dexfactory.distributions import SkillDistribution, SuperquadricMixture
 from dexfactory.jobs.record import JobProgress, JobResult
-from dexfactory.objects.record import ObjectView
+from dexfactory.objects.record import FittedObject, ObjectView
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.runs import RunStatus
 from pydantic import BaseModel, ConfigDict, Field
@@ -200,3 +200,10 @@ class EvaluationList(BaseModel):
 class ObjectList(BaseModel):
     items: list[ObjectView]
     next_cursor: str | None = Field(None, description="pass as ?cursor= for the next page; null on the last")
+
+
+class ObjectDistributionFit(BaseModel):
+    """p(φ) fitted to library objects: a job's (or a training's) ``object_distribution``, and each object's fit."""
+
+    object_distribution: SuperquadricMixture
+    objects: list[FittedObject]

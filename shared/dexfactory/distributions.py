@@ -219,14 +219,58 @@ class LibraryObjects(StrictSpec):
         return [(self.objects[int(i)], float(scales[k])) for k, i in enumerate(picks)]
 
 
+#: Largest spread of a mixture component: relative σ of a semi-axis, absolute σ of an exponent.
+MAX_SPREAD = 0.5
+
+
+class MixtureComponent(StrictSpec):
+    """One superquadric of a mixture (semi-axes in metres) and its relative frequency."""
+
+    a1: float = Field(gt=ShapeParams.BOUNDS["a1"][0], le=ShapeParams.BOUNDS["a1"][1])
+    a2: float = Field(gt=ShapeParams.BOUNDS["a2"][0], le=ShapeParams.BOUNDS["a2"][1])
+    a3: float = Field(gt=ShapeParams.BOUNDS["a3"][0], le=ShapeParams.BOUNDS["a3"][1])
+    eps1: float = Field(ge=EPS_MIN, le=EPS_MAX)
+    eps2: float = Field(ge=EPS_MIN, le=EPS_MAX)
+    weight: float = Field(1.0, gt=0.0, le=1e6)
+
+
+class SuperquadricMixture(StrictSpec):
+    """p(φ) as superquadrics drawn around given ones (``POST /objects/fit-distribution`` fits it to library
+    objects): a component by weight, its semi-axes scaled by exp(N(0, ``axis_spread``)), its exponents moved by
+    N(0, ``eps_spread``), each clipped to its allowed range."""
+
+    kind: Literal["mixture"]
+    components: list[MixtureComponent] = Field(min_length=1, max_length=MAX_LIBRARY_OBJECTS)
+    axis_spread: float = Field(0.1, ge=0.0, le=MAX_SPREAD, description="relative σ of each semi-axis")
+    eps_spread: float = Field(0.1, ge=0.0, le=MAX_SPREAD, description="σ of each exponent")
+
+    def sample(self, rng: np.random.Generator, n: int) -> list[ShapeParams]:
+        weights = np.array([c.weight for c in self.components])
+        picks = rng.choice(len(self.components), size=n, p=weights / weights.sum())
+        axis_factors = np.exp(rng.normal(0.0, self.axis_spread, (n, 3)))
+        eps_offsets = rng.normal(0.0, self.eps_spread, (n, 2))
+        low, high = ShapeParams.BOUNDS["a1"]
+        shapes = []
+        for k, i in enumerate(picks):
+            c = self.components[int(i)]
+            axes = np.clip(np.array([c.a1, c.a2, c.a3]) * axis_factors[k], low * 1.01, high)
+            eps = np.clip(np.array([c.eps1, c.eps2]) + eps_offsets[k], EPS_MIN, EPS_MAX)
+            a1, a2, a3 = (float(v) for v in axes)
+            shapes.append(ShapeParams(a1=a1, a2=a2, a3=a3, eps1=float(eps[0]), eps2=float(eps[1])))
+        return shapes
+
+
 def _object_distribution_kind(value: Any) -> str:
     kind = value.get("kind") if isinstance(value, dict) else getattr(value, "kind", None)
-    return "library" if kind == "library" else "superquadric"
+    return kind if kind in ("library", "mixture") else "superquadric"
 
 
-#: p(φ): superquadrics drawn per parameter (the default), or the tenant's library objects.
+#: p(φ): superquadrics drawn per parameter (the default), around given ones (a mixture), or the tenant's
+#: library objects.
 AnyObjectDistribution = Annotated[
-    Annotated[ObjectDistribution, Tag("superquadric")] | Annotated[LibraryObjects, Tag("library")],
+    Annotated[ObjectDistribution, Tag("superquadric")]
+    | Annotated[SuperquadricMixture, Tag("mixture")]
+    | Annotated[LibraryObjects, Tag("library")],
     Discriminator(_object_distribution_kind),
 ]
 

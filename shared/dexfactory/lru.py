@@ -19,6 +19,13 @@ class LRUCache(Generic[K, V]):
         self.size, self.on_evict, self._items = size, on_evict, OrderedDict[K, V]()
         self._lock = threading.Lock()
 
+    def __getstate__(self) -> dict[str, object]:  # pickled without its lock (a preloaded ObjectLibrary is)
+        return {k: v for k, v in self.__dict__.items() if k != "_lock"}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
     def __len__(self) -> int:
         return len(self._items)
 

@@ -11,6 +11,7 @@ from pydantic import BaseModel
 
 from dexfactory_cli.remote import (
     DOWNLOAD,
+    FIT,
     PICTURES,
     RM,
     UPLOAD,
@@ -18,6 +19,7 @@ from dexfactory_cli.remote import (
     command,
     download,
     fields,
+    fit_distribution,
     group,
     pictures,
     remove,
@@ -317,4 +319,9 @@ def register(app: typer.Typer) -> None:
             command(group_app, "upload", doc, UPLOAD, upload)
             command(group_app, "pictures", "Write an object's pictures (PNG) to a file or stdout.", PICTURES, pictures)
             command(group_app, "rm", "Delete an object (its content stays for the datasets that name it).", RM, remove)
+            doc = (
+                "Fit p(φ) to library objects: superquadrics drawn around their fitted ones, printed as a job's "
+                "object_distribution (--json: just that)."
+            )
+            command(group_app, "fit-distribution", doc, FIT, fit_distribution)
         app.add_typer(group_app, name=view.row.path.strip("/"))

@@ -395,7 +395,24 @@ def remove(session: Session, as_json: bool, object_id: str) -> None:
     emit(as_json, {"object_id": object_id, "deleted": True}, lambda: f"deleted {object_id}")
 
 
+def fit_distribution(
+    session: Session, as_json: bool, object_ids: list[str], axis_spread: float, eps_spread: float
+) -> None:
+    with session() as client:
+        fit = client.fit_object_distribution(object_ids, axis_spread=axis_spread, eps_spread=eps_spread)
+    distribution = fit.object_distribution.model_dump(mode="json", exclude_none=True)
+    lines = [f"{o.object_id} {o.name}: " + ", ".join(f"{k} {v:.3g}" for k, v in o.superquadric.shape.items())
+             for o in fit.objects]  # fmt: skip
+    text = "\n".join([*lines, "", "object_distribution:", json.dumps(distribution, indent=2)])
+    emit(as_json, {"object_distribution": distribution}, lambda: text)
+
+
 ObjectId = Annotated[str, typer.Argument(help="the object's id (obj-…)")]
+FIT = [
+    ("object_ids", Annotated[list[str], typer.Argument(help="the objects' ids (obj-…)")], Parameter.empty),
+    ("axis_spread", Annotated[float, typer.Option(min=0.0, max=0.5, help="relative σ of each semi-axis")], 0.1),
+    ("eps_spread", Annotated[float, typer.Option(min=0.0, max=0.5, help="σ of each exponent")], 0.1),
+]
 UPLOAD = [
     ("file", Annotated[Path, typer.Argument(help="the mesh or point cloud file")], Parameter.empty),
     ("units", Annotated[str, typer.Option(help="the file's length unit: m, cm or mm")], "m"),

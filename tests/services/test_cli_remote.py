@@ -180,7 +180,7 @@ def test_a_bad_spec_names_the_field_and_sends_nothing(tmp_path: Path) -> None:
     assert result.exit_code == ExitCode.INVALID and result.stdout == ""
     assert len(result.stderr.strip().splitlines()) == 1
     assert "num_trajectories: Input should be greater than or equal to 1 (allowed: ≥ 1)" in result.stderr
-    assert "object_distribution: eps1" in result.stderr and "(0, 2]" in result.stderr
+    assert "object_distribution.superquadric: eps1" in result.stderr and "(0, 2]" in result.stderr
     assert "shard_sise: Extra inputs are not permitted" in result.stderr
     odd = tmp_path / "odd.json"
     odd.write_text(json.dumps({"render": {"width": 63, "height": 64}}))

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import pytest
 from dexfactory.bc.domains import VisualDomain
 from dexfactory.bc.evaluation_record import evaluation_key, strip_key
@@ -155,7 +156,11 @@ def world(client: TestClient, s3_store: S3Store) -> World:
         {"object_id": OBJECT, "tenant": "alpha", "status": "succeeded", "name": "mug", "filename": "mug.stl",
          "format": "stl", "kind": "mesh", "content_sha256": "0" * 64, "size_bytes": 4, "properties": {},
          "created_at": "2026-01-01T00:00:00Z", "model_id": "0" * 16, "source_key": "object-content/0/source.stl",
-         "model_key": "object-content/0/m/model.npz", "pictures_key": "object-content/0/m/pictures.png"}
+         "model_key": "object-content/0/m/model.npz", "pictures_key": "object-content/0/m/pictures.png",
+         "results": {"extents_m": [0.1, 0.1, 0.1], "volume_m3": 1e-4, "mass_kg": 0.1, "density_kg_m3": 1000.0,
+                     "watertight": True, "repairs": [], "collision": None, "rest_poses": 1, "import_s": 1.0,
+                     "superquadric": {"shape": BOX, "centre_m": [0, 0, 0], "rotation": np.eye(3).tolist(),
+                                      "rms_error_m": 0.001, "points": 3000}}}
     )  # fmt: skip
     OBJECTS.write(s3_store, obj)
     s3_store.put_bytes(obj.pictures_key, b"\x89PNG\r\n\x1a\n")
@@ -311,6 +316,14 @@ def import_dataset_case(w: World) -> None:
     assert w.client.get("/datasets/stolen", headers=auth("beta")).status_code == 404
 
 
+def fit_object_distribution_case(w: World) -> None:
+    def post(tenant: str, object_id: str) -> Response:
+        return w.client.post("/objects/fit-distribution", json={"objects": [{"id": object_id}]}, headers=auth(tenant))
+
+    indistinguishable(post("beta", OBJECT), post("beta", NOBODYS["object"]), OBJECT, NOBODYS["object"], 422)
+    assert post("alpha", OBJECT).status_code == 200  # the control
+
+
 def no_resource(w: World) -> None:
     """The route names no resource (its body or query holds none): nothing to isolate."""
 
@@ -328,6 +341,7 @@ CASES: dict[tuple[str, str], Callable[[World], None]] = {
     ("POST", "/evaluations"): create_evaluation_case,
     ("GET", "/evaluations"): list_case("evaluation"),
     ("POST", "/objects"): no_resource,  # an upload refers to nothing stored
+    ("POST", "/objects/fit-distribution"): fit_object_distribution_case,
     ("GET", "/objects"): list_case("object"),
     ("POST", "/previews/shapes"): no_resource,  # draws from a distribution in the body
     ("GET", "/healthz"): no_resource,

@@ -200,3 +200,73 @@ def test_a_job_on_library_objects_grasps_them_and_its_episodes_name_them(
             episode["shape"] if "shape" in episode else {k[6:]: v for k, v in episode.items() if k.startswith("shape.")}
         )
         assert shape["object_id"] == can_id and shape["content_sha256"] == sha and 0.9 <= shape["scale"] <= 1.1
+
+
+def test_p_phi_is_fitted_to_library_objects_and_generates_shapes_like_them(
+    worker_settings: Settings, client: TestClient, redis_db: Redis
+) -> None:
+    from dexfactory.distributions import SuperquadricMixture
+
+    ids = [_upload(client, name, _stl(make())).json()["object_id"] for name, make in
+           (("can.stl", can), ("block.stl", box_with_hole))]  # fmt: skip
+    early = client.post("/objects/fit-distribution", json={"objects": [{"id": ids[0]}]}, headers=auth())
+    assert early.status_code == 422 and "is queued" in early.text  # not imported yet
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+    body = {"objects": [{"id": ids[0], "weight": 3}, {"id": ids[1]}], "axis_spread": 0.05, "eps_spread": 0.05}
+    response = client.post("/objects/fit-distribution", json=body, headers=auth())
+    assert response.status_code == 200, response.text
+    fit = response.json()
+    assert [o["object_id"] for o in fit["objects"]] == ids
+    mixture = SuperquadricMixture.model_validate(fit["object_distribution"])
+    can_axes = sorted(fit["objects"][0]["superquadric"]["shape"][a] for a in ("a1", "a2", "a3"))
+    assert can_axes == pytest.approx([0.033, 0.033, 0.06], rel=0.1)
+    shapes = mixture.sample(np.random.default_rng(0), 400)
+    near_can = [s for s in shapes if abs(sorted([s.a1, s.a2, s.a3])[2] - can_axes[2]) < 0.2 * can_axes[2]]
+    assert 0.6 < len(near_can) / len(shapes) < 0.9  # weight 3 of 4
+    # The mixture is a job's object_distribution as it is.
+    job = client.post("/jobs", json={"num_trajectories": 2, "object_distribution": fit["object_distribution"],
+                                     "render": {"enabled": False}}, headers=auth())  # fmt: skip
+    assert job.status_code == 202, job.text
+    theirs = client.post("/objects/fit-distribution", json={"objects": [{"id": ids[0]}]}, headers=auth("beta"))
+    assert theirs.status_code == 422 and f"no object {ids[0]!r}" in theirs.text
+
+
+def test_a_training_on_library_objects_is_resolved_to_their_content(
+    worker_settings: Settings, client: TestClient, s3_store: S3Store, redis_db: Redis
+) -> None:
+    can_id = _upload(client, "can.stl", _stl(can())).json()["object_id"]
+    library = {"kind": "library", "objects": [{"id": can_id}]}
+    queued = client.post("/policies", json={"object_distribution": library}, headers=auth())
+    assert queued.status_code == 422 and "is queued" in queued.text
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+    response = client.post("/policies", json={"object_distribution": library}, headers=auth())
+    assert response.status_code == 202, response.text
+    ref = response.json()["spec"]["object_distribution"]["objects"][0]
+    assert ref["content_sha256"] == s3_store.get_json(f"objects/{can_id}/object.json")["content_sha256"]
+    theirs = client.post("/policies", json={"object_distribution": library}, headers=auth("beta"))
+    assert theirs.status_code == 422 and f"no object {can_id!r}" in theirs.text
+
+
+def test_an_evaluation_grasps_a_library_object(
+    worker_settings: Settings, client: TestClient, s3_store: S3Store, redis_db: Redis
+) -> None:
+    from dexfactory.jobs.queue import BC_QUEUE
+
+    can_id = _upload(client, "can.stl", _stl(can())).json()["object_id"]
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+    obj = {"name": "can", "group": "OOD", "library_object": {"id": can_id, "pose": "standing"}, "rgb": [0.8, 0.1, 0.1]}
+    body = {"policy": {"kind": "reference"}, "objects": [obj], "trials_per_object": 2, "domain": "generation"}
+    both = {**obj, "shape": {"a1": 0.03, "a2": 0.03, "a3": 0.05, "eps1": 1.0, "eps2": 1.0}}
+    refused = client.post("/evaluations", json={**body, "objects": [both]}, headers=auth())
+    assert refused.status_code == 422 and "not both" in refused.text
+    theirs = client.post("/evaluations", json=body, headers=auth("beta"))
+    assert theirs.status_code == 422 and f"no object {can_id!r}" in theirs.text
+    response = client.post("/evaluations", json=body, headers=auth())
+    assert response.status_code == 202, response.text
+    evaluation = response.json()
+    assert evaluation["spec"]["objects"][0]["library_object"]["content_sha256"] is not None
+    SimpleWorker([BC_QUEUE], connection=redis_db).work(burst=True)
+    done = client.get(f"/evaluations/{evaluation['evaluation_id']}", headers=auth()).json()
+    assert done["status"] == "succeeded", done
+    [result] = done["results"]["objects"]
+    assert result["name"] == "can" and result["trials"] == 2 and result["successes"] == 2  # a standing can

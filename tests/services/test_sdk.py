@@ -81,7 +81,8 @@ def test_errors_are_typed_and_name_the_field(sdk: Client, client: TestClient) ->
     assert str(invalid.value) == "422: num_trajectories: Input should be greater than or equal to 1"
     with pytest.raises(ValidationError) as invalid:
         sdk.create_job(job_body(object_distribution={"eps1": {"kind": "constant", "value": 3}}))
-    assert invalid.value.fields == ["object_distribution"] and "(0, 2]" in invalid.value.errors[0].msg
+    # The kind of p(φ) it was read as is in the path, as a distribution's kind is (object_distribution.eps1.uniform).
+    assert invalid.value.fields == ["object_distribution.superquadric"] and "(0, 2]" in invalid.value.errors[0].msg
     with pytest.raises(NotFoundError, match="no job 'job-000000000000-00000000'"):
         sdk.get_job("job-000000000000-00000000")
     job = sdk.create_job(job_body())

@@ -61,7 +61,8 @@ class DemonstratorDriver(ResidualDriver):
         self.residuals: list[NDArray[np.float32]] = []
 
     def __call__(self, observation: GraspObservation) -> HandPose:
-        privileged = policy_input(observation.privileged, self.obj.shape.params(), self.skill.observes_shape)
+        assert self.task.sim.shape is not None
+        privileged = policy_input(observation.privileged, self.task.sim.shape, self.skill.observes_shape)
         n = self.bounds.action_size(self.task.trajectory(self.task.t).q.shape[0])
         expert = self.skill.residual(privileged)
         residual = np.zeros(n) if expert is None else np.asarray(expert, dtype=np.float64)
@@ -77,7 +78,7 @@ class DemonstratorDriver(ResidualDriver):
         assert sim.draw is not None
         self.episodes.append(
             Episode(
-                shape=self.obj.shape.params(), skill=self.case.skill, seed=self.case.episode_seed, draw=sim.draw,
+                shape=self.obj.grasped(None), skill=self.case.skill, seed=self.case.episode_seed, draw=sim.draw,
                 verdict=verdict, state=np.stack([o.proprioception for o in obs]),
                 contacts=np.stack([o.contacts for o in obs]), action=np.stack(self.actions),
                 privileged=np.stack([o.privileged for o in obs]), residual=np.stack(self.residuals),
@@ -127,6 +128,8 @@ def record_demonstrations(
             "raise trials_per_object or lower the action noise"
         )
     obj = spec.objects[0]
+    if obj.shape is None:
+        raise ValueError("the recorded demonstrations are of a superquadric: give the object's shape")
     shape = obj.shape.params()
     generation = GenerationSpec(
         skill_distribution=spec.skill_distribution,

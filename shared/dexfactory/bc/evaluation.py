@@ -44,6 +44,7 @@ from dexfactory.bc.evaluation_record import (
 )
 from dexfactory.config import RenderConfig, SceneConfig, SimConfig
 from dexfactory.distributions import Constant
+from dexfactory.objects.library import ObjectLibrary
 from dexfactory.rl.checkpoints import PolicyNotFoundError, load_policy
 from dexfactory.rl.policy_record import read_policy_record
 from dexfactory.sim.grasp_task import GraspObservation, GraspTask
@@ -193,7 +194,8 @@ class ResidualDriver(Driver):
         self.skill, self.bounds = skill, skill.bounds
 
     def __call__(self, observation: GraspObservation) -> HandPose:
-        privileged = policy_input(observation.privileged, self.obj.shape.params(), self.skill.observes_shape)
+        assert self.task.sim.shape is not None
+        privileged = policy_input(observation.privileged, self.task.sim.shape, self.skill.observes_shape)
         return self.task.command(self.skill.residual(privileged))
 
 
@@ -271,6 +273,7 @@ def evaluate(
     size = driver.image_size
     renderer = FrameRenderer(size, size, shadows=domain.shadows)
     cache = SceneCache()
+    library = ObjectLibrary(store) if store is not None else None
     total, done = spec.total_trials, 0
     results: list[ObjectResult] = []
     try:
@@ -291,7 +294,7 @@ def evaluate(
             verdicts: list[SuccessVerdict] = []
             strip: list[tuple[Image8, Image8, SuccessVerdict]] = []
             for k, case in enumerate(cases):
-                verdict, first, last = _trial(task, driver, obj, domain, case, horizon_steps, renderer)
+                verdict, first, last = _trial(task, driver, obj, domain, case, horizon_steps, renderer, library)
                 verdicts.append(verdict)
                 if k < STRIP_TRIALS:
                     strip.append((first, last, verdict))
@@ -328,10 +331,11 @@ def _trial(
     case: TrialCase,
     horizon_steps: int,
     renderer: FrameRenderer,
+    library: ObjectLibrary | None,
 ) -> tuple[SuccessVerdict, Image8, Image8]:
     """One trial: reset at x0(z), apply the domain, drive for the horizon; the verdict and two frames."""
     sim = task.sim
-    task.reset(obj.shape.params(), case.skill, case.episode_seed)
+    task.reset(obj.grasped(library), case.skill, case.episode_seed)
     apply_domain(sim, domain, obj)
     noise = np.random.default_rng(case.noise_seed)
     driver.reset(task, obj, case)

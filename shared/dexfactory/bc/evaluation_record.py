@@ -14,8 +14,10 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_val
 
 from dexfactory.bc.domains import DomainName, VisualDomain
 from dexfactory.config import SceneConfig
-from dexfactory.distributions import SkillDistribution
+from dexfactory.distributions import SCALE_RANGE, LibraryObjectRef, SkillDistribution
+from dexfactory.geometry.mesh_object import GraspedObject
 from dexfactory.geometry.superquadric import EPS_MAX, SEMI_AXIS_MAX_M, SEMI_AXIS_MIN_M, ShapeParams
+from dexfactory.objects.library import ObjectLibrary
 from dexfactory.runs import RunKind, RunTimes, ids, run_id_pattern
 from dexfactory.skill.hand_info import HandVariant
 from dexfactory.skill.timing import SkillTiming
@@ -76,13 +78,23 @@ class Shape(StrictSpec):
 UnitFloat = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
+class EvaluatedLibraryObject(LibraryObjectRef):
+    """One of the tenant's library objects, at a scale, standing as its file stands it or lying in its most
+    stable rest pose."""
+
+    scale: float = Field(1.0, ge=SCALE_RANGE[0], le=SCALE_RANGE[1])
+    pose: Literal["rest", "standing"] = "rest"
+
+
 class EvaluatedObject(StrictSpec):
-    """One object of the evaluation: its shape, colour, density (kg/m³) and sliding friction coefficient,
-    and whether it is in the training distribution (ID) or out of it (OOD)."""
+    """One object of the evaluation: its shape (a superquadric, or one of the tenant's ``library_object``),
+    colour, density (kg/m³) and sliding friction coefficient, and whether it is in the training distribution
+    (ID) or out of it (OOD)."""
 
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
     group: Group
-    shape: Shape
+    shape: Shape | None = None
+    library_object: EvaluatedLibraryObject | None = None
     rgb: tuple[UnitFloat, UnitFloat, UnitFloat] = Field(strict=False)
     density_kg_m3: float = Field(
         GENERATION_DENSITY_KG_M3, gt=0.0, le=5000.0, description="default: the middle of generation's range"
@@ -95,6 +107,22 @@ class EvaluatedObject(StrictSpec):
         if any(not 0.0 <= c <= 1.0 for c in rgb):
             raise ValueError(f"rgb: each channel in [0, 1], got {list(rgb)}")
         return rgb
+
+    @model_validator(mode="after")
+    def _one_shape(self) -> EvaluatedObject:
+        if (self.shape is None) == (self.library_object is None):
+            raise ValueError(f"object {self.name!r}: give its shape (a superquadric) or its library_object, not both")
+        return self
+
+    def grasped(self, library: ObjectLibrary | None) -> GraspedObject:
+        """What the simulator grasps: the superquadric, or the library object (``library`` finds it)."""
+        if self.shape is not None:
+            return self.shape.params()
+        assert self.library_object is not None
+        if library is None:
+            raise ValueError(f"object {self.name!r} is a library object: the evaluation needs the store")
+        ref = self.library_object
+        return library.grasped(ref, ref.scale, standing=ref.pose == "standing")
 
 
 def _domain_tag(value: object) -> str:

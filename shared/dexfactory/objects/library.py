@@ -25,22 +25,24 @@ class ObjectRefError(ValueError):
         self.index, self.object_id = index, object_id
 
 
+def resolve_ref(store: ObjectStore, tenant: str, ref: LibraryObjectRef, index: int = 0) -> LibraryObjectRef:
+    """``ref`` resolved to its content (file and model); ``ObjectRefError`` for an object that is not the
+    tenant's (another tenant's reads as one that does not exist) or not imported."""
+    try:
+        record = OBJECTS.read(store, ref.id)
+    except ValidationError:
+        record = None
+    if record is None or record.tenant != tenant:
+        raise ObjectRefError(index, ref.id, f"no object {ref.id!r}; give the id of one of yours (GET /objects)")
+    if record.status != RunStatus.succeeded:
+        message = f"object {ref.id!r} is {record.status}: only an imported one can be grasped"
+        raise ObjectRefError(index, ref.id, message)
+    return ref.model_copy(update={"content_sha256": record.content_sha256, "model_id": record.model_id})
+
+
 def resolve_objects(store: ObjectStore, tenant: str, library: LibraryObjects) -> LibraryObjects:
-    """``library`` with each object resolved to its content (file and model); ``ObjectRefError`` for one that is
-    not the tenant's (another tenant's reads as one that does not exist) or not imported."""
-    refs = []
-    for i, ref in enumerate(library.objects):
-        try:
-            record = OBJECTS.read(store, ref.id)
-        except ValidationError:
-            record = None
-        if record is None or record.tenant != tenant:
-            raise ObjectRefError(i, ref.id, f"no object {ref.id!r}; give the id of one of yours (GET /objects)")
-        if record.status != RunStatus.succeeded:
-            raise ObjectRefError(
-                i, ref.id, f"object {ref.id!r} is {record.status}: only an imported one can be grasped"
-            )
-        refs.append(ref.model_copy(update={"content_sha256": record.content_sha256, "model_id": record.model_id}))
+    """``library`` with each object resolved to its content (``resolve_ref``)."""
+    refs = [resolve_ref(store, tenant, ref, i) for i, ref in enumerate(library.objects)]
     return library.model_copy(update={"objects": refs})
 
 

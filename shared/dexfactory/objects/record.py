@@ -11,10 +11,16 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from dexfactory.distributions import MAX_LIBRARY_OBJECTS, MAX_SPREAD
 from dexfactory.objects.collision_model import DecompositionSettings
 from dexfactory.objects.object_file import Units
-from dexfactory.runs import RunKind, RunTimes, ids
+from dexfactory.runs import RunKind, RunTimes, ids, run_id_pattern
 from dexfactory.strict_spec import StrictSpec
+
+
+class ObjectWeight(StrictSpec):
+    id: str = Field(pattern=run_id_pattern(ids.OBJECT), description="an object id, as POST /objects returned it")
+    weight: float = Field(1.0, gt=0.0, le=1e6, description="relative frequency (normalised over the objects)")
 
 
 class ObjectProperties(StrictSpec):
@@ -104,3 +110,17 @@ OBJECTS = RunKind(
     prefix=ids.OBJECT, folder="objects", file="object.json", record=ObjectRecord, id_field="object_id", noun="object"
 )
 OBJECT_ID = OBJECTS.id_pattern
+
+
+class DistributionFitRequest(StrictSpec):
+    """``POST /objects/fit-distribution``: the objects p(φ) is fitted to, and how far it spreads around them."""
+
+    objects: list[ObjectWeight] = Field(min_length=1, max_length=MAX_LIBRARY_OBJECTS)
+    axis_spread: float = Field(0.1, ge=0.0, le=MAX_SPREAD, description="relative σ of each semi-axis")
+    eps_spread: float = Field(0.1, ge=0.0, le=MAX_SPREAD, description="σ of each exponent")
+
+
+class FittedObject(BaseModel):
+    object_id: str
+    name: str
+    superquadric: FittedSuperquadric

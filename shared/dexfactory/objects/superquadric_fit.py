@@ -119,12 +119,19 @@ def _starts(points: FloatArray, normals: FloatArray | None) -> list[FloatArray]:
 
 
 def fit_superquadric(
-    points: FloatArray, normals: FloatArray | None = None, *, seed: int = 0, max_points: int = MAX_FIT_POINTS
+    points: FloatArray,
+    normals: FloatArray | None = None,
+    *,
+    viewpoint: FloatArray | None = None,
+    seed: int = 0,
+    max_points: int = MAX_FIT_POINTS,
 ) -> SuperquadricFit:
     """The superquadric that best fits ``points`` (N×3, metres): the least radial residual over all starts.
 
     :param normals: the points' outward normals (N×3), when known: they let a one-sided view's starts place
         the hidden back of the object.
+    :param viewpoint: where a one-sided view was seen from (a camera's position), when the normals are not
+        known: it tells the starts the same.
     :param seed: the subset of a large cloud that is fitted; a fixed seed gives the same fit.
     """
     points = np.asarray(points, dtype=np.float64)
@@ -138,6 +145,9 @@ def fit_superquadric(
         normals = np.asarray(normals, dtype=np.float64)
         if normals.shape != points.shape:
             raise FitError(f"normals must match the points' shape {points.shape}, got {normals.shape}")
+    if normals is None and viewpoint is not None:
+        toward = np.asarray(viewpoint, dtype=np.float64) - points
+        normals = toward / np.linalg.norm(toward, axis=1, keepdims=True)
     if len(points) > max_points:
         subset = np.random.default_rng(seed).choice(len(points), max_points, replace=False)
         points = points[subset]

@@ -29,6 +29,7 @@ from dexfactory.jobs.lifecycle import JobRejectedError
 from dexfactory.jobs.queue import evaluation_task_id
 from dexfactory.jobs.record import now
 from dexfactory.jobs.run_service import RunType
+from dexfactory.objects.library import ObjectRefError, resolve_ref
 from dexfactory.rl.policy_record import tenant_policy
 from dexfactory.skill.timing import SkillTiming
 from fastapi import Path, Query, Response, status
@@ -79,6 +80,21 @@ def _policy_problem(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> s
     return f"policy {ref.id!r} cannot be evaluated here: {problem}" if problem else None
 
 
+def _with_library_objects(ctx: ServiceContext, tenant: str, spec: EvaluationSpec) -> EvaluationSpec:
+    """The spec with its library objects resolved to their content (what the trials grasp, even if an object
+    is deleted meanwhile)."""
+    objects = []
+    for i, obj in enumerate(spec.objects):
+        if obj.library_object is not None:
+            try:
+                ref = resolve_ref(ctx.store, tenant, obj.library_object, i)
+            except ObjectRefError as error:
+                raise JobRejectedError(("objects", i, "library_object", "id"), str(error), error.object_id) from error
+            obj = obj.model_copy(update={"library_object": ref})
+        objects.append(obj)
+    return spec.model_copy(update={"objects": objects})
+
+
 @router.post(
     "",
     operation_id="create_evaluation",
@@ -103,6 +119,7 @@ def create_evaluation(spec: EvaluationSpec, tenant: TenantDep, ctx: ContextDep, 
     problem = _policy_problem(ctx, tenant, spec)
     if problem:
         raise JobRejectedError(("policy", "id"), problem, spec.policy.id)
+    spec = _with_library_objects(ctx, tenant, spec)
 
     def new_record(evaluation_id: str) -> EvaluationRecord:
         return EvaluationRecord(

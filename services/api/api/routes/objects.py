@@ -15,12 +15,21 @@ from pathlib import PurePosixPath
 from typing import Annotated
 
 from dexfactory.datasets import layout
+from dexfactory.distributions import MixtureComponent, SuperquadricMixture
 from dexfactory.jobs.queue import object_task_id
 from dexfactory.jobs.record import now
 from dexfactory.jobs.run_service import RunEndedError, RunType
 from dexfactory.objects.collision_model import DecompositionSettings
 from dexfactory.objects.object_file import ObjectFileError, ObjectTooLargeError, Units, read_object_file
-from dexfactory.objects.record import OBJECT_ID, OBJECTS, ObjectProperties, ObjectRecord, ObjectView
+from dexfactory.objects.record import (
+    OBJECT_ID,
+    OBJECTS,
+    DistributionFitRequest,
+    FittedObject,
+    ObjectProperties,
+    ObjectRecord,
+    ObjectView,
+)  # fmt: skip
 from dexfactory.objects.repair import MeshRepairError, repair_mesh
 from dexfactory.objects.superquadric_fit import MIN_POINTS
 from dexfactory.runs import ACTIVE
@@ -31,7 +40,7 @@ from pydantic import ValidationError
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.api.json_body import api_router
 from services.api.api.rejection import rejected
-from services.api.models import ErrorMessage, ObjectList
+from services.api.models import UNREADABLE_BODY, ErrorMessage, ObjectDistributionFit, ObjectList
 from services.api.pagination import page
 
 router = api_router(prefix="/objects", tags=["objects"], responses={401: {"model": ErrorMessage}})
@@ -135,6 +144,32 @@ def create_object(
     record, _ = ctx.runs(OBJECT).create(tenant, new_record)
     response.headers["Location"] = f"/objects/{record.object_id}"
     return _view(record)
+
+
+@router.post(
+    "/fit-distribution",
+    operation_id="fit_object_distribution",
+    summary="Fit p(φ) to library objects: superquadrics drawn around their fitted ones",
+    responses=UNREADABLE_BODY,
+)
+def fit_object_distribution(
+    request: DistributionFitRequest, tenant: TenantDep, ctx: ContextDep
+) -> ObjectDistributionFit:
+    """A mixture with one component per object (its fitted superquadric and weight), spread as asked: give it
+    as a job's ``object_distribution`` to generate shapes like the tenant's objects. Reads only."""
+    components, fitted = [], []
+    for i, ref in enumerate(request.objects):
+        record = ctx.runs(OBJECT).owned(tenant, ref.id)
+        if record is None or record.results is None:
+            problem = f"no object {ref.id!r}" if record is None else f"object {ref.id!r} is {record.status}"
+            raise rejected(("body", "objects", i, "id"), f"{problem}: give an imported object of yours", ref.id)
+        sq = record.results.superquadric
+        components.append(MixtureComponent.model_validate({**sq.shape, "weight": ref.weight}))
+        fitted.append(FittedObject(object_id=record.object_id, name=record.name, superquadric=sq))
+    mixture = SuperquadricMixture(
+        kind="mixture", components=components, axis_spread=request.axis_spread, eps_spread=request.eps_spread
+    )
+    return ObjectDistributionFit(object_distribution=mixture, objects=fitted)
 
 
 @router.get("", operation_id="list_objects", summary="List your objects")
