@@ -270,3 +270,42 @@ def test_an_evaluation_grasps_a_library_object(
     assert done["status"] == "succeeded", done
     [result] = done["results"]["objects"]
     assert result["name"] == "can" and result["trials"] == 2 and result["successes"] == 2  # a standing can
+
+
+def test_a_library_jobs_episodes_are_the_same_whatever_its_sharding(
+    worker_settings: Settings, client: TestClient, s3_store: S3Store, redis_db: Redis
+) -> None:
+    """Each slot's draws (object, scale, pose, seeds) are its own: shards of 1 or of 3, run in any order by any
+    worker, give the same episodes."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from tests.services.conftest import job_body
+
+    ids = [
+        _upload(client, f"{n}.stl", _stl(make())).json()["object_id"]
+        for n, make in (("can", can), ("block", box_with_hole))
+    ]
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+    library = {
+        "kind": "library",
+        "objects": [{"id": i} for i in ids],
+        "scale": {"kind": "uniform", "low": 0.9, "high": 1.1},
+    }
+    for dataset, shard_size in (("one", 1), ("three", 3)):
+        body = job_body(
+            num_trajectories=3, shard_size=shard_size, policy="reference", seed=7, max_attempts_per_trajectory=2,
+            object_distribution=library, dataset={"id": dataset}, render={"enabled": False},
+        )  # fmt: skip
+        assert client.post("/jobs", json=body, headers=auth()).status_code == 202
+    SimpleWorker([SIM_QUEUE], connection=redis_db).work(burst=True)
+
+    def table(dataset: str, folder: str) -> pa.Table:
+        prefix = layout.dataset_prefix(layout.tenant_dataset_id("alpha", dataset))
+        keys = sorted(k for k in s3_store.list(prefix + folder) if k.endswith(".parquet"))
+        return pa.concat_tables([pq.read_table(io.BytesIO(s3_store.get_bytes(k))) for k in keys])
+
+    assert table("one", "data/").equals(table("three", "data/"))
+    meta = {d: table(d, "meta/dexfactory/episodes").drop_columns(["job_id", "shard_index"]) for d in ("one", "three")}
+    assert meta["one"].equals(meta["three"])
+    assert set(meta["one"].column("shape.object_id").to_pylist()) <= set(ids)

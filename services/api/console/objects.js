@@ -58,7 +58,7 @@ async function upload(event) {
   state.textContent = "Uploading…";
   try {
     const o = await api("/objects", { method: "POST", body });
-    state.textContent = `${o.name}: ${o.status}`;
+    state.textContent = `${o.name} uploaded: importing (its card below follows it)`;
     form.reset();
     refreshObjects();
   } catch (err) {
