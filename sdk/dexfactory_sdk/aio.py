@@ -61,6 +61,12 @@ class AsyncClient(Core[httpx.AsyncClient]):
         """Upload a mesh or point cloud file to the object library (``POST /objects``)."""
         return await self._run(self._upload(path, dict(properties), timeout))
 
+    async def import_object(
+        self, source: str, *, timeout: Timeout = None, **properties: Unpack[ObjectProperties]
+    ) -> AsyncObject:
+        """Add an object from a file in a store (see ``Client.import_object``)."""
+        return await self._run(self._import_object(source, dict(properties), timeout))
+
     async def object_pictures(self, object_id: str, *, timeout: Timeout = None) -> bytes:
         """The PNG of an imported object: its mesh, collision parts and fitted superquadric side by side."""
         return await self._run(self._pictures(object_id, timeout))

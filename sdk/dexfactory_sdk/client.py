@@ -127,6 +127,13 @@ class Core(Generic[HTTP]):
         response = yield from send(call, self.retry)
         return self._item(OBJECTS, response.json())
 
+    def _import_object(self, source: str, properties: dict[str, Any], timeout: Timeout) -> Steps[Any]:
+        name = properties.pop("name", None)
+        body = {"source": source, "name": name, "properties": properties}
+        response = yield from send(Call("POST", "/objects/import", body=body, repeatable=False, timeout=timeout),
+                                   self.retry)  # fmt: skip
+        return self._item(OBJECTS, response.json())
+
     def _pictures(self, object_id: str, timeout: Timeout) -> Steps[bytes]:
         call = Call("GET", f"/objects/{segment('object', object_id)}/pictures", timeout=timeout)
         response = yield from send(call, self.retry)
@@ -244,6 +251,13 @@ class Client(Core[httpx.Client]):
         """Upload a mesh or point cloud file to the object library (``POST /objects``); ``.wait()`` on the
         answer waits for its import."""
         return self._run(self._upload(path, dict(properties), timeout))  # type: ignore[no-any-return]
+
+    def import_object(
+        self, source: str, *, timeout: Timeout = None, **properties: Unpack[ObjectProperties]
+    ) -> res.Object:
+        """Add an object from a file in a store (``s3://bucket/…/mug.stl`` or ``local:<path>`` under the
+        server's import root; ``POST /objects/import``)."""
+        return self._run(self._import_object(source, dict(properties), timeout))  # type: ignore[no-any-return]
 
     def object_pictures(self, object_id: str, *, timeout: Timeout = None) -> bytes:
         """The PNG of an imported object: its mesh, collision parts and fitted superquadric side by side."""

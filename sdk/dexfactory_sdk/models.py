@@ -1001,6 +1001,20 @@ class ObjectList(ApiModel):
     next_cursor: str | None = Field(default=None, description="pass as ?cursor= for the next page; null on the last")
 
 
+class ObjectSource(ApiModel):
+    """``POST /objects/import``: a file in a store, and what ``POST /objects``'s form says of it."""
+
+    source: str = Field(
+        max_length=1024,
+        pattern="^(s3://|local:).+",
+        description="s3://bucket/…/mug.stl (read with the server's credentials) or local:<path> under its import root",
+    )
+    name: Annotated[str, Field(max_length=120)] | None = Field(
+        default=None, description="a label; default: the file's name"
+    )
+    properties: ObjectProperties = Field(default=cast(Any, {"friction": 1.0, "units": "m"}), validate_default=True)
+
+
 class PPOParams(ApiModel):
     """PPO hyperparameters (Schulman et al. 2017; stable-baselines3 names). Defaults are the team's first
     measured recipe: [256, 256] MLP, 2048 steps per update (``n_steps`` is per environment: 1024 × 2 envs),
@@ -1326,6 +1340,7 @@ __all__ = [
     "ObjectProperties",
     "ObjectResult",
     "ObjectResults",
+    "ObjectSource",
     "ObjectView",
     "ObjectWeight",
     "Optimisation",

@@ -366,13 +366,14 @@ def download(session: Session, as_json: bool, dataset_id: str, dest: Path | None
         )
 
 
-def upload(session: Session, as_json: bool, file: Path, wait: bool, wait_timeout: float | None, progress: bool,
+def upload(session: Session, as_json: bool, file: str, wait: bool, wait_timeout: float | None, progress: bool,
            **properties: Any) -> None:  # fmt: skip
-    if not file.is_file():
-        raise typer.BadParameter(f"no file {str(file)!r}", param_hint="FILE")
+    remote = file.startswith(("s3://", "local:"))  # read by the server from a store
+    if not remote and not Path(file).is_file():
+        raise typer.BadParameter(f"no file {file!r}", param_hint="FILE")
     given = {k: v for k, v in properties.items() if v is not None}
     with session() as client:
-        item = client.upload_object(file, **given)
+        item = client.import_object(file, **given) if remote else client.upload_object(Path(file), **given)
         typer.echo(f"uploaded {item.id} ({item.status})", err=True)
         if wait:
             item = item.wait(progress=progress, timeout=wait_timeout)
@@ -414,7 +415,11 @@ FIT = [
     ("eps_spread", Annotated[float, typer.Option(min=0.0, max=0.5, help="σ of each exponent")], 0.1),
 ]
 UPLOAD = [
-    ("file", Annotated[Path, typer.Argument(help="the mesh or point cloud file")], Parameter.empty),
+    (
+        "file",
+        Annotated[str, typer.Argument(help="the mesh or point cloud file, or s3://… / local:… read by the server")],
+        Parameter.empty,
+    ),
     ("units", Annotated[str, typer.Option(help="the file's length unit: m, cm or mm")], "m"),
     ("name", Annotated[str | None, typer.Option(help="a label (default: the file's name)")], None),
     ("density_kg_m3", Annotated[float | None, typer.Option("--density", help="kg/m³ (or --mass)")], None),

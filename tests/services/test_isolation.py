@@ -324,6 +324,14 @@ def fit_object_distribution_case(w: World) -> None:
     assert post("alpha", OBJECT).status_code == 200  # the control
 
 
+def import_object_case(w: World) -> None:
+    """An object's source may not be the factory's own store: alpha's files are out of beta's reach."""
+    bucket, prefix = w.store.settings.bucket, w.store.settings.prefix.strip("/")
+    for source in (f"s3://{bucket}/{prefix}/object-content/0/source.stl", f"s3://{bucket}/{prefix}/x.stl"):
+        response = w.client.post("/objects/import", json={"source": source}, headers=auth("beta"))
+        assert response.status_code == 422 and "factory's own store" in response.text, (source, response.text)
+
+
 def no_resource(w: World) -> None:
     """The route names no resource (its body or query holds none): nothing to isolate."""
 
@@ -342,6 +350,7 @@ CASES: dict[tuple[str, str], Callable[[World], None]] = {
     ("GET", "/evaluations"): list_case("evaluation"),
     ("POST", "/objects"): no_resource,  # an upload refers to nothing stored
     ("POST", "/objects/fit-distribution"): fit_object_distribution_case,
+    ("POST", "/objects/import"): import_object_case,
     ("GET", "/objects"): list_case("object"),
     ("POST", "/previews/shapes"): no_resource,  # draws from a distribution in the body
     ("GET", "/healthz"): no_resource,

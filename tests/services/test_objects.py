@@ -309,3 +309,34 @@ def test_a_library_jobs_episodes_are_the_same_whatever_its_sharding(
     meta = {d: table(d, "meta/dexfactory/episodes").drop_columns(["job_id", "shard_index"]) for d in ("one", "three")}
     assert meta["one"].equals(meta["three"])
     assert set(meta["one"].column("shape.object_id").to_pylist()) <= set(ids)
+
+
+def test_an_object_is_added_from_a_file_in_a_store(
+    settings: Settings, s3_store: S3Store, redis_db: Redis, tmp_path
+) -> None:
+    from services.api.main import create_app
+
+    root = tmp_path / "imports"
+    (root / "scans").mkdir(parents=True)
+    (root / "scans" / "can.stl").write_bytes(_stl(can(), 1000.0))
+    incoming = S3Store(s3_store.settings.model_copy(update={"prefix": "incoming"}))  # beside the factory's prefix
+    incoming.put_bytes("cad/block.stl", _stl(box_with_hole()))
+    with TestClient(create_app(settings.model_copy(update={"import_root": str(root)}))) as client:
+
+        def post(source: str, **body: object):
+            return client.post("/objects/import", json={"source": source, **body}, headers=auth())
+
+        local = post("local:scans/can.stl", properties={"units": "mm"})
+        assert local.status_code == 202, local.text
+        assert local.json()["name"] == "can" and local.json()["properties"]["units"] == "mm"
+        bucket = s3_store.settings.bucket
+        remote = post(f"s3://{bucket}/incoming/cad/block.stl", name="block")
+        assert remote.status_code == 202, remote.text
+        assert remote.json()["content_sha256"] == __import__("hashlib").sha256(_stl(box_with_hole())).hexdigest()
+        # What is refused, and why.
+        assert "did you mean units=mm?" in post("local:scans/can.stl").text  # the file's own checks
+        assert "leaves the import root" in post("local:../secret.stl").text
+        assert "no such file" in post("local:scans/missing.stl").text
+        own = post(f"s3://{bucket}/{s3_store.settings.prefix}/object-content/x/source.stl")
+        assert own.status_code == 422 and "factory's own store" in own.text
+        assert post("ftp://x/y.stl").status_code == 422

@@ -31,6 +31,7 @@ EXPECTED_OPERATIONS = {
     ("get", "/evaluations/{evaluation_id}/strips/{object_index}"): ("get_evaluation_strip", "evaluations"),
     ("post", "/objects"): ("create_object", "objects"),
     ("post", "/objects/fit-distribution"): ("fit_object_distribution", "objects"),
+    ("post", "/objects/import"): ("import_object", "objects"),
     ("get", "/objects"): ("list_objects", "objects"),
     ("get", "/objects/{object_id}"): ("get_object", "objects"),
     ("get", "/objects/{object_id}/pictures"): ("get_object_pictures", "objects"),

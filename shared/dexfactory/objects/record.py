@@ -48,6 +48,17 @@ class ObjectProperties(StrictSpec):
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+class ObjectSource(StrictSpec):
+    """``POST /objects/import``: a file in a store, and what ``POST /objects``'s form says of it."""
+
+    source: str = Field(
+        pattern=r"^(s3://|local:).+", max_length=1024,
+        description="s3://bucket/…/mug.stl (read with the server's credentials) or local:<path> under its import root",
+    )  # fmt: skip
+    name: str | None = Field(None, max_length=120, description="a label; default: the file's name")
+    properties: ObjectProperties = ObjectProperties()
+
+
 class CollisionSummary(BaseModel):
     parts: int
     hull_vertices: int

@@ -5,14 +5,12 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 from datetime import timedelta
 from typing import Annotated, Any
-from urllib.parse import urlparse
 
 from dexfactory.datasets import layout
 from dexfactory.datasets.importer import (
     DatasetExistsError,
     DatasetImportError,
     ImportLimits,
-    local_source,
 )
 from dexfactory.datasets.importer import import_dataset as run_import
 from dexfactory.datasets.manifest import load_manifest
@@ -20,9 +18,8 @@ from dexfactory.datasets.skill_fit import SkillFitError
 from dexfactory.datasets.skill_fit import fit_skill_distribution as run_fit
 from dexfactory.datasets.spec import DATASET_ID, REJECTED_SUFFIX
 from dexfactory.jobs.record import now
-from dexfactory.storage.base import ObjectNotFoundError, ObjectStore
+from dexfactory.storage.base import ObjectNotFoundError
 from dexfactory.storage.local import LocalStore
-from dexfactory.storage.s3 import S3Store
 from fastapi import HTTPException, Path, Query, Response, status
 
 from services.api.api.deps import ContextDep, TenantDep
@@ -41,6 +38,7 @@ from services.api.models import (
     SkillDistributionFit,
 )
 from services.api.pagination import page
+from services.api.sources import source_store
 
 router = api_router(prefix="/datasets", tags=["datasets"], responses={401: {"model": ErrorMessage}})
 
@@ -134,35 +132,6 @@ def list_dataset_files(dataset_id: DatasetIdPath, tenant: TenantDep, ctx: Contex
     return DatasetFiles(dataset_id=dataset_id, expires_at=expires_at, files=files)
 
 
-def _in_factory_store(ctx: ServiceContext, bucket: str, prefix: str) -> bool:
-    """Whether an s3:// source overlaps the factory's own store (inside its prefix, or above it)."""
-    store = urlparse(ctx.settings.store_uri)
-    if store.scheme != "s3" or bucket != store.netloc:
-        return False
-    ours = [p for p in store.path.split("/") if p]
-    theirs = [p for p in prefix.split("/") if p not in ("", ".")]
-    n = min(len(ours), len(theirs))
-    return ".." in theirs or ours[:n] == theirs[:n]
-
-
-def _source_store(ctx: ServiceContext, source: str) -> ObjectStore:
-    """The store an import's ``source`` names: a folder under the import root, or an S3 prefix read with
-    the server's S3 endpoint and credentials."""
-    if source.startswith("local:"):
-        return LocalStore(local_source(ctx.settings.import_root, source.removeprefix("local:")))
-    if not ctx.settings.s3_endpoint:
-        raise DatasetImportError(["s3:// sources need the server's S3 endpoint (DEXFACTORY_S3_ENDPOINT)"])
-    bucket, _, prefix = source.removeprefix("s3://").partition("/")
-    if _in_factory_store(ctx, bucket, prefix):  # read with the server's credentials: no tenant may copy the
-        # factory's own objects (another tenant's datasets, its checkpoints) into its datasets
-        raise DatasetImportError([f"source {source}: the factory's own store cannot be imported from"])
-    s3 = ctx.settings.s3_settings().model_copy(update={"bucket": bucket, "prefix": prefix.strip("/")})
-    try:
-        return S3Store(s3, create_bucket=False)
-    except ValueError as exc:  # minio's own check of the bucket name
-        raise DatasetImportError([f"source {source}: {exc}"]) from None
-
-
 @router.post(
     "/import",
     operation_id="import_dataset",
@@ -183,7 +152,7 @@ def import_dataset(body: DatasetImport, tenant: TenantDep, ctx: ContextDep, resp
         raise rejected(("body", "dataset_id"), [message], body.dataset_id)
     limits = ImportLimits(ctx.settings.import_max_files, ctx.settings.import_max_bytes)
     try:
-        source = _source_store(ctx, body.source)
+        source = source_store(ctx, body.source)
         manifest = run_import(source, ctx.store, tenant, body.dataset_id, source_uri=body.source, limits=limits)
     except DatasetExistsError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None

@@ -15,6 +15,7 @@ from pathlib import PurePosixPath
 from typing import Annotated
 
 from dexfactory.datasets import layout
+from dexfactory.datasets.importer import DatasetImportError
 from dexfactory.distributions import MixtureComponent, SuperquadricMixture
 from dexfactory.jobs.queue import object_task_id
 from dexfactory.jobs.record import now
@@ -28,11 +29,13 @@ from dexfactory.objects.record import (
     FittedObject,
     ObjectProperties,
     ObjectRecord,
+    ObjectSource,
     ObjectView,
 )  # fmt: skip
 from dexfactory.objects.repair import MeshRepairError, repair_mesh
 from dexfactory.objects.superquadric_fit import MIN_POINTS
 from dexfactory.runs import ACTIVE
+from dexfactory.storage.base import ObjectNotFoundError
 from fastapi import File, Form, HTTPException, Path, Query, Response, UploadFile, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
@@ -40,8 +43,10 @@ from pydantic import ValidationError
 from services.api.api.deps import ContextDep, TenantDep
 from services.api.api.json_body import api_router
 from services.api.api.rejection import rejected
+from services.api.context import ServiceContext
 from services.api.models import UNREADABLE_BODY, ErrorMessage, ObjectDistributionFit, ObjectList
 from services.api.pagination import page
+from services.api.sources import source_file
 
 router = api_router(prefix="/objects", tags=["objects"], responses={401: {"model": ErrorMessage}})
 
@@ -118,12 +123,22 @@ def create_object(
     except ValueError as error:  # a colour that is not numbers
         raise rejected(("body", "rgba"), f"rgba must be four numbers 'r,g,b,a', each 0–1 ({error})", rgba) from error
     data = file.file.read(ctx.settings.max_object_bytes + 1)
+    return _create(ctx, tenant, response, filename, data, properties, name)
+
+
+def _too_large(ctx: ServiceContext, filename: str) -> HTTPException:
+    limit = ctx.settings.max_object_bytes
+    message = f"{filename!r} is larger than this server's limit of {limit} bytes (max_object_bytes)"
+    return HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, message)
+
+
+def _create(
+    ctx: ServiceContext, tenant: str, response: Response, filename: str, data: bytes, properties: ObjectProperties,
+    name: str | None,
+) -> ObjectView:  # fmt: skip
+    """Check the file, store its content by SHA-256, make the record and queue the import."""
     if len(data) > ctx.settings.max_object_bytes:
-        raise HTTPException(
-            status.HTTP_413_CONTENT_TOO_LARGE,
-            f"{filename!r} is larger than this server's limit of {ctx.settings.max_object_bytes} bytes "
-            "(max_object_bytes)",
-        )
+        raise _too_large(ctx, filename)
     label = name or PurePosixPath(filename).stem
     kind = _checked(data, filename, label, properties)
     sha = hashlib.sha256(data).hexdigest()
@@ -144,6 +159,32 @@ def create_object(
     record, _ = ctx.runs(OBJECT).create(tenant, new_record)
     response.headers["Location"] = f"/objects/{record.object_id}"
     return _view(record)
+
+
+@router.post(
+    "/import",
+    operation_id="import_object",
+    status_code=status.HTTP_202_ACCEPTED,
+    summary="Add an object from a file in a store (s3://… or local:…)",
+    responses={
+        **UNREADABLE_BODY,
+        413: {"model": ErrorMessage, "description": "the file is larger than max_object_bytes, or has too many faces"},
+        429: {"model": ErrorMessage, "description": "too many of your objects are being imported"},
+    },
+)
+def import_object(body: ObjectSource, tenant: TenantDep, ctx: ContextDep, response: Response) -> ObjectView:
+    """As ``POST /objects``, the file read from ``source``: an S3 key read with the server's credentials
+    (never the factory's own store), or ``local:<path>`` under the server's import root."""
+    try:
+        store, key = source_file(ctx, body.source)
+        if store.size(key) > ctx.settings.max_object_bytes:
+            raise _too_large(ctx, key)
+        data = store.get_bytes(key)
+    except DatasetImportError as error:
+        raise rejected(("body", "source"), error.problems, body.source) from error
+    except ObjectNotFoundError as error:
+        raise rejected(("body", "source"), f"source {body.source}: no such file", body.source) from error
+    return _create(ctx, tenant, response, key, data, body.properties, body.name)
 
 
 @router.post(
