@@ -214,15 +214,33 @@ def train_residual(
         float, typer.Option(min=0.0, max=10.0, help="largest wrist displacement the residual may add, cm")
     ] = 2.0,
     observe_shape: Annotated[bool, typer.Option(help="the policy also observes the object's shape φ")] = False,
+    objects: Annotated[
+        list[Path] | None,
+        typer.Option(help="train on these mesh or point cloud files (repeat it) instead of superquadrics"),
+    ] = None,
+    objects_units: Annotated[str, typer.Option(help="the object files' length unit: m, cm or mm")] = "m",
+    objects_scale: Annotated[tuple[float, float], typer.Option(help="the objects are scaled by U[low, high]")] = (
+        0.9,
+        1.1,
+    ),
 ) -> None:
     """Train a residual PPO policy locally (no services), with a progress bar; checkpoints go to the store."""
 
+    from dexfactory.distributions import AnyObjectDistribution, ObjectDistribution, Uniform
+    from dexfactory.objects.local_library import add_local_objects
+    from dexfactory.objects.object_file import Units
     from dexfactory.rl.spec import HardEpisodeReplay, PPOParams, TrainingSpec
     from dexfactory.rl.train import train
     from dexfactory.skill.params import ResidualBounds
     from dexfactory.storage import LocalStore
 
+    store = LocalStore(store_dir)
+    shapes: AnyObjectDistribution = ObjectDistribution()
+    if objects:
+        scale = Uniform(low=objects_scale[0], high=objects_scale[1])
+        shapes = add_local_objects(store, objects, units=Units(objects_units), scale=scale)
     spec = TrainingSpec(
+        object_distribution=shapes,
         total_timesteps=timesteps,
         n_envs=n_envs,
         seed=seed,
@@ -236,7 +254,6 @@ def train_residual(
         shape_in_observation=observe_shape,
         max_wall_s=None if max_minutes is None else max_minutes * 60,
     )
-    store = LocalStore(store_dir)
     bar = tqdm(total=timesteps, desc="training", unit="step")
 
     def progress(done: int, total: int, latest: dict[str, object]) -> None:
