@@ -13,7 +13,8 @@
   U[0.9, 1.1]; standing on even slots, lying in the most stable rest pose on odd ones): the reference skill's
   and the shipped residual's success on the same slots and seeds, and accepted demonstrations per core-minute
   against superquadrics from the default p(φ) (the same number of slots, the reference skill), in this run.
-  ``trained_residual_success`` stays null until a residual trained for the set is shipped.
+  ``trained_residual_success``: the residual trained for the set (``checkpoints/objects``, shipped), on the
+  same slots; null where none is shipped.
 
 Last line: JSON.
 """
@@ -40,7 +41,7 @@ from dexfactory.objects.point_clouds import surface_cloud, view_cloud
 from dexfactory.objects.shapes import SHAPES, mug
 from dexfactory.objects.superquadric_fit import fit_superquadric
 from dexfactory.rl.checkpoints import load_policy
-from dexfactory.rl.policy_record import default_policy_for
+from dexfactory.rl.policy_record import OBJECTS_POLICY_ID, SHIPPED_POLICIES, default_policy_for
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.rollout import rollout
 from dexfactory.sim.simulation import GraspSimulation
@@ -106,6 +107,12 @@ def realistic_set(slots: int, seed: int, size: int) -> dict[str, object]:
     policy = load_policy(None, default_policy_for(config.scene.hand, config.timing))
     assert policy is not None and policy.training is not None
     residual = GraspSkill(policy, policy.training.bounds)
+    trained_policy = load_policy(None, OBJECTS_POLICY_ID) if OBJECTS_POLICY_ID in SHIPPED_POLICIES else None
+    trained = (
+        GraspSkill(trained_policy, trained_policy.training.bounds)
+        if trained_policy and trained_policy.training
+        else None
+    )
     rng = np.random.default_rng(seed)
     models = {name: build_object_model(ObjectFile("stl", mesh=make()), name).model for name, make in SHAPES.items()}
     cases = []
@@ -114,7 +121,9 @@ def realistic_set(slots: int, seed: int, size: int) -> dict[str, object]:
             obj = mesh_object(model, object_id=name, content_sha256=name, model_id="bench",
                               scale=float(rng.uniform(0.9, 1.1)), standing=slot % 2 == 0)  # fmt: skip
             cases.append((name, obj, SkillDistribution().sample(rng, 1)[0], int(rng.integers(2**31 - 1))))
-    outcome: dict[str, dict[str, list[bool]]] = {name: {"reference": [], "residual": []} for name in models}
+    outcome: dict[str, dict[str, list[bool]]] = {
+        name: {"reference": [], "residual": [], "trained": []} for name in models
+    }
     reference_s = 0.0
     for name, obj, skill, episode_seed in cases:
         started = time.process_time()
@@ -122,6 +131,8 @@ def realistic_set(slots: int, seed: int, size: int) -> dict[str, object]:
         reference_s += time.process_time() - started
         outcome[name]["reference"].append(ok)
         outcome[name]["residual"].append(rollout(sim, obj, skill, episode_seed, grasp_skill=residual).success)
+        if trained is not None:
+            outcome[name]["trained"].append(rollout(sim, obj, skill, episode_seed, grasp_skill=trained).success)
     shapes = ObjectDistribution().sample(rng, len(cases))
     superquadric_s, superquadric_ok = 0.0, 0
     for k, shape in enumerate(shapes):
@@ -138,8 +149,8 @@ def realistic_set(slots: int, seed: int, size: int) -> dict[str, object]:
         "objects": len(models),
         "reference_success": round(rate("reference"), 4),
         "shipped_residual_success": round(rate("residual"), 4),
-        "trained_residual_success": None,
-        "per_object": {n: {p: f"{sum(v[p])}/{len(v[p])}" for p in v} for n, v in outcome.items()},
+        "trained_residual_success": round(rate("trained"), 4) if trained is not None else None,
+        "per_object": {n: {p: f"{sum(v[p])}/{len(v[p])}" for p in v if v[p]} for n, v in outcome.items()},
         "accepted_per_core_min": round(accepted / (reference_s / 60.0), 1),
         "superquadric_accepted_per_core_min": round(superquadric_ok / (superquadric_s / 60.0), 1),
     }

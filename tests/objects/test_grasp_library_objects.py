@@ -61,3 +61,21 @@ def test_the_episode_record_names_the_object() -> None:
     record = _object(can, scale=1.1).to_dict()
     assert record["object_id"] == "obj-000000000001-00000001" and record["scale"] == 1.1
     assert {"a1", "a2", "a3", "eps1", "eps2", "content_sha256"} <= set(record)
+
+
+def test_an_objects_own_density_and_friction_are_the_simulations() -> None:
+    sim = GraspSimulation(SimConfig())  # randomization on: a density is drawn every episode
+    model = build_object_model(ObjectFile("stl", mesh=can()), "can", density_kg_m3=400.0, friction=0.6).model
+    obj = mesh_object(model, object_id="obj-000000000001-00000001", content_sha256="0" * 64, model_id="1" * 16)
+    for seed in range(3):
+        sim.reset(obj, TOP_DOWN, np.random.default_rng(seed))
+        m, idx = sim.scene.model, sim.scene.index
+        assert m.body_mass[idx.object_body] == pytest.approx(400.0 * obj.mesh.volume, rel=1e-6)
+        assert np.all(m.geom_friction[idx.object_collides, 0] == 0.6)
+    unstated = _object(can)  # no density given: the run's draw, as for a superquadric
+    assert unstated.density_kg_m3 is None
+    masses = set()
+    for seed in range(3):
+        sim.reset(unstated, TOP_DOWN, np.random.default_rng(seed))
+        masses.add(round(float(sim.scene.model.body_mass[sim.scene.index.object_body]), 6))
+    assert len(masses) == 3

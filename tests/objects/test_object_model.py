@@ -92,6 +92,10 @@ def test_the_stored_model_reads_back_exactly() -> None:
     assert all(np.array_equal(a.vertices, b.vertices) for a, b in zip(again.parts, model.parts, strict=True))
     assert again.fit.shape == model.fit.shape and again.mass_kg == model.mass_kg
     np.testing.assert_array_equal(again.rest_poses, model.rest_poses)
+    assert again.stated_density_kg_m3 is None and again.friction == 1.0
+    stated = build_object_model(ObjectFile("stl", mesh=box_with_hole()), "block", mass_kg=0.2, friction=0.5).model
+    again = ObjectModel.from_npz(stated.to_npz())
+    assert again.stated_density_kg_m3 == pytest.approx(0.2 / box_with_hole().volume) and again.friction == 0.5
 
 
 def test_the_pictures_show_mesh_parts_and_superquadric_side_by_side() -> None:

@@ -32,7 +32,9 @@ class MeshObject:
     :param parts: convex collision parts, same frame.
     :param superquadric: the superquadric fitted to it (scaled), what a residual policy reads as φ.
     :param rest_poses: rotations (N, 3, 3) it rests in, most probable first.
-    :param standing: whether it starts as the file stands it (else in its most stable lying rest pose)."""
+    :param standing: whether it starts as the file stands it (else in its most stable lying rest pose).
+    :param density_kg_m3: its own density, kg/m³ (None: a run draws one, as for superquadrics).
+    :param friction: its own sliding friction against the hand."""
 
     object_id: str
     content_sha256: str
@@ -43,6 +45,8 @@ class MeshObject:
     superquadric: ShapeParams
     rest_poses: FloatArray
     standing: bool = False
+    density_kg_m3: float | None = None
+    friction: float = 1.0
 
     @property
     def key(self) -> tuple[str, str, float, bool]:

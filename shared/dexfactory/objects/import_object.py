@@ -39,8 +39,9 @@ def import_object(store: ObjectStore, object_id: str) -> ObjectRecord:
     OBJECTS.update(store, object_id, status=RunStatus.running, started_at=_now())
     try:
         source = read_object_file(store.get_bytes(record.source_key), record.filename, record.properties.units)
+        p = record.properties
         built = build_object_model(
-            source, record.name, density_kg_m3=record.properties.density_kg_m3, mass_kg=record.properties.mass_kg
+            source, record.name, density_kg_m3=p.density_kg_m3, mass_kg=p.mass_kg, friction=p.friction
         )
     except ObjectFileError as error:
         log.info("object %s: refused: %s", object_id, error)

@@ -42,7 +42,10 @@ class ObjectModel:
     :param mass_kg: its mass; ``inertia_kg_m2`` the 3×3 inertia about the centre of mass.
     :param rest_poses: rotations (N, 3, 3) from the object frame to a world frame in which it rests on a plane
         below it, with ``rest_probabilities`` (N,), summing to 1.
-    :param fit: the superquadric fitted to its surface (object frame)."""
+    :param fit: the superquadric fitted to its surface (object frame).
+    :param stated_density_kg_m3: the density its tenant gave (or that its given mass makes); None: none was
+        given, and a run draws one as for superquadrics (``mass_kg`` is then at ``DEFAULT_DENSITY_KG_M3``).
+    :param friction: its sliding friction against the hand."""
 
     mesh: trimesh.Trimesh
     parts: tuple[trimesh.Trimesh, ...]
@@ -51,6 +54,8 @@ class ObjectModel:
     rest_poses: FloatArray
     rest_probabilities: FloatArray
     fit: SuperquadricFit
+    stated_density_kg_m3: float | None = None
+    friction: float = 1.0
 
     @property
     def volume_m3(self) -> float:
@@ -71,6 +76,10 @@ class ObjectModel:
             "fit_rms_error_m": np.float64(self.fit.rms_error_m),
             "fit_points": np.int64(self.fit.points),
             "parts": np.int64(len(self.parts)),
+            "stated_density_kg_m3": np.float64(
+                np.nan if self.stated_density_kg_m3 is None else self.stated_density_kg_m3
+            ),
+            "friction": np.float64(self.friction),
         }
         for i, part in enumerate(self.parts):
             arrays[f"part_{i}_vertices"] = part.vertices
@@ -99,6 +108,8 @@ class ObjectModel:
                 rest_poses=np.asarray(a["rest_poses"]),
                 rest_probabilities=np.asarray(a["rest_probabilities"]),
                 fit=fit,
+                stated_density_kg_m3=None if np.isnan(a["stated_density_kg_m3"]) else float(a["stated_density_kg_m3"]),
+                friction=float(a["friction"]),
             )
 
 
@@ -117,6 +128,7 @@ def build_object_model(
     *,
     density_kg_m3: float | None = None,
     mass_kg: float | None = None,
+    friction: float = 1.0,
     decomposition: DecompositionSettings | None = None,
     seed: int = 0,
 ) -> BuiltObject:
@@ -160,6 +172,8 @@ def build_object_model(
         rest_poses=rest_poses,
         rest_probabilities=probabilities,
         fit=fit,
+        stated_density_kg_m3=density if (density_kg_m3 is not None or mass_kg is not None) else None,
+        friction=friction,
     )
     return BuiltObject(model=model, repair=repair, collision=collision)
 
@@ -196,4 +210,5 @@ def mesh_object(
     return MeshObject(
         object_id=object_id, content_sha256=content_sha256, model_id=model_id, scale=scale, mesh=mesh,
         parts=tuple(parts), superquadric=superquadric, rest_poses=model.rest_poses, standing=standing,
+        density_kg_m3=model.stated_density_kg_m3, friction=model.friction,
     )  # fmt: skip

@@ -19,6 +19,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from dexfactory.distributions import LibraryObjects
 from dexfactory.rl.spec import TrainingSpec
 from dexfactory.runs import RunKind, RunTimes, ids
 from dexfactory.skill.timing import SkillTiming
@@ -27,6 +28,8 @@ from dexfactory.storage.base import ObjectStore
 
 REFERENCE = "reference"
 DEFAULT_POLICY_ID = "default"
+#: The shipped residual trained for the realistic objects of ``dexfactory.objects.shapes`` (when shipped).
+OBJECTS_POLICY_ID = "objects"
 _CHECKPOINTS = Path(__file__).resolve().parents[3] / "checkpoints"
 #: The shipped residual policies: id → folder (model.zip, policy.json, learning_curve.png), one per hand.
 SHIPPED_POLICIES: dict[str, Path] = {
@@ -157,6 +160,8 @@ def default_policy_for(hand: str, timing: SkillTiming) -> str:
     job's skill timing and beat the reference skill in its recorded evaluation; else the reference skill."""
     for policy_id in SHIPPED_POLICIES:
         shipped = shipped_record(policy_id)
-        if shipped is not None and shipped.beats_reference() and shipped.mismatch(hand, timing) is None:
+        if shipped is None or isinstance(shipped.spec.object_distribution, LibraryObjects):
+            continue  # one trained for particular objects is named, never chosen for any job
+        if shipped.beats_reference() and shipped.mismatch(hand, timing) is None:
             return policy_id
     return REFERENCE

@@ -144,8 +144,10 @@ def apply_appearance(scene: Scene, d: RandomizationDraw) -> None:
 
 
 def apply_physics(scene: Scene, d: RandomizationDraw) -> None:
-    """Write the draw's object density into the model: mass and inertia scale with it (uniform density)."""
-    scale = d.object_density_kg_m3 / REFERENCE_DENSITY_KG_M3
+    """Write the draw's object density into the model (a library object's own, where its tenant gave one):
+    mass and inertia scale with it (uniform density)."""
+    own = scene.shape.density_kg_m3 if isinstance(scene.shape, MeshObject) else None
+    scale = (own if own is not None else d.object_density_kg_m3) / REFERENCE_DENSITY_KG_M3
     body = scene.index.object_body
     scene.model.body_mass[body] = scene.nominal_object_mass_kg * scale
     scene.model.body_inertia[body] = scene.nominal_object_inertia * scale

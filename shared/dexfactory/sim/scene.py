@@ -171,6 +171,7 @@ def build_spec(
     obj.add_freejoint(name="object_free")
     contact = dict(condim=6, priority=1, friction=[object_friction, 0.01, 0.003])
     if isinstance(shape, MeshObject):
+        contact["friction"] = [shape.friction, 0.01, 0.003]  # its own, as its tenant gave it
         # Seen as its mesh, colliding through its convex parts (MuJoCo collides a mesh as its hull), weighed
         # as the closed mesh (the parts overlap).
         obj.add_geom(name="object", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object_mesh", material="object_plain",

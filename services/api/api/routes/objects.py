@@ -4,8 +4,10 @@
 and checks the file at once (format, size, finite coordinates, graspable extents, a closed solid or a cloud
 dense enough to fit), so a bad file is a 4xx naming what was measured; the file is stored by its SHA-256, then
 the ``queued`` record and its import on ``sim`` are made together (``RunService``). The sim worker builds the
-model and pictures (``dexfactory.objects.import_object``). Deleting an object removes its record only: its
-content stays where the datasets and policies that name it find it.
+model and pictures (``dexfactory.objects.import_object``). ``POST /objects/import`` does the same with a file
+read from a store (``services.api.sources``). Deleting an object removes its record only: its content stays
+where the datasets and policies that name it find it. ``POST /objects/fit-distribution`` turns objects into a
+p(φ) of superquadrics around their fitted ones.
 """
 
 from __future__ import annotations
