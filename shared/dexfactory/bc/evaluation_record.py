@@ -89,7 +89,8 @@ class EvaluatedLibraryObject(LibraryObjectRef):
 class EvaluatedObject(StrictSpec):
     """One object of the evaluation: its shape (a superquadric, or one of the tenant's ``library_object``),
     colour, density (kg/m³) and sliding friction coefficient, and whether it is in the training distribution
-    (ID) or out of it (OOD)."""
+    (ID) or out of it (OOD). A library object has its own friction, and its own density where its upload gave
+    one: those win over ``density_kg_m3`` and ``friction`` here."""
 
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
     group: Group
