@@ -334,7 +334,8 @@ class Shape(ApiModel):
 class EvaluatedObject(ApiModel):
     """One object of the evaluation: its shape (a superquadric, or one of the tenant's ``library_object``),
     colour, density (kg/m³) and sliding friction coefficient, and whether it is in the training distribution
-    (ID) or out of it (OOD)."""
+    (ID) or out of it (OOD). A library object has its own friction, and its own density where its upload gave
+    one: those win over ``density_kg_m3`` and ``friction`` here."""
 
     group: Literal["ID", "OOD"]
     name: str = Field(min_length=1, max_length=64, pattern="^[A-Za-z0-9_.-]+$")
