@@ -31,10 +31,12 @@ DEFAULT_POLICY_ID = "default"
 #: The shipped residual trained for the realistic objects of ``dexfactory.objects.shapes`` (when shipped).
 OBJECTS_POLICY_ID = "objects"
 _CHECKPOINTS = Path(__file__).resolve().parents[3] / "checkpoints"
-#: The shipped residual policies: id → folder (model.zip, policy.json, learning_curve.png), one per hand.
+#: The shipped residual policies: id → folder (model.zip, policy.json, learning_curve.png): one per hand, and
+#: one for the realistic objects.
 SHIPPED_POLICIES: dict[str, Path] = {
     DEFAULT_POLICY_ID: _CHECKPOINTS / DEFAULT_POLICY_ID,
     "default-lite": _CHECKPOINTS / "default-lite",
+    OBJECTS_POLICY_ID: _CHECKPOINTS / OBJECTS_POLICY_ID,
 }
 
 
