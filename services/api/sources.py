@@ -48,10 +48,13 @@ def source_file(ctx: ServiceContext, source: str) -> tuple[ObjectStore, str]:
     """The store holding the file ``source`` names (``local:<path>/<file>``, ``s3://bucket/<key>``) and the
     file's key in it."""
     scheme = "local:" if source.startswith("local:") else "s3://"
-    path = PurePosixPath(source.removeprefix(scheme))
-    if not path.name or path.name in (".", ".."):
+    rest = source.removeprefix(scheme)
+    if scheme == "s3://":
+        bucket, _, key = rest.partition("/")
+        if not bucket or not key:
+            raise ImportSourceError([f"source {source}: give the bucket and the file's key (s3://bucket/…/mug.stl)"])
+    path = PurePosixPath(rest)
+    if not path.name or path.name in (".", "..") or rest.endswith("/"):
         raise ImportSourceError([f"source {source}: name a file (…/mug.stl)"])
     folder = str(path.parent) if str(path.parent) not in ("", ".") else "."
-    if scheme == "s3://" and folder == ".":
-        raise ImportSourceError([f"source {source}: give the bucket and the file's key (s3://bucket/…/mug.stl)"])
     return source_store(ctx, f"{scheme}{folder}"), path.name

@@ -340,3 +340,5 @@ def test_an_object_is_added_from_a_file_in_a_store(
         own = post(f"s3://{bucket}/{s3_store.settings.prefix}/object-content/x/source.stl")
         assert own.status_code == 422 and "factory's own store" in own.text
         assert post("ftp://x/y.stl").status_code == 422
+        for odd in ("s3:///:", "s3:///0", "s3://bucket-only", f"s3://{bucket}/a/:", "local:scans/"):  # the fuzzer's
+            assert post(odd).status_code == 422, odd

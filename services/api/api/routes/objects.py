@@ -186,6 +186,8 @@ def import_object(body: ObjectSource, tenant: TenantDep, ctx: ContextDep, respon
         raise rejected(("body", "source"), error.problems, body.source) from error
     except ObjectNotFoundError as error:
         raise rejected(("body", "source"), f"source {body.source}: no such file", body.source) from error
+    except ValueError as error:  # a bucket or key no store can have
+        raise rejected(("body", "source"), f"source {body.source}: {error}", body.source) from error
     return _create(ctx, tenant, response, key, data, body.properties, body.name)
 
 
