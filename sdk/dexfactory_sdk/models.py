@@ -273,6 +273,8 @@ class DatasetTarget(ApiModel):
 
 
 class ObjectWeight(ApiModel):
+    """One of the tenant's library objects (``POST /objects``), and how often it is drawn."""
+
     id: str = Field(pattern="^obj-[0-9a-f]{12}-[0-9a-f]{8}$", description="an object id, as POST /objects returned it")
     weight: float = Field(
         default=1.0, le=1000000.0, gt=0.0, description="relative frequency (normalised over the objects)"
@@ -575,7 +577,7 @@ class FittedObject(ApiModel):
 
 
 class LibraryObjectRef(ApiModel):
-    """One of the tenant's library objects (``POST /objects``), and how often it is drawn."""
+    """A library object in a run, resolved by the server to the content the run grasps."""
 
     id: str = Field(pattern="^obj-[0-9a-f]{12}-[0-9a-f]{8}$", description="an object id, as POST /objects returned it")
     content_sha256: Annotated[str, Field(pattern="^[0-9a-f]{64}$")] | None = Field(

@@ -186,11 +186,16 @@ MAX_LIBRARY_OBJECTS = 64
 SCALE_RANGE = (0.5, 2.0)
 
 
-class LibraryObjectRef(StrictSpec):
+class ObjectWeight(StrictSpec):
     """One of the tenant's library objects (``POST /objects``), and how often it is drawn."""
 
     id: str = Field(pattern=run_id_pattern(ids.OBJECT), description="an object id, as POST /objects returned it")
     weight: float = Field(1.0, gt=0.0, le=1e6, description="relative frequency (normalised over the objects)")
+
+
+class LibraryObjectRef(ObjectWeight):
+    """A library object in a run, resolved by the server to the content the run grasps."""
+
     content_sha256: str | None = Field(
         None, pattern="^[0-9a-f]{64}$", description="set by the server: the object's file as the job grasps it"
     )

@@ -49,12 +49,12 @@ def import_object(store: ObjectStore, object_id: str) -> ObjectRecord:
     store.put_bytes(record.model_key, built.model.to_npz())
     rgba = record.properties.rgba or source.colour_rgba
     store.put_bytes(record.pictures_key, png_bytes(object_panels(built.model, rgba)), "image/png")
-    results = _results(built, watertight=bool(source.mesh is not None and source.mesh.is_watertight))
-    results.import_s = round(time.perf_counter() - started, 3)
+    results = _results(built, import_s=round(time.perf_counter() - started, 3))
     return OBJECTS.update(store, object_id, status=RunStatus.succeeded, finished_at=_now(), results=results)
 
 
-def _results(built: BuiltObject, *, watertight: bool) -> ObjectResults:
+def _results(built: BuiltObject, *, import_s: float) -> ObjectResults:
+    """A cloud has no surface of its own to be closed: not watertight."""
     model = built.model
     fit = model.fit.to_dict()
     return ObjectResults(
@@ -62,12 +62,12 @@ def _results(built: BuiltObject, *, watertight: bool) -> ObjectResults:
         volume_m3=model.volume_m3,
         mass_kg=model.mass_kg,
         density_kg_m3=model.mass_kg / model.volume_m3,
-        watertight=built.repair.watertight_before if built.repair is not None else watertight,
+        watertight=built.repair.watertight_before if built.repair is not None else False,
         repairs=list(built.repair.actions) if built.repair is not None else [],
         collision=CollisionSummary.model_validate(built.collision.summary()) if built.collision else None,
         superquadric=FittedSuperquadric.model_validate(fit),
         rest_poses=len(model.rest_poses),
-        import_s=0.0,
+        import_s=import_s,
     )
 
 

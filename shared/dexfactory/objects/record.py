@@ -11,16 +11,11 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from dexfactory.distributions import MAX_LIBRARY_OBJECTS, MAX_SPREAD
+from dexfactory.distributions import MAX_LIBRARY_OBJECTS, MAX_SPREAD, ObjectWeight
 from dexfactory.objects.collision_model import DecompositionSettings
 from dexfactory.objects.object_file import Units
-from dexfactory.runs import RunKind, RunTimes, ids, run_id_pattern
+from dexfactory.runs import RunKind, RunTimes, ids
 from dexfactory.strict_spec import StrictSpec
-
-
-class ObjectWeight(StrictSpec):
-    id: str = Field(pattern=run_id_pattern(ids.OBJECT), description="an object id, as POST /objects returned it")
-    weight: float = Field(1.0, gt=0.0, le=1e6, description="relative frequency (normalised over the objects)")
 
 
 class ObjectProperties(StrictSpec):

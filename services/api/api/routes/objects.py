@@ -19,9 +19,10 @@ from typing import Annotated
 from dexfactory.datasets import layout
 from dexfactory.datasets.importer import DatasetImportError
 from dexfactory.distributions import MixtureComponent, SuperquadricMixture
+from dexfactory.jobs.lifecycle import JobConflictError
 from dexfactory.jobs.queue import object_task_id
 from dexfactory.jobs.record import now
-from dexfactory.jobs.run_service import RunEndedError, RunType
+from dexfactory.jobs.run_service import RunType
 from dexfactory.objects.collision_model import DecompositionSettings
 from dexfactory.objects.object_file import ObjectFileError, ObjectTooLargeError, Units, read_object_file
 from dexfactory.objects.record import (
@@ -272,7 +273,7 @@ def delete_object(object_id: ObjectIdPath, tenant: TenantDep, ctx: ContextDep) -
     """The record goes; the content (file, model) stays for the datasets and policies that name it."""
     record = ctx.runs(OBJECT).get(tenant, object_id)
     if record.status in ACTIVE:
-        raise RunEndedError(f"object {object_id} is {record.status}: delete it once its import has ended")
+        raise JobConflictError(f"object {object_id} is {record.status}: delete it once its import has ended")
     ctx.store.delete(layout.tenant_marker_key(tenant, OBJECTS.folder, object_id))
     ctx.store.delete(OBJECTS.key(object_id))
     return Response(status_code=status.HTTP_204_NO_CONTENT)
