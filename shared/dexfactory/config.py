@@ -38,6 +38,12 @@ class WristMotionConfig(StrictSpec):
 class SceneConfig(StrictSpec):
     """Physical scene. Physics runs at 1 / timestep_s (500 Hz by default).
 
+    ``contact_dims`` is MuJoCo's ``condim`` of every contact on the object and on the table: 6 resists
+    sliding, twisting and rolling, 4 sliding and twisting, 3 sliding only. ``object_hull_vertices`` bounds
+    the vertices of a superquadric's collision hull (MuJoCo's ``maxhullvert``; None: its full hull); a
+    library object collides through convex parts already bounded when it was imported. Both cost physics
+    time and may change grasps: ``bench/sim.py`` measures each against the defaults.
+
     ``object_density_kg_m3`` is drawn per episode (a number is a constant): the default spans packaged goods,
     300–1,000 kg/m³ (a cereal box to a can of food). ``object_friction`` acts between the object and the
     hand, ``table_friction`` between the object (or the hand) and the table.
@@ -45,6 +51,8 @@ class SceneConfig(StrictSpec):
 
     hand: HandVariant = "shadow_hand"
     timestep_s: float = Field(0.002, ge=0.0001, le=0.01)
+    contact_dims: Literal[3, 4, 6] = 6
+    object_hull_vertices: int | None = Field(None, ge=4, le=10_000)
     object_density_kg_m3: Distribution = Uniform(low=300.0, high=1000.0)
     object_friction: float = Field(1.0, gt=0.0, le=3.0)
     table_friction: float = Field(0.8, gt=0.0, le=3.0)

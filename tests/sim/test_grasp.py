@@ -117,3 +117,29 @@ def test_residual_is_bounded_and_checked() -> None:
     assert sim.scene is not None
     ctrl = sim.scene.model.actuator_ctrlrange[sim.scene.index.finger_actuators]
     assert np.all(ep.action[:, 6:] <= ctrl[:, 1] + 1e-6) and np.all(ep.action[:, 6:] >= ctrl[:, 0] - 1e-6)
+
+
+def test_frames_rendered_after_the_verdict_are_the_pixels_rendered_live() -> None:
+    config = SimConfig(render=RenderConfig(width=64, height=64, cameras=("left", "closeup")))
+    renderer = FrameRenderer(64, 64)
+    shape = ShapeParams(0.035, 0.025, 0.07, 0.8, 1.3)
+    z = SkillParams(elevation_deg=78.0, azimuth_deg=40.0)
+    task = GraspTask(GraspSimulation(config), renderer=renderer)
+    task.reset(shape, z, seed=5)
+    live: list[GraspObservation] = []
+    task.run(lambda observation: live.append(observation) or task.command())
+    replayed = rollout(GraspSimulation(config), shape, z, seed=5, renderer=renderer)
+    for cam in ("left", "closeup"):
+        np.testing.assert_array_equal(replayed.frames[cam], np.stack([o.frames[cam] for o in live]), err_msg=cam)
+    assert not np.array_equal(replayed.frames["left"][0], replayed.frames["left"][-1])  # the hand moved
+
+
+def test_a_rejected_attempt_is_rendered_only_when_asked() -> None:
+    config = SimConfig(render=RenderConfig(width=32, height=32), randomization=RandomizationConfig.off())
+    renderer = FrameRenderer(32, 32)
+    thin = ShapeParams(0.012, 0.012, 0.03, 1.0, 1.0)  # slips between the fingers
+    skipped = rollout(GraspSimulation(config), thin, TOP_DOWN, seed=0, renderer=renderer, render_rejected=False)
+    assert not skipped.success and skipped.frames == {}
+    kept = rollout(GraspSimulation(config), thin, TOP_DOWN, seed=0, renderer=renderer)
+    assert kept.frames["left"].shape == (kept.length, 32, 32, 3)
+    np.testing.assert_array_equal(kept.action, skipped.action)  # the physics did not depend on rendering

@@ -1,12 +1,13 @@
 import mujoco
 import numpy as np
+from dexfactory.config import SceneConfig
 from dexfactory.geometry.superquadric import ShapeParams
 from dexfactory.sim.render import FrameRenderer
 from dexfactory.sim.scene import SceneCache
 
 
 def _scene(cache: SceneCache, shape: ShapeParams):  # type: ignore[no-untyped-def]
-    scene = cache.get(shape, "shadow_hand", timestep_s=0.002, object_friction=1.0, table_friction=0.8)
+    scene = cache.get(shape, SceneConfig())
     mujoco.mj_forward(scene.model, scene.data)
     return scene
 

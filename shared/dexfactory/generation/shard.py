@@ -159,7 +159,9 @@ def generate_shard(
             shape = draw_objects(spec.object_distribution, rng, 1, library)[0]
             z = spec.skill_distribution.sample(rng, 1)[0]
             ep_seed = int(rng.integers(0, 2**31 - 1))
-            ep = rollout(sim, shape, z, ep_seed, grasp_skill=skill, renderer=renderer)
+            ep = rollout(
+                sim, shape, z, ep_seed, grasp_skill=skill, renderer=renderer, render_rejected=spec.keep_rejected
+            )
             out.attempts.append(attempt_record(ep, slot, attempt))
             if ep.success or spec.keep_rejected:
                 out.kept.append(ep)

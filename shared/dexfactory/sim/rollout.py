@@ -61,19 +61,26 @@ def rollout(
     seed: int,
     grasp_skill: GraspSkill | None = None,
     renderer: FrameRenderer | None = None,
+    *,
+    render_rejected: bool = True,
 ) -> Episode:
     """Run one episode of the grasp task under the grasp skill (ξ_t plus its residual policy, if any).
 
     The seed fixes the randomization draw, so the same inputs give the same arrays. Frames are rendered
-    only when ``renderer`` is given and ``sim.config.render.enabled``.
+    only when ``renderer`` is given and ``sim.config.render.enabled``, and for a rejected episode only if
+    ``render_rejected``. The skill reads no frames, so they are rendered after the verdict from the states
+    recorded at each step: the same pixels as rendering them live, and none spent on a rejected attempt
+    nobody keeps.
     """
     grasp_skill = grasp_skill or GraspSkill()
-    task = GraspTask(sim, grasp_skill.bounds, renderer)
+    task = GraspTask(sim, grasp_skill.bounds)
+    cameras = sim.config.render.cameras if (renderer is not None and sim.config.render.enabled) else ()
     task.reset(shape, skill, seed)
     assert sim.draw is not None
     R0, p0 = sim.object_pose
     object_start_pose = np.concatenate([p0, quat_from_matrix(R0)])
     observations: list[GraspObservation] = []
+    shown: list[NDArray[np.float64]] = []
     actions: list[NDArray[np.float32]] = []
     residuals: list[NDArray[np.float32]] = []
 
@@ -83,12 +90,18 @@ def rollout(
         residual = grasp_skill.residual(policy_in)
         command = task.command(residual)
         observations.append(observation)
+        if cameras:
+            shown.append(sim.shown_state())
         actions.append(task.observable_action(command, observation))
         n_action = grasp_skill.bounds.action_size(command.q.shape[0])
         residuals.append((np.zeros(n_action) if residual is None else residual).astype(np.float32))
         return command
 
     verdict = task.run(control)
+    frames = {}
+    if cameras and (verdict.success or render_rejected):
+        assert renderer is not None
+        frames = replay_frames(sim, renderer, cameras, shown)
     return Episode(
         shape=shape,
         skill=skill,
@@ -103,5 +116,18 @@ def rollout(
         lift_m=task.lift_m,
         object_in_palm_m=task.object_in_palm_m,
         object_start_pose=object_start_pose,
-        frames={cam: np.stack([o.frames[cam] for o in observations]) for cam in task.cameras},
+        frames=frames,
     )
+
+
+def replay_frames(
+    sim: GraspSimulation, renderer: FrameRenderer, cameras: tuple[str, ...], states: list[NDArray[np.float64]]
+) -> dict[str, NDArray[np.uint8]]:
+    """Camera → (T, H, W, 3): the cameras rendered at each state of ``GraspSimulation.shown_state``."""
+    assert sim.scene is not None
+    frames: dict[str, list[NDArray[np.uint8]]] = {cam: [] for cam in cameras}
+    for state in states:
+        sim.show(state)
+        for cam in cameras:
+            frames[cam].append(renderer.render(sim.scene.model, sim.data, sim.scene.index.cameras[cam]))
+    return {cam: np.stack(images) for cam, images in frames.items()}

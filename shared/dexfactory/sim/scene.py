@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from dexfactory.config import CAMERA_NAMES
+from dexfactory.config import CAMERA_NAMES, SceneConfig
 from dexfactory.geometry.mesh_object import GraspedObject, MeshObject
 from dexfactory.geometry.transforms import look_at, quat_from_matrix
 from dexfactory.lru import LRUCache
@@ -58,24 +58,16 @@ def _camera_poses() -> dict[str, tuple[FloatArray, FloatArray]]:
 CAMERA_POSES = _camera_poses()
 
 
-def build_spec(
-    shape: GraspedObject,
-    hand: str,
-    *,
-    timestep_s: float,
-    object_friction: float,
-    table_friction: float,
-    visual_lod: bool = True,
-) -> mujoco.MjSpec:
+def build_spec(shape: GraspedObject, config: SceneConfig, *, visual_lod: bool = True) -> mujoco.MjSpec:
     """The scene as an MjSpec (not compiled), the object at ``REFERENCE_DENSITY_KG_M3``.
 
     The table has the higher contact priority, so its friction (and contact dimension) is the one of every
-    contact on it: ``table_friction`` is the object–table friction. The object's priority over the hand makes
-    ``object_friction`` the hand–object friction.
+    contact on it: ``config.table_friction`` is the object–table friction. The object's priority over the
+    hand makes ``config.object_friction`` the hand–object friction.
     """
     spec = mujoco.MjSpec()
     spec.modelname = "dexfactory_grasp"
-    spec.option.timestep = timestep_s
+    spec.option.timestep = config.timestep_s
     # Attaching drops the hand's own <option>; set what its contacts were tuned for.
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 10.0
@@ -158,18 +150,20 @@ def build_spec(
         size=[hx, hy, hz],
         pos=[0, 0, -hz],
         material="table",
-        condim=6,
+        condim=config.contact_dims,
         priority=2,
-        friction=[table_friction, 0.005, 0.0001],
+        friction=[config.table_friction, 0.005, 0.0001],
     )
     for name, (eye, R) in CAMERA_POSES.items():
         world.add_camera(name=name, pos=eye.tolist(), quat=quat_from_matrix(R).tolist(), fovy=CAMERA_FOVY_DEG)
 
     mesh = shape.mesh
-    spec.add_mesh(name="object_mesh", uservert=mesh.vertices.flatten().tolist(), userface=mesh.faces.flatten().tolist())
+    object_mesh = spec.add_mesh(
+        name="object_mesh", uservert=mesh.vertices.flatten().tolist(), userface=mesh.faces.flatten().tolist()
+    )
     obj = world.add_body(name="object", pos=[0.0, 0.0, shape.a3 + 0.01])
     obj.add_freejoint(name="object_free")
-    contact = dict(condim=6, priority=1, friction=[object_friction, 0.01, 0.003])
+    contact = dict(condim=config.contact_dims, priority=1, friction=[config.object_friction, 0.01, 0.003])
     if isinstance(shape, MeshObject):
         contact["friction"] = [shape.friction, 0.01, 0.003]  # its own, as its tenant gave it
         # Seen as its mesh, colliding through its convex parts (MuJoCo collides a mesh as its hull), weighed
@@ -189,6 +183,8 @@ def build_spec(
             float(solid.moment_inertia[i, j]) for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
         ]
     else:
+        if config.object_hull_vertices is not None:
+            object_mesh.maxhullvert = config.object_hull_vertices
         obj.add_geom(name="object", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object_mesh",
                      density=REFERENCE_DENSITY_KG_M3, material="object_plain", **contact)  # fmt: skip
 
@@ -205,7 +201,7 @@ def build_spec(
         mass=0.05,
     )
     mount = wrist.add_frame(pos=(-WRIST_IN_MODEL_M).tolist())
-    child = hand_spec(hand)  # type: ignore[arg-type]
+    child = hand_spec(config.hand)
     mount.attach_body(child.body("rh_forearm"), HAND_PREFIX, "")
     for body in spec.bodies:
         if body.name.startswith(HAND_PREFIX):
@@ -336,41 +332,31 @@ class Scene:
 
 
 class SceneCache:
-    """Compiled scenes by (shape, physical config), least recently used evicted."""
+    """Compiled scenes by (shape, what of the scene config is compiled in), least recently used evicted."""
 
     def __init__(self, capacity: int = 64) -> None:
         self._scenes = LRUCache[tuple[object, ...], Scene](capacity)
         self.hits = 0
         self.misses = 0
 
-    def get(
-        self,
-        shape: GraspedObject,
-        hand: str,
-        *,
-        timestep_s: float,
-        object_friction: float,
-        table_friction: float,
-    ) -> Scene:
-        key = (shape, hand, timestep_s, object_friction, table_friction)
+    def get(self, shape: GraspedObject, config: SceneConfig) -> Scene:
+        # What is compiled in (density and wrist motion act per episode: scenes are shared across them).
+        key = (
+            shape, config.hand, config.timestep_s, config.object_friction, config.table_friction,
+            config.contact_dims, config.object_hull_vertices,
+        )  # fmt: skip
         scene = self._scenes.get(key)
         if scene is not None:
             self.hits += 1
             return scene
         self.misses += 1
-        spec = build_spec(
-            shape,
-            hand,
-            timestep_s=timestep_s,
-            object_friction=object_friction,
-            table_friction=table_friction,
-        )
+        spec = build_spec(shape, config)
         model = spec.compile()
         body = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object"))
         scene = Scene(
             shape=shape,
             model=model,
-            index=SceneIndex.of(model, HAND_INFO[hand]),  # type: ignore[index]
+            index=SceneIndex.of(model, HAND_INFO[config.hand]),
             nominal_cam_pos=model.cam_pos.copy(),
             nominal_cam_quat=model.cam_quat.copy(),
             nominal_light_pos=model.light_pos.copy(),

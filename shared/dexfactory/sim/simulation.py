@@ -36,6 +36,8 @@ FloatArray = NDArray[np.float64]
 
 SETTLE_MAX_S = 1.0
 SETTLE_SPEED_M_S = 0.005
+#: What ``shown_state`` holds: enough to recompute every position a camera sees.
+SHOWN_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 @dataclass
@@ -75,19 +77,13 @@ class GraspSimulation:
         self.rest_height_m = 0.0
         self.contact_points_object: FloatArray = np.zeros((0, 3))
         self._force6 = np.zeros(6)
+        self._shown = np.zeros(0)
         #: The wrist target as the arm moves it (the mocap body follows it).
         self.wrist = WristMotion(self.config.scene.wrist_motion)
 
     # ------------------------------------------------------------------ episode lifecycle
     def load(self, shape: GraspedObject) -> Scene:
-        sc = self.config.scene
-        scene = self.cache.get(
-            shape,
-            sc.hand,
-            timestep_s=sc.timestep_s,
-            object_friction=sc.object_friction,
-            table_friction=sc.table_friction,
-        )
+        scene = self.cache.get(shape, self.config.scene)
         self.scene = scene
         self.data = scene.data
         return scene
@@ -118,6 +114,8 @@ class GraspSimulation:
         self._set_wrist(x0.R, x0.p, teleport=True)
         self._set_fingers(x0.q, teleport=True)
         mujoco.mj_forward(m, d)
+        self._shown = np.zeros(mujoco.mj_stateSize(m, SHOWN_STATE))
+        mujoco.mj_getState(m, d, self._shown, SHOWN_STATE)
         # Desired fingertip contacts, fixed in the object frame for the whole episode.
         xg = self.trajectory.xg
         self.contact_points_object = (predicted_contact_points(shape, geometry, xg.R, hand.n_fingers) - centre) @ R_obj
@@ -134,8 +132,16 @@ class GraspSimulation:
         for n in self.wrist_updates():
             self.wrist.advance(command.R, command.p, n * m.opt.timestep, left * m.opt.timestep)
             self._set_wrist(self.wrist.R, self.wrist.p, teleport=False)
-            mujoco.mj_step(m, d, nstep=n)
             left -= n
+            if left:
+                mujoco.mj_step(m, d, nstep=n)
+                continue
+            # A step leaves the positions of the state before its last physics step in the data (MuJoCo
+            # integrates after computing them): keep that state, which is what a camera sees now.
+            if n > 1:
+                mujoco.mj_step(m, d, nstep=n - 1)
+            mujoco.mj_getState(m, d, self._shown, SHOWN_STATE)
+            mujoco.mj_step(m, d)
         self.t += 1
 
     def wrist_updates(self) -> list[int]:
@@ -150,6 +156,17 @@ class GraspSimulation:
     @property
     def done(self) -> bool:
         return self.trajectory is not None and self.t >= len(self.trajectory)
+
+    def shown_state(self) -> FloatArray:
+        """The physics state whose positions the data holds now (what a camera would see), a copy."""
+        return self._shown.copy()
+
+    def show(self, state: FloatArray) -> None:
+        """Put the data at a state from ``shown_state``, positions computed, so it renders as it did then.
+        The episode cannot go on from here: ``reset`` first."""
+        assert self.scene is not None and self.data is not None
+        mujoco.mj_setState(self.scene.model, self.data, state, SHOWN_STATE)
+        mujoco.mj_forward(self.scene.model, self.data)
 
     # ------------------------------------------------------------------ state readers
     @property
