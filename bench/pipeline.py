@@ -98,12 +98,12 @@ def in_process_rate(spec: GenerationSpec, settings: Settings, job_id: str) -> fl
     renderer built before the clock starts (as a worker builds them before it listens)."""
     import dexfactory.headless  # noqa: F401 - sets MUJOCO_GL before mujoco is imported
     from dexfactory.generation.shard import run_shard
-    from dexfactory.sim.render import FrameRenderer
+    from dexfactory.sim.render import renderer_for
     from dexfactory.sim.simulation import GraspSimulation
 
     store = settings.open_store()
     sim = GraspSimulation(spec.sim_config)
-    renderer = FrameRenderer(spec.render.width, spec.render.height)
+    renderer = renderer_for(spec.render)
     start = time.perf_counter()
     accepted = sum(
         int(run_shard(spec, job_id, i, store, sim=sim, renderer=renderer)["accepted"]) for i in range(spec.num_shards)

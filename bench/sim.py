@@ -1,15 +1,20 @@
-"""Simulation benchmark: generation yield of the reference skill and of the shipped residual on the same
-slots, speed, overhead over a bare loop, and a peer comparison.
+"""Simulation benchmark: generation yield and cost of the reference skill and of the shipped residual on the
+same slots, against a baseline revision in the same run, with the guard that physics changes must pass.
 
     python bench/sim.py [--episodes 200] [--seed 0] [--hand shadow_hand] [--policy auto] [--render/--no-render]
-                        [--size 128] [--no-peer]
+                        [--size 128] [--baseline REV] [--scene JSON] [--multisamples N] [--no-peer]
 
 Each slot (shape, approach, seed) drawn from the seed's p(φ) and p(z) is attempted once by the reference
 skill and once with the residual a generation job of this hand gets (``--policy auto``: the shipped one for
 the hand, if it beat the reference), under the jobs' own conditions (randomization, physics, success filter
-with its shake). Prints a human summary, then one JSON line. Everything runs in one process on one core,
-except the peer (Gymnasium-Robotics HandManipulateBlock), which needs mujoco 3.3.7 and runs in its own venv
-(``.venv-peer``, created on first use).
+with its shake, frames rendered for what a job keeps). That loop runs in a process of its own, one core,
+for this tree and, with ``--baseline REV``, for that revision checked out beside it (a git worktree): the
+ratio of accepted demonstrations per core-minute and the guard (success and verdict reasons of both skills
+on the same slots, before and after) come from the same run; ``--scene`` and ``--multisamples`` try
+settings on this tree against the baseline's defaults. This tree's episodes are then timed again
+against a bare replay of their physics steps and of their renders, and beside Gymnasium-Robotics'
+HandManipulateBlock, which needs mujoco 3.3.7 and runs in its own venv (``.venv-peer``, created on first
+use). Prints a human summary, then one JSON line.
 """
 
 from __future__ import annotations
@@ -18,11 +23,16 @@ import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything
 
 # isort: split
 import argparse
+import inspect
 import json
+import os
+import re
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import mujoco
@@ -86,57 +96,149 @@ class TracedSimulation(GraspSimulation):
             self.commands.append((d.mocap_pos.copy(), d.mocap_quat.copy(), d.ctrl.copy(), self._recorded))
 
 
-def bare_loop(sim: TracedSimulation, renderer: FrameRenderer | None, cameras: tuple[str, ...]) -> float:
-    """Wall time of the same mj_step calls and renders with nothing else (replayed controls)."""
+def bare_loop(sim: TracedSimulation, renderer: FrameRenderer | None, cameras: tuple[str, ...]) -> dict[str, float]:
+    """Wall time of the same mj_step calls and renders with nothing else (replayed controls): in all, of the
+    physics and of the renders."""
     assert sim.scene is not None and sim.settle_state is not None and sim.start_state is not None
     m = sim.scene.model
     d = mujoco.MjData(m)
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     cam_ids = [sim.scene.index.cameras[c] for c in cameras]
+    physics = render = 0.0
     start = time.perf_counter()
     mujoco.mj_setState(m, d, sim.settle_state, spec)
     mujoco.mj_step(m, d, nstep=sim.settle_steps)
     mujoco.mj_setState(m, d, sim.start_state, spec)
+    physics += time.perf_counter() - start
     updates = sim.wrist_updates()
     for k, (pos, quat, ctrl, recorded) in enumerate(sim.commands):
         if renderer is not None and recorded and k % len(updates) == 0:
+            t = time.perf_counter()
             for cam in cam_ids:
                 renderer.render(m, d, cam)
+            render += time.perf_counter() - t
+        t = time.perf_counter()
         d.mocap_pos[:] = pos
         d.mocap_quat[:] = quat
         d.ctrl[:] = ctrl
         mujoco.mj_step(m, d, nstep=updates[k % len(updates)])
-    return time.perf_counter() - start
+        physics += time.perf_counter() - t
+    return {"wall_s": time.perf_counter() - start, "physics_s": physics, "render_s": render}
 
 
-def residual_yield(
-    policy_id: str,
-    config: SimConfig,
-    shapes: list,  # type: ignore[type-arg]
-    skills: list,  # type: ignore[type-arg]
-    seed: int,
-    renderer: FrameRenderer | None,
-    theirs: list[bool],
-) -> dict[str, object]:
-    """One attempt per slot with the residual (the reference's slots and seeds): yield, what it fixed and
-    lost against the reference (``theirs``: its verdicts on the same slots), accepted per core-minute. No
-    figures when the policy is the reference itself."""
-    if policy_id == REFERENCE:
-        return {"residual_policy": None}
-    grasp = GraspSkill(*_policy_and_bounds(policy_id))
-    sim = GraspSimulation(config)
-    ours, wall = [], 0.0
-    for k, (shape, skill) in enumerate(zip(shapes, skills, strict=True)):
-        start = time.perf_counter()
-        ours.append(rollout(sim, shape, skill, seed * 1_000_003 + k, grasp_skill=grasp, renderer=renderer).success)
-        wall += time.perf_counter() - start
-    return {
-        "residual_policy": policy_id,
-        "residual_success_rate": sum(ours) / len(ours),
-        "residual_fixed": sum(o and not t for o, t in zip(ours, theirs, strict=True)),
-        "residual_lost": sum(t and not o for o, t in zip(ours, theirs, strict=True)),
-        "residual_accepted_per_core_min": sum(ours) / (wall / 60.0),
-    }
+def slots(args: argparse.Namespace) -> tuple[list, list, list[int]]:  # type: ignore[type-arg]
+    """The benchmark's slots: shapes from the seed's p(φ), approaches from its p(z), episode seeds."""
+    rng = np.random.default_rng(args.seed)
+    shapes = ObjectDistribution().sample(rng, args.episodes)
+    skills = SkillDistribution().sample(rng, args.episodes)
+    return shapes, skills, [args.seed * 1_000_003 + k for k in range(args.episodes)]
+
+
+def sim_config(args: argparse.Namespace) -> SimConfig:
+    """The jobs' conditions for this hand and image size, with this tree's ``--scene`` and ``--multisamples``
+    (a baseline runs its own defaults)."""
+    antialias = {} if args.multisamples is None else {"multisamples": args.multisamples}
+    render = RenderConfig(enabled=args.render, width=args.size, height=args.size, **antialias)
+    return SimConfig(scene=SceneConfig(hand=args.hand, **json.loads(args.scene)), render=render)
+
+
+def chosen_policy(args: argparse.Namespace, config: SimConfig) -> str:
+    return default_policy_for(args.hand, config.timing) if args.policy == "auto" else str(args.policy)
+
+
+def generation_loop(args: argparse.Namespace) -> dict[str, object]:
+    """One attempt per slot by the reference skill and by the residual, as a generation job runs them, with
+    the code on ``sys.path`` (this tree's or the baseline's): per slot success and verdict reason, and the
+    wall time of each skill's attempts."""
+    config = sim_config(args)
+    renderer = FrameRenderer(args.size, args.size) if args.render else None
+    policy_id = chosen_policy(args, config)
+    # A job renders no rejected attempt it does not keep; a revision from before that renders every one.
+    job_like = {"render_rejected": False} if "render_rejected" in inspect.signature(rollout).parameters else {}
+    shapes, skills, seeds = slots(args)
+    arms: dict[str, GraspSkill] = {"reference": GraspSkill()}
+    if policy_id != REFERENCE:
+        arms["residual"] = GraspSkill(*_policy_and_bounds(policy_id))
+    out: dict[str, object] = {"policy": policy_id}
+    for arm, grasp in arms.items():
+        sim = GraspSimulation(config)
+        success, reasons, wall = [], [], 0.0
+        for k in range(args.episodes):
+            start = time.perf_counter()
+            ep = rollout(sim, shapes[k], skills[k], seeds[k], grasp_skill=grasp, renderer=renderer, **job_like)
+            wall += time.perf_counter() - start
+            success.append(bool(ep.success))
+            reasons.append(ep.verdict.reason)
+            if (k + 1) % 50 == 0:
+                print(f"  {arm}: {k + 1}/{args.episodes}, {sum(success)} accepted", file=sys.stderr, flush=True)
+        out[arm] = {"success": success, "reasons": reasons, "wall_s": wall}
+    return out
+
+
+def run_loop(tree: Path, args: argparse.Namespace, *, settings: bool) -> dict[str, object]:
+    """``generation_loop`` in a process of its own on the code of ``tree`` (one core); ``settings``: with
+    ``--scene`` and ``--multisamples`` (this tree), or with the tree's defaults (a baseline)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(str(tree / p) for p in ("shared", "sdk", ".")))
+    options = [f"--episodes={args.episodes}", f"--seed={args.seed}", f"--hand={args.hand}", f"--size={args.size}",
+               f"--policy={args.policy}", "--render" if args.render else "--no-render"]  # fmt: skip
+    if settings:
+        options.append(f"--scene={args.scene}")
+        if args.multisamples is not None:
+            options.append(f"--multisamples={args.multisamples}")
+    out = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), "--loop", *options],
+        env=env, cwd=tree, check=True, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    result: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def run_baseline(rev: str, args: argparse.Namespace) -> dict[str, object]:
+    """``generation_loop`` on revision ``rev``, checked out beside this tree for the run."""
+    with tempfile.TemporaryDirectory(prefix="dexfactory-baseline-") as tmp:
+        tree = Path(tmp) / "tree"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(tree), rev], check=True)
+        try:
+            return run_loop(tree, args, settings=False)
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=True)
+
+
+def reason_kind(reason: str) -> str:
+    """A verdict reason without its measurements ("slipped 2.8 cm in the palm" → "slipped # cm in the palm")."""
+    return re.sub(r"-?\d+(\.\d+)?", "#", re.sub(r"\s*\(.*?\)", "", reason))
+
+
+def guard(before: dict[str, object], after: dict[str, object], limit_points: float = 2.0) -> dict[str, object]:
+    """Each skill's same-slot success and verdict-reason shares before (the baseline) and after (this
+    tree); ``holds`` when no success rate and no reason's share moved by more than ``limit_points``."""
+    out: dict[str, object] = {}
+    worst = 0.0
+    for arm in ("reference", "residual"):
+        if arm not in before or arm not in after:
+            continue
+        b, a = before[arm], after[arm]
+        assert isinstance(b, dict) and isinstance(a, dict)
+        n = len(a["success"])
+        shares = {
+            side: {k: 100.0 * v / n for k, v in Counter(map(reason_kind, run["reasons"])).items()}
+            for side, run in (("before", b), ("after", a))
+        }
+        kinds = sorted(set(shares["before"]) | set(shares["after"]))
+        reasons = {k: [shares["before"].get(k, 0.0), shares["after"].get(k, 0.0)] for k in kinds}
+        rate_before, rate_after = sum(b["success"]) / n, sum(a["success"]) / n
+        worst = max(worst, abs(rate_after - rate_before) * 100, *(abs(x - y) for x, y in reasons.values()))
+        out[arm] = {"success_before": rate_before, "success_after": rate_after, "reason_share_points": reasons,
+                    "changed_slots": sum(x != y for x, y in zip(b["success"], a["success"], strict=True))}  # fmt: skip
+    out["largest_shift_points"] = worst
+    out["holds"] = worst <= limit_points
+    return out
+
+
+def accepted_per_core_min(run: dict[str, object], arm: str) -> float:
+    result = run[arm]
+    assert isinstance(result, dict)
+    return float(sum(result["success"]) / (result["wall_s"] / 60.0))
 
 
 def _policy_and_bounds(policy_id: str) -> tuple[SB3ResidualPolicy, ResidualBounds]:
@@ -172,7 +274,11 @@ def our_control_steps_per_s(shapes: list, skills: list, substeps: int, episodes:
     """Control steps per second of our environment with the peer's physics steps per control step:
     reference command, physics, privileged observation and contact reading each step, no images."""
     timestep = 0.002
-    config = SimConfig(timing=SkillTiming(control_hz=1.0 / (timestep * substeps)), render=RenderConfig(enabled=False))
+    config = SimConfig(
+        scene=SceneConfig(timestep_s=timestep),
+        timing=SkillTiming(control_hz=1.0 / (timestep * substeps)),
+        render=RenderConfig(enabled=False),
+    )
     sim = GraspSimulation(config)
     episodes = min(episodes, len(shapes))
     for k in range(episodes):  # compile the scenes outside the timing, as the peer's env is built once
@@ -203,89 +309,123 @@ def peer_steps_per_s(steps: int = 3000) -> dict[str, float] | None:
     return result
 
 
+def timed_against_bare(args: argparse.Namespace) -> dict[str, float | None]:
+    """Every ``--bare-every``-th slot's reference episode (scene compiled, every frame rendered) against a
+    bare replay of its physics steps and renders; raw mj_step rate and render rate on the last scene."""
+    config = sim_config(args)
+    renderer = FrameRenderer(args.size, args.size) if args.render else None
+    cameras = config.render.cameras if args.render else ()
+    sim = TracedSimulation(config)
+    shapes, skills, seeds = slots(args)
+    walls, bares, physics, renders = [], [], [], []
+    for k in range(0, args.episodes, args.bare_every):
+        rollout(sim, shapes[k], skills[k], seeds[k], renderer=renderer)  # compiles the scene
+        start = time.perf_counter()
+        rollout(sim, shapes[k], skills[k], seeds[k], renderer=renderer)
+        walls.append(time.perf_counter() - start)
+        bare = bare_loop(sim, renderer, cameras)
+        bares.append(bare["wall_s"])
+        physics.append(bare["physics_s"])
+        renders.append(bare["render_s"])
+    return {
+        "episode_wall_s_median": statistics.median(walls),
+        "bare_loop_wall_s_median": statistics.median(bares),
+        "overhead_ratio": statistics.median(w / b for w, b in zip(walls, bares, strict=True)),
+        "physics_s_per_episode": statistics.median(physics),
+        "render_s_per_episode": statistics.median(renders) if renderer is not None else None,
+        "raw_steps_per_s": raw_steps_per_s(sim),
+        "render_fps": render_fps(sim, renderer) if renderer is not None else None,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--render", action=argparse.BooleanOptionalAction, default=True)
     parser.add_argument("--size", type=int, default=128)
-    parser.add_argument("--bare-every", type=int, default=4, help="time the bare loop on every k-th episode")
+    parser.add_argument("--bare-every", type=int, default=4, help="time the bare loop on every k-th slot")
     parser.add_argument("--peer", action=argparse.BooleanOptionalAction, default=True)
     parser.add_argument("--hand", choices=HAND_VARIANTS, default="shadow_hand")
     parser.add_argument("--policy", default="auto", help="residual beside the reference: auto, or a shipped id")
+    parser.add_argument("--baseline", metavar="REV", help="also run this git revision's loop, in the same run")
+    parser.add_argument("--scene", default="{}", help="scene settings for this tree, e.g. '{\"timestep_s\": 0.004}'")
+    parser.add_argument("--multisamples", type=int, choices=(0, 2, 4, 8), help="anti-aliasing for this tree")
+    parser.add_argument("--loop", action="store_true", help=argparse.SUPPRESS)  # run_loop's child process
     args = parser.parse_args()
+    if args.loop:
+        print(json.dumps(generation_loop(args)))
+        return
 
-    rng = np.random.default_rng(args.seed)
-    shapes = ObjectDistribution().sample(rng, args.episodes)
-    skills = SkillDistribution().sample(rng, args.episodes)
-    config = SimConfig(
-        scene=SceneConfig(hand=args.hand), render=RenderConfig(enabled=args.render, width=args.size, height=args.size)
-    )
-    renderer = FrameRenderer(args.size, args.size) if args.render else None
-    sim = TracedSimulation(config)
-    policy_id = default_policy_for(args.hand, config.timing) if args.policy == "auto" else args.policy
-
-    walls, bares, failures = [], [], []
-    reference_ok: list[bool] = []
-    accepted = 0
-    total_wall = 0.0
-    for k in range(args.episodes):
-        start = time.perf_counter()
-        ep = rollout(sim, shapes[k], skills[k], args.seed * 1_000_003 + k, renderer=renderer)
-        wall = time.perf_counter() - start
-        total_wall += wall
-        accepted += ep.success
-        reference_ok.append(ep.success)
-        if not ep.success:
-            failures.append((shapes[k], ep.verdict.reason))
-        # Compare like with like: the scene is compiled now, so time the episode again warm.
-        if k % args.bare_every == 0:
-            start = time.perf_counter()
-            rollout(sim, shapes[k], skills[k], args.seed * 1_000_003 + k, renderer=renderer)
-            walls.append(time.perf_counter() - start)
-            bares.append(bare_loop(sim, renderer, config.render.cameras if args.render else ()))
-        if (k + 1) % 20 == 0:
-            print(f"  {k + 1}/{args.episodes} episodes, {accepted} accepted", flush=True)
-
-    residual = residual_yield(policy_id, config, shapes, skills, args.seed, renderer, reference_ok)
-
-    raw = raw_steps_per_s(sim)
-    fps = render_fps(sim, renderer) if renderer is not None else None
+    before = None
+    if args.baseline:
+        print(f"baseline {args.baseline}: {args.episodes} slots ...", flush=True)
+        before = run_baseline(args.baseline, args)
+    print(f"this tree: {args.episodes} slots ...", flush=True)
+    after = run_loop(ROOT, args, settings=True)
+    timed = timed_against_bare(args)
+    shapes, skills, _ = slots(args)
     ours = our_control_steps_per_s(shapes, skills, substeps=20)
     peer = peer_steps_per_s() if args.peer else None
 
-    result = {
-        "episodes": args.episodes,
+    ref = after["reference"]
+    assert isinstance(ref, dict)
+    n = args.episodes
+    result: dict[str, object] = {
+        "episodes": n,
         "hand": args.hand,
-        "reference_success_rate": accepted / args.episodes,
-        **residual,
-        "raw_steps_per_s": raw,
-        "episode_wall_s_median": statistics.median(walls),
-        "bare_loop_wall_s_median": statistics.median(bares),
-        "overhead_ratio": statistics.median(w / b for w, b in zip(walls, bares, strict=True)),
-        "render_fps": fps,
         "image_size": args.size if args.render else None,
-        "accepted_per_core_min": accepted / (total_wall / 60.0),
+        "settings": {"scene": json.loads(args.scene), "multisamples": args.multisamples},
+        "reference_success_rate": sum(ref["success"]) / n,
+        "accepted_per_core_min": accepted_per_core_min(after, "reference"),
+        "residual_policy": after["policy"] if "residual" in after else None,
+    }
+    arm = "reference"
+    if "residual" in after:
+        res = after["residual"]
+        assert isinstance(res, dict)
+        pairs = list(zip(res["success"], ref["success"], strict=True))
+        result |= {
+            "residual_success_rate": sum(res["success"]) / n,
+            "residual_fixed": sum(o and not t for o, t in pairs),
+            "residual_lost": sum(t and not o for o, t in pairs),
+            "residual_accepted_per_core_min": accepted_per_core_min(after, "residual"),
+        }
+        arm = "residual"
+    if before is not None:
+        result |= {
+            "baseline": args.baseline,
+            "baseline_accepted_per_core_min": accepted_per_core_min(before, arm),
+            "baseline_ratio": accepted_per_core_min(after, arm) / accepted_per_core_min(before, arm),
+            "guard": guard(before, after),
+        }
+    result |= timed | {
         "our_steps_per_s": ours,
         "peer_steps_per_s": peer["peer_steps_per_s"] if peer else None,
         "vs_peer_ratio": ours / peer["peer_steps_per_s"] if peer else None,
         "substeps_per_control_step": 20,
     }
-    eps1 = [s.eps1 for s, _ in failures]
-    thin = sum(min(s.a1, s.a2) < 0.025 for s, _ in failures)
-    print(f"reference skill: {accepted}/{args.episodes} accepted ({100 * accepted / args.episodes:.1f}%)")
-    if failures:
-        print(f"  failures: {len(failures)}, median eps1 {statistics.median(eps1):.2f}, {thin} thin")
-    ep_s, bare_s = result["episode_wall_s_median"], result["bare_loop_wall_s_median"]
-    print(f"episode {ep_s:.3f} s vs bare loop {bare_s:.3f} s (overhead x{result['overhead_ratio']:.2f})")
-    print(f"raw {raw:,.0f} mj_step/s; render {fps or 0:.0f} fps")
-    print(f"{result['accepted_per_core_min']:.1f} accepted episodes per core-minute")
-    if residual["residual_policy"] is not None:
+
+    print(f"reference skill: {sum(ref['success'])}/{n} accepted, {result['accepted_per_core_min']:.1f} per core-minute")
+    if "residual" in after:
         print(
-            f"residual {residual['residual_policy']}: {residual['residual_success_rate']:.1%} on the same slots "
-            f"({residual['residual_fixed']} fixed, {residual['residual_lost']} lost), "
-            f"{residual['residual_accepted_per_core_min']:.1f} accepted per core-minute"
+            f"residual {result['residual_policy']}: {result['residual_success_rate']:.1%} on the same slots "
+            f"({result['residual_fixed']} fixed, {result['residual_lost']} lost), "
+            f"{result['residual_accepted_per_core_min']:.1f} accepted per core-minute"
         )
+    if before is not None:
+        g = result["guard"]
+        assert isinstance(g, dict)
+        print(
+            f"against {args.baseline}: x{result['baseline_ratio']:.2f} accepted per core-minute ({arm}); guard "
+            f"{'holds' if g['holds'] else 'FAILS'} (largest shift {g['largest_shift_points']:.1f} points)"
+        )
+    print(
+        f"episode {timed['episode_wall_s_median']:.3f} s vs bare loop {timed['bare_loop_wall_s_median']:.3f} s "
+        f"(overhead x{timed['overhead_ratio']:.2f}): physics {timed['physics_s_per_episode']:.3f} s, "
+        f"renders {timed['render_s_per_episode'] or 0:.3f} s"
+    )
+    print(f"raw {timed['raw_steps_per_s']:,.0f} mj_step/s; render {timed['render_fps'] or 0:.0f} fps")
     if peer:
         print(
             f"ours {ours:.0f} vs peer {peer['peer_steps_per_s']:.0f} control steps/s at 20 substeps"

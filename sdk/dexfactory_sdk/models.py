@@ -624,13 +624,17 @@ class ObjectDistribution(ApiModel):
 
 
 class RenderConfig(ApiModel):
-    """Camera images recorded per control step. Shadows are off by default: on the CPU they cost ~30x."""
+    """Camera images recorded per control step. Shadows are off by default: on the CPU they cost far more
+    than the rest of a frame. ``multisamples`` is the anti-aliasing's samples per pixel (MuJoCo's
+    ``offsamples``): a software rasterizer's cost grows with it (``bench/sim.py`` measures), and 0 draws
+    hard edges."""
 
     cameras: list[Literal["left", "right", "overview", "closeup"]] = Field(
         default=cast(Any, ["left"]), validate_default=True, min_length=1, max_length=4
     )
     enabled: bool = True
     height: int = Field(default=128, ge=16, le=1024)
+    multisamples: Literal[0, 2, 4, 8] = 4
     shadows: bool = False
     width: int = Field(default=128, ge=16, le=1024)
 
@@ -652,15 +656,23 @@ class WristMotionConfig(ApiModel):
 class SceneConfig(ApiModel):
     """Physical scene. Physics runs at 1 / timestep_s (500 Hz by default).
 
+    ``contact_dims`` is MuJoCo's ``condim`` of every contact on the object and on the table: 6 resists
+    sliding, twisting and rolling, 4 sliding and twisting, 3 sliding only. ``object_hull_vertices`` bounds
+    the vertices of a superquadric's collision hull (MuJoCo's ``maxhullvert``; None: its full hull); a
+    library object collides through convex parts already bounded when it was imported. Both cost physics
+    time and may change grasps: ``bench/sim.py`` measures each against the defaults.
+
     ``object_density_kg_m3`` is drawn per episode (a number is a constant): the default spans packaged goods,
     300–1,000 kg/m³ (a cereal box to a can of food). ``object_friction`` acts between the object and the
     hand, ``table_friction`` between the object (or the hand) and the table."""
 
+    contact_dims: Literal[3, 4, 6] = 6
     hand: Literal["shadow_hand", "shadow_lite"] = "shadow_hand"
     object_density_kg_m3: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 1000.0, "kind": "uniform", "low": 300.0}), validate_default=True
     )
     object_friction: float = Field(default=1.0, le=3.0, gt=0.0)
+    object_hull_vertices: Annotated[int, Field(ge=4, le=10000)] | None = None
     table_friction: float = Field(default=0.8, le=3.0, gt=0.0)
     timestep_s: float = Field(default=0.002, ge=0.0001, le=0.01)
     wrist_motion: WristMotionConfig = Field(
@@ -792,13 +804,17 @@ class GenerationSpec(ApiModel):
         validate_default=True,
     )
     render: RenderConfig = Field(
-        default=cast(Any, {"cameras": ["left"], "enabled": True, "height": 128, "shadows": False, "width": 128}),
+        default=cast(
+            Any,
+            {"cameras": ["left"], "enabled": True, "height": 128, "multisamples": 4, "shadows": False, "width": 128},
+        ),
         validate_default=True,
     )
     scene: SceneConfig = Field(
         default=cast(
             Any,
             {
+                "contact_dims": 6,
                 "hand": "shadow_hand",
                 "object_density_kg_m3": {"high": 1000.0, "kind": "uniform", "low": 300.0},
                 "object_friction": 1.0,
@@ -1157,6 +1173,7 @@ class TrainingSpec(ApiModel):
         default=cast(
             Any,
             {
+                "contact_dims": 6,
                 "hand": "shadow_hand",
                 "object_density_kg_m3": {"high": 1000.0, "kind": "uniform", "low": 300.0},
                 "object_friction": 1.0,

@@ -38,7 +38,7 @@ class WorkerContext:
         self.redis = Redis.from_url(settings.redis_url)
         self.jobs = Jobs(self.redis, self.store, JobQueue(self.redis, settings, TASKS), settings)
         self._sims = LRUCache[str, "GraspSimulation"](CACHE_SIZE)
-        self._renderers = LRUCache[tuple[int, int, bool], "FrameRenderer"](CACHE_SIZE, on_evict=_close_renderer)
+        self._renderers = LRUCache[tuple[int, int, bool, int], "FrameRenderer"](CACHE_SIZE, on_evict=_close_renderer)
         self._policies = LRUCache[str, "ResidualPolicy"](CACHE_SIZE)
 
     def simulation(self, config: SimConfig) -> GraspSimulation:
@@ -53,9 +53,11 @@ class WorkerContext:
             return None
         from dexfactory.sim.render import FrameRenderer
 
-        key = (render.width, render.height, render.shadows)
+        key = (render.width, render.height, render.shadows, render.multisamples)
         cached = self._renderers.get(key)
-        return cached or self._renderers.put(key, FrameRenderer(render.width, render.height, shadows=render.shadows))
+        return cached or self._renderers.put(
+            key, FrameRenderer(render.width, render.height, shadows=render.shadows, multisamples=render.multisamples)
+        )
 
     def policy(self, policy_id: str) -> ResidualPolicy | None:
         """The job's residual policy; checkpoints are downloaded once per content hash (``fetch_checkpoint``)

@@ -72,13 +72,17 @@ class SceneConfig(StrictSpec):
 
 
 class RenderConfig(StrictSpec):
-    """Camera images recorded per control step. Shadows are off by default: on the CPU they cost ~30x."""
+    """Camera images recorded per control step. Shadows are off by default: on the CPU they cost far more
+    than the rest of a frame. ``multisamples`` is the anti-aliasing's samples per pixel (MuJoCo's
+    ``offsamples``): a software rasterizer's cost grows with it (``bench/sim.py`` measures), and 0 draws
+    hard edges."""
 
     enabled: bool = True
     width: int = Field(128, ge=16, le=1024)
     height: int = Field(128, ge=16, le=1024)
     cameras: tuple[CameraName, ...] = Field(("left",), min_length=1, max_length=len(CAMERA_NAMES), strict=False)
     shadows: bool = False
+    multisamples: Literal[0, 2, 4, 8] = 4
 
     @model_validator(mode="after")
     def _known_cameras(self) -> RenderConfig:

@@ -23,3 +23,13 @@ def test_switching_shapes_reuses_the_render_context_and_renders_the_same_pixels(
     np.testing.assert_array_equal(renderer.render(a.model, a.data, "closeup"), expected_a)  # and back
     assert renderer.context_builds == 1 and renderer.mesh_uploads == 2
     assert np.abs(expected_a.astype(int) - expected_b).max() > 50  # the two shapes do look different
+
+
+def test_multisamples_set_the_renderers_antialiasing_and_leave_the_model_as_it_was() -> None:
+    scene = _scene(SceneCache(), ShapeParams(0.04, 0.03, 0.05, 0.5, 0.5))
+    smooth = FrameRenderer(96, 96).render(scene.model, scene.data, "closeup")
+    hard = FrameRenderer(96, 96, multisamples=0).render(scene.model, scene.data, "closeup")
+    assert scene.model.vis.quality.offsamples == 4
+    edges = np.any(smooth != hard, axis=2)
+    assert 0.005 < edges.mean() < 0.3  # only the edges differ
+    np.testing.assert_array_equal(FrameRenderer(96, 96).render(scene.model, scene.data, "closeup"), smooth)

@@ -23,12 +23,12 @@ MAX_SIZE = 1024
 class FrameRenderer:
     """Renders named cameras of whatever model it is handed, at a fixed image size."""
 
-    def __init__(self, width: int = 128, height: int = 128, *, shadows: bool = False) -> None:
+    def __init__(self, width: int = 128, height: int = 128, *, shadows: bool = False, multisamples: int = 4) -> None:
         if not (16 <= width <= MAX_SIZE and 16 <= height <= MAX_SIZE):
             raise ValueError(f"image size must be within 16..{MAX_SIZE} pixels, got {width}x{height}")
         from mujoco import gl_context
 
-        self.width, self.height, self.shadows = width, height, shadows
+        self.width, self.height, self.shadows, self.multisamples = width, height, shadows, multisamples
         self._gl = gl_context.GLContext(MAX_SIZE, MAX_SIZE)
         self._gl.make_current()
         self._model: mujoco.MjModel | None = None
@@ -55,7 +55,12 @@ class FrameRenderer:
             self._model = model
             self.mesh_uploads += 1
             return
-        self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50)
+        # The context takes its anti-aliasing from the model: set this renderer's, leave the model as it was.
+        samples, model.vis.quality.offsamples = model.vis.quality.offsamples, self.multisamples
+        try:
+            self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50)
+        finally:
+            model.vis.quality.offsamples = samples
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
         self._scene = mujoco.MjvScene(model, maxgeom=2000)
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.shadows
@@ -109,4 +114,4 @@ def renderer_for(render: RenderConfig) -> FrameRenderer | None:
     """The renderer a render config asks for (None when rendering is off)."""
     if not render.enabled:
         return None
-    return FrameRenderer(render.width, render.height, shadows=render.shadows)
+    return FrameRenderer(render.width, render.height, shadows=render.shadows, multisamples=render.multisamples)
