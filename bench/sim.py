@@ -43,7 +43,7 @@ from dexfactory.rl.checkpoints import SB3ResidualPolicy, load_policy
 from dexfactory.rl.policy_record import REFERENCE, default_policy_for
 from dexfactory.sim.hand import HAND_VARIANTS
 from dexfactory.sim.observation import privileged_state
-from dexfactory.sim.render import FrameRenderer
+from dexfactory.sim.render import FrameRenderer, renderer_for
 from dexfactory.sim.rollout import rollout
 from dexfactory.sim.simulation import GraspSimulation
 from dexfactory.skill.grasp_skill import GraspSkill
@@ -151,7 +151,7 @@ def generation_loop(args: argparse.Namespace) -> dict[str, object]:
     the code on ``sys.path`` (this tree's or the baseline's): per slot success and verdict reason, and the
     wall time of each skill's attempts."""
     config = sim_config(args)
-    renderer = FrameRenderer(args.size, args.size) if args.render else None
+    renderer = renderer_for(config.render)
     policy_id = chosen_policy(args, config)
     # A job renders no rejected attempt it does not keep; a revision from before that renders every one.
     job_like = {"render_rejected": False} if "render_rejected" in inspect.signature(rollout).parameters else {}
@@ -313,7 +313,7 @@ def timed_against_bare(args: argparse.Namespace) -> dict[str, float | None]:
     """Every ``--bare-every``-th slot's reference episode (scene compiled, every frame rendered) against a
     bare replay of its physics steps and renders; raw mj_step rate and render rate on the last scene."""
     config = sim_config(args)
-    renderer = FrameRenderer(args.size, args.size) if args.render else None
+    renderer = renderer_for(config.render)
     cameras = config.render.cameras if args.render else ()
     sim = TracedSimulation(config)
     shapes, skills, seeds = slots(args)

@@ -666,7 +666,7 @@ class SceneConfig(ApiModel):
     300–1,000 kg/m³ (a cereal box to a can of food). ``object_friction`` acts between the object and the
     hand, ``table_friction`` between the object (or the hand) and the table."""
 
-    contact_dims: Literal[3, 4, 6] = 6
+    contact_dims: Literal[3, 4, 6] = 4
     hand: Literal["shadow_hand", "shadow_lite"] = "shadow_hand"
     object_density_kg_m3: Constant | Uniform | Normal | Choice = Field(
         default=cast(Any, {"high": 1000.0, "kind": "uniform", "low": 300.0}), validate_default=True
@@ -814,7 +814,7 @@ class GenerationSpec(ApiModel):
         default=cast(
             Any,
             {
-                "contact_dims": 6,
+                "contact_dims": 4,
                 "hand": "shadow_hand",
                 "object_density_kg_m3": {"high": 1000.0, "kind": "uniform", "low": 300.0},
                 "object_friction": 1.0,
@@ -1173,7 +1173,7 @@ class TrainingSpec(ApiModel):
         default=cast(
             Any,
             {
-                "contact_dims": 6,
+                "contact_dims": 4,
                 "hand": "shadow_hand",
                 "object_density_kg_m3": {"high": 1000.0, "kind": "uniform", "low": 300.0},
                 "object_friction": 1.0,

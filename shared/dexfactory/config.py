@@ -51,7 +51,7 @@ class SceneConfig(StrictSpec):
 
     hand: HandVariant = "shadow_hand"
     timestep_s: float = Field(0.002, ge=0.0001, le=0.01)
-    contact_dims: Literal[3, 4, 6] = 6
+    contact_dims: Literal[3, 4, 6] = 4
     object_hull_vertices: int | None = Field(None, ge=4, le=10_000)
     object_density_kg_m3: Distribution = Uniform(low=300.0, high=1000.0)
     object_friction: float = Field(1.0, gt=0.0, le=3.0)

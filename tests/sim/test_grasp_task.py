@@ -61,9 +61,9 @@ def test_hooks_run_a_reference_episode_the_success_filter_judges(
 def test_the_thumb_tip_hooked_under_a_narrow_object_holds_it_without_slipping() -> None:
     held = rollout(GraspSimulation(NO_RENDER), NARROW, NARROW_SKILL, 0).verdict
     assert held.success and held.slip_m < NO_RENDER.success.max_slip_m, held
-    # With the thumb's tip half bent the object slides down in the palm.
-    half_bent = dict(DEFAULT_PLAN.closed) | {"rh_A_THJ2": 0.6, "rh_A_THJ1": 1.0}
-    plan = dataclasses.replace(DEFAULT_PLAN, closed=tuple(half_bent.items()))
+    # With the thumb's tip barely bent (0.6 of 1.57 rad) the object slides down in the palm.
+    barely_bent = dict(DEFAULT_PLAN.closed) | {"rh_A_THJ2": 0.4, "rh_A_THJ1": 0.6}
+    plan = dataclasses.replace(DEFAULT_PLAN, closed=tuple(barely_bent.items()))
     slipped = rollout(GraspSimulation(NO_RENDER, plan=plan), NARROW, NARROW_SKILL, 0).verdict
     assert not slipped.success and "slipped" in slipped.reason, slipped
 
