@@ -8,10 +8,11 @@ Each slot (shape, approach, seed) drawn from the seed's p(φ) and p(z) is attemp
 skill and once with the residual a generation job of this hand gets (``--policy auto``: the shipped one for
 the hand, if it beat the reference), under the jobs' own conditions (randomization, physics, success filter
 with its shake, frames rendered for what a job keeps). That loop runs in a process of its own, one core,
-for this tree and, with ``--baseline REV``, for that revision checked out beside it (a git worktree): the
-ratio of accepted demonstrations per core-minute and the guard (success and verdict reasons of both skills
-on the same slots, before and after) come from the same run; ``--scene`` and ``--multisamples`` try
-settings on this tree against the baseline's defaults. This tree's episodes are then timed again
+for this tree and, with ``--baseline REV``, for that revision checked out beside it (a git worktree), the
+two side by side on two cores so that both see the same machine: the ratio of accepted demonstrations per
+core-minute and the guard (success and verdict reasons of both skills on the same slots, before and after)
+come from the same run; ``--scene`` and ``--multisamples`` try settings on this tree against the
+baseline's defaults. This tree's episodes are then timed again
 against a bare replay of their physics steps and of their renders, and beside Gymnasium-Robotics'
 HandManipulateBlock, which needs mujoco 3.3.7 and runs in its own venv (``.venv-peer``, created on first
 use). Prints a human summary, then one JSON line.
@@ -23,6 +24,7 @@ import dexfactory.headless  # noqa: F401 - first: sets MUJOCO_GL before anything
 
 # isort: split
 import argparse
+import contextlib
 import inspect
 import json
 import os
@@ -33,6 +35,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 
 import mujoco
@@ -175,7 +178,7 @@ def generation_loop(args: argparse.Namespace) -> dict[str, object]:
     return out
 
 
-def run_loop(tree: Path, args: argparse.Namespace, *, settings: bool) -> dict[str, object]:
+def start_loop(tree: Path, args: argparse.Namespace, *, settings: bool) -> subprocess.Popen[str]:
     """``generation_loop`` in a process of its own on the code of ``tree`` (one core); ``settings``: with
     ``--scene`` and ``--multisamples`` (this tree), or with the tree's defaults (a baseline)."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(str(tree / p) for p in ("shared", "sdk", ".")))
@@ -185,21 +188,26 @@ def run_loop(tree: Path, args: argparse.Namespace, *, settings: bool) -> dict[st
         options.append(f"--scene={args.scene}")
         if args.multisamples is not None:
             options.append(f"--multisamples={args.multisamples}")
-    out = subprocess.run(
-        [sys.executable, str(Path(__file__).resolve()), "--loop", *options],
-        env=env, cwd=tree, check=True, stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    result: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
+    command = [sys.executable, str(Path(__file__).resolve()), "--loop", *options]
+    return subprocess.Popen(command, env=env, cwd=tree, stdout=subprocess.PIPE, text=True)
+
+
+def finish_loop(proc: subprocess.Popen[str]) -> dict[str, object]:
+    out, _ = proc.communicate()
+    if proc.returncode != 0:
+        raise RuntimeError(f"the generation loop failed ({proc.returncode}): {proc.args!r}")
+    result: dict[str, object] = json.loads(out.strip().splitlines()[-1])
     return result
 
 
-def run_baseline(rev: str, args: argparse.Namespace) -> dict[str, object]:
-    """``generation_loop`` on revision ``rev``, checked out beside this tree for the run."""
+@contextlib.contextmanager
+def checked_out(rev: str) -> Iterator[Path]:
+    """Revision ``rev`` in a git worktree beside this tree, for the run."""
     with tempfile.TemporaryDirectory(prefix="dexfactory-baseline-") as tmp:
         tree = Path(tmp) / "tree"
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(tree), rev], check=True)
         try:
-            return run_loop(tree, args, settings=False)
+            yield tree
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=True)
 
@@ -358,11 +366,14 @@ def main() -> None:
         return
 
     before = None
+    print(f"{args.episodes} slots, this tree{' beside ' + args.baseline if args.baseline else ''} ...", flush=True)
     if args.baseline:
-        print(f"baseline {args.baseline}: {args.episodes} slots ...", flush=True)
-        before = run_baseline(args.baseline, args)
-    print(f"this tree: {args.episodes} slots ...", flush=True)
-    after = run_loop(ROOT, args, settings=True)
+        with checked_out(args.baseline) as tree:
+            # Side by side, a core each: a shared machine's speed drifts, and both loops see the same drift.
+            loops = [start_loop(tree, args, settings=False), start_loop(ROOT, args, settings=True)]
+            before, after = (finish_loop(proc) for proc in loops)
+    else:
+        after = finish_loop(start_loop(ROOT, args, settings=True))
     timed = timed_against_bare(args)
     shapes, skills, _ = slots(args)
     ours = our_control_steps_per_s(shapes, skills, substeps=20)
