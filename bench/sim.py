@@ -239,7 +239,7 @@ def guard(before: dict[str, object], after: dict[str, object], limit_points: flo
         out[arm] = {"success_before": rate_before, "success_after": rate_after, "reason_share_points": reasons,
                     "changed_slots": sum(x != y for x, y in zip(b["success"], a["success"], strict=True))}  # fmt: skip
     out["largest_shift_points"] = worst
-    out["holds"] = worst <= limit_points
+    out["holds"] = worst <= limit_points + 1e-9  # shares are whole slots: 2 of 100 is 2 points, not more
     return out
 
 

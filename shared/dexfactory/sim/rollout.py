@@ -43,7 +43,7 @@ class Episode:
     lift_m: NDArray[np.float64]  # (T,) object height above rest after each step
     object_in_palm_m: NDArray[np.float64]  # (T, 3) object position in the wrist frame after each step
     object_start_pose: NDArray[np.float64] = field(default_factory=lambda: np.zeros(7))  # settled: xyz, wxyz
-    frames: dict[str, NDArray[np.uint8]] = field(default_factory=dict)  # camera → (T, H, W, 3)
+    frames: dict[str, NDArray[np.uint8]] = field(default_factory=dict)  # camera → (T, H, W, 3); {}: not rendered
 
     @property
     def length(self) -> int:
