@@ -359,7 +359,7 @@ def main() -> None:
     parser.add_argument("--baseline", metavar="REV", help="also run this git revision's loop, in the same run")
     parser.add_argument("--scene", default="{}", help="scene settings for this tree, e.g. '{\"timestep_s\": 0.004}'")
     parser.add_argument("--multisamples", type=int, choices=(0, 2, 4, 8), help="anti-aliasing for this tree")
-    parser.add_argument("--loop", action="store_true", help=argparse.SUPPRESS)  # run_loop's child process
+    parser.add_argument("--loop", action="store_true", help=argparse.SUPPRESS)  # start_loop's child process
     args = parser.parse_args()
     if args.loop:
         print(json.dumps(generation_loop(args)))
