@@ -51,13 +51,15 @@ class WorkerContext:
     def renderer(self, render: RenderConfig) -> FrameRenderer | None:
         if not render.enabled:
             return None
-        from dexfactory.sim.render import FrameRenderer
+        from dexfactory.sim.render import renderer_for
 
         key = (render.width, render.height, render.shadows, render.multisamples)
         cached = self._renderers.get(key)
-        return cached or self._renderers.put(
-            key, FrameRenderer(render.width, render.height, shadows=render.shadows, multisamples=render.multisamples)
-        )
+        if cached is None:
+            made = renderer_for(render)
+            assert made is not None  # rendering is enabled
+            cached = self._renderers.put(key, made)
+        return cached
 
     def policy(self, policy_id: str) -> ResidualPolicy | None:
         """The job's residual policy; checkpoints are downloaded once per content hash (``fetch_checkpoint``)

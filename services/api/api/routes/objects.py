@@ -52,6 +52,11 @@ from services.api.pagination import page
 from services.api.sources import source_file
 
 router = api_router(prefix="/objects", tags=["objects"], responses={401: {"model": ErrorMessage}})
+#: What making an object may answer besides its 202, by form or from a store.
+CREATE_RESPONSES: dict[int | str, dict[str, object]] = {
+    413: {"model": ErrorMessage, "description": "the file is larger than max_object_bytes, or has too many faces"},
+    429: {"model": ErrorMessage, "description": "too many of your objects are being imported"},
+}
 
 OBJECT = RunType(
     kind=OBJECTS,
@@ -90,10 +95,7 @@ def _checked(data: bytes, filename: str, name: str, properties: ObjectProperties
     operation_id="create_object",
     status_code=status.HTTP_202_ACCEPTED,
     summary="Upload an object (a mesh or a point cloud)",
-    responses={
-        413: {"model": ErrorMessage, "description": "the file is larger than max_object_bytes, or has too many faces"},
-        429: {"model": ErrorMessage, "description": "too many of your objects are being imported"},
-    },
+    responses=CREATE_RESPONSES,
 )
 def create_object(
     tenant: TenantDep,
@@ -169,11 +171,7 @@ def _create(
     operation_id="import_object",
     status_code=status.HTTP_202_ACCEPTED,
     summary="Add an object from a file in a store (s3://… or local:…)",
-    responses={
-        **UNREADABLE_BODY,
-        413: {"model": ErrorMessage, "description": "the file is larger than max_object_bytes, or has too many faces"},
-        429: {"model": ErrorMessage, "description": "too many of your objects are being imported"},
-    },
+    responses={**UNREADABLE_BODY, **CREATE_RESPONSES},
 )
 def import_object(body: ObjectSource, tenant: TenantDep, ctx: ContextDep, response: Response) -> ObjectView:
     """As ``POST /objects``, the file read from ``source``: an S3 key read with the server's credentials
