@@ -371,7 +371,12 @@ def main() -> None:
         with checked_out(args.baseline) as tree:
             # Side by side, a core each: a shared machine's speed drifts, and both loops see the same drift.
             loops = [start_loop(tree, args, settings=False), start_loop(ROOT, args, settings=True)]
-            before, after = (finish_loop(proc) for proc in loops)
+            try:
+                before, after = (finish_loop(proc) for proc in loops)
+            finally:  # one failed: the other is not left running
+                for proc in loops:
+                    if proc.poll() is None:
+                        proc.kill()
     else:
         after = finish_loop(start_loop(ROOT, args, settings=True))
     timed = timed_against_bare(args)
